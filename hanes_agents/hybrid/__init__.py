@@ -1,0 +1,1 @@
+"""Hybrid core: flow/jump sets composed hierarchically, the jump map and the jump decision."""

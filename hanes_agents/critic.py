@@ -1,0 +1,76 @@
+"""Online value-function estimation: each agent learns P_hat_i of V_i(e) = e^T P_hat_i e.
+
+This is the 'adaptive' part of HANES (Step 1, critic update).  The critic is linear in
+the quadratic basis phi(e) = [w_ab e_a e_b]_{a <= b} (w_aa = 1, w_ab = 2), so that
+V = theta^T phi(e) with theta = vech(P_hat).  Along the agent's own trajectory the
+discounted Bellman (HJB) equation of the policy in force,
+
+    c(t) + dV/dt - rho V = 0,    c = e^T Q e + u^T R u,    rho = -ln(beta),
+
+is sampled once per step with a finite difference, giving the residual
+
+    r_k = c_k + theta^T sigma_k,    sigma_k = (phi(e_{k+1}) - phi(e_k)) / dt - rho phi(e_k),
+
+and theta follows normalised gradient descent on r^2 / 2 (as in online graphical-game
+learning, Vamvoudakis & Lewis):
+
+    theta <- theta - Gamma_i dt sigma_k r_k / (1 + sigma_k^T sigma_k)^2.
+
+Used as the gain source (``game.gain_source = "critic"``), the actor is
+u_i = -s_i R_i^{-1} B^T P_hat_i e_i: critic and actor improve together, a continuous
+form of policy iteration whose fixed point is the discounted Riccati solution
+(A - rho/2 I)^T P + P (A - rho/2 I) + Q - s^2 P B R^{-1} B^T P = 0.  Samples across a jump
+of the agent are skipped (the Bellman equation of the flow does not hold there).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n)
+
+
+def basis(e: np.ndarray) -> np.ndarray:
+    """phi(e) for a batch of errors e: (N, n) -> (N, n(n+1)/2)."""
+    a, b = _pairs(e.shape[1])
+    w = np.where(a == b, 1.0, 2.0)
+    return w * e[:, a] * e[:, b]
+
+
+def theta_from_P(P: np.ndarray) -> np.ndarray:
+    """(N, n, n) symmetric -> (N, n(n+1)/2)."""
+    a, b = _pairs(P.shape[-1])
+    return P[:, a, b].copy()
+
+
+def P_from_theta(theta: np.ndarray, n: int) -> np.ndarray:
+    """(N, n(n+1)/2) -> (N, n, n) symmetric."""
+    a, b = _pairs(n)
+    P = np.zeros((theta.shape[0], n, n))
+    P[:, a, b] = theta
+    P[:, b, a] = theta
+    return P
+
+
+def update(
+    theta: np.ndarray,
+    e_k: np.ndarray,
+    e_next: np.ndarray,
+    cost: np.ndarray,
+    dt: float,
+    rates: np.ndarray,
+    rho: float,
+    active: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One critic step for all agents; returns (theta_next, residual r_k).
+
+    ``active`` (N,) bool masks agents whose sample is valid (no jump inside the step).
+    """
+    phi_k = basis(e_k)
+    sigma = (basis(e_next) - phi_k) / dt - rho * phi_k
+    r = cost + np.sum(theta * sigma, axis=1)
+    norm = (1.0 + np.sum(sigma * sigma, axis=1)) ** 2
+    step = (rates * dt * r / norm)[:, None] * sigma
+    return np.where(active[:, None], theta - step, theta), r

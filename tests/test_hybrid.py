@@ -1,0 +1,121 @@
+"""Hybrid core: hierarchical sets, jump quadratic/decision, seeded jump draws."""
+
+import numpy as np
+import pytest
+
+from hanes_agents.hybrid import jump
+from hanes_agents.hybrid.sets import flow_and_jump_sets
+from hanes_agents.scenario.model import ROLES, Constraint
+
+THRESH = Constraint("agent", "threshold", "jump", {"mu": 1.0, "band": 0.05})
+
+
+def _setup(x, held=None):
+    x = np.asarray(x, dtype=float).reshape(-1, 1)
+    N = x.shape[0]
+    held = np.tile(x[None], (N, 1, 1)) if held is None else np.asarray(held, dtype=float)
+    nb = ~np.eye(N, dtype=bool)
+    return x, held, nb
+
+
+def test_threshold_jump_set_membership():
+    x, held, nb = _setup([1.04, 1.06, 0.96, 2.0])
+    C, D = flow_and_jump_sets([THRESH], ["follower"] * 4, x, held, nb, np.zeros(4), 0)
+    assert D.tolist() == [True, False, True, False]
+    assert C.all()  # no flow constraints: flowing is always allowed
+
+
+def test_roles_restrict_a_constraint():
+    con = Constraint("agent", "threshold", "jump", {"mu": 1.0, "band": 0.05}, roles=("pursuer",))
+    x, held, nb = _setup([1.0, 1.0])
+    _, D = flow_and_jump_sets([con], ["pursuer", "evader"], x, held, nb, np.zeros(2), 0)
+    assert D.tolist() == [True, False]
+
+
+def test_pairwise_flow_constraint_uses_held_values():
+    # agent 0 holds a stale value 3.0 of agent 1: the gap bound is violated from its view
+    x = np.array([[1.0], [1.2], [1.1]])
+    held = np.tile(x[None], (3, 1, 1))
+    held[0, 1] = [3.0]
+    nb = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=bool)
+    gap = Constraint("pair", "max_gap", "flow", {"bound": 0.5})
+    C, D = flow_and_jump_sets([gap], ["follower"] * 3, x, held, nb, np.zeros(3), 0)
+    assert C.tolist() == [False, True, True]
+    assert not D.any()
+
+
+def test_global_budget_is_split_into_local_shares():
+    budget = Constraint("global", "value_budget", "flow", {"budget": 3.0, "share": 1 / 3})
+    x, held, nb = _setup([0.0, 0.0, 0.0])
+    V = np.array([0.5, 1.5, 0.99])
+    C, _ = flow_and_jump_sets([budget], ["follower"] * 3, x, held, nb, V, 0)
+    assert C.tolist() == [True, False, True]
+    # every agent within its share => the global objective holds
+    assert V[C].sum() <= 3.0
+
+
+def test_composition_union_of_jump_and_intersection_of_flow():
+    cons = [
+        THRESH,
+        Constraint("global", "value_budget", "jump", {"budget": 1.0, "share": 1.0}),  # small value => may jump
+        Constraint("pair", "max_gap", "flow", {"bound": 0.5}),
+        Constraint("global", "value_budget", "flow", {"budget": 10.0, "share": 1.0}),
+    ]
+    x = np.array([[1.0], [3.0], [1.2]])
+    held = np.tile(x[None], (3, 1, 1))
+    nb = np.array([[0, 0, 1], [0, 0, 1], [1, 0, 0]], dtype=bool)
+    V = np.array([5.0, 0.5, 20.0])
+    C, D = flow_and_jump_sets(cons, ["follower"] * 3, x, held, nb, V, 0)
+    assert D.tolist() == [True, True, False]  # threshold | small value
+    assert C.tolist() == [True, False, False]  # gap ok & value ok
+
+
+def test_jump_quadratic_matches_direct_evaluation():
+    rng = np.random.default_rng(0)
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    e = rng.normal(size=2)
+    s, w, c = 2.0, 0.4, 0
+    for g in (0.3, 0.41, 0.5):
+        delta = g - 1.0
+        e_plus = e.copy()
+        e_plus[c] += s * delta
+        direct = w * e_plus @ e_plus + e_plus @ P @ e_plus
+        v = np.zeros(2)
+        v[c] = s
+        a, b, gam = jump.jump_quadratic(s, w, e[c], e @ e, v @ P @ v, v @ P @ e, e @ P @ e)
+        assert a * delta**2 + b * delta + gam == pytest.approx(direct, rel=1e-12)
+
+
+def test_worst_and_mean_over_interval_closed_forms():
+    # J(delta) = delta^2 with x[c] = 1, interval [0.3, 0.5]: delta in [-0.7, -0.5]
+    a, b, g = np.array([1.0]), np.array([0.0]), np.array([0.0])
+    worst_min = jump.jump_value(a, b, g, np.array([1.0]), 0.3, 0.5, np.array([1]), "worst")
+    worst_max = jump.jump_value(a, b, g, np.array([1.0]), 0.3, 0.5, np.array([-1]), "worst")
+    mean = jump.jump_value(a, b, g, np.array([1.0]), 0.3, 0.5, np.array([1]), "mean")
+    assert worst_min[0] == pytest.approx(0.49)
+    assert worst_max[0] == pytest.approx(0.25)
+    # E[delta^2] for delta ~ U[-0.7, -0.5] = (0.7^3 - 0.5^3) / (3 * 0.2)
+    assert mean[0] == pytest.approx((0.7**3 - 0.5**3) / 0.6)
+    # vertex inside the interval is the maximiser's worst case
+    v = jump.jump_value(np.array([1.0]), np.array([1.2]), np.array([0.0]), np.array([1.0]), 0.3, 0.5, np.array([-1]), "worst")
+    assert v[0] == pytest.approx(-0.36)  # min of d^2 + 1.2 d at d = -0.6
+
+
+def test_decision_minimiser_vs_maximiser():
+    J = np.array([1.0, 1.0])
+    V = np.array([2.0, 2.0])
+    assert jump.decide(J, V, np.array([1, -1]), "worst").tolist() == [True, False]
+    assert jump.decide(J, V, np.array([1, -1]), "always").tolist() == [True, True]
+
+
+def test_jump_draws_are_seeded_and_in_interval():
+    a = jump.draw(7, np.arange(50), 120, 0.3, 0.5)
+    b = jump.draw(7, np.arange(50), 120, 0.3, 0.5)
+    c = jump.draw(8, np.arange(50), 120, 0.3, 0.5)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert ((a >= 0.3) & (a <= 0.5)).all()
+    assert jump.draw(7, 3, 120, 0.3, 0.5) == a[3]  # scalar and vector draws agree bit for bit
+
+
+def test_roles_default_is_all():
+    assert THRESH.roles == ROLES
