@@ -414,7 +414,7 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     c = t.table("coupled")
     c.check_keys(("relaxation", "tol", "max_iter"))
     coupled = CoupledSolver(relaxation=c.get_float("relaxation", 0.5, gt=0, le=1),
-                            tol=c.get_float("tol", 1e-10, gt=0), max_iter=c.get_int("max_iter", 500, ge=1))
+                            tol=c.get_float("tol", CoupledSolver.tol, gt=0), max_iter=c.get_int("max_iter", 500, ge=1))
     f = t.table("fixed")
     f.check_keys(("consensus_gain", "tracking_gain"))
     fixed = FixedGains(consensus_gain=f.get_float("consensus_gain", 0.8, ge=0),

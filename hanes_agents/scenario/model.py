@@ -111,7 +111,7 @@ class CoupledSolver:
     """Settings of the coupled fixed point (solver 2)."""
 
     relaxation: float = 0.5
-    tol: float = 1e-10
+    tol: float = 1e-12
     max_iter: int = 500
 
 

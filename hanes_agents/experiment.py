@@ -1,0 +1,108 @@
+"""One reference run end to end: solve the game, simulate, measure, write the outputs."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as metrics_mod
+from .graph import local_error_matrix
+from .nash import initial_error, nash_gaps, solve
+from .nash.strategy import Strategy
+from .riccati import care
+from .scenario.model import Scenario
+from .simulate import SimResult, simulate
+
+GAP_LIMIT = 256  # N n above which Nash gaps (global Lyapunov/Riccati solves) are skipped
+
+
+def critic_reference(sc: Scenario) -> np.ndarray:
+    """Discounted decoupled Riccati solutions the critic should approach, (N, n, n)."""
+    rho = -math.log(sc.game.critic.discount)
+    M = local_error_matrix(sc.graph.adjacency, sc.graph.pinning, sc.leaders)
+    out = []
+    for i, a in enumerate(sc.agents):
+        s = M[i, i]
+        out.append(care(a.A - 0.5 * rho * np.eye(a.n), a.B, a.Q, a.R / (s * s)).P)
+    return np.array(out)
+
+
+def build_metrics(sc: Scenario, res: SimResult, strategy: Strategy, solve_s: float) -> dict[str, Any]:
+    m: dict[str, Any] = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": "simulate"}
+    m.update(metrics_mod.summarise(res.t, res.e_true, sc.tolerance))
+    m["jumps"] = res.jumps
+    m["jump_count"] = len(res.jumps)
+    m["declined_jumps"] = {a.id: int(res.declined[i]) for i, a in enumerate(sc.agents)}
+    m["events"] = res.events
+    m["messages"] = res.messages
+    gaps = None
+    if sc.N * sc.n <= GAP_LIMIT:
+        gaps = nash_gaps(sc, strategy, initial_error(sc))
+    m["nash"] = {
+        "solver": strategy.solver if sc.game.gain_source == "solver" else "critic",
+        "residual": strategy.residual,
+        "iterations": strategy.iterations,
+        "solve_s": solve_s,
+        "gap": gaps,
+    }
+    m["controls"] = {
+        a.id: {"min": float(res.u[:, i].min()), "max": float(res.u[:, i].max()), "mean": float(res.u[:, i].mean())}
+        for i, a in enumerate(sc.agents)
+    }
+    m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(res.t, res.e_true, sc.game.Q_team), res.t))
+    if res.P_hat is not None:
+        P_ref = critic_reference(sc)
+        P_fin = res.P_hat[-1]
+        m["critic"] = {
+            "P_hat_final": P_fin.tolist(),
+            "P_reference": P_ref.tolist(),
+            "rel_error": (np.linalg.norm(P_fin - P_ref, axis=(1, 2)) / np.linalg.norm(P_ref, axis=(1, 2))).tolist(),
+        }
+    m["steps"] = sc.steps
+    m["loop_s"] = res.loop_s
+    m["wall_s"] = res.loop_s + solve_s
+    m["steps_per_s"] = sc.steps / res.loop_s if res.loop_s > 0 else None
+    return m
+
+
+def write_trajectory(path: Path, res: SimResult) -> None:
+    arrays = {"t": res.t, "x": res.x, "u": res.u, "e": res.e, "e_true": res.e_true, "j": res.j, "V": res.V, "ref": res.ref, "broadcast": res.broadcast}
+    if res.P_hat is not None:
+        arrays["P_hat"] = res.P_hat
+    np.savez(path, **arrays)
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    path.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def run_reference(sc: Scenario, out_dir: Path, plot: bool = False) -> dict[str, Any]:
+    """Solve, simulate and write ``trajectory.npz``, ``metrics.json`` (and figures) into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    strategy = solve(sc)
+    solve_s = time.perf_counter() - t0
+    res = simulate(sc, strategy)
+    m = build_metrics(sc, res, strategy, solve_s)
+    write_trajectory(out_dir / "trajectory.npz", res)
+    write_json(out_dir / "metrics.json", m)
+    if plot:
+        from . import plots
+
+        plots.overview(sc, res, out_dir / "overview.png")
+        if res.P_hat is not None:
+            plots.critic(sc, res, np.array(m["critic"]["P_reference"]), out_dir / "critic.png")
+    return m

@@ -1,0 +1,229 @@
+"""Solver ``coupled``: the distributed coupled fixed point of the local Riccati equations.
+
+Closure
+-------
+Agent i only knows its in-neighbours' value matrices.  It approximates its neighbours'
+errors by its own, ``e_j ~ e_i`` (exact at consensus), so their actions
+``u_j = -K_j e_j`` with ``K_j = s_j R_j^{-1} B^T P_j`` appear in ``e_i' = A e_i + s_i B u_i -
+sum_j w_ij B u_j`` as ``+sum_j w_ij s_j B R_j^{-1} B^T P_j e_i``, and their control cost in
+J_i as ``sum_j e_i^T K_j^T R_ij K_j e_i``.  Agent i's equation is then the CARE
+
+    A_i^T P_i + P_i A_i + Q_i^eff - s_i^2 P_i B R_i^{-1} B^T P_i = 0,
+    A_i   = A + sum_j w_ij s_j B R_j^{-1} B^T P_j,
+    Q_i^eff = Q_i + sum_j s_j^2 P_j B R_j^{-1} R_ij R_j^{-1} B^T P_j,
+
+which expands to the paper's eq. (25) with ``Xi_i = sum_j Gamma_ij``,
+``Gamma_ij = w_ij s_j (P_i B R_j^{-1} B^T P_j + P_j B R_j^{-1} B^T P_i) + s_j^2 P_j B R_j^{-1} R_ij R_j^{-1} B^T P_j``.
+The sums run over in-neighbours (``w_ij != 0``) only: a weight R_ij on a non-neighbour's
+control cannot be evaluated locally and is ignored here (reported in ``info``).
+Agents without in-neighbours (leaders) keep their decoupled solution.
+
+Iteration
+---------
+Jacobi from the decoupled solution with relaxation omega,
+
+    P_i <- (1 - omega) P_i + omega Ric_i(P_neighbours),
+
+stopped when ``max_i ||dP_i||_F / max(1, ||P_i||_F) <= tol``.  The contraction factor is
+estimated as the median of the last few ratios of successive update norms.  The same
+update, :func:`coupled_update`, is what one agent process runs on the bus.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..riccati import DEFAULT_TOL, NoStabilisingSolution, SolverError, care, care_batch
+from .decoupled import decoupled_riccati, local_gains
+from .game import GraphicalGame, closed_loop_eigenvalues
+from .strategy import Strategy
+
+__all__ = ["NotConverged", "Neighbour", "coupled_update", "coupled_residuals", "solve_coupled"]
+
+# Divergence test: the median ratio of successive update norms over this many iterations is >= 1.
+DIVERGENCE_WINDOW = 8
+# The reported contraction factor is the median of this many most recent ratios.
+CONTRACTION_WINDOW = 5
+
+Neighbour = tuple  # (w_ij, s_j, R_j, P_j, R_ij or None)
+
+
+class NotConverged(SolverError):
+    """An iterative solver stopped without converging (``iterations``, ``last_update``, ``history``)."""
+
+    def __init__(self, message: str, *, iterations: int, last_update: float, history: Sequence[float] = ()):
+        super().__init__(message)
+        self.iterations = iterations
+        self.last_update = last_update
+        self.history = list(history)
+
+
+def coupled_update(
+    A: np.ndarray,
+    B: np.ndarray,
+    Q_i: np.ndarray,
+    R_i: np.ndarray,
+    s_i: float,
+    neighbours: Sequence[Neighbour],
+    *,
+    tol: float = DEFAULT_TOL,
+    label: str = "",
+) -> np.ndarray:
+    """One agent's coupled Riccati update ``P_i = Ric_i(P_neighbours)`` (pure; agent-local data only).
+
+    ``neighbours`` lists ``(w_ij, s_j, R_j, P_j, R_ij)`` for every in-neighbour j (R_ij may be
+    None = 0).  Solves ``A_i^T P + P A_i + Q_i^eff - s_i^2 P B R_i^{-1} B^T P = 0`` with
+    ``A_i = A + sum_j w_ij s_j B R_j^{-1} B^T P_j`` and
+    ``Q_i^eff = Q_i + sum_j s_j^2 P_j B R_j^{-1} R_ij R_j^{-1} B^T P_j``; with no neighbours
+    this is the decoupled equation.  Raises NoStabilisingSolution if it has no verified
+    stabilising solution.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    A_eff = A.copy()
+    Q_eff = np.array(Q_i, dtype=float, copy=True)
+    for w_ij, s_j, R_j, P_j, R_ij in neighbours:
+        K_j = s_j * np.linalg.solve(np.atleast_2d(R_j), B.T @ P_j)  # neighbour's local gain
+        A_eff += w_ij * (B @ K_j)
+        if R_ij is not None:
+            Q_eff += K_j.T @ np.atleast_2d(R_ij) @ K_j
+    return care(A_eff, B, Q_eff, np.atleast_2d(R_i) / s_i**2, tol=tol, label=label).P
+
+
+class _Coupling:
+    """Vectorised neighbour sums of the closure over the edge list (O(edges), no N x N x n x n)."""
+
+    def __init__(self, game: GraphicalGame):
+        N, n = game.N, game.n
+        i, j, w = game.edges()
+        self.W = sp.csr_matrix((w, (i, j)), shape=(N, N))  # w_ij, sparse
+        Rc = game.R_cross[i, j]  # (E, m, m): cross weights on the in-edges
+        has = np.abs(Rc).reshape(len(i), game.m * game.m).max(axis=1, initial=0.0) > 0
+        self.ci, self.cj, self.Rc = i[has], j[has], Rc[has]
+        # cross weights on agents that are not in-neighbours are invisible to the closure
+        nz = np.argwhere(np.abs(game.R_cross).reshape(N, N, -1).max(axis=2) > 0)
+        edge_set = set(zip(i.tolist(), j.tolist()))
+        self.ignored = [(int(a), int(b)) for a, b in nz if a != b and (int(a), int(b)) not in edge_set]
+        self.game = game
+        self.n = n
+
+    def effective(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A_i^eff, Q_i^eff)`` for all agents given all P_j."""
+        g = self.game
+        N, n = g.N, self.n
+        K = local_gains(g, P)  # (N, m, n), K_j = s_j R_j^{-1} B^T P_j
+        BK = np.einsum("nm,kmj->knj", g.B, K)  # s_j B R_j^{-1} B^T P_j
+        A_eff = g.A[None] + (self.W @ BK.reshape(N, n * n)).reshape(N, n, n)
+        Q_eff = np.array(g.Q, dtype=float, copy=True)
+        if self.ci.size:
+            Kj = K[self.cj]
+            np.add.at(Q_eff, self.ci, Kj.swapaxes(1, 2) @ self.Rc @ Kj)
+        return A_eff, Q_eff
+
+
+def coupled_residuals(game: GraphicalGame, P: np.ndarray) -> np.ndarray:
+    """Relative residuals ``||A_i^T P_i + P_i A_i + Q_i^eff - s_i^2 P_i B R_i^{-1} B^T P_i||_F /
+    max(1, ||Q_i^eff||_F)`` of the coupled fixed-point equations, (N,)."""
+    A_eff, Q_eff = _Coupling(game).effective(P)
+    K = local_gains(game, P)
+    sBK = game.s[:, None, None] * np.einsum("nm,kmj->knj", game.B, K)  # s_i^2 B R_i^{-1} B^T P_i
+    res = A_eff.swapaxes(1, 2) @ P + P @ A_eff + Q_eff - P @ sBK
+    return np.linalg.norm(res, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(Q_eff, axis=(1, 2)))
+
+
+def solve_coupled(
+    game: GraphicalGame,
+    *,
+    relaxation: float = 0.5,
+    tol: float = 1e-10,
+    max_iter: int = 500,
+    care_tol: float = DEFAULT_TOL,
+    eigenvalues: bool | None = None,
+) -> Strategy:
+    """Coupled fixed point by relaxed Jacobi iteration (local gains ``K_i = s_i R_i^{-1} B^T P_i``).
+
+    Raises :class:`NotConverged` when ``max_iter`` is reached or the update norms stop
+    shrinking (median ratio >= 1 over the last 8 iterations), and NoStabilisingSolution
+    if an agent's equation loses its stabilising solution along the way.
+    """
+    if not relaxation > 0:
+        raise ValueError(f"relaxation must be > 0, got {relaxation!r}")
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+    t0 = time.perf_counter()
+    labels = [f"agent {i}" for i in range(game.N)]
+    coupling = _Coupling(game)
+    R_loc = game.R / (game.s**2)[:, None, None]  # CARE weight R_i / s_i^2
+    P = decoupled_riccati(game, tol=care_tol).P
+    P_ric = P  # warm start of each sweep: the previous sweep's Riccati solutions
+    history: list[float] = []
+    ratios: list[float] = []
+    worst_care = 0.0
+    converged = False
+    k = 0
+    for k in range(1, max_iter + 1):
+        A_eff, Q_eff = coupling.effective(P)
+        try:
+            sol = care_batch(A_eff, game.B, Q_eff, R_loc, tol=care_tol, labels=labels, P0=P_ric)
+        except NoStabilisingSolution as exc:
+            raise NoStabilisingSolution(f"coupled iteration {k}: {exc}") from exc
+        worst_care = max(worst_care, float(sol.residual.max(initial=0.0)))
+        P_ric = sol.P
+        P_new = (1.0 - relaxation) * P + relaxation * sol.P
+        delta = float(
+            np.max(np.linalg.norm(P_new - P, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(P, axis=(1, 2))), initial=0.0)
+        )
+        P = P_new
+        if history:
+            ratios.append(delta / history[-1] if history[-1] > 0 else 0.0)
+        history.append(delta)
+        if not np.isfinite(delta):
+            raise NotConverged(f"coupled iteration diverged: update is not finite at iteration {k}", iterations=k, last_update=delta, history=history)
+        if delta <= tol:
+            converged = True
+            break
+        if len(ratios) >= DIVERGENCE_WINDOW and np.median(ratios[-DIVERGENCE_WINDOW:]) >= 1.0:
+            raise NotConverged(
+                f"coupled iteration diverges: update norms grow (median ratio {np.median(ratios[-DIVERGENCE_WINDOW:]):.3g} "
+                f"over the last {DIVERGENCE_WINDOW} iterations) after {k} iterations, last update {delta:.3g}; "
+                f"try a smaller relaxation (now {relaxation:g}); if that does not help the fixed point may not exist "
+                f"(the consensus closure needs A stable enough for the coupling: d ||Q^1/2 (jw - A)^-1 B R^-1/2||_inf < 1 "
+                f"for an unpinned follower of degree d among equals)",
+                iterations=k,
+                last_update=delta,
+                history=history,
+            )
+    if not converged:
+        rho = float(np.median(ratios[-CONTRACTION_WINDOW:])) if ratios else float("nan")
+        raise NotConverged(
+            f"coupled iteration did not converge in {max_iter} iterations: last update {history[-1]:.3g} > tol {tol:.3g} "
+            f"(contraction factor ~ {rho:.3g})",
+            iterations=k,
+            last_update=history[-1],
+            history=history,
+        )
+    K = local_gains(game, P)
+    res = coupled_residuals(game, P)
+    ev = closed_loop_eigenvalues(game, K, local=True, compute=eigenvalues)
+    return Strategy(
+        solver="coupled",
+        local=True,
+        K=K,
+        P=P,
+        residual=float(res.max(initial=0.0)),
+        iterations=k,
+        eigenvalues=ev,
+        wall_s=time.perf_counter() - t0,
+        info={
+            "contraction": float(np.median(ratios[-CONTRACTION_WINDOW:])) if ratios else 0.0,
+            "history": history,
+            "relaxation": relaxation,
+            "residuals": res,
+            "care_residual": worst_care,
+            "ignored_R_cross": coupling.ignored,
+        },
+    )

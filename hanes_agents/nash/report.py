@@ -1,0 +1,192 @@
+"""Side-by-side comparison of every solver that applies to a scenario's game (``hanes nash``).
+
+:func:`compare` returns plain data (lists, floats, None; complex eigenvalues as
+``[re, im]`` pairs) so it can be printed as JSON; :func:`format_table` renders it for a
+terminal.  A solver that fails is reported with its error instead of aborting the
+comparison.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..riccati import SolverError
+from ..scenario.model import Scenario
+from . import SOLVERS_BY_GAME, solve
+from .gap import nash_gaps, side_gaps
+from .game import initial_error
+
+__all__ = ["compare", "format_table", "GAP_MAX_DIM", "EXACT_MAX_DIM"]
+
+GAP_MAX_DIM = 256  # N n above which Nash gaps (N global Lyapunov + Riccati solves) are skipped
+EXACT_MAX_DIM = 256  # N n above which the exact solver (O(N (N n)^3) per iteration) is skipped
+
+
+def _eigs(ev: np.ndarray) -> list[list[float]]:
+    return [[float(z.real), float(z.imag)] for z in np.asarray(ev, dtype=complex)]
+
+
+def _info(info: dict) -> dict:
+    out: dict[str, Any] = {}
+    for k, v in info.items():
+        if k in ("history", "residuals", "local_eigenvalues"):
+            continue  # long arrays: the summary is enough here
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        out[k] = v
+    return out
+
+
+def compare(scenario: Scenario) -> dict[str, Any]:
+    """Run every solver applicable to ``scenario.game.type`` and collect, per solver: gains,
+    value matrices, residual, iterations, closed-loop eigenvalues, Nash gaps at the
+    scenario's initial error (and side gaps for zero-sum games) and wall time.
+
+    A failing solver is recorded (``ok = False``, ``error``); if *every* solver fails the
+    first SolverError is raised, since then the game itself has no solution."""
+    N, n = scenario.N, scenario.n
+    d = N * n
+    z0 = initial_error(scenario)
+    result: dict[str, Any] = {
+        "scenario": scenario.name,
+        "path": scenario.path,
+        "game": scenario.game.type,
+        "default_solver": scenario.game.solver,
+        "N": N,
+        "n": n,
+        "m": scenario.m,
+        "agents": [a.id for a in scenario.agents],
+        "roles": [a.role for a in scenario.agents],
+        "initial": z0.tolist(),
+        "solvers": {},
+    }
+    failures: list[SolverError] = []
+    for name in SOLVERS_BY_GAME[scenario.game.type]:
+        entry: dict[str, Any] = {"ok": False, "error": None}
+        result["solvers"][name] = entry
+        if name == "exact" and d > EXACT_MAX_DIM:
+            entry["error"] = f"skipped: N n = {d} > {EXACT_MAX_DIM} (O(N (N n)^3) work per iteration)"
+            continue
+        try:
+            st = solve(scenario, name)
+        except SolverError as exc:
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+            failures.append(exc)
+            continue
+        ev = st.eigenvalues
+        entry.update(
+            ok=True,
+            local=st.local,
+            K=st.K.tolist(),
+            P=st.P.tolist(),
+            residual=st.residual,
+            iterations=st.iterations,
+            eigenvalues=_eigs(ev),
+            max_real_eigenvalue=float(ev.real.max()) if ev.size else None,
+            wall_s=st.wall_s,
+            info=_info(st.info),
+        )
+        if d <= GAP_MAX_DIM:
+            t0 = time.perf_counter()
+            entry["gaps"] = nash_gaps(scenario, st, z0)
+            if scenario.game.type == "zero_sum":
+                entry["side_gaps"] = side_gaps(scenario, st, z0)
+            entry["gap_s"] = time.perf_counter() - t0
+        else:
+            entry["gaps"] = None
+            entry["gap_skipped"] = f"N n = {d} > {GAP_MAX_DIM}"
+    if failures and not any(e["ok"] for e in result["solvers"].values()):
+        raise failures[0]  # nothing to compare: the game itself has no solution (``hanes nash`` exits 3)
+    return result
+
+
+# --------------------------------------------------------------------------- table
+
+
+def _num(x: float | None, fmt: str = ".4g") -> str:
+    if x is None:
+        return "-"
+    return format(x, fmt)
+
+
+def _vec(v: np.ndarray, limit: int = 3) -> str:
+    v = np.ravel(v)
+    body = " ".join(f"{x:.4g}" for x in v[:limit])
+    return body + (" ..." if v.size > limit else "")
+
+
+def _gain_cell(entry: dict, i: int, n: int) -> str:
+    K = np.asarray(entry["K"][i])
+    if entry["local"]:
+        return _vec(K)
+    own = K[:, i * n : (i + 1) * n]
+    off = K.copy()
+    off[:, i * n : (i + 1) * n] = 0.0
+    return f"{_vec(own, 2)} |{np.linalg.norm(off):.2g}|"
+
+
+def _value_cell(entry: dict, i: int, n: int) -> str:
+    P = np.asarray(entry["P"][i])
+    blk = P if entry["local"] else P[i * n : (i + 1) * n, i * n : (i + 1) * n]
+    return f"{blk[0, 0]:.4g}" if n == 1 else f"tr {np.trace(blk):.4g}"
+
+
+def _gap_cell(g: dict | None) -> str:
+    if g is None:
+        return "-"
+    if g["abs"] is None:
+        return "n/a"
+    return f"{g['abs']:.2e} ({g['rel']:.1e})"
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The comparison as a terminal table: one column per solver."""
+    names = list(result["solvers"])
+    S = result["solvers"]
+    n = result["n"]
+    w0, w = 16, 24
+    lines = [
+        f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {result['m']} "
+        f"(scenario solver: {result['default_solver']})",
+        f"initial {'error e0' if result['game'] == 'graphical' else 'state z0'} = {_vec(np.array(result['initial']), 8)}",
+        "",
+    ]
+
+    def row(label: str, cells: list[str]) -> None:
+        lines.append(f"{label:<{w0}}" + "".join(f"{c:>{w}}"[-w:] if len(c) <= w else " " + c[: w - 2] + "…" for c in cells))
+
+    row("", names)
+    row("", ["-" * (w - 2)] * len(names))
+    row("status", ["ok" if S[s]["ok"] else "FAILED" for s in names])
+    ok = [s for s in names if S[s]["ok"]]
+    if ok:
+        row("time ms", [_num(S[s]["wall_s"] * 1e3, ".3g") if S[s]["ok"] else "-" for s in names])
+        row("iterations", [str(S[s]["iterations"]) if S[s]["ok"] else "-" for s in names])
+        row("residual", [_num(S[s]["residual"], ".1e") if S[s]["ok"] else "-" for s in names])
+        row("max Re(eig)", [_num(S[s]["max_real_eigenvalue"], ".4g") if S[s]["ok"] else "-" for s in names])
+        if any("contraction" in S[s].get("info", {}) for s in ok):
+            row("contraction", [_num(S[s]["info"].get("contraction"), ".3g") if S[s]["ok"] else "-" for s in names])
+        lines.append("")
+        lines.append("gains K_i (global strategies: own block |off-block norm|)")
+        for i, aid in enumerate(result["agents"]):
+            row(f"  {aid} ({result['roles'][i]})", [_gain_cell(S[s], i, n) if S[s]["ok"] else "-" for s in names])
+        lines.append("values P_i (own block)")
+        for i, aid in enumerate(result["agents"]):
+            row(f"  {aid}", [_value_cell(S[s], i, n) if S[s]["ok"] else "-" for s in names])
+        if any(S[s].get("gaps") for s in ok):
+            lines.append("Nash gap at the initial point: abs (rel), >= 0 = what a unilateral deviation gains")
+            for i, aid in enumerate(result["agents"]):
+                row(f"  {aid}", [_gap_cell(S[s]["gaps"][i]) if S[s]["ok"] and S[s].get("gaps") else "-" for s in names])
+            if any(S[s].get("side_gaps") for s in ok):
+                for k, sg in enumerate(S[ok[0]]["side_gaps"]):
+                    row(f"  {sg['side']} (joint)", [_gap_cell(S[s]["side_gaps"][k]) if S[s]["ok"] else "-" for s in names])
+            reasons = [(s, g["agent"], g["reason"]) for s in ok for g in (S[s].get("gaps") or []) if g["reason"]]
+            for s, i, why in reasons:
+                lines.append(f"  note: {s}, agent {result['agents'][i]}: {why}")
+    for s in names:
+        if not S[s]["ok"]:
+            lines.append(f"{s}: {S[s]['error']}")
+    return "\n".join(lines)

@@ -1,0 +1,78 @@
+"""The ``hanes`` command line, run as a real subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def hanes(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hanes_agents.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_help_lists_the_commands():
+    out = hanes("--help")
+    assert out.returncode == 0
+    for cmd in ("validate", "nash", "simulate"):
+        assert cmd in out.stdout
+    sim = hanes("simulate", "--help")
+    assert "--out" in sim.stdout and "--set" in sim.stdout and "--plot" in sim.stdout
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (("Q = [[1.5]]", "Q = [[-1.5]]"), "Q"),
+        (("threshold = 1.0", "treshold = 1.0"), "treshold"),
+        (("post_jump = [0.3, 0.5]", "post_jump = [0.9, 1.2]"), "post_jump"),
+        (("loss = 0.0", "loss = 1.5"), "loss"),
+    ],
+)
+def test_bad_scenario_is_one_line_exit_2(tmp_path, edit, field):
+    text = open("scenarios/leader_follower.toml").read()
+    assert edit[0] in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(edit[0], edit[1], 1))
+    out = hanes("simulate", str(bad), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr
+    assert "bad.toml" in lines[0] and field in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_override_is_rejected(tmp_path):
+    out = hanes("validate", "scenarios/leader_follower.toml", "--set", "faults.default.delay=-3")
+    assert out.returncode == 2 and "delay" in out.stderr and "--set" in out.stderr
+
+
+def test_missing_file(tmp_path):
+    out = hanes("validate", str(tmp_path / "nope.toml"))
+    assert out.returncode == 2 and "nope.toml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_simulate_writes_outputs_and_plot(tmp_path):
+    out = hanes("simulate", "scenarios/pursuit_evasion.toml", "--out", str(tmp_path / "pe"), "--plot", "--seed", "3")
+    assert out.returncode == 0, out.stderr
+    m = json.loads((tmp_path / "pe" / "metrics.json").read_text())
+    for key in ("scenario", "seed", "t_conv", "e_final", "jumps", "messages", "nash", "wall_s", "steps_per_s"):
+        assert key in m
+    assert m["seed"] == 3
+    z = np.load(tmp_path / "pe" / "trajectory.npz")
+    K = 301
+    assert z["t"].shape == (K,) and z["x"].shape == (K, 4, 1) and z["u"].shape == (K, 4, 1)
+    assert z["e"].shape == (K, 4, 1) and z["j"].shape == (K,)
+    assert (tmp_path / "pe" / "overview.png").stat().st_size > 10_000
+
+
+def test_nash_json_and_table():
+    out = hanes("nash", "scenarios/leader_follower.toml", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data  # one entry per solver
+    table = hanes("nash", "scenarios/leader_follower.toml")
+    assert table.returncode == 0 and "coupled" in table.stdout and "exact" in table.stdout

@@ -1,0 +1,82 @@
+"""Adaptive critic: online value estimation converges to the (discounted) Riccati solution."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sl
+
+from hanes_agents import critic
+from hanes_agents.nash import solve
+from hanes_agents.scenario import load_scenario_text
+from hanes_agents.simulate import simulate
+
+
+def test_basis_and_parameter_maps_are_consistent():
+    rng = np.random.default_rng(1)
+    P = rng.normal(size=(3, 3, 3))
+    P = P + P.transpose(0, 2, 1)
+    e = rng.normal(size=(3, 3))
+    theta = critic.theta_from_P(P)
+    assert np.allclose(critic.P_from_theta(theta, 3), P)
+    assert np.allclose(np.sum(theta * critic.basis(e), axis=1), np.einsum("ia,iab,ib->i", e, P, e))
+
+
+def _kicked_agent(A, B, Q, R, x0, rate, discount, t_final, kick, seed=0):
+    """One leader regulating to 0, excited by seeded random kicks every second."""
+    rng = np.random.default_rng(seed)
+    n = len(x0)
+    fmt = lambda M: "[" + ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in M) + "]"  # noqa: E731
+    events = "".join(
+        f'[[events]]\nt = {t:.2f}\nkind = "disturbance"\nagent = "1"\ndx = [{", ".join(f"{v:.5f}" for v in kick * rng.normal(size=n))}]\n'
+        for t in np.arange(0.5, t_final - 0.1, 1.0)
+    )
+    text = f"""
+dt = 0.01
+t_final = {t_final}
+[game]
+solver = "decoupled"
+gain_source = "critic"
+[game.critic]
+rates = [{rate}]
+discount = {discount}
+initial = 0.5
+[[agents]]
+id = "1"
+role = "leader"
+A = {fmt(A)}
+B = {fmt(B)}
+Q = {fmt(Q)}
+R = {fmt(R)}
+x0 = [{", ".join(map(str, x0))}]
+[graph]
+adjacency = [[0]]
+[hybrid]
+enabled = false
+{events}"""
+    sc = load_scenario_text(text, "critic.toml")
+    return simulate(sc, solve(sc))
+
+
+def test_scalar_critic_converges_to_discounted_riccati_closed_form():
+    a, b, q, r, beta = -1.0, 1.0, 1.0, 1.0, 0.95
+    rho = -math.log(beta)
+    a_rho = a - rho / 2
+    p_star = r * (a_rho + math.sqrt(a_rho**2 + b * b * q / r)) / (b * b)
+    res = _kicked_agent([[a]], [[b]], [[q]], [[r]], [1.0], rate=20.0, discount=beta, t_final=40.0, kick=1.0)
+    assert res.P_hat[0, 0, 0, 0] == 0.5
+    assert res.P_hat[-1, 0, 0, 0] == pytest.approx(p_star, rel=0.02)
+
+
+def test_two_state_critic_converges_to_riccati_solution():
+    A = np.array([[0.0, 1.0], [-1.0, -0.5]])
+    B = np.array([[0.0], [1.0]])
+    Q, R = np.eye(2), np.eye(1)
+    P_star = sl.solve_continuous_are(A, B, Q, R)
+    res = _kicked_agent(A, B, Q, R, [1.0, 0.0], rate=50.0, discount=1.0, t_final=60.0, kick=1.5)
+    err = lambda k: np.linalg.norm(res.P_hat[k, 0] - P_star) / np.linalg.norm(P_star)  # noqa: E731
+    assert err(0) > 0.5
+    assert err(-1) < 0.02
+    assert err(-1) < err(len(res.t) // 4)  # it improves over the run

@@ -1,0 +1,93 @@
+"""Reference simulator: step semantics, faults, triggering, determinism."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hanes_agents.experiment import run_reference
+from hanes_agents.nash import solve
+from hanes_agents.scenario import load_scenario, load_scenario_text
+from hanes_agents.simulate import simulate
+
+from scenario_text import chain
+
+
+def _run(text: str):
+    sc = load_scenario_text(text, "chain.toml")
+    return sc, simulate(sc, solve(sc))
+
+
+def test_delay_holds_the_value_sent_d_steps_earlier():
+    d = 7
+    sc, r = _run(chain(delay=d))
+    # agent 2 hears only the leader: e_2(k) = x_2(k) - x_1(k - d)
+    for k in (0, 3, d, 50, 200):
+        held = r.x[max(k - d, 0), 0, 0] if k >= d else sc.agents[0].x0[0]
+        assert r.e[k, 1, 0] == pytest.approx(r.x[k, 1, 0] - held, abs=1e-15)
+    m = r.messages
+    assert m["sent"] == m["delivered"] + m["dropped"] + m["in_flight"]
+    assert m["in_flight"] == 2 * d  # the last d broadcasts on each of the two links
+
+
+def test_total_loss_leaves_followers_with_the_announced_initial_state():
+    sc, r = _run(chain(loss=1.0))
+    assert r.messages["delivered"] == 0 and r.messages["dropped"] == r.messages["sent"] > 0
+    assert np.allclose(r.e[:, 1, 0], r.x[:, 1, 0] - 2.0)  # agent 2 still holds x_1(0) = 2
+
+
+def test_bernoulli_loss_rate_and_true_vs_held_errors():
+    sc, r = _run(chain(loss=0.3, t_final=20.0))
+    m = r.messages
+    rate = m["dropped"] / m["sent"]
+    assert abs(rate - 0.3) < 4 * math.sqrt(0.3 * 0.7 / m["sent"])
+    assert not np.allclose(r.e, r.e_true)  # stale held values differ from the true errors
+    assert np.linalg.norm(r.e_true[-1]) < 1e-3  # still converges
+
+
+def test_static_trigger_sends_fewer_messages_than_periodic():
+    _, per = _run(chain(t_final=10.0))
+    _, sta = _run(chain(t_final=10.0, rule="static"))
+    assert sta.messages["sent"] < 0.5 * per.messages["sent"]
+    assert np.linalg.norm(sta.e_true[-1]) < 0.05
+
+
+def test_jump_happens_at_the_analytic_crossing_time():
+    # leader alone with zero gain: x(t) = 2 e^{-t}; the jump set |x - 1| <= 0.05 is entered
+    # at t* = ln(2 / 1.05); the first sample at or after t* jumps.
+    text = chain(solver="fixed", hybrid="true", t_final=2.0) + "\n[game.fixed]\ntracking_gain = 0.0\nconsensus_gain = 0.0\n"
+    text = text.replace('[hybrid]\nenabled = true', '[hybrid]\nenabled = true\nroles = ["leader"]\ndecision = "always"')
+    sc, r = _run(text)
+    t_star = math.log(2.0 / 1.05)
+    leader_jumps = [j for j in r.jumps if j["agent"] == "1"]
+    assert len(leader_jumps) == 1
+    assert leader_jumps[0]["step"] == math.ceil(t_star / sc.dt - 1e-9)
+    assert 0.3 <= leader_jumps[0]["x_after"][0] <= 0.5
+    assert r.j[-1] == len(r.jumps)
+
+
+def test_dwell_time_blocks_a_second_jump():
+    text = chain(solver="fixed", hybrid="true", t_final=1.0) + (
+        "\n[game.fixed]\ntracking_gain = 0.0\nconsensus_gain = 0.0\n"
+        '[[events]]\nt = 0.10\nkind = "jump"\nagent = "1"\n'
+        '[[events]]\nt = 0.15\nkind = "jump"\nagent = "1"\n'
+        '[[events]]\nt = 0.30\nkind = "jump"\nagent = "1"\n'
+    )
+    text = text.replace("[hybrid]\nenabled = true", "[hybrid]\nenabled = true\ndwell = 0.1")
+    _, r = _run(text)
+    assert [j["step"] for j in r.jumps if j["agent"] == "1"] == [10, 30]
+
+
+def test_same_seed_same_outputs_bit_for_bit(tmp_path):
+    sc = load_scenario("scenarios/pursuit_evasion.toml")
+    a = run_reference(sc, tmp_path / "a")
+    b = run_reference(sc, tmp_path / "b")
+    assert (tmp_path / "a" / "trajectory.npz").read_bytes() == (tmp_path / "b" / "trajectory.npz").read_bytes()
+    timing = {"wall_s", "loop_s", "steps_per_s", "nash"}
+    assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+    c = run_reference(load_scenario("scenarios/pursuit_evasion.toml", ["seed=2"]), tmp_path / "c")
+    assert [j["x_after"] for j in c["jumps"]] != [j["x_after"] for j in a["jumps"]]  # the draw depends on the seed
+    assert json.loads((tmp_path / "a" / "metrics.json").read_text())["seed"] == 1
