@@ -67,3 +67,11 @@ def test_fault_model_defaults_and_overrides():
         LinkFault(delay=-1)
     with pytest.raises(ValueError):
         LinkFault(loss=1.5)
+
+
+def test_bus_does_not_import_the_control_side():
+    import subprocess
+    import sys
+
+    code = "import sys, hanes_bus.faults, hanes_bus.seeded; sys.exit(any(m.startswith('hanes_agents') for m in sys.modules))"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

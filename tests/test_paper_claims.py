@@ -1,0 +1,61 @@
+"""The paper's Section IV claims, measured on the shipped scenarios (see README)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hanes_agents.experiment import run_reference
+from hanes_agents.nash import side_gaps, solve
+from hanes_agents.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def pe(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pe")
+    m = run_reference(load_scenario("scenarios/pursuit_evasion.toml"), out)
+    return m, np.load(out / "trajectory.npz")
+
+
+@pytest.fixture(scope="module")
+def lf(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lf")
+    m = run_reference(load_scenario("scenarios/leader_follower.toml"), out)
+    return m, np.load(out / "trajectory.npz")
+
+
+def test_pursuit_evasion_both_pursuers_jump_at_the_threshold(pe):
+    m, _ = pe
+    assert sorted(j["agent"] for j in m["jumps"]) == ["p1", "p2"]
+    for j in m["jumps"]:
+        assert abs(j["x_before"][0] - 1.0) <= 0.05  # inside the jump set around mu = 1
+        assert 0.3 <= j["x_after"][0] <= 0.5
+    # the evaders reach the jump set too, and decline: a jump would lower the cost they maximise
+    assert m["declined_jumps"]["e1"] > 0 and m["declined_jumps"]["e2"] > 0
+
+
+def test_pursuit_evasion_control_signs(pe):
+    _, z = pe
+    u = z["u"][:, :, 0]
+    assert (u[:, :2] < 0).all()  # pursuers minimise
+    assert (u[:, 2:] > 0).all()  # evaders maximise
+
+
+def test_pursuit_evasion_converges_and_saddle_point_holds(pe):
+    m, z = pe
+    assert m["t_conv"] is not None and m["t_conv"] < 2.1  # measured 2.03 s (the paper says ~0.8 s)
+    assert np.abs(z["x"][-1]).max() < 0.02
+    assert all(abs(g["abs"]) <= 1e-8 for g in m["nash"]["gap"])
+    sc = load_scenario("scenarios/pursuit_evasion.toml")
+    sides = side_gaps(sc, solve(sc))
+    assert len(sides) == 2 and all(abs(g["abs"]) <= 1e-8 for g in sides)
+    assert m["nash"]["residual"] <= 1e-9
+
+
+def test_leader_follower_jump_at_2_5_s_and_consensus_within_8_s(lf):
+    m, z = lf
+    assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]
+    assert m["t_conv"] is not None and m["t_conv"] <= 8.0  # measured 7.94 s with the coupled solver
+    assert m["e_final"] < 1e-2
+    assert z["j"][249] == 0 and z["j"][250] == 1
+    assert m["nash"]["residual"] <= 1e-9
