@@ -37,29 +37,15 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from ..riccati import DEFAULT_TOL, NoStabilisingSolution, SolverError, care, care_batch
+from ..riccati import DEFAULT_TOL, NoStabilisingSolution, care, care_batch
 from .decoupled import decoupled_riccati, local_gains
 from .game import GraphicalGame, closed_loop_eigenvalues
+from .iteration import Monitor, NotConverged
 from .strategy import Strategy
 
 __all__ = ["NotConverged", "Neighbour", "coupled_update", "coupled_residuals", "solve_coupled"]
 
-# Divergence test: the median ratio of successive update norms over this many iterations is >= 1.
-DIVERGENCE_WINDOW = 8
-# The reported contraction factor is the median of this many most recent ratios.
-CONTRACTION_WINDOW = 5
-
 Neighbour = tuple  # (w_ij, s_j, R_j, P_j, R_ij or None)
-
-
-class NotConverged(SolverError):
-    """An iterative solver stopped without converging (``iterations``, ``last_update``, ``history``)."""
-
-    def __init__(self, message: str, *, iterations: int, last_update: float, history: Sequence[float] = ()):
-        super().__init__(message)
-        self.iterations = iterations
-        self.last_update = last_update
-        self.history = list(history)
 
 
 def coupled_update(
@@ -139,7 +125,7 @@ def solve_coupled(
     game: GraphicalGame,
     *,
     relaxation: float = 0.5,
-    tol: float = 1e-10,
+    tol: float = 1e-12,
     max_iter: int = 500,
     care_tol: float = DEFAULT_TOL,
     eigenvalues: bool | None = None,
@@ -160,8 +146,13 @@ def solve_coupled(
     R_loc = game.R / (game.s**2)[:, None, None]  # CARE weight R_i / s_i^2
     P = decoupled_riccati(game, tol=care_tol).P
     P_ric = P  # warm start of each sweep: the previous sweep's Riccati solutions
-    history: list[float] = []
-    ratios: list[float] = []
+    monitor = Monitor(
+        "coupled iteration",
+        tol,
+        hint=f"try a smaller relaxation (now {relaxation:g}); if that does not help the fixed point may not exist "
+        f"(the consensus closure needs A stable enough for the coupling: d ||Q^1/2 (jw - A)^-1 B R^-1/2||_inf < 1 "
+        f"for an unpinned follower of degree d among equals)",
+    )
     worst_care = 0.0
     converged = False
     k = 0
@@ -178,34 +169,11 @@ def solve_coupled(
             np.max(np.linalg.norm(P_new - P, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(P, axis=(1, 2))), initial=0.0)
         )
         P = P_new
-        if history:
-            ratios.append(delta / history[-1] if history[-1] > 0 else 0.0)
-        history.append(delta)
-        if not np.isfinite(delta):
-            raise NotConverged(f"coupled iteration diverged: update is not finite at iteration {k}", iterations=k, last_update=delta, history=history)
-        if delta <= tol:
+        if monitor.record(k, delta):
             converged = True
             break
-        if len(ratios) >= DIVERGENCE_WINDOW and np.median(ratios[-DIVERGENCE_WINDOW:]) >= 1.0:
-            raise NotConverged(
-                f"coupled iteration diverges: update norms grow (median ratio {np.median(ratios[-DIVERGENCE_WINDOW:]):.3g} "
-                f"over the last {DIVERGENCE_WINDOW} iterations) after {k} iterations, last update {delta:.3g}; "
-                f"try a smaller relaxation (now {relaxation:g}); if that does not help the fixed point may not exist "
-                f"(the consensus closure needs A stable enough for the coupling: d ||Q^1/2 (jw - A)^-1 B R^-1/2||_inf < 1 "
-                f"for an unpinned follower of degree d among equals)",
-                iterations=k,
-                last_update=delta,
-                history=history,
-            )
     if not converged:
-        rho = float(np.median(ratios[-CONTRACTION_WINDOW:])) if ratios else float("nan")
-        raise NotConverged(
-            f"coupled iteration did not converge in {max_iter} iterations: last update {history[-1]:.3g} > tol {tol:.3g} "
-            f"(contraction factor ~ {rho:.3g})",
-            iterations=k,
-            last_update=history[-1],
-            history=history,
-        )
+        raise monitor.not_converged(max_iter)
     K = local_gains(game, P)
     res = coupled_residuals(game, P)
     ev = closed_loop_eigenvalues(game, K, local=True, compute=eigenvalues)
@@ -219,8 +187,8 @@ def solve_coupled(
         eigenvalues=ev,
         wall_s=time.perf_counter() - t0,
         info={
-            "contraction": float(np.median(ratios[-CONTRACTION_WINDOW:])) if ratios else 0.0,
-            "history": history,
+            "contraction": monitor.contraction,
+            "history": monitor.history,
             "relaxation": relaxation,
             "residuals": res,
             "care_residual": worst_care,

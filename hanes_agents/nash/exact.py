@@ -29,9 +29,9 @@ import scipy.linalg as sla
 from scipy.linalg import lapack
 
 from ..riccati import DEFAULT_TOL, HURWITZ_MARGIN, NoStabilisingSolution
-from .coupled import DIVERGENCE_WINDOW, NotConverged
 from .decoupled import solve_decoupled
 from .game import EIGENVALUE_MAX_DIM, GraphicalGame, lift
+from .iteration import Monitor
 from .strategy import Strategy
 
 __all__ = ["solve_exact", "nash_residuals"]
@@ -108,8 +108,7 @@ def solve_exact(
     except NoStabilisingSolution as exc:
         raise NoStabilisingSolution(f"exact: the lifted decoupled gains do not stabilise the global error system ({exc})") from None
 
-    history: list[float] = []
-    ratios: list[float] = []
+    monitor = Monitor("exact: Lyapunov iteration", tol, hint=f"try relaxation < {relaxation:g}")
     converged = False
     for k in range(1, max_iter + 1):
         T, U = _stable_schur(Ab - Bcat @ K.reshape(N * m, d), k)
@@ -127,29 +126,11 @@ def solve_exact(
         num = np.linalg.norm(K_new - K, axis=(1, 2))
         delta = float(np.max(num / np.maximum(1.0, np.linalg.norm(K, axis=(1, 2)))))
         K = (1.0 - relaxation) * K + relaxation * K_new
-        if history:
-            ratios.append(delta / history[-1] if history[-1] > 0 else 0.0)
-        history.append(delta)
-        if not np.isfinite(delta):
-            raise NotConverged(f"exact: gains not finite at iteration {k}", iterations=k, last_update=delta, history=history)
-        if delta <= tol:
+        if monitor.record(k, delta):
             converged = True
             break
-        if len(ratios) >= DIVERGENCE_WINDOW and np.median(ratios[-DIVERGENCE_WINDOW:]) >= 1.0:
-            raise NotConverged(
-                f"exact: Lyapunov iterations diverge after {k} iterations (last gain update {delta:.3g}); "
-                f"try relaxation < {relaxation:g}",
-                iterations=k,
-                last_update=delta,
-                history=history,
-            )
     if not converged:
-        raise NotConverged(
-            f"exact: Lyapunov iterations did not converge in {max_iter} iterations (last gain update {history[-1]:.3g} > tol {tol:.3g})",
-            iterations=max_iter,
-            last_update=history[-1],
-            history=history,
-        )
+        raise monitor.not_converged(max_iter)
     P = U[None] @ Y @ U.T[None]  # P_i = U Y_i U^T
     P = 0.5 * (P + P.swapaxes(1, 2))
     K, res = nash_residuals(game, P)  # the gains consistent with the final P's
@@ -174,8 +155,8 @@ def solve_exact(
         eigenvalues=ev,
         wall_s=time.perf_counter() - t0,
         info={
-            "contraction": float(np.median(ratios[-5:])) if ratios else 0.0,
-            "history": history,
+            "contraction": monitor.contraction,
+            "history": monitor.history,
             "relaxation": relaxation,
             "residuals": res,
         },
