@@ -91,3 +91,20 @@ def test_same_seed_same_outputs_bit_for_bit(tmp_path):
     c = run_reference(load_scenario("scenarios/pursuit_evasion.toml", ["seed=2"]), tmp_path / "c")
     assert [j["x_after"] for j in c["jumps"]] != [j["x_after"] for j in a["jumps"]]  # the draw depends on the seed
     assert json.loads((tmp_path / "a" / "metrics.json").read_text())["seed"] == 1
+
+
+def test_dynamic_trigger_sends_fewer_messages_than_periodic():
+    _, per = _run(chain(t_final=10.0))
+    _, dyn = _run(chain(t_final=10.0, rule="dynamic"))
+    assert dyn.messages["sent"] < 0.5 * per.messages["sent"]
+    assert np.linalg.norm(dyn.e_true[-1]) < 0.05
+
+
+def test_pairwise_flow_constraint_forces_a_jump_when_violated():
+    # agent 3 starts 0.5 away from agent 2, outside the flow set |x_3 - x_2| <= 0.3: it must jump
+    extra = '\n[[hybrid.constraints]]\nlevel = "pair"\nkind = "max_gap"\nset = "flow"\nbound = 0.3\n'
+    text = chain(hybrid="true", t_final=1.0, extra=extra).replace("[hybrid]\nenabled = true", '[hybrid]\nenabled = true\nroles = ["leader"]')
+    _, r = _run(text)
+    first = r.jumps[0]
+    assert first["step"] == 0 and first["reason"] == "left flow set"
+    assert {j["agent"] for j in r.jumps if j["step"] == 0} >= {"3"}
