@@ -1,0 +1,315 @@
+"""The per-step logic of a group of agents: the contract shared by simulator and agent processes.
+
+A :class:`Group` holds the state of some agents (all of them in the reference simulator,
+one or a few in an agent process) and advances them through the phases of a step.  The
+only thing it does not do is move messages: the caller delivers them, from memory in the
+simulator or from Zenoh in the runtime, using the shared fault decisions.  Because both
+run exactly this code on the same inputs, they produce the same trajectory.
+
+Step k (t_k = k dt), for every agent i of the group:
+
+1. ``jump(k)``       scheduled disturbances are added to x_i; then, with its own x_i and
+                     the neighbour values held at the end of step k-1, the agent checks
+                     C_i / D_i and the jump decision (or a scheduled jump); a jump resets
+                     x_i[c] to a seeded draw in [sigma, sigma_bar];
+2. ``broadcast(k)``  the trigger rule (or a jump) decides whether x_i is published;
+3. ``deliver(...)``  the caller hands over the messages that arrive at step k
+                     (sent at step k - d on each in-link, unless dropped); newest wins;
+4. ``control(k)``    e_i from x_i and the held values, u_i = -K_i e_i (+ leader
+                     feed-forward), the critic's update, the record, and the flow
+                     x_i <- Phi_i x_i + Gamma_i u_i (exact zero-order hold).
+
+Before step 0 every agent holds its neighbours' initial states (read from the scenario,
+which every agent process has).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import critic as critic_mod
+from .graph import effective_adjacency, local_error_matrix
+from .hybrid import jump as jump_mod
+from .hybrid.sets import flow_and_jump_sets
+from .lti import zoh
+from .nash.strategy import Strategy
+from .scenario.model import Scenario
+from .trigger import advance_eta, fires
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Everything constant during a run, for all N agents, derived once from the scenario."""
+
+    Phi: np.ndarray  # (N, n, n)
+    Gam: np.ndarray  # (N, n, m)
+    s: np.ndarray  # (N,) d_i + g_i (graphical) or 1
+    g: np.ndarray  # (N,) pinning
+    nbr: np.ndarray  # (N, D) neighbour index per slot (self where padded)
+    nbr_w: np.ndarray  # (N, D) weight per slot (0 where padded)
+    uses: np.ndarray  # (N, N) bool: agent i uses agent j's messages
+    Bpinv: np.ndarray  # (N, m, n)
+    M: np.ndarray | None  # (N, N) local error matrix (graphical)
+
+    def in_links(self, i: int) -> np.ndarray:
+        """Senders agent i listens to."""
+        return np.flatnonzero(self.uses[i])
+
+    def out_degree(self) -> np.ndarray:
+        """(N,) number of agents that use each agent's messages."""
+        return self.uses.sum(axis=0)
+
+
+def build_plant(sc: Scenario) -> Plant:
+    N = sc.N
+    Phi, Gam, Bpinv = [], [], []
+    for a in sc.agents:
+        F, G = zoh(a.A, a.B, sc.dt)
+        Phi.append(F)
+        Gam.append(G)
+        Bpinv.append(np.linalg.pinv(a.B))
+    if sc.game.type == "graphical":
+        M = local_error_matrix(sc.graph.adjacency, sc.graph.pinning, sc.leaders)
+        W = effective_adjacency(sc.graph.adjacency, sc.leaders)
+        s, g = np.diag(M).copy(), np.asarray(sc.graph.pinning, dtype=float)
+    else:
+        M, W = None, np.asarray(sc.graph.adjacency, dtype=float)
+        s, g = np.ones(N), np.zeros(N)
+    uses = W > 0
+    deg = max(1, int(uses.sum(axis=1).max()))
+    nbr = np.tile(np.arange(N)[:, None], (1, deg))
+    nbr_w = np.zeros((N, deg))
+    for i in range(N):
+        js = np.flatnonzero(uses[i])
+        nbr[i, : len(js)] = js
+        nbr_w[i, : len(js)] = W[i, js]
+    return Plant(np.array(Phi), np.array(Gam), s, g, nbr, nbr_w, uses, np.array(Bpinv), M)
+
+
+def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Local errors from the true states, (K, N, n): (M kron I)(x - 1 kron x_0), or x (zero-sum)."""
+    if plant.M is None:
+        return x.copy()
+    return np.einsum("ij,kjn->kin", plant.M, x - ref[:, None, :])
+
+
+def reference(sc: Scenario, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x_0(t), x_0'(t)); the zero-sum game regulates to the origin."""
+    if sc.game.type != "graphical":
+        return np.zeros(n), np.zeros(n)
+    return sc.reference.value_at(t)
+
+
+class Group:
+    """State and step phases of the agents ``idx`` (global indices, ascending)."""
+
+    def __init__(self, sc: Scenario, strategy: Strategy, idx: Sequence[int], plant: Plant | None = None):
+        self.sc, self.strategy = sc, strategy
+        self.plant = plant = build_plant(sc) if plant is None else plant
+        self.idx = idx = np.asarray(sorted(idx), dtype=np.int64)
+        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+        G = len(idx)
+        self.G, self.N, self.n = G, N, n
+        self.rows = np.arange(G)
+        self.use_critic = sc.game.gain_source == "critic"
+        self.local = strategy.local or self.use_critic
+        if not self.local and sc.game.type == "graphical" and G != N:
+            raise ValueError("the exact solver is a centralised reference: its strategies need every agent's current error (use hanes simulate)")
+        self.zero_sum = sc.game.type == "zero_sum"
+        agents = [sc.agents[i] for i in idx]
+        self.roles_all = [a.role for a in sc.agents]
+        self.roles = [a.role for a in agents]
+        self.sign = np.array([a.sign for a in agents])
+        self.w_jump = np.array([a.jump_weight for a in agents])
+        self.Q = np.array([a.Q for a in agents])
+        self.R = np.array([a.R for a in agents])
+        self.A = np.array([a.A for a in agents])
+        self.Phi, self.Gam, self.Bpinv = plant.Phi[idx], plant.Gam[idx], plant.Bpinv[idx]
+        self.s, self.g = plant.s[idx], plant.g[idx]
+        self.nbr, self.nbr_w, self.uses = plant.nbr[idx], plant.nbr_w[idx], plant.uses[idx]
+        self.pinned = self.g > 0
+        self.out_degree = plant.out_degree()[idx]
+        self.K, self.P = strategy.K[idx], strategy.P[idx]
+        c = sc.hybrid.component
+        if not self.local:
+            # How agent i's jump of x_i[c] by delta moves the stacked vector z: z + delta v_i.
+            self.v = np.zeros((G, N * n))
+            for r, i in enumerate(idx):
+                if self.zero_sum:
+                    self.v[r, i * n + c] = 1.0
+                else:
+                    self.v[r, c::n] = plant.M[:, i]
+        if self.use_critic:
+            cr = sc.game.critic
+            self.theta = critic_mod.theta_from_P(np.tile(cr.initial * np.eye(n), (G, 1, 1)))
+            self.rho = -math.log(cr.discount)
+            self.rates = np.asarray(cr.rates, dtype=float)[idx]
+            self.Rinv_BT = np.array([np.linalg.solve(a.R, a.B.T) for a in agents])
+            self._critic_gains()
+
+        x0_all = np.array([a.x0 for a in sc.agents], dtype=float)
+        self.x = x0_all[idx].copy()
+        self.held = np.tile(x0_all[None], (G, 1, 1))  # held[r, j]: what hosted agent r holds of agent j
+        self.held_step = np.full((G, N), -1, dtype=np.int64)
+        self.x_hat = self.x.copy()
+        self.eta = np.full(G, sc.trigger.eta0)
+        self.last_jump = np.full(G, -np.inf)
+        self.declined = np.zeros(G, dtype=np.int64)
+        self.broadcasts = np.zeros(G, dtype=np.int64)
+        self.links_sent = 0
+        self.jumps: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+        self._sched: dict[int, list] = {}
+        where = {int(i): r for r, i in enumerate(idx)}
+        for ev in sc.events:
+            if ev.agent in where:
+                self._sched.setdefault(int(round(ev.t / sc.dt)), []).append((where[ev.agent], ev))
+
+        self.rec_x = np.zeros((K, G, n))
+        self.rec_u = np.zeros((K, G, m))
+        self.rec_e = np.zeros((K, G, n))
+        self.rec_V = np.zeros((K, G))
+        self.rec_bc = np.zeros((K, G), dtype=bool)
+        self.rec_P_hat = np.zeros((K, G, n, n)) if self.use_critic else None
+
+        self._jumping = np.zeros(G, dtype=bool)
+        self._disturbed = np.zeros(G, dtype=bool)
+        self._e_trig = np.zeros((G, n))
+        self._e_prev = np.zeros((G, n))
+        self._cost_prev = np.zeros(G)
+
+    # -- helpers -----------------------------------------------------------------------
+
+    def _critic_gains(self) -> None:
+        self.P = critic_mod.P_from_theta(self.theta, self.n)
+        self.K = self.s[:, None, None] * np.einsum("imn,ink->imk", self.Rinv_BT, self.P)
+
+    def local_errors(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """e_i = s_i x_i - sum_j a_ij x_hat_ij - g_i x_0 (graphical) or x_i (zero-sum).
+
+        Neighbours are summed slot by slot in a fixed order, so a group of one agent
+        computes bit for bit what the whole-network group computes for that agent.
+        """
+        if self.zero_sum:
+            return x.copy()
+        e = self.s[:, None] * x
+        for r in range(self.nbr.shape[1]):
+            e = e - self.nbr_w[:, r, None] * self.held[self.rows, self.nbr[:, r]]
+        return e - self.g[:, None] * x_ref[None, :]
+
+    def _views(self, x: np.ndarray, e: np.ndarray) -> np.ndarray | None:
+        """Stacked vector a global strategy acts on, (G, N n); None for local strategies."""
+        if self.local:
+            return None
+        if self.zero_sum:
+            Z = self.held.copy()
+            Z[self.rows, self.idx] = x
+            return Z.reshape(self.G, -1)
+        return np.tile(e.reshape(1, -1), (self.G, 1))  # exact: the centralised reference (G == N)
+
+    def _feedback(self, e: np.ndarray, z: np.ndarray | None) -> np.ndarray:
+        if z is None:
+            return -np.einsum("imn,in->im", self.K, e)
+        return -np.einsum("imk,ik->im", self.K, z)
+
+    def _value_terms(self, e: np.ndarray, z: np.ndarray | None):
+        """(V, vPv, vPe) of every hosted agent, for the jump decision and the record."""
+        c = self.sc.hybrid.component
+        if z is None:
+            Pe = np.einsum("iab,ib->ia", self.P, e)
+            return np.einsum("ia,ia->i", e, Pe), self.s * self.s * self.P[:, c, c], self.s * Pe[:, c]
+        Pz = np.einsum("iab,ib->ia", self.P, z)
+        vP = np.einsum("ia,iab->ib", self.v, self.P)
+        return np.einsum("ia,ia->i", z, Pz), np.einsum("ib,ib->i", vP, self.v), np.einsum("ib,ib->i", vP, z)
+
+    # -- phases --------------------------------------------------------------------------
+
+    def jump(self, k: int) -> list[dict[str, Any]]:
+        """Phase 1: scheduled events and jumps; returns this step's jump records."""
+        sc, hy = self.sc, self.sc.hybrid
+        t = k * sc.dt
+        x_ref, _ = reference(sc, t, self.n)
+        forced = np.zeros(self.G, dtype=bool)
+        self._disturbed[:] = False
+        for r, ev in self._sched.get(k, ()):
+            if ev.kind == "disturbance":
+                self.x[r] = self.x[r] + ev.dx
+                self._disturbed[r] = True
+                self.events.append({"t": t, "step": k, "kind": "disturbance", "agent": sc.agents[self.idx[r]].id, "dx": ev.dx.tolist()})
+            else:
+                forced[r] = True
+        jumping = forced.copy()
+        reason = np.where(forced, "scheduled", "")
+        if hy.enabled:
+            comp = hy.component
+            lo, hi = hy.post_jump
+            e_hat = self.local_errors(self.x, x_ref)
+            z_hat = self._views(self.x, e_hat)
+            V_now, vPv, vPe = self._value_terms(e_hat, z_hat)
+            in_C, in_D = flow_and_jump_sets(hy.constraints, self.roles, self.x, self.held, self.uses, V_now, comp)
+            alpha, beta, gamma = jump_mod.jump_quadratic(self.s, self.w_jump, e_hat[:, comp], np.sum(e_hat**2, axis=1), vPv, vPe, V_now)
+            J = jump_mod.jump_value(alpha, beta, gamma, self.x[:, comp], lo, hi, self.sign, hy.decision)
+            wants = jump_mod.decide(J, V_now, self.sign, hy.decision)
+            optional = in_C & in_D & (hy.priority == "jump") & ~forced
+            must = ~in_C & ~forced
+            self.declined += optional & ~wants
+            jumping |= (optional & wants) | must
+            reason = np.where(optional & wants, "jump set", np.where(must, "left flow set", reason))
+        jumping &= (t - self.last_jump) >= hy.dwell - 1e-12
+        out = []
+        for r in np.flatnonzero(jumping):
+            before = self.x[r].copy()
+            self.x[r, hy.component] = jump_mod.draw(sc.seed, int(self.idx[r]), k, *hy.post_jump)
+            self.last_jump[r] = t
+            out.append({"agent": sc.agents[self.idx[r]].id, "t": t, "step": k, "x_before": before.tolist(), "x_after": self.x[r].tolist(), "reason": str(reason[r])})
+        self.jumps.extend(out)
+        self._jumping = jumping
+        return out
+
+    def broadcast(self, k: int) -> np.ndarray:
+        """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
+        x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
+        self._e_trig = self.local_errors(self.x, x_ref)
+        bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta) | self._jumping
+        self.x_hat[bc] = self.x[bc]
+        self.broadcasts += bc
+        self.links_sent += int(self.out_degree[bc].sum())
+        self.rec_bc[k] = bc
+        return bc
+
+    def deliver(self, rows: np.ndarray, src: np.ndarray, send_step: np.ndarray, values: np.ndarray) -> None:
+        """Phase 3: messages arriving now; hosted row ``rows[q]`` gets ``values[q]`` from ``src[q]``."""
+        newer = send_step > self.held_step[rows, src]
+        r, s_ = rows[newer], src[newer]
+        self.held[r, s_] = values[newer]
+        self.held_step[r, s_] = send_step[newer]
+
+    def control(self, k: int) -> None:
+        """Phase 4: errors, critic, control, record, flow."""
+        sc = self.sc
+        x_ref, dx_ref = reference(sc, k * sc.dt, self.n)
+        e = self.local_errors(self.x, x_ref)
+        if self.use_critic:
+            if k > 0:
+                active = ~(self._jumping | self._disturbed)
+                self.theta, _ = critic_mod.update(self.theta, self._e_prev, e, self._cost_prev, sc.dt, self.rates, self.rho, active)
+            self._critic_gains()
+        z = self._views(self.x, e)
+        u_fb = self._feedback(e, z)
+        u = u_fb
+        if sc.reference.feedforward and not self.zero_sum and self.pinned.any():
+            u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
+            u = u_fb + np.where(self.pinned[:, None], u_ff, 0.0)
+        if self.use_critic:
+            self.rec_P_hat[k] = self.P
+            self._e_prev = e
+            self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
+        self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
+        self.rec_V[k] = self._value_terms(e, z)[0]
+        x_now = self.x
+        self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)
+        self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)

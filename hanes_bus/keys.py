@@ -1,0 +1,93 @@
+"""Key schema: every key of one run lives under ``hanes/<run>/``.
+
+::
+
+    hanes/<run>/agent/<id>/<topic>   agent -> everyone (topics in TOPICS)
+    hanes/<run>/alive/<id>           liveliness token of agent <id>
+    hanes/<run>/control/<name>       launcher -> agents (e.g. "stop")
+
+Run ids and agent ids are single key chunks of ``[A-Za-z0-9_-]``: no ``/``, ``*``,
+``$`` or ``?``, so no id is a wildcard and two runs never share a key.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+import time
+
+ROOT = "hanes"
+TOPICS = ("hello", "nash", "step", "event", "result")
+
+_ID = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def validate_id(s: str, what: str = "id") -> str:
+    """Return ``s`` if it is a single key-safe chunk, else raise ``ValueError``."""
+    if not isinstance(s, str) or not _ID.fullmatch(s):
+        raise ValueError(f"{what} must be a non-empty string of letters, digits, '_' or '-', got {s!r}")
+    return s
+
+
+def new_run_id() -> str:
+    """A short, unique, key-safe run id: UTC time plus 24 random bits, e.g. ``20261213-153012-a1b2c3``."""
+    return f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+
+
+class RunKeys:
+    """Formats and parses the keys of one run."""
+
+    __slots__ = ("run_id", "_prefix")
+
+    def __init__(self, run_id: str) -> None:
+        self.run_id = validate_id(run_id, "run id")
+        self._prefix = f"{ROOT}/{run_id}/"
+
+    def __repr__(self) -> str:
+        return f"RunKeys({self.run_id!r})"
+
+    def agent(self, agent_id: str, topic: str) -> str:
+        return f"{self._prefix}agent/{validate_id(agent_id, 'agent id')}/{_topic(topic)}"
+
+    def agents(self, topic: str) -> str:
+        """Wildcard over every agent's ``topic``."""
+        return f"{self._prefix}agent/*/{_topic(topic)}"
+
+    def alive(self, agent_id: str) -> str:
+        return f"{self._prefix}alive/{validate_id(agent_id, 'agent id')}"
+
+    def alive_all(self) -> str:
+        return f"{self._prefix}alive/*"
+
+    def control(self, name: str) -> str:
+        return f"{self._prefix}control/{validate_id(name, 'control name')}"
+
+    def namespace(self) -> str:
+        """Everything of this run (for recorders and debugging)."""
+        return f"{self._prefix}**"
+
+    def parse(self, key: str) -> tuple[str, str | None, str | None]:
+        """``(kind, agent_id, topic)`` of a concrete key of this run.
+
+        ``("agent", id, topic)``, ``("alive", id, None)`` or ``("control", None, name)``;
+        anything else (another run, a wildcard, an unknown shape) raises ``ValueError``.
+        """
+        if not key.startswith(self._prefix):
+            raise ValueError(f"key {key!r} is not in run {self.run_id!r}")
+        parts = key[len(self._prefix) :].split("/")
+        try:
+            if parts[0] == "agent" and len(parts) == 3 and parts[2] in TOPICS:
+                return "agent", validate_id(parts[1]), parts[2]
+            if parts[0] == "alive" and len(parts) == 2:
+                return "alive", validate_id(parts[1]), None
+            if parts[0] == "control" and len(parts) == 2:
+                return "control", None, validate_id(parts[1])
+        except ValueError:
+            pass
+        raise ValueError(f"key {key!r} does not match the HANES key schema")
+
+
+def _topic(topic: str) -> str:
+    if topic not in TOPICS:
+        raise ValueError(f"unknown topic {topic!r}; expected one of {', '.join(TOPICS)}")
+    return topic
