@@ -43,7 +43,7 @@ from .game import GraphicalGame, closed_loop_eigenvalues
 from .iteration import Monitor, NotConverged
 from .strategy import Strategy
 
-__all__ = ["NotConverged", "Neighbour", "coupled_update", "coupled_residuals", "solve_coupled"]
+__all__ = ["NotConverged", "Neighbour", "Coupling", "coupled_update", "coupled_sweep", "coupled_residuals", "solve_coupled"]
 
 Neighbour = tuple  # (w_ij, s_j, R_j, P_j, R_ij or None)
 
@@ -80,7 +80,7 @@ def coupled_update(
     return care(A_eff, B, Q_eff, np.atleast_2d(R_i) / s_i**2, tol=tol, label=label).P
 
 
-class _Coupling:
+class Coupling:
     """Vectorised neighbour sums of the closure over the edge list (O(edges), no N x N x n x n)."""
 
     def __init__(self, game: GraphicalGame):
@@ -114,11 +114,40 @@ class _Coupling:
 def coupled_residuals(game: GraphicalGame, P: np.ndarray) -> np.ndarray:
     """Relative residuals ``||A_i^T P_i + P_i A_i + Q_i^eff - s_i^2 P_i B R_i^{-1} B^T P_i||_F /
     max(1, ||Q_i^eff||_F)`` of the coupled fixed-point equations, (N,)."""
-    A_eff, Q_eff = _Coupling(game).effective(P)
+    A_eff, Q_eff = Coupling(game).effective(P)
     K = local_gains(game, P)
     sBK = game.s[:, None, None] * np.einsum("nm,kmj->knj", game.B, K)  # s_i^2 B R_i^{-1} B^T P_i
     res = A_eff.swapaxes(1, 2) @ P + P @ A_eff + Q_eff - P @ sBK
     return np.linalg.norm(res, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(Q_eff, axis=(1, 2)))
+
+
+def coupled_sweep(
+    game: GraphicalGame,
+    coupling: Coupling,
+    P: np.ndarray,
+    P_ric: np.ndarray,
+    rows: np.ndarray,
+    relaxation: float,
+    *,
+    care_tol: float = DEFAULT_TOL,
+    labels: Sequence[str] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One relaxed Jacobi sweep for the agents ``rows``: ``P_i <- (1 - w) P_i + w Ric_i(P_neighbours)``.
+
+    ``P`` (N, n, n) must hold the current value of every in-neighbour of ``rows`` (other
+    entries are not read for these rows); ``P_ric`` (N, n, n) the previous sweep's Riccati
+    solutions (warm start).  Returns ``(P_new, P_ric_new, delta, care_residual)`` for the
+    rows, with ``delta_i = ||P_new_i - P_i||_F / max(1, ||P_i||_F)``.  The whole-network
+    solver and an agent process hosting some agents call this with the same data, so
+    they compute the same values.
+    """
+    A_eff, Q_eff = coupling.effective(P)
+    R_loc = game.R[rows] / (game.s[rows] ** 2)[:, None, None]  # CARE weight R_i / s_i^2
+    names = [f"agent {i}" for i in rows] if labels is None else list(labels)
+    sol = care_batch(A_eff[rows], game.B, Q_eff[rows], R_loc, tol=care_tol, labels=names, P0=P_ric[rows])
+    P_new = (1.0 - relaxation) * P[rows] + relaxation * sol.P
+    delta = np.linalg.norm(P_new - P[rows], axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(P[rows], axis=(1, 2)))
+    return P_new, sol.P, delta, float(sol.residual.max(initial=0.0))
 
 
 def solve_coupled(
@@ -141,9 +170,8 @@ def solve_coupled(
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
     t0 = time.perf_counter()
-    labels = [f"agent {i}" for i in range(game.N)]
-    coupling = _Coupling(game)
-    R_loc = game.R / (game.s**2)[:, None, None]  # CARE weight R_i / s_i^2
+    coupling = Coupling(game)
+    rows = np.arange(game.N)
     P = decoupled_riccati(game, tol=care_tol).P
     P_ric = P  # warm start of each sweep: the previous sweep's Riccati solutions
     monitor = Monitor(
@@ -157,17 +185,12 @@ def solve_coupled(
     converged = False
     k = 0
     for k in range(1, max_iter + 1):
-        A_eff, Q_eff = coupling.effective(P)
         try:
-            sol = care_batch(A_eff, game.B, Q_eff, R_loc, tol=care_tol, labels=labels, P0=P_ric)
+            P_new, P_ric, d, care_res = coupled_sweep(game, coupling, P, P_ric, rows, relaxation, care_tol=care_tol)
         except NoStabilisingSolution as exc:
             raise NoStabilisingSolution(f"coupled iteration {k}: {exc}") from exc
-        worst_care = max(worst_care, float(sol.residual.max(initial=0.0)))
-        P_ric = sol.P
-        P_new = (1.0 - relaxation) * P + relaxation * sol.P
-        delta = float(
-            np.max(np.linalg.norm(P_new - P, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(P, axis=(1, 2))), initial=0.0)
-        )
+        worst_care = max(worst_care, care_res)
+        delta = float(d.max(initial=0.0))
         P = P_new
         if monitor.record(k, delta):
             converged = True
