@@ -76,6 +76,56 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_host(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from .host import Host, Options, PeerLost
+
+    sc = _load(args)
+    ids = [a for a in args.agents.split(",") if a]
+    for a in ids:
+        try:
+            sc.index(a)
+        except KeyError:
+            print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
+            return EXIT_USAGE
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss)
+    try:
+        asyncio.run(Host(sc, ids, opts).run())
+    except (PeerLost, TimeoutError) as err:
+        print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .launcher import EXIT_RUN_FAILED, Launcher, RunOptions
+
+    sc = _load(args)
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    opts = RunOptions(args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process, timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet)
+    m = Launcher(sc, opts).run()
+    if not m["complete"]:
+        print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
+    msgs = m["messages"]
+    print(
+        f"{sc.name}: {m['processes']} processes, {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
+        f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
+        f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
+    )
+    print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}")
+    return 0
+
+
+def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
+    p.add_argument("--run", required=run_required, default="default", metavar="RUN", help="run id: the key namespace hanes/RUN/** (default: 'default')")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease: how long a stopped peer is still seen alive (default 1000)")
+    p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hanes",
@@ -102,6 +152,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     p.add_argument("--plot", action="store_true", help="also write DIR/overview.png (states, controls, errors, values)")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "run",
+        help="run the experiment as separate agent processes over Zenoh (embedded router on loopback)",
+        description="Start a Zenoh router on a free 127.0.0.1 port, one process per agent (or per host group), "
+        "follow their progress, and write DIR/trajectory.npz and DIR/metrics.json like `hanes simulate`.",
+    )
+    _scenario_args(p)
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing; agent logs in DIR/logs)")
+    p.add_argument("--mode", choices=("lockstep",), default="lockstep", help="lockstep: a distributed barrier, identical to `hanes simulate`")
+    p.add_argument("--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S", help="give up after S seconds (default 60 s + steps x agents / 500)")
+    p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease for liveliness (default 1000)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=cmd_run)
+
+    for name, helptext in (("agent", "run one agent of a scenario (normally started by `hanes run`)"), ("host", "run several agents of a scenario in one process")):
+        p = sub.add_parser(name, help=helptext)
+        _scenario_args(p)
+        if name == "agent":
+            p.add_argument("--id", dest="agents", required=True, metavar="ID", help="the agent's id in the scenario")
+        else:
+            p.add_argument("--agents", required=True, metavar="ID,ID,...", help="comma-separated agent ids to host")
+        _bus_args(p, run_required=False)
+        p.set_defaults(func=cmd_host)
     return parser
 
 
@@ -110,6 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .scenario import ScenarioError
 
     args = build_parser().parse_args(argv)
+    if getattr(args, "connect", "absent") is None:
+        args.connect = ["tcp/127.0.0.1:7447"]
     try:
         return args.func(args)
     except ScenarioError as err:

@@ -32,24 +32,27 @@ def critic_reference(sc: Scenario) -> np.ndarray:
     return np.array(out)
 
 
-def build_metrics(sc: Scenario, res: SimResult, strategy: Strategy, solve_s: float) -> dict[str, Any]:
-    m: dict[str, Any] = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": "simulate"}
-    m.update(metrics_mod.summarise(res.t, res.e_true, sc.tolerance))
-    m["jumps"] = res.jumps
-    m["jump_count"] = len(res.jumps)
-    m["declined_jumps"] = {a.id: int(res.declined[i]) for i, a in enumerate(sc.agents)}
-    m["events"] = res.events
-    m["messages"] = res.messages
-    gaps = None
-    if sc.N * sc.n <= GAP_LIMIT:
-        gaps = nash_gaps(sc, strategy, initial_error(sc))
-    m["nash"] = {
+def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, Any]:
+    """``metrics.json`` → ``nash``: the solver, its residual and iterations, and the Nash gaps."""
+    gaps = nash_gaps(sc, strategy, initial_error(sc)) if sc.N * sc.n <= GAP_LIMIT else None
+    return {
         "solver": strategy.solver if sc.game.gain_source == "solver" else "critic",
         "residual": strategy.residual,
         "iterations": strategy.iterations,
         "solve_s": solve_s,
         "gap": gaps,
     }
+
+
+def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str = "simulate") -> dict[str, Any]:
+    m: dict[str, Any] = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": mode}
+    m.update(metrics_mod.summarise(res.t, res.e_true, sc.tolerance))
+    m["jumps"] = res.jumps
+    m["jump_count"] = len(res.jumps)
+    m["declined_jumps"] = {a.id: int(res.declined[i]) for i, a in enumerate(sc.agents)}
+    m["events"] = res.events
+    m["messages"] = res.messages
+    m["nash"] = nash
     m["controls"] = {
         a.id: {"min": float(res.u[:, i].min()), "max": float(res.u[:, i].max()), "mean": float(res.u[:, i].mean())}
         for i, a in enumerate(sc.agents)
@@ -65,7 +68,7 @@ def build_metrics(sc: Scenario, res: SimResult, strategy: Strategy, solve_s: flo
         }
     m["steps"] = sc.steps
     m["loop_s"] = res.loop_s
-    m["wall_s"] = res.loop_s + solve_s
+    m["wall_s"] = res.loop_s + nash.get("solve_s", 0.0)
     m["steps_per_s"] = sc.steps / res.loop_s if res.loop_s > 0 else None
     return m
 
@@ -96,7 +99,7 @@ def run_reference(sc: Scenario, out_dir: Path, plot: bool = False) -> dict[str, 
     strategy = solve(sc)
     solve_s = time.perf_counter() - t0
     res = simulate(sc, strategy)
-    m = build_metrics(sc, res, strategy, solve_s)
+    m = build_metrics(sc, res, nash_summary(sc, strategy, solve_s))
     write_trajectory(out_dir / "trajectory.npz", res)
     write_json(out_dir / "metrics.json", m)
     if plot:

@@ -1,0 +1,352 @@
+"""An agent process: one or more agents of a scenario on one Zenoh session, in lockstep.
+
+Each hosted agent has its own publishers and liveliness token; the hosted agents'
+arithmetic is one vectorised :class:`~hanes_agents.core.Group` (the same code as the
+reference simulator, so the trajectory is the same bit for bit).
+
+Phases of a run:
+
+1. **hello**: subscribe, then announce.  Each hello lists the agents this host has heard;
+   an agent starts once every neighbour (in or out) has said it hears it, so nobody
+   publishes before its listeners are subscribed.
+2. **nash**: the gains.  ``coupled`` is computed distributedly, one Jacobi sweep per
+   round: a host publishes its agents' ``P_i`` and update size, takes its in-neighbours'
+   ``P_j`` of the same round and stops when every agent's update is below ``tol`` — the
+   same sweeps, in the same order, as the single-process solver.  Other solvers are
+   solved locally (every host gets the same answer).
+3. **steps**: a conservative barrier.  Step k needs, from each in-neighbour j, its step
+   message for ``k - d_ji`` (a state or, when the trigger did not fire, a tick).  Whether
+   a state is lost is the shared seeded decision of :mod:`hanes_bus.link`.
+4. **result**: each agent publishes its trajectory and counters for the launcher, then
+   waits for the launcher's ``stop``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from hanes_bus import codec
+from hanes_bus.bridge import AsyncInbox
+from hanes_bus.keys import RunKeys
+from hanes_bus.link import LinkLayer
+from hanes_bus.liveliness import declare_alive, watch_alive
+from hanes_bus.session import client_config, open_session
+
+from .core import Group, build_plant
+from .nash import solve
+from .nash.coupled import Coupling, coupled_residuals, coupled_sweep
+from .nash.decoupled import decoupled_riccati, local_gains
+from .nash.game import graphical_game
+from .nash.iteration import Monitor
+from .nash.strategy import Strategy
+from .scenario.model import Scenario
+
+HELLO_PERIOD_S = 0.05
+PROGRESS_PERIOD_S = 0.2
+
+
+class PeerLost(RuntimeError):
+    """A neighbour this host waits for disappeared (liveliness) or went silent."""
+
+
+@dataclass
+class Options:
+    connect: Sequence[str]
+    run_id: str
+    startup_timeout: float = 30.0
+    step_timeout: float = 10.0  # silence from a needed neighbour that counts as lost
+    stop_timeout: float = 10.0
+    on_peer_loss: str = "stop"  # stop | continue (hold its last value, treat its messages as lost)
+    lease_ms: int | None = None
+
+
+@dataclass
+class _Peer:
+    """What this host knows about one other agent."""
+
+    steps: dict[int, np.ndarray | None] = field(default_factory=dict)  # send step -> state (None = tick)
+    heard: set[str] = field(default_factory=set)
+    hello: bool = False
+    nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
+    alive: bool = True
+
+
+class Host:
+    """Runs the agents ``ids`` of ``sc``; :meth:`run` returns when the launcher says stop."""
+
+    def __init__(self, sc: Scenario, ids: Sequence[str], opts: Options):
+        self.sc, self.opts = sc, opts
+        self.keys = RunKeys(opts.run_id)
+        self.idx = sorted(sc.index(a) for a in ids)
+        self.ids = [sc.agents[i].id for i in self.idx]
+        self.hosted = set(self.idx)
+        self.plant = build_plant(sc)
+        uses = self.plant.uses
+        self.in_nb = {i: [int(j) for j in np.flatnonzero(uses[i])] for i in self.idx}
+        self.out_nb = {i: [int(j) for j in np.flatnonzero(uses[:, i])] for i in self.idx}
+        remote = {j for i in self.idx for j in self.in_nb[i] + self.out_nb[i]} - self.hosted
+        self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}
+        self.peers: dict[str, _Peer] = {sc.agents[j].id: _Peer() for j in range(sc.N) if j not in self.hosted}
+        self.decoder = codec.Decoder()
+        self.link = LinkLayer(sc.seed, sc.faults)
+        self.seq = {a: 0 for a in self.ids}
+        self.counts = {"ticks": 0, "states": 0, "foreign": 0}
+        self.stop_requested = False
+        self.lost: set[str] = set()
+        self.stats: dict[str, Any] = {}
+
+    # -- bus ------------------------------------------------------------------------------
+
+    def _send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
+        self.seq[agent] += 1
+        data = codec.encode(kind, agent, self.seq[agent], step, step * self.sc.dt, body)
+        self.pubs[agent][topic].put(data)
+
+    def _absorb(self, item: tuple[str, bytes]) -> None:
+        """File one received sample into the peer tables (never raises)."""
+        key, data = item
+        try:
+            kind, agent_id, topic = self.keys.parse(key)
+        except ValueError:
+            self.counts["foreign"] += 1
+            return
+        if kind == "control":
+            if topic == "stop":
+                self.stop_requested = True
+            return
+        msg = self.decoder.try_decode(data)
+        if msg is None or agent_id not in self.peers:
+            return
+        peer = self.peers[agent_id]
+        if topic == "step":
+            peer.steps[msg.step] = msg.body.get("x") if msg.kind == "state" else None
+        elif topic == "nash":
+            peer.nash[int(msg.body["round"])] = (msg.body.get("P"), float(msg.body["delta"]))
+        elif topic == "hello":
+            peer.hello = True
+            peer.heard = set(msg.body.get("heard", ()))
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self._absorb(self.inbox.get_nowait())
+            except asyncio.QueueEmpty:
+                return
+
+    async def _wait(self, ready, what: str, timeout: float) -> None:
+        """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self._drain()
+            if ready():
+                return
+            if self.lost and self.opts.on_peer_loss == "stop":
+                raise PeerLost(f"{', '.join(sorted(self.lost))} disappeared while waiting for {what}")
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no {what} within {timeout:g} s")
+            try:
+                self._absorb(await asyncio.wait_for(self.inbox.get(), timeout=min(left, 0.5)))
+            except asyncio.TimeoutError:
+                pass
+
+    def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
+        self.loop.call_soon_threadsafe(self._alive_changed, agent_id, alive)
+
+    def _alive_changed(self, agent_id: str, alive: bool) -> None:
+        if agent_id in self.remote_ids and not alive:
+            self.lost.add(agent_id)
+            if agent_id in self.peers:
+                self.peers[agent_id].alive = False
+
+    # -- phases ---------------------------------------------------------------------------
+
+    async def _hello(self) -> None:
+        mine = set(self.ids)
+
+        def ready() -> bool:  # every other agent hears all of ours (so it has subscribed)
+            return all(p.hello and mine <= p.heard for p in self.peers.values())
+
+        async def announce() -> None:
+            while True:
+                heard = [a for a, p in self.peers.items() if p.hello]
+                for a in self.ids:
+                    self._send(a, "hello", "hello", 0, {"heard": heard})
+                await asyncio.sleep(HELLO_PERIOD_S)
+
+        self._announcer = asyncio.ensure_future(announce())
+        await self._wait(ready, "hello from every agent", self.opts.startup_timeout)
+        self.stats["silent_at_start"] = [a for a, p in self.peers.items() if not p.hello]
+
+    async def _nash(self) -> Strategy:
+        sc = self.sc
+        if sc.game.solver == "coupled" and sc.game.gain_source == "solver":
+            return await self._coupled()
+        return solve(sc, eigenvalues=False)
+
+    async def _coupled(self) -> Strategy:
+        sc, cfg = self.sc, self.sc.game.coupled
+        t0 = time.perf_counter()
+        game = graphical_game(sc)
+        coupling = Coupling(game)
+        rows = np.asarray(self.idx)
+        P = decoupled_riccati(game).P  # round 0: every host computes all of it, identically
+        P_ric = P.copy()
+        needed = sorted({j for i in self.idx for j in self.in_nb[i]} - self.hosted)
+        others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
+        monitor = Monitor("coupled iteration (distributed)", cfg.tol, hint=f"try a smaller game.coupled.relaxation (now {cfg.relaxation:g})")
+        for r in range(1, cfg.max_iter + 1):
+            P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
+            P_ric[rows] = P_ric_rows
+            for q, i in enumerate(self.idx):
+                self._send(sc.agents[i].id, "nash", "nash", 0, {"round": r, "P": P_new[q], "delta": float(delta[q])})
+            await self._wait(lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout)
+            P[rows] = P_new
+            for j in needed:
+                P[j] = self.peers[sc.agents[j].id].nash[r][0]
+            worst = max([float(delta.max(initial=0.0))] + [self.peers[a].nash[r][1] for a in others])
+            for a in others:  # keep memory flat over hundreds of rounds
+                self.peers[a].nash.pop(r - 1, None)
+            if monitor.record(r, worst):
+                break
+        else:
+            raise monitor.not_converged(cfg.max_iter)
+        K = local_gains(game, P)
+        res = coupled_residuals(game, P)[rows]
+        return Strategy("coupled", True, K, P, float(res.max()), r, np.array([]), time.perf_counter() - t0, {"distributed": True, "contraction": monitor.contraction})
+
+    async def _steps(self, grp: Group) -> None:
+        sc = self.sc
+        idx = self.idx
+        row_of = {i: q for q, i in enumerate(idx)}
+        # in-links of hosted agents: (row, src index, src id, delay)
+        in_links = [(row_of[i], j, sc.agents[j].id, sc.faults.link(j, i).delay) for i in idx for j in self.in_nb[i]]
+        remote_links = [(q, j, a, d, idx[q]) for q, j, a, d in in_links if j not in self.hosted]
+        local_links = [(q, j, d, idx[q]) for q, j, a, d in in_links if j in self.hosted]
+        sent_local: dict[tuple[int, int], np.ndarray] = {}
+        max_d = max([d for *_, d, _ in local_links] + [0])
+        keep = {}  # per remote sender: the largest delay on its links to us
+        for _, _, a, d, _ in remote_links:
+            keep[a] = max(keep.get(a, 0), d)
+        last_progress = 0.0
+        for k in range(sc.steps):
+            for jp in grp.jump(k):
+                self._send(jp["agent"], "event", "jump", k, jp)
+            bc = grp.broadcast(k)
+            for q, i in enumerate(idx):
+                a = self.ids[q]
+                if bc[q]:
+                    self._send(a, "step", "state", k, {"x": grp.x[q].copy()})
+                    sent_local[(i, k)] = grp.x[q].copy()
+                    self.counts["states"] += 1
+                else:
+                    self._send(a, "step", "tick", k, {})
+                    self.counts["ticks"] += 1
+            rows, srcs, sends, vals = [], [], [], []
+            for q, j, d, i in local_links:
+                s = k - d
+                if s >= 0 and (j, s) in sent_local:
+                    self._deliver(j, i, s, q, sent_local[(j, s)], rows, srcs, sends, vals)
+            if remote_links:
+                def ready() -> bool:
+                    return all(k - d < 0 or (k - d) in self.peers[a].steps or a in self.lost for _, _, a, d, _ in remote_links)
+
+                await self._wait(ready, f"step {k} from in-neighbours", self.opts.step_timeout)
+                for q, j, a, d, i in remote_links:
+                    s = k - d
+                    if s < 0 or a in self.lost:
+                        continue
+                    x = self.peers[a].steps.get(s)
+                    if x is not None:
+                        self._deliver(j, i, s, q, x, rows, srcs, sends, vals)
+                for a, d in keep.items():  # no later step needs what was sent at k - d
+                    self.peers[a].steps.pop(k - d, None)
+            if rows:
+                grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
+            grp.control(k)
+            if max_d >= 0:
+                for i in idx:
+                    sent_local.pop((i, k - max_d), None)
+            now = time.monotonic()
+            if now - last_progress > PROGRESS_PERIOD_S:
+                last_progress = now
+                self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
+                await asyncio.sleep(0)  # let the hello announcer run
+
+    def _deliver(self, src: int, dst: int, s: int, row: int, x, rows, srcs, sends, vals) -> None:
+        if self.link.decide(src, dst, s).dropped:
+            return
+        rows.append(row)
+        srcs.append(src)
+        sends.append(s)
+        vals.append(x)
+
+    def _results(self, grp: Group, strategy: Strategy, wall: dict[str, float]) -> None:
+        link_stats = self.link.stats()
+        for q, i in enumerate(self.idx):
+            a = self.ids[q]
+            mine = {k: v for k, v in link_stats.items() if k.endswith(f"->{i}")}
+            body = {
+                "index": i,
+                "x": grp.rec_x[:, q].copy(),
+                "u": grp.rec_u[:, q].copy(),
+                "e": grp.rec_e[:, q].copy(),
+                "V": grp.rec_V[:, q].copy(),
+                "broadcast": grp.rec_bc[:, q].copy(),
+                "jumps": [jp for jp in grp.jumps if jp["agent"] == a],
+                "events": [ev for ev in grp.events if ev["agent"] == a],
+                "declined": int(grp.declined[q]),
+                "broadcasts": int(grp.broadcasts[q]),
+                "links_sent": int(grp.out_degree[q] * grp.rec_bc[:, q].sum()),
+                "delivered": int(sum(v["delivered"] for v in mine.values())),
+                "dropped": int(sum(v["dropped"] for v in mine.values())),
+                "links": mine,
+                "nash": {"solver": strategy.solver, "residual": strategy.residual, "iterations": strategy.iterations, "distributed": bool(strategy.info.get("distributed", False))},
+                "wall": wall,
+                "codec": dict(self.decoder.counts),
+            }
+            if grp.rec_P_hat is not None:
+                body["P_hat"] = grp.rec_P_hat[:, q].copy()
+            self._send(a, "result", "result", self.sc.steps, body)
+
+    # -- main -----------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.inbox = AsyncInbox(self.loop)
+        session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms))
+        subs, tokens = [], []
+        try:
+            k = self.keys
+            for a in self.remote_ids:
+                subs.append(session.declare_subscriber(k.agent(a, "step"), self.inbox.callback))
+            subs.append(session.declare_subscriber(k.agents("nash"), self.inbox.callback))
+            subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.callback))
+            subs.append(session.declare_subscriber(k.control("stop"), self.inbox.callback))
+            subs.append(watch_alive(session, k, self._on_alive))
+            self.pubs = {a: {t: session.declare_publisher(k.agent(a, t)) for t in ("hello", "nash", "step", "event", "status", "result")} for a in self.ids}
+            tokens = [declare_alive(session, k, a) for a in self.ids]
+            t0 = time.perf_counter()
+            await self._hello()
+            t1 = time.perf_counter()
+            strategy = await self._nash()
+            t2 = time.perf_counter()
+            grp = Group(self.sc, strategy, self.idx, self.plant)
+            await self._steps(grp)
+            t3 = time.perf_counter()
+            self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
+            await self._wait(lambda: self.stop_requested, "stop from the launcher", self.opts.stop_timeout)
+        finally:
+            ann = getattr(self, "_announcer", None)
+            if ann is not None:
+                ann.cancel()
+            for t in tokens:
+                t.undeclare()
+            for s in subs:
+                s.undeclare()
+            session.close()

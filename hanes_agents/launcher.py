@@ -1,0 +1,301 @@
+"""``hanes run``: the embedded router, one process per agent (or host group), the results.
+
+The launcher starts a Zenoh router inside its own process on a free loopback port,
+starts the agent processes as clients of it, follows their progress and liveliness,
+and gathers every agent's trajectory into the same ``trajectory.npz`` / ``metrics.json``
+as ``hanes simulate``.  A crashed agent, Ctrl-C or the timeout ends the run cleanly:
+every child is stopped, what arrived is written and marked incomplete, and the exit
+status says why.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from hanes_bus import codec
+from hanes_bus.bridge import AsyncInbox
+from hanes_bus.keys import RunKeys, new_run_id
+from hanes_bus.liveliness import watch_alive
+from hanes_bus.session import EmbeddedRouter
+
+from .core import build_plant, reference, true_errors
+from .experiment import build_metrics, nash_summary, write_json, write_trajectory
+from .nash import solve
+from .scenario.model import Scenario
+from .simulate import SimResult, jump_counter, number_jumps
+
+EXIT_RUN_FAILED = 1
+
+
+class RunFailed(RuntimeError):
+    """The run could not complete (the message says why)."""
+
+
+@dataclass
+class RunOptions:
+    scenario_path: Path
+    overrides: Sequence[str]
+    out_dir: Path
+    mode: str = "lockstep"
+    agents_per_process: int = 1
+    timeout: float | None = None  # whole run; default grows with the number of steps
+    lease_ms: int = 1000
+    progress: bool = True
+
+
+@dataclass
+class _Child:
+    agents: list[str]
+    proc: subprocess.Popen
+    log: Path
+    done: set[str] = field(default_factory=set)
+
+
+def groups(sc: Scenario, per_process: int) -> list[list[str]]:
+    ids = [a.id for a in sc.agents]
+    return [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
+
+
+class _Progress:
+    """One status line on stderr: rewritten in place on a terminal, every 10 % otherwise."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled
+        self.tty = sys.stderr.isatty()
+        self.last_decile = -1
+        self.t0 = time.monotonic()
+
+    def show(self, step: int, results: int, n_agents: int) -> None:
+        if not self.enabled:
+            return
+        frac = step / max(1, self.total - 1)
+        line = f"hanes run: step {step + 1}/{self.total} ({100 * frac:3.0f} %), results {results}/{n_agents}, {time.monotonic() - self.t0:5.1f} s"
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif int(frac * 10) > self.last_decile:
+            self.last_decile = int(frac * 10)
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr)
+
+
+class Launcher:
+    def __init__(self, sc: Scenario, opts: RunOptions):
+        self.sc, self.opts = sc, opts
+        self.run_id = new_run_id()
+        self.keys = RunKeys(self.run_id)
+        self.results: dict[str, dict[str, Any]] = {}
+        self.children: list[_Child] = []
+        self.lost: list[str] = []
+        self.progress_step = -1
+        self.decoder = codec.Decoder()
+
+    # -- children -------------------------------------------------------------------------
+
+    def _spawn(self, endpoint: str) -> None:
+        logs = self.opts.out_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        for g in groups(self.sc, self.opts.agents_per_process):
+            cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
+            cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms)]
+            for o in self.opts.overrides:
+                cmd += ["--set", o]
+            log = logs / f"host-{g[0]}.log"
+            with open(log, "wb") as fh:
+                proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            self.children.append(_Child(g, proc, log))
+
+    def _check_children(self) -> None:
+        for c in self.children:
+            rc = c.proc.poll()
+            if rc is not None and rc != 0 and set(c.agents) - set(self.results):
+                tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
+                raise RunFailed(f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})")
+
+    def _stop_children(self, grace: float = 5.0) -> None:
+        """Wait up to ``grace`` s for the children to exit, then kill what is left."""
+        deadline = time.monotonic() + grace
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for c in self.children:
+            if c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                c.proc.wait()
+
+    # -- bus ------------------------------------------------------------------------------
+
+    def _absorb(self, item: tuple[str, bytes]) -> None:
+        key, data = item
+        try:
+            _, agent_id, topic = self.keys.parse(key)
+        except ValueError:
+            return
+        msg = self.decoder.try_decode(data)
+        if msg is None:
+            return
+        if topic == "result":
+            self.results[agent_id] = msg.body
+        elif topic == "status":
+            self.progress_step = max(self.progress_step, msg.step)
+
+    def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
+        if not alive:
+            self.loop.call_soon_threadsafe(self.lost.append, agent_id)
+
+    async def _collect(self, bar: _Progress) -> None:
+        N = self.sc.N
+        timeout = self.opts.timeout if self.opts.timeout is not None else 60.0 + self.sc.steps * self.sc.N / 500.0
+        deadline = time.monotonic() + timeout
+        while len(self.results) < N:
+            try:
+                self._absorb(await asyncio.wait_for(self.inbox.get(), timeout=0.1))
+                while True:
+                    self._absorb(self.inbox.get_nowait())
+            except (asyncio.TimeoutError, asyncio.QueueEmpty):
+                pass
+            bar.show(max(self.progress_step, 0), len(self.results), N)
+            self._check_children()
+            gone = [a for a in self.lost if a not in self.results]
+            if gone:
+                await asyncio.sleep(0.2)  # its result may still be in flight
+                self._drain()
+                gone = [a for a in self.lost if a not in self.results]
+                if gone:
+                    raise RunFailed(f"agent {', '.join(sorted(set(gone)))} disappeared (liveliness lost) before finishing")
+            if time.monotonic() > deadline:
+                raise RunFailed(f"timeout: {len(self.results)}/{N} agents finished within {timeout:.0f} s")
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self._absorb(self.inbox.get_nowait())
+            except asyncio.QueueEmpty:
+                return
+
+    async def _run(self) -> dict[str, Any]:
+        self.loop = asyncio.get_running_loop()
+        self.inbox = AsyncInbox(self.loop)
+        bar = _Progress(self.sc.steps, self.opts.progress)
+        reason = None
+        t0 = time.perf_counter()
+        with EmbeddedRouter(lease_ms=self.opts.lease_ms) as router:
+            s = router.session
+            subs = [
+                s.declare_subscriber(self.keys.agents("result"), self.inbox.callback),
+                s.declare_subscriber(self.keys.agents("status"), self.inbox.callback),
+                watch_alive(s, self.keys, self._on_alive),
+            ]
+            stop_pub = s.declare_publisher(self.keys.control("stop"))
+            try:
+                self._spawn(router.endpoint)
+                await self._collect(bar)
+            except RunFailed as exc:
+                reason = str(exc)
+            except (KeyboardInterrupt, asyncio.CancelledError):
+                reason = "interrupted"
+            finally:
+                bar.close()
+                stop_pub.put(b"")
+                if reason is not None:
+                    for c in self.children:
+                        if c.proc.poll() is None:
+                            try:
+                                os.killpg(c.proc.pid, signal.SIGTERM)
+                            except ProcessLookupError:
+                                pass
+                self._stop_children()
+                for sub in subs:
+                    sub.undeclare()
+        return self._write(reason, time.perf_counter() - t0)
+
+    # -- results --------------------------------------------------------------------------
+
+    def _assemble(self) -> SimResult:
+        sc = self.sc
+        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+        plant = build_plant(sc)
+        x = np.full((K, N, n), np.nan)
+        u = np.full((K, N, m), np.nan)
+        e = np.full((K, N, n), np.nan)
+        V = np.full((K, N), np.nan)
+        bc = np.zeros((K, N), dtype=bool)
+        P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
+        jumps, events = [], []
+        declined = np.zeros(N, dtype=np.int64)
+        sent = delivered = dropped = 0
+        broadcasts = {}
+        for aid, r in self.results.items():
+            i = int(r["index"])
+            x[:, i], u[:, i], e[:, i], V[:, i], bc[:, i] = r["x"], r["u"], r["e"], r["V"], r["broadcast"]
+            if P_hat is not None and "P_hat" in r:
+                P_hat[:, i] = r["P_hat"]
+            jumps += r["jumps"]
+            events += r["events"]
+            declined[i] = r["declined"]
+            sent += r["links_sent"]
+            delivered += r["delivered"]
+            dropped += r["dropped"]
+            broadcasts[aid] = r["broadcasts"]
+        t = np.arange(K) * sc.dt
+        ref = np.array([reference(sc, tk, n)[0] for tk in t])
+        jumps = number_jumps(jumps, {a.id: i for i, a in enumerate(sc.agents)})
+        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref), jump_counter(jumps, K), V, ref, bc, P_hat, jumps, events)
+        res.messages = {"sent": sent, "delivered": delivered, "dropped": dropped, "in_flight": sent - delivered - dropped, "broadcasts": broadcasts}
+        res.declined = declined
+        loops = [r["wall"]["loop_s"] for r in self.results.values()]
+        res.loop_s = max(loops) if loops else 0.0
+        return res
+
+    def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
+        sc, out = self.sc, self.opts.out_dir
+        out.mkdir(parents=True, exist_ok=True)
+        res = self._assemble()
+        complete = reason is None and len(self.results) == sc.N
+        t0 = time.perf_counter()
+        nash = nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
+        agents_nash = {a: r["nash"] for a, r in self.results.items()}
+        if agents_nash:
+            nash["residual"] = max(v["residual"] for v in agents_nash.values())
+            nash["iterations"] = max(v["iterations"] for v in agents_nash.values())
+            nash["distributed"] = all(v["distributed"] for v in agents_nash.values())
+            nash["solve_s"] = max(r["wall"]["nash_s"] for r in self.results.values())
+        nash["gap_s"] = time.perf_counter() - t0
+        if complete:
+            m = build_metrics(sc, res, nash, mode=self.opts.mode)
+        else:
+            m = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": self.opts.mode, "nash": nash}
+            m["jumps"], m["messages"] = res.jumps, res.messages
+        m["complete"] = complete
+        m["reason"] = reason
+        m["run_id"] = self.run_id
+        m["wall_s"] = wall_s
+        m["agents"] = {
+            a: {"messages": {k: r[k] for k in ("links_sent", "delivered", "dropped", "broadcasts")}, "links": r["links"], "wall": r["wall"], "codec": r["codec"]}
+            for a, r in sorted(self.results.items())
+        }
+        m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
+        m["processes"] = len(self.children)
+        write_trajectory(out / "trajectory.npz", res)
+        write_json(out / "metrics.json", m)
+        return m
+
+    def run(self) -> dict[str, Any]:
+        return asyncio.run(self._run())
