@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+import zenoh
 
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
@@ -97,6 +98,7 @@ class Host:
         self.seq = {a: 0 for a in self.ids}
         self.counts = {"ticks": 0, "states": 0, "foreign": 0}
         self.stop_requested = False
+        self.finished = False
         self.lost: set[str] = set()
         self.stats: dict[str, Any] = {}
 
@@ -145,7 +147,7 @@ class Host:
             self._drain()
             if ready():
                 return
-            if self.lost and self.opts.on_peer_loss == "stop":
+            if self.lost and self.opts.on_peer_loss == "stop" and not self.finished:
                 raise PeerLost(f"{', '.join(sorted(self.lost))} disappeared while waiting for {what}")
             left = deadline - time.monotonic()
             if left <= 0:
@@ -329,7 +331,14 @@ class Host:
             subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.callback))
             subs.append(session.declare_subscriber(k.control("stop"), self.inbox.callback))
             subs.append(watch_alive(session, k, self._on_alive))
-            self.pubs = {a: {t: session.declare_publisher(k.agent(a, t)) for t in ("hello", "nash", "step", "event", "status", "result")} for a in self.ids}
+            # Lockstep cannot lose a message (a lost tick stalls the barrier), so publishers
+            # block instead of dropping when Zenoh's queue is full; step and nash messages
+            # are small and latency-bound, so they skip batching (express).
+            block = zenoh.CongestionControl.BLOCK
+            self.pubs = {
+                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block, express=t in ("step", "nash")) for t in ("hello", "nash", "step", "event", "status", "result")}
+                for a in self.ids
+            }
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
             await self._hello()
@@ -340,6 +349,7 @@ class Host:
             await self._steps(grp)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
+            self.finished = True  # from now on a neighbour leaving is no longer a failure
             await self._wait(lambda: self.stop_requested, "stop from the launcher", self.opts.stop_timeout)
         finally:
             ann = getattr(self, "_announcer", None)

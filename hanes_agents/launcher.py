@@ -293,6 +293,7 @@ class Launcher:
         }
         m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
         m["processes"] = len(self.children)
+        m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode
         write_trajectory(out / "trajectory.npz", res)
         write_json(out / "metrics.json", m)
         return m
