@@ -1,0 +1,509 @@
+"""hanes_bus: codec, key schema, real Zenoh sessions on 127.0.0.1, liveliness, link layer."""
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from hanes_bus import faults
+from hanes_bus.bridge import AsyncInbox
+from hanes_bus.codec import SCHEMA_VERSION, CodecError, Decoder, decode, encode
+from hanes_bus.faults import FaultModel, LinkFault
+from hanes_bus.keys import TOPICS, RunKeys, new_run_id, validate_id
+from hanes_bus.link import LinkLayer
+from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
+from hanes_bus.session import (
+    EmbeddedRouter,
+    client_config,
+    config_from_file,
+    free_port,
+    open_session,
+    peer_config,
+    router_config,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_for(pred, timeout=2.0):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.002)
+    return True
+
+
+# ---------------------------------------------------------------- codec
+
+
+def test_codec_round_trip_nested_and_bit_exact():
+    rng = np.random.default_rng(1)
+    # Random bit patterns cover subnormals, -0.0 and infinities; NaN patterns are masked out.
+    bits = rng.integers(0, 2**63, size=(3, 4), dtype=np.int64).view(np.float64)
+    bits[np.isnan(bits)] = -0.0
+    body = {
+        "x": bits,
+        "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+        "ints": {"i8": np.arange(-3, 3, dtype=np.int8), "u64": np.array([2**64 - 1], dtype=np.uint64)},
+        "flags": np.array([True, False]),
+        "c": np.array([1 + 2j], dtype=np.complex128),
+        "empty": np.zeros((0, 3)),
+        "scalar0d": np.array(3.5),
+        "nested": [1, 2.5, None, True, "s", b"raw", {"deep": [np.eye(2, dtype=np.float32)]}],
+        7: "int key",
+        "np_scalars": [np.float64(1.25), np.int64(-4), np.bool_(True)],
+        "inf": float("inf"),
+    }
+    m = decode(encode("step", "a1", 5, 12, 0.12, body, wall=123.5))
+    assert (m.version, m.kind, m.sender, m.seq, m.step, m.t, m.wall) == (SCHEMA_VERSION, "step", "a1", 5, 12, 0.12, 123.5)
+    b = m.body
+    assert b["x"].dtype == np.float64 and b["x"].shape == (3, 4)
+    assert b["x"].tobytes() == bits.tobytes()  # bit exact, -0.0 included
+    np.testing.assert_array_equal(b["fortran"], body["fortran"])
+    for k, v in body["ints"].items():
+        assert b["ints"][k].dtype == v.dtype and np.array_equal(b["ints"][k], v)
+    assert b["flags"].dtype == bool and b["flags"].tolist() == [True, False]
+    assert b["c"].dtype == np.complex128 and b["c"][0] == 1 + 2j
+    assert b["empty"].shape == (0, 3)
+    assert b["scalar0d"].shape == () and b["scalar0d"] == 3.5
+    assert b["nested"][:6] == [1, 2.5, None, True, "s", b"raw"]
+    deep = b["nested"][6]["deep"][0]
+    assert deep.dtype == np.float32 and np.array_equal(deep, np.eye(2))
+    assert b[7] == "int key"
+    assert b["np_scalars"] == [1.25, -4, True]
+    assert b["inf"] == float("inf")
+    b["x"][0, 0] = 1.0  # decoded arrays are ordinary writable arrays
+
+
+def test_codec_header_defaults_and_byte_order():
+    before = time.time()
+    m = decode(encode("hello", "n", 0, 0, 0.0, {"be": np.arange(3, dtype=">i4")}))
+    assert before <= m.wall <= time.time()
+    assert m.body["be"].dtype == np.dtype("<i4") and m.body["be"].tolist() == [0, 1, 2]
+    with pytest.raises(TypeError):
+        encode("k", "s", 0, 0, 0.0, {"o": np.array([object()])})
+    with pytest.raises(TypeError):
+        encode("k", "s", 0, 0, 0.0, [1, 2])  # body must be a dict
+
+
+def test_codec_rejects_and_counts_bad_messages():
+    good = encode("step", "a", 1, 1, 0.01, {"x": np.ones(2)})
+    header = [SCHEMA_VERSION, "step", "a", 1, 1, 0.01, 1.0]
+    cases = {
+        "malformed": [
+            b"",
+            b"\xc1",  # a byte msgpack never uses
+            good[:-3],  # truncated
+            good + b"\x00",  # trailing data
+            msgpack.packb({"not": "a list"}),
+            msgpack.packb(["1", "step"]),  # version not an int
+            msgpack.packb([*header]),  # body missing
+            msgpack.packb([SCHEMA_VERSION, "step", "a", "1", 1, 0.01, 1.0, {}]),  # seq not an int
+            msgpack.packb([*header, {"x": msgpack.ExtType(9, b"??")}]),  # unknown extension
+            msgpack.packb([*header, {"x": msgpack.ExtType(1, msgpack.packb(["<f8", [3], b"\0" * 8]))}]),
+            msgpack.packb([*header, {"x": msgpack.ExtType(1, msgpack.packb(["|O", [1], b"\0" * 8]))}]),
+        ],
+        "version": [
+            msgpack.packb([SCHEMA_VERSION + 1, "step", "a", 1, 1, 0.01, 1.0, {}]),
+            msgpack.packb([0, "anything", "else"]),
+        ],
+        "nan": [
+            encode("step", "a", 1, 1, float("nan"), {}),
+            encode("step", "a", 1, 1, 0.0, {}, wall=float("nan")),
+            encode("step", "a", 1, 1, 0.0, {"v": float("nan")}),
+            encode("step", "a", 1, 1, 0.0, {"deep": [{"v": [1.0, float("nan")]}]}),
+            encode("step", "a", 1, 1, 0.0, {"x": np.array([[0.0, np.nan]])}),
+            encode("step", "a", 1, 1, 0.0, {"x": np.array([np.nan], dtype=np.float32)}),
+            encode("step", "a", 1, 1, 0.0, {"c": np.array([complex(0, np.nan)])}),
+        ],
+    }
+    dec = Decoder()
+    for reason, payloads in cases.items():
+        for p in payloads:
+            with pytest.raises(CodecError) as err:
+                decode(p)
+            assert err.value.reason == reason, (reason, p)
+            assert dec.try_decode(p) is None
+    assert dec.counts == {k: len(v) for k, v in cases.items()}
+    assert dec.try_decode(good).body["x"].tolist() == [1.0, 1.0] and dec.ok == 1
+
+
+def test_codec_is_fast():
+    x = np.arange(4.0)
+    n = 2000
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for k in range(n):
+            decode(encode("step", "3", k, k, k * 0.01, {"x": x, "fired": True}))
+        best = min(best, (time.perf_counter() - t0) / n)
+    assert best < 50e-6, f"encode+decode took {best * 1e6:.1f} us"
+
+
+# ---------------------------------------------------------------- keys
+
+
+def test_keys_format_and_parse():
+    k = RunKeys("r1")
+    assert k.agent("7", "step") == "hanes/r1/agent/7/step"
+    assert k.agents("nash") == "hanes/r1/agent/*/nash"
+    assert k.alive("7") == "hanes/r1/alive/7" and k.alive_all() == "hanes/r1/alive/*"
+    assert k.control("stop") == "hanes/r1/control/stop"
+    assert k.namespace() == "hanes/r1/**"
+    for topic in TOPICS:
+        assert k.parse(k.agent("a_b-3", topic)) == ("agent", "a_b-3", topic)
+    assert k.parse(k.alive("x")) == ("alive", "x", None)
+    assert k.parse(k.control("stop")) == ("control", None, "stop")
+    for bad in ["hanes/r2/agent/7/step", "hanes/r1/agent/7/bogus", "hanes/r1/agent/*/step", "hanes/r1/alive", "hanes/r1"]:
+        with pytest.raises(ValueError):
+            k.parse(bad)
+    with pytest.raises(ValueError, match="unknown topic"):
+        k.agent("7", "steps")
+    for bad in ["", "a/b", "*", "**", "a*", "$*", "a b", "é", None, 3]:
+        with pytest.raises(ValueError, match="letters, digits"):
+            validate_id(bad)
+    with pytest.raises(ValueError):
+        RunKeys("run/1")
+    with pytest.raises(ValueError):
+        k.agent("a/b", "step")
+
+
+def test_new_run_id_is_key_safe_and_unique():
+    ids = {new_run_id() for _ in range(200)}
+    assert len(ids) == 200
+    for r in ids:
+        validate_id(r)
+        date, clock, tail = r.split("-")
+        assert len(date) == 8 and len(clock) == 6 and len(tail) == 6
+
+
+def test_runs_do_not_intersect():
+    runs = ["a", "ab", "a-b", "a_b", new_run_id(), new_run_id()]
+    for ra in runs:
+        ka = RunKeys(ra)
+        exprs = [ka.agent("1", "step"), ka.agents("step"), ka.alive("1"), ka.alive_all(), ka.control("stop"), ka.namespace()]
+        assert zenoh.KeyExpr(ka.namespace()).includes(ka.agent("1", "step"))
+        for rb in runs:
+            if rb == ra:
+                continue
+            other = zenoh.KeyExpr(RunKeys(rb).namespace())
+            assert not any(other.intersects(e) for e in exprs), (ra, rb)
+
+
+# ---------------------------------------------------------------- sessions
+
+
+def test_configs_are_explicit():
+    r = router_config(["tcp/127.0.0.1:7000"], lease_ms=500)
+    assert json.loads(r.get_json("mode")) == "router"
+    assert json.loads(r.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7000"]
+    assert json.loads(r.get_json("connect/endpoints")) == []
+    assert json.loads(r.get_json("transport/link/tx/lease")) == 500
+    c = client_config(["tcp/127.0.0.1:7000"])
+    assert json.loads(c.get_json("mode")) == "client"
+    assert json.loads(c.get_json("listen/endpoints")) == []
+    p = peer_config(["tcp/127.0.0.1:7000"])
+    assert json.loads(p.get_json("listen/endpoints")) == []  # not all interfaces
+    for cfg in (r, c, p):
+        assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(cfg.get_json("scouting/gossip/enabled")) is False
+    with pytest.raises(TypeError):
+        client_config("tcp/127.0.0.1:7000")  # a bare string, not a list
+    with pytest.raises(ValueError):
+        client_config(["127.0.0.1:7000"])
+    with pytest.raises(ValueError):
+        router_config(["tcp/127.0.0.1:7000"], lease_ms=0)
+
+
+def test_config_from_file(tmp_path):
+    f = tmp_path / "zenoh.json5"
+    f.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } } // json5\n')
+    c = config_from_file(f)
+    assert json.loads(c.get_json("mode")) == "client"
+    assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+
+
+@pytest.fixture
+def router():
+    with EmbeddedRouter() as r:
+        yield r
+
+
+@pytest.fixture
+def open_client(router):
+    opened = []
+
+    def _open(**kw):
+        s = open_session(client_config([router.endpoint], **kw))
+        opened.append(s)
+        return s
+
+    try:
+        yield _open
+    finally:
+        for s in opened:
+            s.close()
+
+
+def test_embedded_router_is_on_loopback():
+    with EmbeddedRouter() as r:
+        assert r.endpoint.startswith("tcp/127.0.0.1:")
+        s = open_session(client_config([r.endpoint]))
+        try:
+            assert [str(z) for z in s.info.routers_zid()] == [str(r.session.info.zid())]
+        finally:
+            s.close()
+        sess = r.session
+    assert sess.is_closed() and r.session is None
+    with pytest.raises(zenoh.ZError):  # nothing listens there any more
+        open_session(client_config([r.endpoint])).close()
+
+
+def test_pub_sub_through_router_and_run_isolation(open_client):
+    run_a, run_b = RunKeys("runA"), RunKeys("runB")
+    pub_s, sub_s = open_client(), open_client()
+    got_a, got_b = [], []
+    sub_b = sub_s.declare_subscriber(run_b.namespace(), lambda s: got_b.append(str(s.key_expr)))
+    sub_a = sub_s.declare_subscriber(run_a.agents("step"), lambda s: got_a.append((str(s.key_expr), s.payload.to_bytes())))
+    pub = pub_s.declare_publisher(run_a.agent("1", "step"))
+    assert wait_for(lambda: pub.matching_status.matching)
+    payload = encode("step", "1", 0, 0, 0.0, {"x": np.arange(3.0)})
+    pub.put(payload)
+    pub_s.put(run_a.control("stop"), b"")
+    assert wait_for(lambda: len(got_a) == 1)
+    key, data = got_a[0]
+    assert key == run_a.agent("1", "step") and decode(data).body["x"].tolist() == [0.0, 1.0, 2.0]
+    time.sleep(0.05)
+    assert got_b == []
+    sub_a.undeclare()
+    sub_b.undeclare()
+
+
+def test_peers_meshed_explicitly(router):
+    # A router does not relay between two peers of its region (Zenoh >= 1.9), so peers
+    # must be connected to each other: here b connects to a's loopback listener.
+    a_ep = f"tcp/127.0.0.1:{free_port()}"
+    a = open_session(peer_config([router.endpoint], [a_ep]))
+    b = None
+    try:
+        b = open_session(peer_config([router.endpoint, a_ep]))
+        got = []
+        b.declare_subscriber("hanes/p/**", lambda s: got.append(s.payload.to_bytes()))
+        pub = a.declare_publisher("hanes/p/x")
+        assert wait_for(lambda: pub.matching_status.matching)
+        pub.put(b"hi")
+        assert wait_for(lambda: got == [b"hi"])
+    finally:
+        if b is not None:
+            b.close()
+        a.close()
+
+
+# ---------------------------------------------------------------- asyncio bridge
+
+
+def test_async_inbox_delivers_in_order(open_client):
+    keys = RunKeys("inbox")
+    pub_s, sub_s = open_client(), open_client()
+    n = 300
+
+    async def main():
+        inbox = AsyncInbox(asyncio.get_running_loop())
+        sub = sub_s.declare_subscriber(keys.agents("step"), inbox.callback)
+        pub = pub_s.declare_publisher(keys.agent("3", "step"))
+        while not pub.matching_status.matching:
+            await asyncio.sleep(0.002)
+        caller = threading.get_ident()
+        threads = set()
+        sub2 = sub_s.declare_subscriber(keys.agents("step"), lambda s: threads.add(threading.get_ident()))
+        # Publish from another thread so the loop is free to receive meanwhile.
+        t = threading.Thread(target=lambda: [pub.put(encode("step", "3", k, k, 0.0, {})) for k in range(n)])
+        t.start()
+        got = [await asyncio.wait_for(inbox.get(), 2.0) for _ in range(n)]
+        t.join()
+        assert [decode(p).seq for _, p in got] == list(range(n))
+        assert {k for k, _ in got} == {keys.agent("3", "step")}
+        assert inbox.received == n and inbox.errors == 0 and inbox.qsize() == 0
+        assert caller not in threads  # callbacks really ran on Zenoh's threads
+        with pytest.raises(asyncio.QueueEmpty):
+            inbox.get_nowait()
+        sub.undeclare()
+        sub2.undeclare()
+
+    asyncio.run(main())
+
+
+def test_async_inbox_overflow_and_closed_loop(open_client):
+    keys = RunKeys("inbox2")
+    pub_s, sub_s = open_client(), open_client()
+    pub = pub_s.declare_publisher(keys.agent("1", "step"))
+    inbox_box, subs = [], []
+
+    async def main():
+        inbox = AsyncInbox(asyncio.get_running_loop(), maxsize=2)
+        inbox_box.append(inbox)
+        subs.append(sub_s.declare_subscriber(keys.agents("step"), inbox.callback))
+        while not pub.matching_status.matching:
+            await asyncio.sleep(0.002)
+        for k in range(5):
+            pub.put(encode("step", "1", k, k, 0.0, {}))
+        # Blocking the loop lets all five land before it runs the scheduled puts.
+        assert wait_for(lambda: inbox.received == 5)
+        await asyncio.sleep(0.01)
+        assert inbox.qsize() == 2 and inbox.overflow == 3
+        assert [decode(inbox.get_nowait()[1]).seq for _ in range(2)] == [3, 4]  # newest kept
+
+    asyncio.run(main())  # closes the loop; the subscriber is still declared
+    inbox = inbox_box[0]
+    pub.put(encode("step", "1", 9, 9, 0.0, {}))
+    assert wait_for(lambda: inbox.errors == 1)  # counted, not raised into Zenoh
+
+
+# ---------------------------------------------------------------- liveliness
+
+CHILD = """
+import sys
+from hanes_bus.keys import RunKeys
+from hanes_bus.liveliness import declare_alive
+from hanes_bus.session import client_config, open_session
+endpoint, run, agent, lease = sys.argv[1:5]
+s = open_session(client_config([endpoint], lease_ms=int(lease) if lease != "-" else None))
+token = declare_alive(s, RunKeys(run), agent)
+print("ready", flush=True)
+sys.stdin.read()  # until the test closes stdin (or kills us)
+"""
+
+
+@pytest.fixture
+def spawn_agent(router):
+    procs = []
+
+    def _spawn(run, agent, lease="-"):
+        env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        p = subprocess.Popen(
+            [sys.executable, "-c", CHILD, router.endpoint, run, agent, str(lease)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=REPO,
+        )
+        procs.append(p)
+        assert p.stdout.readline().strip() == b"ready"
+        return p
+
+    try:
+        yield _spawn
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()  # SIGKILL also ends a SIGSTOPped process
+            p.wait(5)
+            p.stdin.close()
+            p.stdout.close()
+
+
+def _watch(session, keys):
+    events, cond = [], threading.Condition()
+
+    def on_change(agent, alive):
+        with cond:
+            events.append((agent, alive))
+            cond.notify_all()
+
+    def wait_event(ev, timeout=2.0):
+        with cond:
+            return cond.wait_for(lambda: ev in events, timeout)
+
+    return watch_alive(session, keys, on_change), events, wait_event
+
+
+def test_liveliness_of_a_killed_process(open_client, spawn_agent):
+    keys = RunKeys("live")
+    s = open_client()
+    sub, events, wait_event = _watch(s, keys)
+    p = spawn_agent("live", "7")
+    assert wait_event(("7", True))
+    assert alive_now(s, keys) == {"7"}
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGKILL)
+    assert wait_event(("7", False), timeout=2.0)
+    assert time.monotonic() - t0 < 2.0
+    assert alive_now(s, keys) == set()
+    sub.undeclare()
+
+
+def test_liveliness_history_undeclare_and_other_runs(open_client, spawn_agent):
+    keys = RunKeys("live2")
+    s, other = open_client(), open_client()
+    token = declare_alive(other, keys, "a")
+    declare_alive(other, RunKeys("elsewhere"), "b")
+    sub, events, wait_event = _watch(s, keys)
+    assert wait_event(("a", True))  # history: announced before the watcher existed
+    token.undeclare()
+    assert wait_event(("a", False))
+    assert alive_now(s, keys) == set() and ("b", True) not in events
+    sub.undeclare()
+
+
+def test_liveliness_lease_of_a_stopped_process(open_client, spawn_agent):
+    keys = RunKeys("live3")
+    s = open_client()
+    sub, events, wait_event = _watch(s, keys)
+    p = spawn_agent("live3", "9", lease=300)
+    assert wait_event(("9", True))
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGSTOP)  # socket stays open: only the lease can tell
+    assert wait_event(("9", False), timeout=2.0)
+    assert 0.1 < time.monotonic() - t0 < 1.0
+    sub.undeclare()
+
+
+# ---------------------------------------------------------------- link layer
+
+
+def test_link_layer_matches_shared_fault_decisions():
+    seed = 42
+    fm = FaultModel(
+        default=LinkFault(delay=2, loss=0.3),
+        overrides={(1, 0): LinkFault(), (0, 2): LinkFault(delay=1, loss=1.0)},
+    )
+    events = []
+    ll = LinkLayer(seed, fm, on_event=lambda *e: events.append(e))
+    steps = np.arange(400)
+    for src, dst in [(0, 1), (1, 0), (0, 2), (2, 1)]:
+        lf = fm.link(src, dst)
+        want = faults.dropped(seed, src, dst, steps, lf.loss)
+        got = [ll.decide(src, dst, int(s)) for s in steps]
+        assert [g.dropped for g in got] == want.tolist()
+        for s in (0, 1, 255, 256, 257, 399):  # scalar calls agree too, across block boundaries
+            assert got[s].dropped == faults.dropped(seed, src, dst, s, lf.loss)
+        for s, g in zip(steps, got):
+            assert g.delay_steps == faults.delay_steps(src, dst, int(s), lf.delay)
+            assert g.arrival_step == s + g.delay_steps
+    st = ll.stats()
+    assert list(st) == ["0->1", "0->2", "1->0", "2->1"]
+    assert st["1->0"] == {"received": 400, "delivered": 400, "dropped": 0, "delayed": 0, "delay_steps": 0}
+    assert st["0->2"]["dropped"] == 400 and st["0->2"]["delivered"] == 0
+    for s in st.values():
+        assert s["received"] == s["delivered"] + s["dropped"] == 400
+    lossy = st["0->1"]
+    assert 80 < lossy["dropped"] < 160  # ~30 % of 400
+    assert lossy["delayed"] == lossy["delivered"] and lossy["delay_steps"] == 2 * lossy["delivered"]
+    tot = ll.totals()
+    assert tot["received"] == 1600 and tot["dropped"] == sum(s["dropped"] for s in st.values())
+    drops = [e for e in events if e[0] == "drop"]
+    delays = [e for e in events if e[0] == "delay"]
+    assert len(drops) == tot["dropped"] and len(delays) == tot["delayed"]
+    assert all(e[4] == 2 for e in delays if (e[1], e[2]) == (0, 1))
+    assert ll.delay_seconds(0, 1, 5, 0.01) == pytest.approx(0.02) and ll.delay_seconds(1, 0, 5, 0.01) == 0.0
+    # A fresh layer decides the same in any order: decisions are pure functions of the keys.
+    again = LinkLayer(seed, fm)
+    assert [again.decide(0, 1, int(s)).dropped for s in steps[::-1]] == faults.dropped(seed, 0, 1, steps[::-1], 0.3).tolist()

@@ -1,0 +1,90 @@
+"""Distributed runtime: real agent processes over a real Zenoh router on 127.0.0.1.
+
+Lockstep runs must equal the single-process reference simulator bit for bit (the
+issue allows 1e-12); a killed agent must end the run cleanly, with nothing left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from runtime_helpers import hanes, hosts_running, max_diff, random_graph_scenario, wait_no_hosts
+
+CASES = {
+    "lf": ("scenarios/leader_follower.toml", []),
+    "lf-faults": ("scenarios/leader_follower.toml", ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"]),
+    "pe": ("scenarios/pursuit_evasion.toml", []),
+    "pe-faults": ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
+}
+
+
+def _sets(overrides):
+    return [a for o in overrides for a in ("--set", o)]
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_lockstep_run_equals_simulate(tmp_path, case):
+    path, overrides = CASES[case]
+    sim = hanes("simulate", path, "--out", str(tmp_path / "sim"), *_sets(overrides))
+    assert sim.returncode == 0, sim.stderr
+    run = hanes("run", path, "--out", str(tmp_path / "run"), "--quiet", *_sets(overrides))
+    assert run.returncode == 0, run.stderr + (tmp_path / "run" / "logs").as_posix()
+    assert max_diff(tmp_path / "sim", tmp_path / "run") <= 1e-12
+    ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
+    mr = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert mr["complete"] and mr["processes"] == 4
+    for key in ("t_conv", "e_final", "jumps"):
+        assert mr[key] == ms[key]
+    assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {k: ms["messages"][k] for k in ("sent", "delivered", "dropped")}
+    assert wait_no_hosts() == []
+
+
+def test_random_16_agent_graph_hosted(tmp_path):
+    scen = tmp_path / "random16.toml"
+    scen.write_text(random_graph_scenario(16))
+    for overrides in ([], ["faults.default.loss=0.25", "faults.default.delay=2"]):
+        out_s, out_r = tmp_path / f"sim{len(overrides)}", tmp_path / f"run{len(overrides)}"
+        assert hanes("simulate", str(scen), "--out", str(out_s), *_sets(overrides)).returncode == 0
+        run = hanes("run", str(scen), "--out", str(out_r), "--agents-per-process", "4", "--quiet", *_sets(overrides))
+        assert run.returncode == 0, run.stderr
+        assert max_diff(out_s, out_r) <= 1e-12
+        m = json.loads((out_r / "metrics.json").read_text())
+        assert m["processes"] == 4 and m["nash"]["distributed"] and m["nash"]["iterations"] > 1
+    assert wait_no_hosts() == []
+
+
+def test_killed_agent_ends_the_run_cleanly(tmp_path):
+    out = tmp_path / "kill"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "t_final=600"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            for line in hosts_running():
+                if "--agents 3" in line and "t_final=600" in line:
+                    victim = int(line.split()[0])
+            time.sleep(0.2)
+        assert victim is not None, "agent 3 never started"
+        time.sleep(2.0)  # let it get into the step loop
+        t_kill = time.monotonic()
+        os.kill(victim, signal.SIGKILL)
+        _, err = launcher.communicate(timeout=60)
+        elapsed = time.monotonic() - t_kill
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 1
+    assert "incomplete" in err and ("3" in err)
+    assert elapsed < 20
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and "3" in m["reason"]
+    assert wait_no_hosts() == []
