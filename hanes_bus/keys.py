@@ -17,7 +17,7 @@ import secrets
 import time
 
 ROOT = "hanes"
-TOPICS = ("hello", "nash", "step", "event", "result")
+TOPICS = ("hello", "nash", "step", "event", "status", "result")
 
 _ID = re.compile(r"[A-Za-z0-9_-]+")
 
