@@ -89,7 +89,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale)
     try:
         asyncio.run(Host(sc, ids, opts).run())
     except (PeerLost, TimeoutError) as err:
@@ -103,7 +103,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    opts = RunOptions(args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process, timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet)
+    opts = RunOptions(
+        args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
+        timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
+    )
     m = Launcher(sc, opts).run()
     if not m["complete"]:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
@@ -124,6 +127,17 @@ def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease: how long a stopped peer is still seen alive (default 1000)")
     p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
+    _mode_args(p)
+
+
+def _mode_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (default): a distributed barrier, identical to `hanes simulate`; realtime: tick on the wall clock, use the latest values",
+    )
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X", help="realtime: wall seconds per simulated second (default 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _scenario_args(p)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing; agent logs in DIR/logs)")
-    p.add_argument("--mode", choices=("lockstep",), default="lockstep", help="lockstep: a distributed barrier, identical to `hanes simulate`")
+    _mode_args(p)
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)")
     p.add_argument("--timeout", type=float, default=None, metavar="S", help="give up after S seconds (default 60 s + steps x agents / 500)")
     p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease for liveliness (default 1000)")

@@ -64,6 +64,8 @@ class Options:
     stop_timeout: float = 10.0
     on_peer_loss: str = "stop"  # stop | continue (hold its last value, treat its messages as lost)
     lease_ms: int | None = None
+    mode: str = "lockstep"  # lockstep | realtime
+    time_scale: float = 1.0  # realtime: wall seconds per simulated second
 
 
 @dataclass
@@ -99,6 +101,8 @@ class Host:
         self.counts = {"ticks": 0, "states": 0, "foreign": 0}
         self.stop_requested = False
         self.finished = False
+        self.start_at: float | None = None
+        self.rt_arrivals: list[tuple[str, int, np.ndarray, float]] = []
         self.lost: set[str] = set()
         self.stats: dict[str, Any] = {}
 
@@ -120,13 +124,21 @@ class Host:
         if kind == "control":
             if topic == "stop":
                 self.stop_requested = True
+            elif topic == "start":
+                msg = self.decoder.try_decode(data)
+                if msg is not None:
+                    self.start_at = float(msg.body["t0"])
             return
         msg = self.decoder.try_decode(data)
         if msg is None or agent_id not in self.peers:
             return
         peer = self.peers[agent_id]
         if topic == "step":
-            peer.steps[msg.step] = msg.body.get("x") if msg.kind == "state" else None
+            if self.opts.mode == "realtime":
+                if msg.kind == "state":
+                    self.rt_arrivals.append((agent_id, msg.step, msg.body["x"], msg.wall))
+            else:
+                peer.steps[msg.step] = msg.body.get("x") if msg.kind == "state" else None
         elif topic == "nash":
             peer.nash[int(msg.body["round"])] = (msg.body.get("P"), float(msg.body["delta"]))
         elif topic == "hello":
@@ -280,6 +292,71 @@ class Host:
                 self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
                 await asyncio.sleep(0)  # let the hello announcer run
 
+    async def _steps_realtime(self, grp: Group) -> dict[str, Any]:
+        """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.
+
+        Link delays are injected in wall time: a state sent at wall time w on a link with
+        delay d steps is released to the receiver at w + d * period.  Returns lateness
+        statistics: lateness = tick start - deadline; a miss is a tick whose work ended
+        after the next deadline.
+        """
+        sc, idx = self.sc, self.idx
+        period = sc.dt * self.opts.time_scale
+        row_of = {i: q for q, i in enumerate(idx)}
+        id_index = {a.id: i for i, a in enumerate(sc.agents)}
+        listeners = {j: [i for i in idx if j in self.in_nb[i]] for j in range(sc.N)}
+        self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
+        await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
+        t0 = self.start_at
+        pending: list[tuple[float, int, int, int, np.ndarray]] = []  # (release, src, dst, send step, x)
+        late = np.zeros(sc.steps)
+        missed = 0
+        last_status = 0.0
+        for k in range(sc.steps):
+            deadline = t0 + k * period
+            wait = deadline - time.time()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            start = time.time()
+            late[k] = start - deadline
+            for jp in grp.jump(k):
+                self._send(jp["agent"], "event", "jump", k, jp)
+            bc = grp.broadcast(k)
+            for q, i in enumerate(idx):
+                if bc[q]:
+                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q].copy()})
+                    self.counts["states"] += 1
+                    for d_i in listeners[i]:  # hosted listeners get it through memory
+                        pending.append((start + sc.faults.link(i, d_i).delay * period, i, d_i, k, grp.x[q].copy()))
+            self._drain()
+            for a, s_, x, wall in self.rt_arrivals:
+                j = id_index[a]
+                for d_i in listeners[j]:
+                    pending.append((wall + sc.faults.link(j, d_i).delay * period, j, d_i, s_, x))
+            self.rt_arrivals.clear()
+            now = time.time()
+            due = [p for p in pending if p[0] <= now]
+            pending = [p for p in pending if p[0] > now]
+            rows, srcs, sends, vals = [], [], [], []
+            for _, j, i, s_, x in sorted(due, key=lambda p: p[3]):
+                self._deliver(j, i, s_, row_of[i], x, rows, srcs, sends, vals)
+            if rows:
+                grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
+            grp.control(k)
+            if time.time() > deadline + period:
+                missed += 1
+            if start - last_status > PROGRESS_PERIOD_S:
+                last_status = start
+                self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
+        return {
+            "period_s": period,
+            "lateness_p50_s": float(np.percentile(late, 50)),
+            "lateness_p99_s": float(np.percentile(late, 99)),
+            "lateness_max_s": float(late.max()),
+            "missed": int(missed),
+            "miss_rate": missed / sc.steps,
+        }
+
     def _deliver(self, src: int, dst: int, s: int, row: int, x, rows, srcs, sends, vals) -> None:
         if self.link.decide(src, dst, s).dropped:
             return
@@ -311,6 +388,9 @@ class Host:
                 "nash": {"solver": strategy.solver, "residual": strategy.residual, "iterations": strategy.iterations, "distributed": bool(strategy.info.get("distributed", False))},
                 "wall": wall,
                 "codec": dict(self.decoder.counts),
+                "timing": self.stats.get("timing"),
+                "states": int(grp.broadcasts[q]),
+                "ticks": 0 if self.opts.mode == "realtime" else int(self.sc.steps - grp.broadcasts[q]),
             }
             if grp.rec_P_hat is not None:
                 body["P_hat"] = grp.rec_P_hat[:, q].copy()
@@ -330,6 +410,7 @@ class Host:
             subs.append(session.declare_subscriber(k.agents("nash"), self.inbox.callback))
             subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.callback))
             subs.append(session.declare_subscriber(k.control("stop"), self.inbox.callback))
+            subs.append(session.declare_subscriber(k.control("start"), self.inbox.callback))
             subs.append(watch_alive(session, k, self._on_alive))
             # Lockstep cannot lose a message (a lost tick stalls the barrier), so publishers
             # block instead of dropping when Zenoh's queue is full; step and nash messages
@@ -346,7 +427,10 @@ class Host:
             strategy = await self._nash()
             t2 = time.perf_counter()
             grp = Group(self.sc, strategy, self.idx, self.plant)
-            await self._steps(grp)
+            if self.opts.mode == "realtime":
+                self.stats["timing"] = await self._steps_realtime(grp)
+            else:
+                await self._steps(grp)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
             self.finished = True  # from now on a neighbour leaving is no longer a failure

@@ -51,6 +51,7 @@ class RunOptions:
     timeout: float | None = None  # whole run; default grows with the number of steps
     lease_ms: int = 1000
     progress: bool = True
+    time_scale: float = 1.0
 
 
 @dataclass
@@ -100,6 +101,8 @@ class Launcher:
         self.children: list[_Child] = []
         self.lost: list[str] = []
         self.progress_step = -1
+        self.ready: set[str] = set()
+        self.started = False
         self.decoder = codec.Decoder()
 
     # -- children -------------------------------------------------------------------------
@@ -109,7 +112,8 @@ class Launcher:
         logs.mkdir(parents=True, exist_ok=True)
         for g in groups(self.sc, self.opts.agents_per_process):
             cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-            cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms)]
+            cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
+            cmd += ["--time-scale", repr(self.opts.time_scale)]
             for o in self.opts.overrides:
                 cmd += ["--set", o]
             log = logs / f"host-{g[0]}.log"
@@ -154,7 +158,10 @@ class Launcher:
         if topic == "result":
             self.results[agent_id] = msg.body
         elif topic == "status":
-            self.progress_step = max(self.progress_step, msg.step)
+            if msg.kind == "ready":
+                self.ready.update(msg.body["agents"])
+            else:
+                self.progress_step = max(self.progress_step, msg.step)
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if not alive:
@@ -171,6 +178,10 @@ class Launcher:
                     self._absorb(self.inbox.get_nowait())
             except (asyncio.TimeoutError, asyncio.QueueEmpty):
                 pass
+            if self.opts.mode == "realtime" and not self.started and len(self.ready) == N:
+                # a common start time, a little ahead so every host is sleeping when it comes
+                self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
+                self.started = True
             bar.show(max(self.progress_step, 0), len(self.results), N)
             self._check_children()
             gone = [a for a in self.lost if a not in self.results]
@@ -204,6 +215,7 @@ class Launcher:
                 watch_alive(s, self.keys, self._on_alive),
             ]
             stop_pub = s.declare_publisher(self.keys.control("stop"))
+            self.start_pub = s.declare_publisher(self.keys.control("start"))
             try:
                 self._spawn(router.endpoint)
                 await self._collect(bar)
@@ -288,9 +300,24 @@ class Launcher:
         m["run_id"] = self.run_id
         m["wall_s"] = wall_s
         m["agents"] = {
-            a: {"messages": {k: r[k] for k in ("links_sent", "delivered", "dropped", "broadcasts")}, "links": r["links"], "wall": r["wall"], "codec": r["codec"]}
+            a: {
+                "messages": {k: r[k] for k in ("links_sent", "delivered", "dropped", "broadcasts", "states", "ticks")},
+                "links": r["links"],
+                "wall": r["wall"],
+                "codec": r["codec"],
+                "timing": r.get("timing"),
+            }
             for a, r in sorted(self.results.items())
         }
+        timing = [r["timing"] for r in self.results.values() if r.get("timing")]
+        if timing:
+            m["realtime"] = {
+                "period_s": timing[0]["period_s"],
+                "miss_rate": sum(t["missed"] for t in timing) / (len(timing) * sc.steps),
+                "lateness_p50_s": float(np.median([t["lateness_p50_s"] for t in timing])),
+                "lateness_p99_s": max(t["lateness_p99_s"] for t in timing),
+                "lateness_max_s": max(t["lateness_max_s"] for t in timing),
+            }
         m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
         m["processes"] = len(self.children)
         m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode

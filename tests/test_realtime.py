@@ -1,0 +1,32 @@
+"""Real-time mode: agents tick on the wall clock; results match lockstep qualitatively."""
+
+from __future__ import annotations
+
+import json
+
+from runtime_helpers import hanes, wait_no_hosts
+
+
+def test_pursuit_evasion_realtime(tmp_path):
+    out = tmp_path / "pe"
+    run = hanes("run", "scenarios/pursuit_evasion.toml", "--mode", "realtime", "--out", str(out), "--quiet")
+    assert run.returncode == 0, run.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mode"] == "realtime" and m["complete"]
+    assert sorted(j["agent"] for j in m["jumps"]) == ["p1", "p2"]  # as in lockstep
+    assert m["t_conv"] is not None and m["t_conv"] < 2.5  # lockstep: 2.03 s
+    rt = m["realtime"]
+    assert rt["period_s"] == 0.01 and 0 <= rt["miss_rate"] < 0.2
+    assert rt["lateness_p99_s"] >= rt["lateness_p50_s"]
+    assert wait_no_hosts() == []
+
+
+def test_leader_follower_realtime_faster_than_wall_clock(tmp_path):
+    out = tmp_path / "lf"
+    run = hanes("run", "scenarios/leader_follower.toml", "--mode", "realtime", "--time-scale", "0.5", "--set", "t_final=10.0", "--out", str(out), "--quiet")
+    assert run.returncode == 0, run.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]  # the scheduled leader jump
+    assert m["t_conv"] is not None and m["t_conv"] <= 8.5  # lockstep: 7.94 s
+    assert m["realtime"]["period_s"] == 0.005
+    assert wait_no_hosts() == []
