@@ -177,6 +177,9 @@ class Group:
         self.rec_P_hat = np.zeros((K, G, n, n)) if self.use_critic else None
 
         self._jumping = np.zeros(G, dtype=bool)
+        self._e_hat: np.ndarray | None = None
+        self._sets_need_values = any(c.kind == "value_budget" for c in sc.hybrid.constraints)
+        self._no_values = np.zeros(G)
         self._disturbed = np.zeros(G, dtype=bool)
         self._e_trig = np.zeros((G, n))
         self._e_prev = np.zeros((G, n))
@@ -244,21 +247,26 @@ class Group:
                 forced[r] = True
         jumping = forced.copy()
         reason = np.where(forced, "scheduled", "")
+        self._e_hat = None
         if hy.enabled:
             comp = hy.component
-            lo, hi = hy.post_jump
-            e_hat = self.local_errors(self.x, x_ref)
-            z_hat = self._views(self.x, e_hat)
-            V_now, vPv, vPe = self._value_terms(e_hat, z_hat)
-            in_C, in_D = flow_and_jump_sets(hy.constraints, self.roles, self.x, self.held, self.uses, V_now, comp)
-            alpha, beta, gamma = jump_mod.jump_quadratic(self.s, self.w_jump, e_hat[:, comp], np.sum(e_hat**2, axis=1), vPv, vPe, V_now)
-            J = jump_mod.jump_value(alpha, beta, gamma, self.x[:, comp], lo, hi, self.sign, hy.decision)
-            wants = jump_mod.decide(J, V_now, self.sign, hy.decision)
+            e_hat = self._e_hat = self.local_errors(self.x, x_ref)
+            values = None
+            if self._sets_need_values:
+                values = self._value_terms(e_hat, self._views(self.x, e_hat))
+            in_C, in_D = flow_and_jump_sets(hy.constraints, self.roles, self.x, self.held, self.uses, values[0] if values else self._no_values, comp)
             optional = in_C & in_D & (hy.priority == "jump") & ~forced
             must = ~in_C & ~forced
-            self.declined += optional & ~wants
-            jumping |= (optional & wants) | must
-            reason = np.where(optional & wants, "jump set", np.where(must, "left flow set", reason))
+            if optional.any():  # the decision costs more than the sets; most steps need none
+                V_now, vPv, vPe = values or self._value_terms(e_hat, self._views(self.x, e_hat))
+                alpha, beta, gamma = jump_mod.jump_quadratic(self.s, self.w_jump, e_hat[:, comp], np.sum(e_hat**2, axis=1), vPv, vPe, V_now)
+                J = jump_mod.jump_value(alpha, beta, gamma, self.x[:, comp], *hy.post_jump, self.sign, hy.decision)
+                wants = optional & jump_mod.decide(J, V_now, self.sign, hy.decision)
+                self.declined += optional & ~wants
+                jumping |= wants
+                reason = np.where(wants, "jump set", reason)
+            jumping |= must
+            reason = np.where(must, "left flow set", reason)
         jumping &= (t - self.last_jump) >= hy.dwell - 1e-12
         out = []
         for r in np.flatnonzero(jumping):
@@ -272,8 +280,10 @@ class Group:
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
-        x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
-        self._e_trig = self.local_errors(self.x, x_ref)
+        if self._e_hat is not None and not self._jumping.any():
+            self._e_trig = self._e_hat  # same states, same held values
+        else:
+            self._e_trig = self.local_errors(self.x, reference(self.sc, k * self.sc.dt, self.n)[0])
         bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta) | self._jumping
         self.x_hat[bc] = self.x[bc]
         self.broadcasts += bc

@@ -24,6 +24,7 @@ Phases of a run:
 from __future__ import annotations
 
 import asyncio
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -49,6 +50,7 @@ from .scenario.model import Scenario
 
 HELLO_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.2
+SWITCH_INTERVAL_S = 1e-4
 
 
 class PeerLost(RuntimeError):
@@ -98,7 +100,7 @@ class Host:
         self.decoder = codec.Decoder()
         self.link = LinkLayer(sc.seed, sc.faults)
         self.seq = {a: 0 for a in self.ids}
-        self.counts = {"ticks": 0, "states": 0, "foreign": 0}
+        self.counts = {"foreign": 0}
         self.stop_requested = False
         self.finished = False
         self.start_at: float | None = None
@@ -164,10 +166,7 @@ class Host:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {what} within {timeout:g} s")
-            try:
-                self._absorb(await asyncio.wait_for(self.inbox.get(), timeout=min(left, 0.5)))
-            except asyncio.TimeoutError:
-                pass
+            await self.inbox.wait(min(left, 0.5))
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         self.loop.call_soon_threadsafe(self._alive_changed, agent_id, alive)
@@ -248,19 +247,22 @@ class Host:
         for _, _, a, d, _ in remote_links:
             keep[a] = max(keep.get(a, 0), d)
         last_progress = 0.0
+        clock = time.perf_counter
+        t_pub = t_wait = 0.0
+        t_start = clock()
         for k in range(sc.steps):
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
+            t1 = clock()
             for q, i in enumerate(idx):
-                a = self.ids[q]
                 if bc[q]:
-                    self._send(a, "step", "state", k, {"x": grp.x[q].copy()})
+                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q]})
                     sent_local[(i, k)] = grp.x[q].copy()
-                    self.counts["states"] += 1
                 else:
-                    self._send(a, "step", "tick", k, {})
-                    self.counts["ticks"] += 1
+                    self._send(self.ids[q], "step", "tick", k, {})
+            t2 = clock()
+            t_pub += t2 - t1
             rows, srcs, sends, vals = [], [], [], []
             for q, j, d, i in local_links:
                 s = k - d
@@ -270,7 +272,9 @@ class Host:
                 def ready() -> bool:
                     return all(k - d < 0 or (k - d) in self.peers[a].steps or a in self.lost for _, _, a, d, _ in remote_links)
 
+                t3 = clock()
                 await self._wait(ready, f"step {k} from in-neighbours", self.opts.step_timeout)
+                t_wait += clock() - t3
                 for q, j, a, d, i in remote_links:
                     s = k - d
                     if s < 0 or a in self.lost:
@@ -291,6 +295,10 @@ class Host:
                 last_progress = now
                 self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
                 await asyncio.sleep(0)  # let the hello announcer run
+        total = clock() - t_start
+        # where the loop's time went: publishing, waiting at the barrier, everything else
+        # (the control step, decoding and filing messages, the fault decisions)
+        self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait}
 
     async def _steps_realtime(self, grp: Group) -> dict[str, Any]:
         """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.
@@ -324,8 +332,7 @@ class Host:
             bc = grp.broadcast(k)
             for q, i in enumerate(idx):
                 if bc[q]:
-                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q].copy()})
-                    self.counts["states"] += 1
+                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q]})
                     for d_i in listeners[i]:  # hosted listeners get it through memory
                         pending.append((start + sc.faults.link(i, d_i).delay * period, i, d_i, k, grp.x[q].copy()))
             self._drain()
@@ -389,6 +396,7 @@ class Host:
                 "wall": wall,
                 "codec": dict(self.decoder.counts),
                 "timing": self.stats.get("timing"),
+                "profile": self.stats.get("profile"),
                 "states": int(grp.broadcasts[q]),
                 "ticks": 0 if self.opts.mode == "realtime" else int(self.sc.steps - grp.broadcasts[q]),
             }
@@ -399,6 +407,9 @@ class Host:
     # -- main -----------------------------------------------------------------------------
 
     async def run(self) -> None:
+        # Zenoh's threads need the GIL for every callback; the default 5 ms switch interval
+        # would let the step loop keep it for that long while a message waits.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.loop = asyncio.get_running_loop()
         self.inbox = AsyncInbox(self.loop)
         session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms))
@@ -413,11 +424,11 @@ class Host:
             subs.append(session.declare_subscriber(k.control("start"), self.inbox.callback))
             subs.append(watch_alive(session, k, self._on_alive))
             # Lockstep cannot lose a message (a lost tick stalls the barrier), so publishers
-            # block instead of dropping when Zenoh's queue is full; step and nash messages
-            # are small and latency-bound, so they skip batching (express).
+            # block instead of dropping when Zenoh's queue is full.  No ``express``: it
+            # costs ~24 us per put here and did not shorten the round trip (measured).
             block = zenoh.CongestionControl.BLOCK
             self.pubs = {
-                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block, express=t in ("step", "nash")) for t in ("hello", "nash", "step", "event", "status", "result")}
+                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "step", "event", "status", "result")}
                 for a in self.ids
             }
             tokens = [declare_alive(session, k, a) for a in self.ids]

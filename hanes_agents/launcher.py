@@ -172,12 +172,8 @@ class Launcher:
         timeout = self.opts.timeout if self.opts.timeout is not None else 60.0 + self.sc.steps * self.sc.N / 500.0
         deadline = time.monotonic() + timeout
         while len(self.results) < N:
-            try:
-                self._absorb(await asyncio.wait_for(self.inbox.get(), timeout=0.1))
-                while True:
-                    self._absorb(self.inbox.get_nowait())
-            except (asyncio.TimeoutError, asyncio.QueueEmpty):
-                pass
+            await self.inbox.wait(0.1)
+            self._drain()
             if self.opts.mode == "realtime" and not self.started and len(self.ready) == N:
                 # a common start time, a little ahead so every host is sleeping when it comes
                 self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
@@ -306,6 +302,7 @@ class Launcher:
                 "wall": r["wall"],
                 "codec": r["codec"],
                 "timing": r.get("timing"),
+                "profile": r.get("profile"),
             }
             for a, r in sorted(self.results.items())
         }

@@ -1,23 +1,29 @@
 """Hand Zenoh samples to an asyncio loop.
 
 zenoh-python 1.10 has no asyncio API: subscriber callbacks run on Zenoh's own threads.
-An asyncio queue is not thread-safe, so the callback copies the sample out and asks
-the loop to enqueue it with ``loop.call_soon_threadsafe``, which also wakes a loop
-blocked in ``select``.  Items scheduled from one thread run in order, so samples of
-one subscription arrive in the order Zenoh delivered them.
+The callback copies the sample out and appends it to a deque (appends are atomic under
+the GIL, and one subscription's samples keep Zenoh's order).  The loop is woken with
+``loop.call_soon_threadsafe`` only when its task is actually waiting: a wake-up costs a
+write to the loop's self-pipe and a trip through ``select``, which at thousands of
+messages per second would be most of the work while the task is busy anyway.
 """
 
 from __future__ import annotations
 
 import asyncio
-import threading
+import collections
 from typing import Any
 
 Item = tuple[str, bytes]  # (key expression, payload)
 
 
+def _release(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class AsyncInbox:
-    """A subscriber callback feeding an asyncio queue of ``(key, payload)``.
+    """A subscriber callback feeding an asyncio consumer with ``(key, payload)``.
 
     ::
 
@@ -25,43 +31,63 @@ class AsyncInbox:
         sub = session.declare_subscriber(keys.agents("step"), inbox.callback)
         key, payload = await inbox.get()
 
-    With ``maxsize > 0`` a full queue drops its *oldest* item (newest wins, as at a
+    With ``maxsize > 0`` a full inbox drops its *oldest* item (newest wins, as at a
     control receiver) and counts it in ``overflow``.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop | None = None, maxsize: int = 0) -> None:
         self._loop = loop if loop is not None else asyncio.get_running_loop()
-        self._queue: asyncio.Queue[Item] = asyncio.Queue(maxsize)
-        self._lock = threading.Lock()  # Zenoh may call back from several threads
+        self._items: collections.deque[Item] = collections.deque()
+        self._maxsize = maxsize
+        self._waiter: asyncio.Future | None = None
         self.received = 0  # samples seen by the callback
         self.errors = 0  # samples lost in the callback (e.g. loop closed)
-        self.overflow = 0  # oldest items dropped because the queue was full
+        self.overflow = 0  # oldest items dropped because the inbox was full
 
     def callback(self, sample: Any) -> None:
         """Zenoh subscriber callback: never blocks, never raises into Zenoh."""
         try:
-            # Copy now: the sample belongs to Zenoh and must not outlive the callback.
-            item = (str(sample.key_expr), sample.payload.to_bytes())
-            with self._lock:
-                self.received += 1
-            self._loop.call_soon_threadsafe(self._put, item)
-        except Exception:  # e.g. RuntimeError: Event loop is closed
-            with self._lock:
+            if self._loop.is_closed():
                 self.errors += 1
+                return
+            # Copy now: the sample belongs to Zenoh and must not outlive the callback.
+            self._items.append((str(sample.key_expr), sample.payload.to_bytes()))
+            self.received += 1
+            if self._maxsize and len(self._items) > self._maxsize:
+                self._items.popleft()
+                self.overflow += 1
+            waiter, self._waiter = self._waiter, None
+            if waiter is not None:
+                self._loop.call_soon_threadsafe(_release, waiter)
+        except Exception:  # e.g. RuntimeError: Event loop is closed
+            self.errors += 1
 
-    def _put(self, item: Item) -> None:
-        # Runs on the loop thread, so it cannot race with get().
-        if self._queue.full():
-            self._queue.get_nowait()
-            self.overflow += 1
-        self._queue.put_nowait(item)
+    async def wait(self, timeout: float | None = None) -> bool:
+        """Until at least one item is waiting (True) or ``timeout`` passes (False)."""
+        while not self._items:
+            fut = self._loop.create_future()
+            self._waiter = fut
+            if self._items:  # arrived between the check and publishing the waiter
+                self._waiter = None
+                break
+            try:
+                await asyncio.wait_for(fut, timeout)
+            except asyncio.TimeoutError:
+                self._waiter = None
+                return bool(self._items)
+        return True
 
     async def get(self) -> Item:
-        return await self._queue.get()
+        while not self._items:
+            await self.wait()
+        return self._items.popleft()
 
     def get_nowait(self) -> Item:
         """Raises ``asyncio.QueueEmpty`` when nothing is waiting."""
-        return self._queue.get_nowait()
+        try:
+            return self._items.popleft()
+        except IndexError:
+            raise asyncio.QueueEmpty from None
 
     def qsize(self) -> int:
-        return self._queue.qsize()
+        return len(self._items)

@@ -34,44 +34,4 @@ def max_diff(a: Path, b: Path, keys=("x", "u")) -> float:
     return max(float(np.max(np.abs(A[k] - B[k]))) for k in keys)
 
 
-def random_graph_scenario(N: int = 16, seed: int = 3) -> str:
-    """N agents with 2 states on a random graph with a spanning tree from leader 0."""
-    rng = np.random.default_rng(seed)
-    adj = np.zeros((N, N))
-    for i in range(1, N):
-        adj[i, rng.integers(0, i)] = 1.0  # a tree rooted at the leader
-    for _ in range(N):
-        i, j = rng.integers(1, N), rng.integers(0, N)
-        if i != j:
-            adj[i, j] = round(float(rng.uniform(0.2, 1.0)), 3)
-    rows = ",\n  ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in adj)
-    agents = "".join(
-        f'[[agents]]\nid = "a{i}"\nrole = "{"leader" if i == 0 else "follower"}"\nx0 = [{rng.uniform(-1, 1):.4f}, {rng.uniform(-1, 1):.4f}]\n\n'
-        for i in range(N)
-    )
-    return f"""name = "random{N}"
-dt = 0.01
-t_final = 4.0
-seed = {seed}
-
-[game]
-solver = "coupled"
-
-[defaults]
-A = [[0.0, 1.0], [-4.0, -4.0]]
-B = [[0.0], [1.0]]
-
-{agents}
-[graph]
-adjacency = [
-  {rows}]
-
-[reference]
-kind = "sinusoid"
-amplitude = 0.5
-omega = 1.0
-vector = [1.0, 0.0]
-
-[hybrid]
-enabled = false
-"""
+from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402,F401

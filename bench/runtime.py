@@ -1,0 +1,81 @@
+"""Distributed runtime throughput and timing, measured with real agent processes.
+
+    python bench/runtime.py            # the full table (a few minutes on 2 cores)
+    python bench/runtime.py --quick    # shorter runs
+
+Prints lockstep steps per second for N = 4 (the leader-follower scenario, one process
+per agent), N = 16 (random graph, one process per agent) and N = 64 (random graph,
+4 processes x 16 agents), where each loop's time goes (publishing, waiting at the
+barrier, the rest: control step, decoding, fault decisions), and for real time at
+100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.
+
+Steps per second = steps / loop time of the slowest agent (start-up, the distributed
+Nash phase and result collection excluded; they are printed separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402
+
+
+def run(scenario: Path, out: Path, *extra: str) -> dict:
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(scenario), "--out", str(out), "--quiet", *extra]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if p.returncode != 0:
+        raise SystemExit(f"run failed: {' '.join(cmd)}\n{p.stderr}")
+    return json.loads((out / "metrics.json").read_text())
+
+
+def profile(m: dict) -> str:
+    prof = [a["profile"] for a in m["agents"].values() if a.get("profile")]
+    steps = m["steps"]
+    us = lambda key: np.mean([p[key] for p in prof]) / steps * 1e6  # noqa: E731
+    return f"{us('compute_s'):8.0f} {us('publish_s'):8.0f} {us('wait_s'):8.0f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="hanes-bench-"))
+    t16, t64, trt = (3.0, 2.0, 3.0) if args.quick else (10.0, 5.0, 10.0)
+    (tmp / "r16.toml").write_text(random_graph_scenario(16, seed=3, t_final=t16))
+    (tmp / "r64.toml").write_text(random_graph_scenario(64, seed=3, t_final=t64))
+    (tmp / "rt16.toml").write_text(random_graph_scenario(16, seed=3, t_final=trt))
+    d1 = ["--set", "faults.default.delay=1"]
+    cases = [
+        ("N=4 leader-follower", ROOT / "scenarios/leader_follower.toml", []),
+        ("N=4 leader-follower, d=1", ROOT / "scenarios/leader_follower.toml", d1),
+        ("N=16 random", tmp / "r16.toml", []),
+        ("N=16 random, d=1", tmp / "r16.toml", d1),
+        ("N=64 random, 4x16 hosted", tmp / "r64.toml", ["--agents-per-process", "16"]),
+        ("N=64 4x16 hosted, d=1", tmp / "r64.toml", ["--agents-per-process", "16", *d1]),
+    ]
+    print("lockstep (per agent and step, mean over agents, microseconds: compute / publish / wait at barrier)")
+    print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
+    print(f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s}")
+    for name, path, extra in cases:
+        m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
+        print(f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}")
+    m = run(tmp / "rt16.toml", tmp / "rt16", "--mode", "realtime")
+    rt = m["realtime"]
+    print()
+    print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16 processes, {m['steps']} ticks each:")
+    print(f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms")
+    print(f"(outputs in {tmp})")
+
+
+if __name__ == "__main__":
+    main()
