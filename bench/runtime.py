@@ -42,7 +42,7 @@ def profile(m: dict) -> str:
     prof = [a["profile"] for a in m["agents"].values() if a.get("profile")]
     steps = m["steps"]
     us = lambda key: np.mean([p[key] for p in prof]) / steps * 1e6  # noqa: E731
-    return f"{us('compute_s'):8.0f} {us('publish_s'):8.0f} {us('wait_s'):8.0f}"
+    return f"{us('compute_s'):8.0f} {us('publish_s'):8.0f} {us('wait_s'):8.0f} {us('cpu_s'):8.0f}"
 
 
 def main() -> None:
@@ -63,9 +63,10 @@ def main() -> None:
         ("N=64 random, 4x16 hosted", tmp / "r64.toml", ["--agents-per-process", "16"]),
         ("N=64 4x16 hosted, d=1", tmp / "r64.toml", ["--agents-per-process", "16", *d1]),
     ]
-    print("lockstep (per agent and step, mean over agents, microseconds: compute / publish / wait at barrier)")
+    print("lockstep (per agent and step, mean over agents, microseconds of wall time: compute / publish / wait at")
+    print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
     print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
-    print(f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s}")
+    print(f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}")
     for name, path, extra in cases:
         m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
         print(f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}")

@@ -77,6 +77,7 @@ class _Peer:
     steps: dict[int, np.ndarray | None] = field(default_factory=dict)  # send step -> state (None = tick)
     heard: set[str] = field(default_factory=set)
     hello: bool = False
+    ready: bool = False  # its handshake is done
     nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
     alive: bool = True
 
@@ -146,6 +147,7 @@ class Host:
         elif topic == "hello":
             peer.hello = True
             peer.heard = set(msg.body.get("heard", ()))
+            peer.ready = bool(msg.body.get("ready", False))
 
     def _drain(self) -> None:
         while True:
@@ -186,10 +188,15 @@ class Host:
             return all(p.hello and mine <= p.heard for p in self.peers.values())
 
         async def announce() -> None:
+            # Until every agent, us included, has finished its handshake: then nobody
+            # needs our hellos any more, and they would only wake every process.
             while True:
                 heard = [a for a, p in self.peers.items() if p.hello]
+                me_ready = ready()
                 for a in self.ids:
-                    self._send(a, "hello", "hello", 0, {"heard": heard})
+                    self._send(a, "hello", "hello", 0, {"heard": heard, "ready": me_ready})
+                if me_ready and all(p.ready for p in self.peers.values()):
+                    return
                 await asyncio.sleep(HELLO_PERIOD_S)
 
         self._announcer = asyncio.ensure_future(announce())
@@ -249,7 +256,7 @@ class Host:
         last_progress = 0.0
         clock = time.perf_counter
         t_pub = t_wait = 0.0
-        t_start = clock()
+        t_start, cpu_start = clock(), time.process_time()
         for k in range(sc.steps):
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
@@ -294,11 +301,12 @@ class Host:
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
                 self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
-                await asyncio.sleep(0)  # let the hello announcer run
+                await asyncio.sleep(0)  # let the hello announcer finish its round
         total = clock() - t_start
         # where the loop's time went: publishing, waiting at the barrier, everything else
         # (the control step, decoding and filing messages, the fault decisions)
-        self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait}
+        # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
+        self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait, "cpu_s": time.process_time() - cpu_start}
 
     async def _steps_realtime(self, grp: Group) -> dict[str, Any]:
         """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.
