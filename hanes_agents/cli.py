@@ -106,6 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     opts = RunOptions(
         args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
+        on_agent_loss=args.on_agent_loss,
     )
     m = Launcher(sc, opts).run()
     if not m["complete"]:
@@ -179,6 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)")
     p.add_argument("--timeout", type=float, default=None, metavar="S", help="give up after S seconds (default 60 s + steps x agents / 500)")
     p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease for liveliness (default 1000)")
+    p.add_argument(
+        "--on-agent-loss",
+        choices=("stop", "continue"),
+        default="stop",
+        help="an agent crashes or goes silent: stop the run (default) or let the others hold its last value and finish",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
 

@@ -300,7 +300,7 @@ class Host:
             now = time.monotonic()
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
-                self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
+                self._status(grp, k)
                 await asyncio.sleep(0)  # let the hello announcer finish its round
         total = clock() - t_start
         # where the loop's time went: publishing, waiting at the barrier, everything else
@@ -362,7 +362,7 @@ class Host:
                 missed += 1
             if start - last_status > PROGRESS_PERIOD_S:
                 last_status = start
-                self._send(self.ids[0], "status", "progress", k, {"agents": self.ids})
+                self._status(grp, k)
         return {
             "period_s": period,
             "lateness_p50_s": float(np.percentile(late, 50)),
@@ -371,6 +371,11 @@ class Host:
             "missed": int(missed),
             "miss_rate": missed / sc.steps,
         }
+
+    def _status(self, grp: Group, k: int) -> None:
+        """Progress for the launcher: this host's step and message counts so far."""
+        tot = self.link.totals()
+        self._send(self.ids[0], "status", "progress", k, {"agents": self.ids, "sent": grp.links_sent, "dropped": tot.get("dropped", 0)})
 
     def _deliver(self, src: int, dst: int, s: int, row: int, x, rows, srcs, sends, vals) -> None:
         if self.link.decide(src, dst, s).dropped:

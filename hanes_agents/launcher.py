@@ -52,6 +52,7 @@ class RunOptions:
     lease_ms: int = 1000
     progress: bool = True
     time_scale: float = 1.0
+    on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
 
 
 @dataclass
@@ -76,11 +77,14 @@ class _Progress:
         self.last_decile = -1
         self.t0 = time.monotonic()
 
-    def show(self, step: int, results: int, n_agents: int) -> None:
+    def show(self, step: int, results: int, n_agents: int, sent: int, dropped: int) -> None:
         if not self.enabled:
             return
         frac = step / max(1, self.total - 1)
-        line = f"hanes run: step {step + 1}/{self.total} ({100 * frac:3.0f} %), results {results}/{n_agents}, {time.monotonic() - self.t0:5.1f} s"
+        line = (
+            f"hanes run: step {step + 1}/{self.total} ({100 * frac:3.0f} %), messages {sent} sent, {dropped} dropped, "
+            f"results {results}/{n_agents}, {time.monotonic() - self.t0:5.1f} s"
+        )
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
         elif int(frac * 10) > self.last_decile:
@@ -101,9 +105,13 @@ class Launcher:
         self.children: list[_Child] = []
         self.lost: list[str] = []
         self.progress_step = -1
+        self.counts: dict[str, tuple[int, int]] = {}  # per host: (sent, dropped) so far
+        self.gone: set[str] = set()  # agents lost for good (continue mode)
+        self.losses: list[str] = []
         self.ready: set[str] = set()
         self.started = False
         self.decoder = codec.Decoder()
+        self.endpoint: str | None = None
 
     # -- children -------------------------------------------------------------------------
 
@@ -113,7 +121,7 @@ class Launcher:
         for g in groups(self.sc, self.opts.agents_per_process):
             cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
             cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
-            cmd += ["--time-scale", repr(self.opts.time_scale)]
+            cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
             for o in self.opts.overrides:
                 cmd += ["--set", o]
             log = logs / f"host-{g[0]}.log"
@@ -124,9 +132,14 @@ class Launcher:
     def _check_children(self) -> None:
         for c in self.children:
             rc = c.proc.poll()
-            if rc is not None and rc != 0 and set(c.agents) - set(self.results):
+            missing = set(c.agents) - set(self.results) - self.gone
+            if rc is not None and rc != 0 and missing:
                 tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
-                raise RunFailed(f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})")
+                why = f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})"
+                if self.opts.on_agent_loss != "continue":
+                    raise RunFailed(why)
+                self.gone |= missing
+                self.losses.append(why)
 
     def _stop_children(self, grace: float = 5.0) -> None:
         """Wait up to ``grace`` s for the children to exit, then kill what is left."""
@@ -162,6 +175,7 @@ class Launcher:
                 self.ready.update(msg.body["agents"])
             else:
                 self.progress_step = max(self.progress_step, msg.step)
+                self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if not alive:
@@ -171,22 +185,27 @@ class Launcher:
         N = self.sc.N
         timeout = self.opts.timeout if self.opts.timeout is not None else 60.0 + self.sc.steps * self.sc.N / 500.0
         deadline = time.monotonic() + timeout
-        while len(self.results) < N:
+        while len(self.results) + len(self.gone - set(self.results)) < N:
             await self.inbox.wait(0.1)
             self._drain()
             if self.opts.mode == "realtime" and not self.started and len(self.ready) == N:
                 # a common start time, a little ahead so every host is sleeping when it comes
                 self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
                 self.started = True
-            bar.show(max(self.progress_step, 0), len(self.results), N)
+            sent = sum(c[0] for c in self.counts.values())
+            bar.show(max(self.progress_step, 0), len(self.results), N, sent, sum(c[1] for c in self.counts.values()))
             self._check_children()
-            gone = [a for a in self.lost if a not in self.results]
+            gone = [a for a in self.lost if a not in self.results and a not in self.gone]
             if gone:
                 await asyncio.sleep(0.2)  # its result may still be in flight
                 self._drain()
-                gone = [a for a in self.lost if a not in self.results]
+                gone = sorted({a for a in gone if a not in self.results})
                 if gone:
-                    raise RunFailed(f"agent {', '.join(sorted(set(gone)))} disappeared (liveliness lost) before finishing")
+                    why = f"agent {', '.join(gone)} disappeared (liveliness lost) at about step {self.progress_step + 1} before finishing"
+                    if self.opts.on_agent_loss != "continue":
+                        raise RunFailed(why)
+                    self.gone |= set(gone)
+                    self.losses.append(why)
             if time.monotonic() > deadline:
                 raise RunFailed(f"timeout: {len(self.results)}/{N} agents finished within {timeout:.0f} s")
 
@@ -213,8 +232,11 @@ class Launcher:
             stop_pub = s.declare_publisher(self.keys.control("stop"))
             self.start_pub = s.declare_publisher(self.keys.control("start"))
             try:
+                self.endpoint = router.endpoint
                 self._spawn(router.endpoint)
                 await self._collect(bar)
+                if self.losses:
+                    reason = "; ".join(self.losses) + "; the others continued"
             except RunFailed as exc:
                 reason = str(exc)
             except (KeyboardInterrupt, asyncio.CancelledError):
@@ -317,6 +339,7 @@ class Launcher:
             }
         m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
         m["processes"] = len(self.children)
+        m["router"] = self.endpoint
         m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode
         write_trajectory(out / "trajectory.npz", res)
         write_json(out / "metrics.json", m)

@@ -60,31 +60,60 @@ def test_random_16_agent_graph_hosted(tmp_path):
     assert wait_no_hosts() == []
 
 
-def test_killed_agent_ends_the_run_cleanly(tmp_path):
-    out = tmp_path / "kill"
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "t_final=600"]
+def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
+    """Start a run, SIGKILL agent 3's process once it is stepping; (returncode, stderr, seconds to exit)."""
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", f"t_final={t_final}", *extra]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         victim = None
         deadline = time.monotonic() + 60
         while victim is None and time.monotonic() < deadline:
             for line in hosts_running():
-                if "--agents 3" in line and "t_final=600" in line:
+                if "--agents 3" in line and f"t_final={t_final}" in line:
                     victim = int(line.split()[0])
             time.sleep(0.2)
         assert victim is not None, "agent 3 never started"
         time.sleep(2.0)  # let it get into the step loop
         t_kill = time.monotonic()
-        os.kill(victim, signal.SIGKILL)
-        _, err = launcher.communicate(timeout=60)
-        elapsed = time.monotonic() - t_kill
+        os.kill(victim, sig)
+        _, err = launcher.communicate(timeout=120)
+        return launcher.returncode, err, time.monotonic() - t_kill
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-    assert launcher.returncode == 1
+
+
+def test_killed_agent_ends_the_run_cleanly(tmp_path):
+    out = tmp_path / "kill"
+    rc, err, elapsed = _run_and_kill_agent_3(out, 600)
+    assert rc == 1
     assert "incomplete" in err and ("3" in err)
     assert elapsed < 20
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False and "3" in m["reason"]
+    assert wait_no_hosts() == []
+
+
+def test_killed_agent_with_continue_lets_the_others_finish(tmp_path):
+    out = tmp_path / "continue"
+    rc, err, _ = _run_and_kill_agent_3(out, 60, "--on-agent-loss", "continue")
+    assert rc == 1 and "the others continued" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and m["missing_agents"] == ["3"]
+    assert sorted(m["agents"]) == ["1", "2", "4"]  # the survivors ran to the end
+    assert wait_no_hosts() == []
+
+
+def test_router_port_is_released(tmp_path):
+    import socket
+
+    out = tmp_path / "port"
+    run = hanes("run", "scenarios/pursuit_evasion.toml", "--out", str(out), "--quiet", "--set", "t_final=0.5")
+    assert run.returncode == 0, run.stderr
+    endpoint = json.loads((out / "metrics.json").read_text())["router"]
+    assert endpoint.startswith("tcp/127.0.0.1:")
+    port = int(endpoint.rsplit(":", 1)[1])
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))  # nothing listens there any more
     assert wait_no_hosts() == []
