@@ -78,6 +78,7 @@ class _Peer:
     heard: set[str] = field(default_factory=set)
     hello: bool = False
     ready: bool = False  # its handshake is done
+    host: str | None = None  # host id of the process that publishes its steps
     nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
     alive: bool = True
 
@@ -98,9 +99,13 @@ class Host:
         remote = {j for i in self.idx for j in self.in_nb[i] + self.out_nb[i]} - self.hosted
         self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}
         self.peers: dict[str, _Peer] = {sc.agents[j].id: _Peer() for j in range(sc.N) if j not in self.hosted}
+        self.host_id = self.ids[0]  # names this process's batched step messages
+        self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
+        self.host_subs: dict[str, Any] = {}
         self.decoder = codec.Decoder()
         self.link = LinkLayer(sc.seed, sc.faults)
         self.seq = {a: 0 for a in self.ids}
+        self.host_seq = 0
         self.counts = {"foreign": 0}
         self.stop_requested = False
         self.finished = False
@@ -115,6 +120,12 @@ class Host:
         self.seq[agent] += 1
         data = codec.encode(kind, agent, self.seq[agent], step, step * self.sc.dt, body)
         self.pubs[agent][topic].put(data)
+
+    def _send_batch(self, step: int, bc: np.ndarray, x: np.ndarray) -> None:
+        """This process's step message: one per step for all hosted agents (``bc``: who broadcast)."""
+        self.host_seq += 1
+        data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x})
+        self.step_pub.put(data)
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample into the peer tables (never raises)."""
@@ -133,21 +144,38 @@ class Host:
                     self.start_at = float(msg.body["t0"])
             return
         msg = self.decoder.try_decode(data)
-        if msg is None or agent_id not in self.peers:
+        if msg is None:
+            return
+        if kind == "host":
+            self._absorb_batch(msg)
+            return
+        if agent_id not in self.peers:
             return
         peer = self.peers[agent_id]
-        if topic == "step":
-            if self.opts.mode == "realtime":
-                if msg.kind == "state":
-                    self.rt_arrivals.append((agent_id, msg.step, msg.body["x"], msg.wall))
-            else:
-                peer.steps[msg.step] = msg.body.get("x") if msg.kind == "state" else None
-        elif topic == "nash":
+        if topic == "nash":
             peer.nash[int(msg.body["round"])] = (msg.body.get("P"), float(msg.body["delta"]))
         elif topic == "hello":
+            host = msg.body.get("host")
+            if not peer.hello and agent_id in self.remote_in and host not in self.host_subs:
+                # subscribe before we say we heard it: only then may it start stepping
+                self.host_subs[host] = self.session.declare_subscriber(self.keys.host(host), self.inbox.handler)
             peer.hello = True
+            peer.host = host
             peer.heard = set(msg.body.get("heard", ()))
             peer.ready = bool(msg.body.get("ready", False))
+
+    def _absorb_batch(self, msg: codec.Message) -> None:
+        """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
+        body = msg.body
+        for q, a in enumerate(body["ids"]):
+            peer = self.peers.get(a)
+            if peer is None:
+                continue
+            if self.opts.mode == "realtime":
+                if body["bc"][q]:
+                    self.rt_arrivals.append((a, msg.step, body["x"][q], msg.wall))
+            else:
+                peer.steps[msg.step] = body["x"][q] if body["bc"][q] else None
 
     def _drain(self) -> None:
         while True:
@@ -156,8 +184,12 @@ class Host:
             except asyncio.QueueEmpty:
                 return
 
-    async def _wait(self, ready, what: str, timeout: float) -> None:
-        """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise."""
+    async def _wait(self, ready, what: str, timeout: float, missing=None) -> None:
+        """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise.
+
+        ``missing()``, if given, counts the messages still needed, so the inbox wakes this
+        task once they are all there instead of once per message.
+        """
         deadline = time.monotonic() + timeout
         while True:
             self._drain()
@@ -168,7 +200,7 @@ class Host:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {what} within {timeout:g} s")
-            await self.inbox.wait(min(left, 0.5))
+            await self.inbox.wait(min(left, 0.5), max(1, missing()) if missing else 1)
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         self.loop.call_soon_threadsafe(self._alive_changed, agent_id, alive)
@@ -194,7 +226,7 @@ class Host:
                 heard = [a for a, p in self.peers.items() if p.hello]
                 me_ready = ready()
                 for a in self.ids:
-                    self._send(a, "hello", "hello", 0, {"heard": heard, "ready": me_ready})
+                    self._send(a, "hello", "hello", 0, {"heard": heard, "ready": me_ready, "host": self.host_id})
                 if me_ready and all(p.ready for p in self.peers.values()):
                     return
                 await asyncio.sleep(HELLO_PERIOD_S)
@@ -253,6 +285,7 @@ class Host:
         keep = {}  # per remote sender: the largest delay on its links to us
         for _, _, a, d, _ in remote_links:
             keep[a] = max(keep.get(a, 0), d)
+        needs = sorted({(a, d) for _, _, a, d, _ in remote_links})  # (sender, delay): one message each per step
         last_progress = 0.0
         clock = time.perf_counter
         t_pub = t_wait = 0.0
@@ -262,12 +295,9 @@ class Host:
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
             t1 = clock()
-            for q, i in enumerate(idx):
-                if bc[q]:
-                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q]})
-                    sent_local[(i, k)] = grp.x[q].copy()
-                else:
-                    self._send(self.ids[q], "step", "tick", k, {})
+            self._send_batch(k, bc, grp.x)  # states, and ticks for the agents that did not broadcast
+            for q in np.flatnonzero(bc):
+                sent_local[(idx[q], k)] = grp.x[q].copy()
             t2 = clock()
             t_pub += t2 - t1
             rows, srcs, sends, vals = [], [], [], []
@@ -276,11 +306,11 @@ class Host:
                 if s >= 0 and (j, s) in sent_local:
                     self._deliver(j, i, s, q, sent_local[(j, s)], rows, srcs, sends, vals)
             if remote_links:
-                def ready() -> bool:
-                    return all(k - d < 0 or (k - d) in self.peers[a].steps or a in self.lost for _, _, a, d, _ in remote_links)
+                def missing() -> int:  # messages, not agents: one process batches its agents
+                    return len({(self.peers[a].host, k - d) for a, d in needs if k - d >= 0 and (k - d) not in self.peers[a].steps and a not in self.lost})
 
                 t3 = clock()
-                await self._wait(ready, f"step {k} from in-neighbours", self.opts.step_timeout)
+                await self._wait(lambda: missing() == 0, f"step {k} from in-neighbours", self.opts.step_timeout, missing)
                 t_wait += clock() - t3
                 for q, j, a, d, i in remote_links:
                     s = k - d
@@ -338,11 +368,12 @@ class Host:
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
-            for q, i in enumerate(idx):
-                if bc[q]:
-                    self._send(self.ids[q], "step", "state", k, {"x": grp.x[q]})
-                    for d_i in listeners[i]:  # hosted listeners get it through memory
-                        pending.append((start + sc.faults.link(i, d_i).delay * period, i, d_i, k, grp.x[q].copy()))
+            if bc.any():
+                self._send_batch(k, bc, grp.x)
+            for q in np.flatnonzero(bc):
+                i = idx[q]
+                for d_i in listeners[i]:  # hosted listeners get it through memory
+                    pending.append((start + sc.faults.link(i, d_i).delay * period, i, d_i, k, grp.x[q].copy()))
             self._drain()
             for a, s_, x, wall in self.rt_arrivals:
                 j = id_index[a]
@@ -429,21 +460,21 @@ class Host:
         subs, tokens = [], []
         try:
             k = self.keys
-            for a in self.remote_ids:
-                subs.append(session.declare_subscriber(k.agent(a, "step"), self.inbox.callback))
-            subs.append(session.declare_subscriber(k.agents("nash"), self.inbox.callback))
-            subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.callback))
-            subs.append(session.declare_subscriber(k.control("stop"), self.inbox.callback))
-            subs.append(session.declare_subscriber(k.control("start"), self.inbox.callback))
+            self.session = session
+            subs.append(session.declare_subscriber(k.agents("nash"), self.inbox.handler))
+            subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.handler))
+            subs.append(session.declare_subscriber(k.control("stop"), self.inbox.handler))
+            subs.append(session.declare_subscriber(k.control("start"), self.inbox.handler))
             subs.append(watch_alive(session, k, self._on_alive))
             # Lockstep cannot lose a message (a lost tick stalls the barrier), so publishers
             # block instead of dropping when Zenoh's queue is full.  No ``express``: it
             # costs ~24 us per put here and did not shorten the round trip (measured).
             block = zenoh.CongestionControl.BLOCK
             self.pubs = {
-                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "step", "event", "status", "result")}
+                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "event", "status", "result")}
                 for a in self.ids
             }
+            self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
             await self._hello()
@@ -465,6 +496,6 @@ class Host:
                 ann.cancel()
             for t in tokens:
                 t.undeclare()
-            for s in subs:
+            for s in subs + list(self.host_subs.values()):
                 s.undeclare()
             session.close()

@@ -225,8 +225,8 @@ class Launcher:
         with EmbeddedRouter(lease_ms=self.opts.lease_ms) as router:
             s = router.session
             subs = [
-                s.declare_subscriber(self.keys.agents("result"), self.inbox.callback),
-                s.declare_subscriber(self.keys.agents("status"), self.inbox.callback),
+                s.declare_subscriber(self.keys.agents("result"), self.inbox.handler),
+                s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
             ]
             stop_pub = s.declare_publisher(self.keys.control("stop"))

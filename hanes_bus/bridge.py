@@ -14,6 +14,8 @@ import asyncio
 import collections
 from typing import Any
 
+import zenoh
+
 Item = tuple[str, bytes]  # (key expression, payload)
 
 
@@ -40,9 +42,21 @@ class AsyncInbox:
         self._items: collections.deque[Item] = collections.deque()
         self._maxsize = maxsize
         self._waiter: asyncio.Future | None = None
+        self._want = 1  # items the waiting task needs before a wake-up is worth it
         self.received = 0  # samples seen by the callback
         self.errors = 0  # samples lost in the callback (e.g. loop closed)
         self.overflow = 0  # oldest items dropped because the inbox was full
+
+    @property
+    def handler(self) -> zenoh.handlers.Callback:
+        """The callback as a Zenoh handler that runs on Zenoh's receiving thread.
+
+        A plain Python callback gets a Python thread of its own per subscriber (zenoh's
+        ``indirect`` mode); with dozens of subscribers per process those threads fight for
+        the GIL on every message.  ``callback`` never blocks, so running it directly on
+        Zenoh's thread is safe (``indirect=False``, marked unstable in zenoh 1.10).
+        """
+        return zenoh.handlers.Callback(self.callback, indirect=False)
 
     def callback(self, sample: Any) -> None:
         """Zenoh subscriber callback: never blocks, never raises into Zenoh."""
@@ -56,25 +70,31 @@ class AsyncInbox:
             if self._maxsize and len(self._items) > self._maxsize:
                 self._items.popleft()
                 self.overflow += 1
-            waiter, self._waiter = self._waiter, None
-            if waiter is not None:
-                self._loop.call_soon_threadsafe(_release, waiter)
+            if self._waiter is not None and len(self._items) >= self._want:
+                waiter, self._waiter = self._waiter, None
+                if waiter is not None:
+                    self._loop.call_soon_threadsafe(_release, waiter)
         except Exception:  # e.g. RuntimeError: Event loop is closed
             self.errors += 1
 
-    async def wait(self, timeout: float | None = None) -> bool:
-        """Until at least one item is waiting (True) or ``timeout`` passes (False)."""
-        while not self._items:
+    async def wait(self, timeout: float | None = None, min_items: int = 1) -> bool:
+        """Until at least ``min_items`` items are waiting (True) or ``timeout`` passes (False).
+
+        A consumer that knows it needs, say, five more messages asks for five and is
+        woken once instead of five times.
+        """
+        while len(self._items) < min_items:
             fut = self._loop.create_future()
+            self._want = min_items
             self._waiter = fut
-            if self._items:  # arrived between the check and publishing the waiter
+            if len(self._items) >= min_items:  # arrived between the check and publishing the waiter
                 self._waiter = None
                 break
             try:
                 await asyncio.wait_for(fut, timeout)
             except asyncio.TimeoutError:
                 self._waiter = None
-                return bool(self._items)
+                return len(self._items) >= min_items
         return True
 
     async def get(self) -> Item:

@@ -3,6 +3,7 @@
 ::
 
     hanes/<run>/agent/<id>/<topic>   agent -> everyone (topics in TOPICS)
+    hanes/<run>/host/<id>/step       one process's agents' step messages, batched
     hanes/<run>/alive/<id>           liveliness token of agent <id>
     hanes/<run>/control/<name>       launcher -> agents (e.g. "stop")
 
@@ -53,6 +54,10 @@ class RunKeys:
         """Wildcard over every agent's ``topic``."""
         return f"{self._prefix}agent/*/{_topic(topic)}"
 
+    def host(self, host_id: str, topic: str = "step") -> str:
+        """A process's batched messages (its host id is its first agent's id)."""
+        return f"{self._prefix}host/{validate_id(host_id, 'host id')}/{_topic(topic)}"
+
     def alive(self, agent_id: str) -> str:
         return f"{self._prefix}alive/{validate_id(agent_id, 'agent id')}"
 
@@ -69,15 +74,16 @@ class RunKeys:
     def parse(self, key: str) -> tuple[str, str | None, str | None]:
         """``(kind, agent_id, topic)`` of a concrete key of this run.
 
-        ``("agent", id, topic)``, ``("alive", id, None)`` or ``("control", None, name)``;
+        ``("agent", id, topic)``, ``("host", id, topic)``, ``("alive", id, None)`` or
+        ``("control", None, name)``;
         anything else (another run, a wildcard, an unknown shape) raises ``ValueError``.
         """
         if not key.startswith(self._prefix):
             raise ValueError(f"key {key!r} is not in run {self.run_id!r}")
         parts = key[len(self._prefix) :].split("/")
         try:
-            if parts[0] == "agent" and len(parts) == 3 and parts[2] in TOPICS:
-                return "agent", validate_id(parts[1]), parts[2]
+            if parts[0] in ("agent", "host") and len(parts) == 3 and parts[2] in TOPICS:
+                return parts[0], validate_id(parts[1]), parts[2]
             if parts[0] == "alive" and len(parts) == 2:
                 return "alive", validate_id(parts[1]), None
             if parts[0] == "control" and len(parts) == 2:

@@ -62,7 +62,9 @@ def test_random_16_agent_graph_hosted(tmp_path):
 
 def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
     """Start a run, SIGKILL agent 3's process once it is stepping; (returncode, stderr, seconds to exit)."""
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", f"t_final={t_final}", *extra]
+    # decoupled gains: no distributed Nash rounds, so 2 s after start the agents are stepping
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled", *extra]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         victim = None
