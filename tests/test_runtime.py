@@ -117,5 +117,8 @@ def test_router_port_is_released(tmp_path):
     assert endpoint.startswith("tcp/127.0.0.1:")
     port = int(endpoint.rsplit(":", 1)[1])
     with socket.socket() as s:
-        s.bind(("127.0.0.1", port))  # nothing listens there any more
+        # SO_REUSEADDR: closed connections may linger in TIME_WAIT; only a listener fails this
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+        s.listen()
     assert wait_no_hosts() == []
