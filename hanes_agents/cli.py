@@ -39,6 +39,17 @@ def _load(args: argparse.Namespace):
     return load_scenario(args.scenario, overrides)
 
 
+def _summary(what: str, m: dict) -> str:
+    """One line of a run's headline figures from its metrics."""
+    t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
+    msgs = m["messages"]
+    return (
+        f"{what}: {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
+        f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
+        f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
+    )
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     sc = _load(args)
     roles = ", ".join(f"{a.id}:{a.role}" for a in sc.agents)
@@ -65,13 +76,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     m = run_reference(sc, args.out, plot=args.plot)
-    t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
-    msgs = m["messages"]
-    print(
-        f"{sc.name}: {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
-        f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
-        f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
-    )
+    print(_summary(sc.name, m))
     print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}" + (f", {args.out / 'overview.png'}" if args.plot else ""))
     return 0
 
@@ -112,13 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not m["complete"]:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
-    msgs = m["messages"]
-    print(
-        f"{sc.name}: {m['processes']} processes, {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
-        f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
-        f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
-    )
+    print(_summary(f"{sc.name}: {m['processes']} processes", m))
     print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}")
     return 0
 

@@ -178,11 +178,7 @@ class Host:
                 peer.steps[msg.step] = body["x"][q] if body["bc"][q] else None
 
     def _drain(self) -> None:
-        while True:
-            try:
-                self._absorb(self.inbox.get_nowait())
-            except asyncio.QueueEmpty:
-                return
+        self.inbox.drain(self._absorb)
 
     async def _wait(self, ready, what: str, timeout: float, missing=None) -> None:
         """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise.

@@ -210,11 +210,7 @@ class Launcher:
                 raise RunFailed(f"timeout: {len(self.results)}/{N} agents finished within {timeout:.0f} s")
 
     def _drain(self) -> None:
-        while True:
-            try:
-                self._absorb(self.inbox.get_nowait())
-            except asyncio.QueueEmpty:
-                return
+        self.inbox.drain(self._absorb)
 
     async def _run(self) -> dict[str, Any]:
         self.loop = asyncio.get_running_loop()

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
@@ -108,6 +108,14 @@ class AsyncInbox:
             return self._items.popleft()
         except IndexError:
             raise asyncio.QueueEmpty from None
+
+    def drain(self, consume: Callable[[Item], None]) -> int:
+        """Hand every waiting item to ``consume``, in order; returns how many."""
+        n = 0
+        while self._items:
+            consume(self._items.popleft())
+            n += 1
+        return n
 
     def qsize(self) -> int:
         return len(self._items)
