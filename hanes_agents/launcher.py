@@ -214,6 +214,8 @@ class Launcher:
 
     async def _run(self) -> dict[str, Any]:
         self.loop = asyncio.get_running_loop()
+        # SIGTERM (e.g. from a job scheduler) ends the run like Ctrl-C: children stopped, partial results
+        self.loop.add_signal_handler(signal.SIGTERM, asyncio.current_task().cancel)
         self.inbox = AsyncInbox(self.loop)
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
@@ -236,7 +238,7 @@ class Launcher:
             except RunFailed as exc:
                 reason = str(exc)
             except (KeyboardInterrupt, asyncio.CancelledError):
-                reason = "interrupted"
+                reason = "interrupted (signal)"
             finally:
                 bar.close()
                 stop_pub.put(b"")

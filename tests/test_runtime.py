@@ -122,3 +122,26 @@ def test_router_port_is_released(tmp_path):
         s.bind(("127.0.0.1", port))
         s.listen()
     assert wait_no_hosts() == []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_launcher_stops_every_child(tmp_path, sig):
+    out = tmp_path / "int"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd += ["--set", "t_final=600", "--set", "game.solver=decoupled"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len([h for h in hosts_running() if "t_final=600" in h]) < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)
+        launcher.send_signal(sig)
+        _, err = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 1 and "interrupted" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and "interrupted" in m["reason"]
+    assert wait_no_hosts() == []
