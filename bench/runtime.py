@@ -4,7 +4,7 @@
     python bench/runtime.py --quick    # shorter runs
 
 Prints lockstep steps per second for N = 4 (the leader-follower scenario, one process
-per agent), N = 16 (random graph, one process per agent) and N = 64 (random graph,
+per agent, and two processes of two agents), N = 16 (random graph, one process per agent) and N = 64 (random graph,
 4 processes x 16 agents), where each loop's time goes (publishing, waiting at the
 barrier, the rest: control step, decoding, fault decisions), and for real time at
 100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.
@@ -58,6 +58,7 @@ def main() -> None:
     cases = [
         ("N=4 leader-follower", ROOT / "scenarios/leader_follower.toml", []),
         ("N=4 leader-follower, d=1", ROOT / "scenarios/leader_follower.toml", d1),
+        ("N=4 leader-follower, 2x2 hosted", ROOT / "scenarios/leader_follower.toml", ["--agents-per-process", "2"]),
         ("N=16 random", tmp / "r16.toml", []),
         ("N=16 random, d=1", tmp / "r16.toml", d1),
         ("N=64 random, 4x16 hosted", tmp / "r64.toml", ["--agents-per-process", "16"]),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -96,7 +97,13 @@ def cmd_host(args: argparse.Namespace) -> int:
             return EXIT_USAGE
     opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale)
     try:
-        asyncio.run(Host(sc, ids, opts).run())
+        if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
+            import cProfile
+
+            out = Path(os.environ["HANES_PROFILE_DIR"]) / f"host-{ids[0]}.prof"
+            cProfile.runctx("asyncio.run(Host(sc, ids, opts).run())", globals(), locals(), str(out))
+        else:
+            asyncio.run(Host(sc, ids, opts).run())
     except (PeerLost, TimeoutError) as err:
         print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
         return 1
