@@ -77,6 +77,8 @@ def write_trajectory(path: Path, res: SimResult) -> None:
     arrays = {"t": res.t, "x": res.x, "u": res.u, "e": res.e, "e_true": res.e_true, "j": res.j, "V": res.V, "ref": res.ref, "broadcast": res.broadcast}
     if res.P_hat is not None:
         arrays["P_hat"] = res.P_hat
+    if res.lateness is not None:
+        arrays["lateness"] = res.lateness
     np.savez(path, **arrays)
 
 

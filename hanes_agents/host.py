@@ -24,6 +24,7 @@ Phases of a run:
 from __future__ import annotations
 
 import asyncio
+import gc
 import sys
 import time
 from dataclasses import dataclass, field
@@ -397,6 +398,7 @@ class Host:
             "lateness_max_s": float(late.max()),
             "missed": int(missed),
             "miss_rate": missed / sc.steps,
+            "lateness": late,  # per tick, s
         }
 
     def _status(self, grp: Group, k: int) -> None:
@@ -478,6 +480,10 @@ class Host:
             strategy = await self._nash()
             t2 = time.perf_counter()
             grp = Group(self.sc, strategy, self.idx, self.plant)
+            # Everything allocated so far (numpy, scipy, the scenario) lives for the whole run:
+            # keep the cyclic garbage collector from walking it again in the step loop.
+            gc.collect()
+            gc.freeze()
             if self.opts.mode == "realtime":
                 self.stats["timing"] = await self._steps_realtime(grp)
             else:

@@ -290,6 +290,11 @@ class Launcher:
         res.declined = declined
         loops = [r["wall"]["loop_s"] for r in self.results.values()]
         res.loop_s = max(loops) if loops else 0.0
+        if any(r.get("timing") for r in self.results.values()):
+            late = np.full((K, N), np.nan)
+            for r in self.results.values():
+                late[:, int(r["index"])] = r["timing"]["lateness"]
+            res.lateness = late
         return res
 
     def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
@@ -321,7 +326,7 @@ class Launcher:
                 "links": r["links"],
                 "wall": r["wall"],
                 "codec": r["codec"],
-                "timing": r.get("timing"),
+                "timing": {k: v for k, v in r["timing"].items() if k != "lateness"} if r.get("timing") else None,
                 "profile": r.get("profile"),
             }
             for a, r in sorted(self.results.items())

@@ -39,6 +39,7 @@ class SimResult:
     messages: dict[str, Any] = field(default_factory=dict)
     declined: np.ndarray | None = None  # (N,) jump decisions that chose to flow
     loop_s: float = 0.0
+    lateness: np.ndarray | None = None  # (K, N) real-time runs: tick start - deadline, s
 
 
 def links(sc: Scenario, plant: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

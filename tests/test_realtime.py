@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from runtime_helpers import hanes, wait_no_hosts
 
 
@@ -18,6 +20,11 @@ def test_pursuit_evasion_realtime(tmp_path):
     rt = m["realtime"]
     assert rt["period_s"] == 0.01 and 0 <= rt["miss_rate"] < 0.2
     assert rt["lateness_p99_s"] >= rt["lateness_p50_s"]
+    import numpy as np
+
+    late = np.load(out / "trajectory.npz")["lateness"]  # recorded per tick and agent
+    assert late.shape == (301, 4) and np.isfinite(late).all()
+    assert np.median(late) == pytest.approx(rt["lateness_p50_s"], abs=0.01)
     assert wait_no_hosts() == []
 
 
