@@ -71,11 +71,12 @@ def main() -> None:
     for name, path, extra in cases:
         m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
         print(f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}")
-    m = run(tmp / "rt16.toml", tmp / "rt16", "--mode", "realtime")
-    rt = m["realtime"]
     print()
-    print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16 processes, {m['steps']} ticks each:")
-    print(f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms")
+    for label, extra in (("normal priority", []), ("--rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"])):
+        m = run(tmp / "rt16.toml", tmp / f"rt16{len(extra)}", "--mode", "realtime", *extra)
+        rt = m["realtime"]
+        print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16 processes, {m['steps']} ticks each, {label}:")
+        print(f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms")
     print(f"(outputs in {tmp})")
 
 

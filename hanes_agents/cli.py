@@ -95,7 +95,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority)
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -118,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     opts = RunOptions(
         args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
-        on_agent_loss=args.on_agent_loss,
+        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
     )
     m = Launcher(sc, opts).run()
     if not m["complete"]:
@@ -145,6 +145,7 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
         help="lockstep (default): a distributed barrier, identical to `hanes simulate`; realtime: tick on the wall clock, use the latest values",
     )
     p.add_argument("--time-scale", type=float, default=1.0, metavar="X", help="realtime: wall seconds per simulated second (default 1)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P", help="realtime: run agent processes with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE; default 0 = normal)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -69,6 +70,7 @@ class Options:
     lease_ms: int | None = None
     mode: str = "lockstep"  # lockstep | realtime
     time_scale: float = 1.0  # realtime: wall seconds per simulated second
+    rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
 
 
 @dataclass
@@ -452,6 +454,12 @@ class Host:
         # Zenoh's threads need the GIL for every callback; the default 5 ms switch interval
         # would let the step loop keep it for that long while a message waits.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if self.opts.mode == "realtime" and self.opts.rt_priority > 0:
+            # before the session opens, so Zenoh's threads inherit it; needs CAP_SYS_NICE
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.opts.rt_priority))
+            except (PermissionError, OSError) as err:
+                print(f"hanes host {','.join(self.ids)}: cannot use SCHED_FIFO ({err}); normal priority", file=sys.stderr)
         self.loop = asyncio.get_running_loop()
         self.inbox = AsyncInbox(self.loop)
         session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms))

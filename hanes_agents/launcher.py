@@ -52,6 +52,7 @@ class RunOptions:
     lease_ms: int = 1000
     progress: bool = True
     time_scale: float = 1.0
+    rt_priority: int = 0
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
 
 
@@ -122,6 +123,7 @@ class Launcher:
             cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
             cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
             cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
+            cmd += ["--rt-priority", str(self.opts.rt_priority)]
             for o in self.opts.overrides:
                 cmd += ["--set", o]
             log = logs / f"host-{g[0]}.log"
