@@ -14,9 +14,10 @@ Phases of a run:
    ``P_j`` of the same round and stops when every agent's update is below ``tol`` — the
    same sweeps, in the same order, as the single-process solver.  Other solvers are
    solved locally (every host gets the same answer).
-3. **steps**: a conservative barrier.  Step k needs, from each in-neighbour j, its step
-   message for ``k - d_ji`` (a state or, when the trigger did not fire, a tick).  Whether
-   a state is lost is the shared seeded decision of :mod:`hanes_bus.link`.
+3. **steps**: a conservative barrier.  Each process publishes one step message per step
+   for all its agents (a state, or a tick where the trigger did not fire).  Step k needs,
+   from each in-neighbour j, its entry for step ``k - d_ji``.  Whether a state is lost is
+   the shared seeded decision of :mod:`hanes_bus.link`.
 4. **result**: each agent publishes its trajectory and counters for the launcher, then
    waits for the launcher's ``stop``.
 """
@@ -109,7 +110,7 @@ class Host:
         self.link = LinkLayer(sc.seed, sc.faults)
         self.seq = {a: 0 for a in self.ids}
         self.host_seq = 0
-        self.counts = {"foreign": 0}
+        self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.finished = False
         self.start_at: float | None = None
