@@ -1,0 +1,300 @@
+"""Write HANES runs to Rerun .rrd files (rerun-sdk 0.41), column-wise.
+
+Every temporal write goes through ``rr.send_columns`` (one chunk per call, no
+per-sample ``rr.log``) on three timelines:
+
+* ``step``     – sequence, the primary index (pre- and post-jump samples share
+  ``sim_time`` but never ``step``),
+* ``sim_time`` – duration, simulation time in seconds,
+* ``jump``     – sequence, the hybrid jump counter j,
+
+plus an optional ``wall_time`` timestamp timeline (seconds since the Unix epoch)
+when wall-clock times are given.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .blueprint import default_blueprint
+
+__all__ = ["RunRecording", "write_trajectory", "format_jump"]
+
+
+def _as_1d(name: str, a: Any, dtype: Any) -> np.ndarray:
+    arr = np.asarray(a, dtype=dtype)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
+    return arr
+
+
+class RunRecording:
+    """A non-global RecordingStream streaming to one .rrd file on disk.
+
+    Use as a context manager or call :meth:`close` to finalise the file (the
+    RRD footer/manifest is written on close).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        application_id: str = "hanes",
+        recording_id: str | None = None,
+        *,
+        agent_ids: Sequence[str] | None = None,
+        blueprint: rrb.Blueprint | None = None,
+        write_footer: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.application_id = application_id
+        self._rec = rr.RecordingStream(
+            application_id,
+            recording_id=recording_id,
+            make_default=False,
+            make_thread_default=False,
+        )
+        self.recording_id = self._rec.get_recording_id()
+        if blueprint is None:
+            blueprint = default_blueprint(list(agent_ids) if agent_ids is not None else [])
+        # save() must be called before any data is logged; the blueprint goes into
+        # the same file as a separate store of kind "blueprint".
+        self._rec.save(self.path, default_blueprint=blueprint, write_footer=write_footer)
+        self._closed = False
+
+    # ------------------------------------------------------------------ utils
+    @property
+    def stream(self) -> rr.RecordingStream:
+        return self._rec
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"RunRecording({self.path}) is closed")
+
+    @staticmethod
+    def _indexes(
+        steps: Any, sim_time_s: Any, jump: Any, wall_time_s: Any | None
+    ) -> tuple[list[rr.TimeColumn], int]:
+        st = _as_1d("steps", steps, np.int64)
+        k = st.shape[0]
+        ts = _as_1d("sim_time_s", sim_time_s, np.float64)
+        jp = _as_1d("jump", jump, np.int64)
+        if ts.shape[0] != k or jp.shape[0] != k:
+            raise ValueError(f"index lengths differ: steps={k} sim_time={ts.shape[0]} jump={jp.shape[0]}")
+        cols = [
+            rr.TimeColumn("step", sequence=st),
+            rr.TimeColumn("sim_time", duration=ts),
+            rr.TimeColumn("jump", sequence=jp),
+        ]
+        if wall_time_s is not None:
+            wt = _as_1d("wall_time_s", wall_time_s, np.float64)
+            if wt.shape[0] != k:
+                raise ValueError(f"wall_time_s has length {wt.shape[0]}, expected {k}")
+            cols.append(rr.TimeColumn("wall_time", timestamp=wt))
+        return cols, k
+
+    # ----------------------------------------------------------------- writes
+    def scalars(
+        self,
+        entity_path: str,
+        steps: np.ndarray,
+        sim_time_s: np.ndarray,
+        jump: np.ndarray,
+        values: np.ndarray,
+        *,
+        wall_time_s: np.ndarray | None = None,
+        names: Sequence[str] | None = None,
+    ) -> None:
+        """One send_columns call: values (K,) or (K, d) -> d series on ``entity_path``.
+
+        ``names`` (optional, length d) is logged once, statically, as SeriesLines names.
+        """
+        self._check_open()
+        indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
+        vals = np.asarray(values, dtype=np.float64)
+        if vals.ndim == 1:
+            vals = vals[:, None]
+        if vals.ndim != 2 or vals.shape[0] != k:
+            raise ValueError(f"values must be (K,) or (K, d) with K={k}, got {np.shape(values)}")
+        vals = np.ascontiguousarray(vals)
+        if names is not None:
+            if len(names) != vals.shape[1]:
+                raise ValueError(f"{len(names)} names for {vals.shape[1]} columns")
+            self._rec.log(entity_path, rr.SeriesLines(names=list(names)), static=True)
+        rr.send_columns(entity_path, indexes=indexes, columns=rr.Scalars.columns(scalars=vals), recording=self._rec)
+
+    def text_events(
+        self,
+        entity_path: str,
+        steps: np.ndarray,
+        sim_time_s: np.ndarray,
+        jump: np.ndarray,
+        texts: Sequence[str],
+        level: str | Sequence[str] = "INFO",
+        *,
+        wall_time_s: np.ndarray | None = None,
+    ) -> None:
+        """One send_columns call of TextLog rows (one row per text)."""
+        self._check_open()
+        indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
+        texts = [str(s) for s in texts]
+        if len(texts) != k:
+            raise ValueError(f"{len(texts)} texts for {k} index rows")
+        if k == 0:
+            return
+        levels = [level] * k if isinstance(level, str) else [str(x) for x in level]
+        if len(levels) != k:
+            raise ValueError(f"{len(levels)} levels for {k} texts")
+        rr.send_columns(
+            entity_path,
+            indexes=indexes,
+            columns=rr.TextLog.columns(text=texts, level=levels),
+            recording=self._rec,
+        )
+
+    def static_graph(
+        self,
+        entity_path: str,
+        node_ids: Sequence[str],
+        edges: Sequence[tuple[str, str]],
+        *,
+        labels: Sequence[str] | None = None,
+        directed: bool = True,
+    ) -> None:
+        """Static GraphNodes + GraphEdges (edge (a, b) drawn a -> b when directed)."""
+        self._check_open()
+        nodes = [str(n) for n in node_ids]
+        self._rec.log(
+            entity_path,
+            rr.GraphNodes(node_ids=nodes, labels=list(labels) if labels is not None else nodes),
+            rr.GraphEdges(
+                edges=[(str(a), str(b)) for a, b in edges],
+                graph_type="directed" if directed else "undirected",
+            ),
+            static=True,
+        )
+
+    def flush(self, timeout_sec: float = 60.0) -> None:
+        """Block until everything sent so far is encoded into the file."""
+        self._check_open()
+        self._rec.flush(timeout_sec=timeout_sec)
+
+    def close(self) -> None:
+        """Flush and finalise the file (writes the RRD footer). Idempotent."""
+        if self._closed:
+            return
+        self._rec.flush()
+        self._rec.disconnect()
+        self._closed = True
+
+    def __enter__(self) -> RunRecording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------ trajectory
+def _floats(v: Any) -> list[float]:
+    return [float(a) for a in np.asarray(v, dtype=np.float64).ravel()]
+
+
+def format_jump(jump: Mapping[str, Any]) -> str:
+    """One TextLog line for a jump dict; the trailing JSON round-trips exactly."""
+    payload = {
+        "agent": str(jump["agent"]),
+        "t": float(jump["t"]),
+        "step": int(jump["step"]),
+        "j": int(jump["j"]),
+        "reason": str(jump.get("reason", "")),
+        "x_before": _floats(jump["x_before"]),
+        "x_after": _floats(jump["x_after"]),
+    }
+    return (
+        f"jump agent={payload['agent']} reason={payload['reason']} "
+        f"step={payload['step']} t={payload['t']!r} j={payload['j']} | {json.dumps(payload)}"
+    )
+
+
+def write_trajectory(
+    path: str | Path,
+    t: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray | None,
+    e: np.ndarray | None,
+    V: np.ndarray | None,
+    j: np.ndarray | None,
+    jumps: Sequence[Mapping[str, Any]] | None,
+    agent_ids: Sequence[str],
+    adjacency: np.ndarray | None = None,
+    *,
+    application_id: str = "hanes",
+    recording_id: str | None = None,
+    wall_time_s: np.ndarray | None = None,
+) -> Path:
+    """Write a whole run: /agents/<id>/{x,u,e,V}, /events, /comm. Returns the path.
+
+    Shapes: t (K,), x (K,N,n), u (K,N,m), e (K,N,n), V (K,N), j (K,).
+    Steps are 0..K-1. Each entity is one send_columns call.
+    """
+    t = _as_1d("t", t, np.float64)
+    k = t.shape[0]
+    ids = [str(a) for a in agent_ids]
+    n_agents = len(ids)
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 3 or x.shape[:2] != (k, n_agents):
+        raise ValueError(f"x must be (K={k}, N={n_agents}, n), got {x.shape}")
+    jj = np.zeros(k, dtype=np.int64) if j is None else _as_1d("j", j, np.int64)
+    if jj.shape[0] != k:
+        raise ValueError(f"j has length {jj.shape[0]}, expected {k}")
+    steps = np.arange(k, dtype=np.int64)
+
+    series: list[tuple[str, np.ndarray, str]] = [("x", x, "x")]
+    if u is not None:
+        series.append(("u", np.asarray(u, dtype=np.float64), "u"))
+    if e is not None:
+        series.append(("e", np.asarray(e, dtype=np.float64), "e"))
+    if V is not None:
+        series.append(("V", np.asarray(V, dtype=np.float64).reshape(k, n_agents, -1), "V"))
+
+    with RunRecording(path, application_id, recording_id, agent_ids=ids) as rec:
+        for leaf, arr, sym in series:
+            if arr.ndim != 3 or arr.shape[:2] != (k, n_agents):
+                raise ValueError(f"{leaf} must be (K={k}, N={n_agents}, ...), got {arr.shape}")
+            d = arr.shape[2]
+            names = [sym] if d == 1 else [f"{sym}[{c}]" for c in range(d)]
+            for i, aid in enumerate(ids):
+                rec.scalars(
+                    f"/agents/{aid}/{leaf}", steps, t, jj, arr[:, i, :],
+                    wall_time_s=wall_time_s, names=[f"{aid}:{nm}" for nm in names],
+                )
+
+        jl = sorted(jumps or [], key=lambda d: (int(d["step"]), str(d["agent"])))
+        if jl:
+            jsteps = np.array([int(d["step"]) for d in jl], dtype=np.int64)
+            rec.text_events(
+                "/events",
+                jsteps,
+                np.array([float(d["t"]) for d in jl]),
+                np.array([int(d["j"]) for d in jl], dtype=np.int64),
+                [format_jump(d) for d in jl],
+                level="INFO",
+                wall_time_s=None if wall_time_s is None else np.asarray(wall_time_s, np.float64)[jsteps],
+            )
+
+        edges: list[tuple[str, str]] = []
+        if adjacency is not None:
+            adj = np.asarray(adjacency)
+            if adj.shape != (n_agents, n_agents):
+                raise ValueError(f"adjacency must be ({n_agents}, {n_agents}), got {adj.shape}")
+            # adjacency[i, j] > 0 means agent i receives from j: edge j -> i.
+            edges = [(ids[jx], ids[ix]) for ix, jx in zip(*np.nonzero(adj > 0)) if ix != jx]
+        rec.static_graph("/comm", ids, edges)
+    return Path(path)
