@@ -95,7 +95,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry)
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -118,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     opts = RunOptions(
         args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
-        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
+        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority, record=args.record,
     )
     m = Launcher(sc, opts).run()
     if not m["complete"]:
@@ -129,11 +129,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from .recorder import Recorder
+
+    sc = _load(args)
+    out = asyncio.run(Recorder(sc, args.run, args.out, args.connect).run(timeout=args.timeout))
+    print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
+    return 0
+
+
 def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
     p.add_argument("--run", required=run_required, default="default", metavar="RUN", help="run id: the key namespace hanes/RUN/** (default: 'default')")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease: how long a stopped peer is still seen alive (default 1000)")
     p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
+    p.add_argument("--telemetry", action="store_true", help="publish every step's x, u, e, V for `hanes record`")
     _mode_args(p)
 
 
@@ -193,8 +205,22 @@ def build_parser() -> argparse.ArgumentParser:
         default="stop",
         help="an agent crashes or goes silent: stop the run (default) or let the others hold its last value and finish",
     )
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="also record the run into a Rerun file with `hanes record` (e.g. DIR/run.rrd)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "record",
+        help="record a run's whole namespace into a Rerun .rrd file",
+        description="Subscribe to hanes/RUN/** and stream states, controls, errors, values and jumps into FILE.rrd "
+        "(ledger of received/missing messages in FILE.rrd.ledger.json).  `hanes run --record PATH` starts it for you.",
+    )
+    _scenario_args(p)
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.rrd", help="recording to write")
+    p.add_argument("--run", required=True, metavar="RUN", help="run id to record")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
+    p.set_defaults(func=cmd_record)
 
     for name, helptext in (("agent", "run one agent of a scenario (normally started by `hanes run`)"), ("host", "run several agents of a scenario in one process")):
         p = sub.add_parser(name, help=helptext)

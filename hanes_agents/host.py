@@ -72,6 +72,7 @@ class Options:
     mode: str = "lockstep"  # lockstep | realtime
     time_scale: float = 1.0  # realtime: wall seconds per simulated second
     rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
+    telemetry: bool = False  # publish every step's x, u, e, V for a recorder
 
 
 @dataclass
@@ -110,6 +111,7 @@ class Host:
         self.link = LinkLayer(sc.seed, sc.faults)
         self.seq = {a: 0 for a in self.ids}
         self.host_seq = 0
+        self.host_seq_rec = 0
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.finished = False
@@ -130,6 +132,13 @@ class Host:
         self.host_seq += 1
         data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x})
         self.step_pub.put(data)
+
+    def _telemetry(self, grp: Group, k: int) -> None:
+        """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
+        if self.opts.telemetry:
+            self.host_seq_rec += 1
+            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k]}
+            self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample into the peer tables (never raises)."""
@@ -324,6 +333,7 @@ class Host:
             if rows:
                 grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
             grp.control(k)
+            self._telemetry(grp, k)
             if max_d >= 0:
                 for i in idx:
                     sent_local.pop((i, k - max_d), None)
@@ -389,6 +399,7 @@ class Host:
             if rows:
                 grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
             grp.control(k)
+            self._telemetry(grp, k)
             if time.time() > deadline + period:
                 missed += 1
             if start - last_status > PROGRESS_PERIOD_S:
@@ -482,6 +493,7 @@ class Host:
                 for a in self.ids
             }
             self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
+            self.record_pub = session.declare_publisher(k.host(self.host_id, "record"), congestion_control=block)
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
             await self._hello()

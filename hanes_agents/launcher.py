@@ -11,6 +11,7 @@ status says why.
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -31,6 +32,7 @@ from hanes_bus.session import EmbeddedRouter
 from .core import build_plant, reference, true_errors
 from .experiment import build_metrics, nash_summary, write_json, write_trajectory
 from .nash import solve
+from .recorder import RECORDER_ID
 from .scenario.model import Scenario
 from .simulate import SimResult, jump_counter, number_jumps
 
@@ -53,6 +55,7 @@ class RunOptions:
     progress: bool = True
     time_scale: float = 1.0
     rt_priority: int = 0
+    record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
 
 
@@ -113,6 +116,8 @@ class Launcher:
         self.started = False
         self.decoder = codec.Decoder()
         self.endpoint: str | None = None
+        self.recorder: subprocess.Popen | None = None
+        self.recorder_up = False
 
     # -- children -------------------------------------------------------------------------
 
@@ -123,13 +128,34 @@ class Launcher:
             cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
             cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
             cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
-            cmd += ["--rt-priority", str(self.opts.rt_priority)]
+            cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if self.opts.record else [])
             for o in self.opts.overrides:
                 cmd += ["--set", o]
             log = logs / f"host-{g[0]}.log"
             with open(log, "wb") as fh:
                 proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
             self.children.append(_Child(g, proc, log))
+
+    def _spawn_recorder(self, endpoint: str) -> None:
+        logs = self.opts.out_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "record", str(self.opts.scenario_path), "--out", str(self.opts.record)]
+        cmd += ["--run", self.run_id, "--connect", endpoint]
+        for o in self.opts.overrides:
+            cmd += ["--set", o]
+        log = logs / "recorder.log"
+        with open(log, "wb") as fh:
+            self.recorder = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+
+    async def _await_recorder(self, timeout: float = 30.0) -> None:
+        """Agents start only once the recorder is subscribed (its liveliness token is up)."""
+        deadline = time.monotonic() + timeout
+        while not self.recorder_up:
+            if self.recorder.poll() is not None:
+                raise RunFailed(f"the recorder exited with status {self.recorder.returncode} (log: {self.opts.out_dir / 'logs' / 'recorder.log'})")
+            if time.monotonic() > deadline:
+                raise RunFailed(f"the recorder did not start within {timeout:.0f} s")
+            await asyncio.sleep(0.05)
 
     def _check_children(self) -> None:
         for c in self.children:
@@ -180,7 +206,9 @@ class Launcher:
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
-        if not alive:
+        if agent_id == RECORDER_ID:
+            self.recorder_up = alive
+        elif not alive:
             self.loop.call_soon_threadsafe(self.lost.append, agent_id)
 
     async def _collect(self, bar: _Progress) -> None:
@@ -233,6 +261,9 @@ class Launcher:
             self.start_pub = s.declare_publisher(self.keys.control("start"))
             try:
                 self.endpoint = router.endpoint
+                if self.opts.record:
+                    self._spawn_recorder(router.endpoint)
+                    await self._await_recorder()
                 self._spawn(router.endpoint)
                 await self._collect(bar)
                 if self.losses:
@@ -252,6 +283,12 @@ class Launcher:
                             except ProcessLookupError:
                                 pass
                 self._stop_children()
+                if self.recorder is not None:
+                    try:  # it finishes once it has every result (or 1 s after stop)
+                        self.recorder.wait(timeout=30)
+                    except subprocess.TimeoutExpired:
+                        self.recorder.kill()
+                        self.recorder.wait()
                 for sub in subs:
                     sub.undeclare()
         return self._write(reason, time.perf_counter() - t0)
@@ -346,6 +383,10 @@ class Launcher:
         m["processes"] = len(self.children)
         m["router"] = self.endpoint
         m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode
+        if self.opts.record:
+            ledger = Path(str(self.opts.record) + ".ledger.json")
+            m["record"] = str(self.opts.record)
+            m["recorder"] = json.loads(ledger.read_text()) if ledger.exists() else None
         write_trajectory(out / "trajectory.npz", res)
         write_json(out / "metrics.json", m)
         return m

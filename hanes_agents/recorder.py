@@ -1,0 +1,182 @@
+"""``hanes record``: subscribe to a run's whole namespace and stream it into a Rerun file.
+
+Agent processes publish one telemetry message per step (``host/<id>/record``: every
+hosted agent's x, u, e, V) besides their step messages; the recorder buffers rows per
+agent and writes them every ``FLUSH_PERIOD_S`` with ``send_columns`` (one call per
+entity), so the file grows during the run and a killed recorder loses at most the last
+period.  Jumps (``agent/<id>/event``) go to ``/events``, the graph to ``/comm``.
+
+Nothing lost: every message carries its publisher's sequence number; the recorder
+keeps a ledger per publisher (received, missing = gaps in the sequence) and writes it
+to ``FILE.ledger.json`` and into the recording (``/recorder``).
+
+This first version does not recover history for late joins (issue 4 asks for Zenoh's
+advanced publisher cache or a queryable); the launcher starts it before any agent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from hanes_bus import codec
+from hanes_bus.bridge import AsyncInbox
+from hanes_bus.keys import RunKeys
+from hanes_bus.liveliness import declare_alive
+from hanes_bus.session import client_config, open_session
+
+from .recording.rrd_writer import RunRecording, format_jump
+from .scenario.model import Scenario
+
+FLUSH_PERIOD_S = 0.5
+RECORDER_ID = "recorder"  # its liveliness token: hanes/<run>/alive/recorder
+
+
+@dataclass
+class _Rows:
+    """Telemetry rows of one agent not yet written."""
+
+    steps: list[int] = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)
+    u: list[np.ndarray] = field(default_factory=list)
+    e: list[np.ndarray] = field(default_factory=list)
+    V: list[float] = field(default_factory=list)
+
+
+class Recorder:
+    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str]):
+        self.sc, self.out, self.connect = sc, Path(out), list(connect)
+        self.keys = RunKeys(run_id)
+        self.decoder = codec.Decoder()
+        self.rows: dict[str, _Rows] = defaultdict(_Rows)
+        self.jumps: list[dict[str, Any]] = []
+        self.jump_steps: list[int] = []
+        self.results: set[str] = set()
+        self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
+        self.stop = False
+        self.samples = 0
+
+    def _count(self, publisher: str, seq: int) -> None:
+        led = self.ledger.setdefault(publisher, {"received": 0, "missing": 0, "last": 0})
+        led["received"] += 1
+        if seq > led["last"] + 1:
+            led["missing"] += seq - led["last"] - 1
+        led["last"] = max(led["last"], seq)
+
+    def _absorb(self, item: tuple[str, bytes]) -> None:
+        key, data = item
+        try:
+            kind, who, topic = self.keys.parse(key)
+        except ValueError:
+            return
+        if kind == "control":
+            self.stop = self.stop or topic == "stop"
+            return
+        if kind not in ("agent", "host"):
+            return
+        msg = self.decoder.try_decode(data)
+        if msg is None:
+            return
+        # publishers number their messages per sender id; host batches have their own counter
+        self._count(f"{kind}/{msg.sender}", msg.seq)
+        if kind == "host" and topic == "record":
+            b = msg.body
+            for q, a in enumerate(b["ids"]):
+                r = self.rows[a]
+                r.steps.append(msg.step)
+                r.t.append(msg.t)
+                r.x.append(b["x"][q])
+                r.u.append(b["u"][q])
+                r.e.append(b["e"][q])
+                r.V.append(float(b["V"][q]))
+                self.samples += 1
+        elif topic == "event" and msg.kind == "jump":
+            self.jumps.append(msg.body)
+            self.jump_steps.append(int(msg.body["step"]))
+        elif topic == "result":
+            self.results.add(who)
+
+    def _jump_counter(self, steps: np.ndarray) -> np.ndarray:
+        """Hybrid jump counter at each step, from the jumps seen so far."""
+        return np.searchsorted(np.sort(np.array(self.jump_steps, dtype=np.int64)), steps, side="right").astype(np.int64)
+
+    def _flush(self, rec: RunRecording) -> None:
+        for a, r in self.rows.items():
+            if not r.steps:
+                continue
+            steps = np.array(r.steps, dtype=np.int64)
+            t = np.array(r.t)
+            j = self._jump_counter(steps)
+            base = f"/agents/{a}"
+            rec.scalars(f"{base}/x", steps, t, j, np.array(r.x))
+            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u))
+            rec.scalars(f"{base}/e", steps, t, j, np.array(r.e))
+            rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None])
+            self.rows[a] = _Rows()
+        rec.flush()
+
+    def _finish(self, rec: RunRecording) -> None:
+        self._flush(rec)
+        if self.jumps:
+            order = {a.id: i for i, a in enumerate(self.sc.agents)}
+            jumps = sorted(self.jumps, key=lambda jp: (jp["step"], order.get(jp["agent"], 0)))
+            for n, jp in enumerate(jumps):
+                jp["j"] = n + 1
+            steps = np.array([jp["step"] for jp in jumps], dtype=np.int64)
+            rec.text_events("/events", steps, steps * self.sc.dt, np.arange(1, len(jumps) + 1), [format_jump(jp) for jp in jumps])
+        ledger = {p: {"received": v["received"], "missing": v["missing"]} for p, v in sorted(self.ledger.items())}
+        summary = {
+            "received": sum(v["received"] for v in ledger.values()),
+            "missing": sum(v["missing"] for v in ledger.values()),
+            "recovered": 0,
+            "samples": self.samples,
+            "publishers": ledger,
+            "codec": dict(self.decoder.counts),
+        }
+        rec.text_events("/recorder", np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]), [json.dumps(summary)])
+        Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+    async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
+        loop = asyncio.get_running_loop()
+        inbox = AsyncInbox(loop)
+        session = open_session(client_config(self.connect))
+        ids = [a.id for a in self.sc.agents]
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        rec = RunRecording(self.out, agent_ids=ids)
+        try:
+            W = (np.asarray(self.sc.graph.adjacency) > 0)
+            rec.static_graph("/comm", ids, [(ids[j], ids[i]) for i, j in zip(*np.nonzero(W))])
+            sub = session.declare_subscriber(self.keys.namespace(), inbox.handler)
+            token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this
+            deadline = time.monotonic() + timeout
+            last_flush = time.monotonic()
+            grace_until = None
+            while time.monotonic() < deadline:
+                await inbox.wait(0.1)
+                inbox.drain(self._absorb)
+                now = time.monotonic()
+                if now - last_flush > FLUSH_PERIOD_S:
+                    self._flush(rec)
+                    last_flush = now
+                if len(self.results) == len(ids):
+                    break  # every agent's result follows its last telemetry on the same link
+                if self.stop:
+                    grace_until = grace_until or now + 1.0
+                    if now > grace_until:
+                        break
+            inbox.drain(self._absorb)
+            self._finish(rec)
+            token.undeclare()
+            sub.undeclare()
+        finally:
+            rec.close()
+            session.close()
+        return {"samples": self.samples, "jumps": len(self.jumps)}

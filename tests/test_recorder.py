@@ -1,0 +1,34 @@
+"""``hanes run --record``: a live recorder process streams the run into a real .rrd file."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from hanes_agents.recording.rrd_reader import read_rrd
+from runtime_helpers import hanes, wait_no_hosts
+
+
+def test_recorded_run_holds_every_sample(tmp_path):
+    out = tmp_path / "lf"
+    rrd = out / "run.rrd"
+    run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--record", str(rrd), "--quiet", "--set", "faults.default.loss=0.2")
+    assert run.returncode == 0, run.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["recorder"]["missing"] == 0 and m["recorder"]["received"] > 0
+    z = np.load(out / "trajectory.npz")
+    K = z["t"].shape[0]
+    rec = read_rrd(rrd)
+    assert rec.has_footer and rec.has_blueprint()
+    ids = ["1", "2", "3", "4"]
+    for i, a in enumerate(ids):
+        for name, arr in (("x", z["x"][:, i]), ("u", z["u"][:, i]), ("e", z["e"][:, i]), ("V", z["V"][:, i, None])):
+            steps, values = rec.scalars(f"/agents/{a}/{name}")
+            assert np.array_equal(steps, np.arange(K))  # steps x agents samples, in order
+            assert np.array_equal(values, arr)  # bit for bit
+    events = rec.texts("/events")
+    assert [s for s, _ in events] == [250] and "agent=2" in events[0][1]
+    nodes, edges = rec.graph("/comm")
+    assert len(nodes) == 4 and len(edges) == 8  # the paper's A_topo has 8 directed links
+    assert wait_no_hosts() == []
