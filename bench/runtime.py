@@ -31,7 +31,8 @@ from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402
 
 
 def run(scenario: Path, out: Path, *extra: str) -> dict:
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(scenario), "--out", str(out), "--quiet", *extra]
+    # --no-record: this measures the runtime alone (bench/recorder.py measures the recorder)
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(scenario), "--out", str(out), "--quiet", "--no-record", *extra]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if p.returncode != 0:
         raise SystemExit(f"run failed: {' '.join(cmd)}\n{p.stderr}")

@@ -118,14 +118,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     opts = RunOptions(
         args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
-        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority, record=args.record,
+        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
+        record=None if args.no_record else (args.record or args.out / "run.rrd"),
     )
     m = Launcher(sc, opts).run()
     if not m["complete"]:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
         return EXIT_RUN_FAILED
     print(_summary(f"{sc.name}: {m['processes']} processes", m))
-    print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}")
+    print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}" + (f", {opts.record}" if opts.record else ""))
     return 0
 
 
@@ -135,8 +136,26 @@ def cmd_record(args: argparse.Namespace) -> int:
     from .recorder import Recorder
 
     sc = _load(args)
-    out = asyncio.run(Recorder(sc, args.run, args.out, args.connect).run(timeout=args.timeout))
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides)
+    out = asyncio.run(rec.run(timeout=args.timeout))
     print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import format_report, report
+
+    if not args.recording.exists():
+        print(f"hanes: error: {args.recording}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    r = report(args.recording)
+    if args.json:
+        from .experiment import _jsonable
+
+        print(json.dumps(r, indent=2, default=_jsonable))
+    else:
+        print(format_report(r))
     return 0
 
 
@@ -205,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="stop",
         help="an agent crashes or goes silent: stop the run (default) or let the others hold its last value and finish",
     )
-    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="also record the run into a Rerun file with `hanes record` (e.g. DIR/run.rrd)")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)")
+    p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
 
@@ -221,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
     p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("report", help="recompute a run's metrics from its .rrd recording")
+    p.add_argument("recording", type=Path, metavar="FILE.rrd")
+    p.add_argument("--json", action="store_true", help="print JSON (the same keys as metrics.json)")
+    p.set_defaults(func=cmd_report)
 
     for name, helptext in (("agent", "run one agent of a scenario (normally started by `hanes run`)"), ("host", "run several agents of a scenario in one process")):
         p = sub.add_parser(name, help=helptext)

@@ -52,8 +52,10 @@ class _Rows:
 
 
 class Recorder:
-    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str]):
+    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = ()):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
+        self.scenario_text, self.overrides = scenario_text, list(overrides)
+        self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
@@ -103,6 +105,7 @@ class Recorder:
             self.jump_steps.append(int(msg.body["step"]))
         elif topic == "result":
             self.results.add(who)
+            self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
 
     def _jump_counter(self, steps: np.ndarray) -> np.ndarray:
         """Hybrid jump counter at each step, from the jumps seen so far."""
@@ -141,7 +144,9 @@ class Recorder:
             "publishers": ledger,
             "codec": dict(self.decoder.counts),
         }
-        rec.text_events("/recorder", np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]), [json.dumps(summary)])
+        last = (np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]))
+        rec.text_events("/recorder", *last, [json.dumps(summary)])
+        rec.text_events("/messages", *last, [json.dumps(self.messages, sort_keys=True)])
         Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
@@ -154,6 +159,9 @@ class Recorder:
         try:
             W = (np.asarray(self.sc.graph.adjacency) > 0)
             rec.static_graph("/comm", ids, [(ids[j], ids[i]) for i, j in zip(*np.nonzero(W))])
+            # the scenario as run, so `hanes report` can recompute the metrics from this file alone
+            run = {"file": self.sc.path, "overrides": self.overrides, "text": self.scenario_text, "run_id": self.keys.run_id}
+            rec.text_events("/run/scenario", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(run)])
             sub = session.declare_subscriber(self.keys.namespace(), inbox.handler)
             token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this
             deadline = time.monotonic() + timeout

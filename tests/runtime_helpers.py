@@ -14,7 +14,7 @@ def hanes(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "hanes_agents.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def hosts_running(tag: str = "hanes_agents.cli host") -> list[str]:
+def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:
     out = subprocess.run(["pgrep", "-af", tag], capture_output=True, text=True).stdout
     return [line for line in out.splitlines() if "pgrep" not in line]
 

@@ -13,7 +13,7 @@ from runtime_helpers import hanes, wait_no_hosts
 def test_recorded_run_holds_every_sample(tmp_path):
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
-    run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--record", str(rrd), "--quiet", "--set", "faults.default.loss=0.2")
+    run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "faults.default.loss=0.2")  # records by default
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["recorder"]["missing"] == 0 and m["recorder"]["received"] > 0
@@ -32,3 +32,19 @@ def test_recorded_run_holds_every_sample(tmp_path):
     nodes, edges = rec.graph("/comm")
     assert len(nodes) == 4 and len(edges) == 8  # the paper's A_topo has 8 directed links
     assert wait_no_hosts() == []
+
+    # the report recomputes the run's metrics from the recording alone
+    rep = hanes("report", str(rrd), "--json")
+    assert rep.returncode == 0, rep.stderr
+    r = json.loads(rep.stdout)
+    for key in ("t_conv", "e_final", "jumps", "jump_count"):
+        assert r[key] == m[key]
+    assert {k: r["messages"][k] for k in ("sent", "delivered", "dropped")} == {k: m["messages"][k] for k in ("sent", "delivered", "dropped")}
+    assert r["recorder"]["missing"] == 0 and r["complete"]
+
+
+def test_no_record(tmp_path):
+    out = tmp_path / "pe"
+    run = hanes("run", "scenarios/pursuit_evasion.toml", "--out", str(out), "--quiet", "--no-record")
+    assert run.returncode == 0, run.stderr
+    assert not (out / "run.rrd").exists() and "recorder" not in json.loads((out / "metrics.json").read_text())

@@ -1,0 +1,70 @@
+"""``hanes report``: the run's metrics recomputed from its Rerun recording alone.
+
+The recording holds the scenario as run (``/run/scenario``), every agent's x, u, e, V
+per step, the jumps (``/events``), the agents' message counters (``/messages``) and the
+recorder's ledger (``/recorder``).  From those the report rebuilds the same figures as
+``metrics.json``: t_conv and e_final from the true local errors, jumps, messages.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as metrics_mod
+from .core import build_plant, reference, true_errors
+from .recording.rrd_reader import read_rrd
+from .scenario import load_scenario_text
+
+
+def report(path: Path) -> dict[str, Any]:
+    rec = read_rrd(path, repair=True)
+    (_, run_json), *_ = rec.texts("/run/scenario")
+    run = json.loads(run_json)
+    sc = load_scenario_text(run["text"], run["file"], run["overrides"])
+    K, N, n = sc.steps, sc.N, sc.n
+    x = np.full((K, N, n), np.nan)
+    samples = {}
+    for i, a in enumerate(sc.agents):
+        steps, values = rec.scalars(f"/agents/{a.id}/x")
+        x[steps, i] = values
+        samples[a.id] = int(len(steps))
+    t = np.arange(K) * sc.dt
+    ref = np.array([reference(sc, tk, n)[0] for tk in t])
+    e_true = true_errors(sc, build_plant(sc), x, ref)
+    out: dict[str, Any] = {"scenario": sc.name, "seed": sc.seed, "run_id": run.get("run_id"), "recording": str(path)}
+    complete = all(s == K for s in samples.values())
+    out.update(metrics_mod.summarise(t, e_true, sc.tolerance) if complete else {"t_conv": None, "e_final": None})
+    jumps = [json.loads(text.split(" | ", 1)[1]) for _, text in rec.texts("/events")]
+    out["jumps"] = jumps
+    out["jump_count"] = len(jumps)
+    msgs = [json.loads(text) for _, text in rec.texts("/messages")]
+    per_agent = msgs[-1] if msgs else {}
+    sent = sum(v["links_sent"] for v in per_agent.values())
+    delivered = sum(v["delivered"] for v in per_agent.values())
+    dropped = sum(v["dropped"] for v in per_agent.values())
+    out["messages"] = {"sent": sent, "delivered": delivered, "dropped": dropped, "in_flight": sent - delivered - dropped, "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())}}
+    ledger = [json.loads(text) for _, text in rec.texts("/recorder")]
+    out["recorder"] = {k: ledger[-1][k] for k in ("received", "missing", "recovered")} if ledger else None
+    out["samples"] = samples
+    out["complete"] = complete
+    out["repaired"] = rec.repaired
+    return out
+
+
+def format_report(r: dict[str, Any]) -> str:
+    t_conv = "never" if r["t_conv"] is None else f"{r['t_conv']:.2f} s"
+    e_final = "n/a" if r["e_final"] is None else f"{r['e_final']:.3g}"
+    m = r["messages"]
+    lines = [
+        f"{r['recording']}: {r['scenario']} (seed {r['seed']}, run {r['run_id']}){'' if r['complete'] else ' — INCOMPLETE'}",
+        f"  t_conv {t_conv}, |e_final| {e_final}, {r['jump_count']} jumps",
+        f"  messages sent {m['sent']} delivered {m['delivered']} dropped {m['dropped']}",
+        f"  samples per agent: {', '.join(f'{a}={s}' for a, s in r['samples'].items())}",
+    ]
+    if r["recorder"]:
+        lines.append(f"  recorder: received {r['recorder']['received']}, missing {r['recorder']['missing']}, recovered {r['recorder']['recovered']}")
+    return "\n".join(lines)
