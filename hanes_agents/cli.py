@@ -135,6 +135,22 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     from .recorder import Recorder
 
+    if args.repair:
+        from .recording.rrd_reader import read_rrd, repair_rrd
+
+        src = args.repair
+        if not src.exists():
+            print(f"hanes: error: {src}: no such file", file=sys.stderr)
+            return EXIT_USAGE
+        tmp = src.with_suffix(".repaired.rrd")
+        repair_rrd(src, tmp)
+        tmp.replace(src)
+        rec = read_rrd(src)
+        print(f"hanes record: repaired {src} ({len(rec.entities())} entities, footer {'present' if rec.has_footer else 'missing'})", file=sys.stderr)
+        return 0
+    if args.scenario is None or args.out is None or args.run is None:
+        print("hanes: error: record: SCENARIO, --out and --run are required (or --repair FILE.rrd)", file=sys.stderr)
+        return EXIT_USAGE
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides)
@@ -235,9 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Subscribe to hanes/RUN/** and stream states, controls, errors, values and jumps into FILE.rrd "
         "(ledger of received/missing messages in FILE.rrd.ledger.json).  `hanes run --record PATH` starts it for you.",
     )
-    _scenario_args(p)
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.rrd", help="recording to write")
-    p.add_argument("--run", required=True, metavar="RUN", help="run id to record")
+    p.add_argument("scenario", type=Path, nargs="?", help="scenario file of the run")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="the run's scenario overrides")
+    p.add_argument("--seed", type=int, help="the run's seed, if overridden")
+    p.add_argument("--out", type=Path, metavar="FILE.rrd", help="recording to write")
+    p.add_argument("--run", metavar="RUN", help="run id to record")
+    p.add_argument("--repair", type=Path, metavar="FILE.rrd", help="instead: repair a recording whose writer was killed (rewritten in place, with a footer)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
     p.set_defaults(func=cmd_record)

@@ -49,6 +49,7 @@ class _Rows:
     u: list[np.ndarray] = field(default_factory=list)
     e: list[np.ndarray] = field(default_factory=list)
     V: list[float] = field(default_factory=list)
+    wall: list[float] = field(default_factory=list)
 
 
 class Recorder:
@@ -56,6 +57,7 @@ class Recorder:
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
+        self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
@@ -99,6 +101,7 @@ class Recorder:
                 r.u.append(b["u"][q])
                 r.e.append(b["e"][q])
                 r.V.append(float(b["V"][q]))
+                r.wall.append(msg.wall)
                 self.samples += 1
         elif topic == "event" and msg.kind == "jump":
             self.jumps.append(msg.body)
@@ -106,6 +109,7 @@ class Recorder:
         elif topic == "result":
             self.results.add(who)
             self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
+            self.nash[who] = msg.body["nash"]
 
     def _jump_counter(self, steps: np.ndarray) -> np.ndarray:
         """Hybrid jump counter at each step, from the jumps seen so far."""
@@ -118,11 +122,12 @@ class Recorder:
             steps = np.array(r.steps, dtype=np.int64)
             t = np.array(r.t)
             j = self._jump_counter(steps)
+            wall = np.array(r.wall)
             base = f"/agents/{a}"
-            rec.scalars(f"{base}/x", steps, t, j, np.array(r.x))
-            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u))
-            rec.scalars(f"{base}/e", steps, t, j, np.array(r.e))
-            rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None])
+            rec.scalars(f"{base}/x", steps, t, j, np.array(r.x), wall_time_s=wall)
+            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u), wall_time_s=wall)
+            rec.scalars(f"{base}/e", steps, t, j, np.array(r.e), wall_time_s=wall)
+            rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None], wall_time_s=wall)
             self.rows[a] = _Rows()
         rec.flush()
 
@@ -147,6 +152,8 @@ class Recorder:
         last = (np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]))
         rec.text_events("/recorder", *last, [json.dumps(summary)])
         rec.text_events("/messages", *last, [json.dumps(self.messages, sort_keys=True)])
+        for a, nash in sorted(self.nash.items()):
+            rec.text_events(f"/nash/{a}", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(nash, sort_keys=True)])
         Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:

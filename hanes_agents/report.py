@@ -20,6 +20,14 @@ from .recording.rrd_reader import read_rrd
 from .scenario import load_scenario_text
 
 
+def _texts(rec, entity: str) -> list[tuple[int, str]]:
+    """Text rows of ``entity``; none when the recorder died before writing it."""
+    try:
+        return rec.texts(entity)
+    except KeyError:
+        return []
+
+
 def report(path: Path) -> dict[str, Any]:
     rec = read_rrd(path, repair=True)
     (_, run_json), *_ = rec.texts("/run/scenario")
@@ -29,7 +37,10 @@ def report(path: Path) -> dict[str, Any]:
     x = np.full((K, N, n), np.nan)
     samples = {}
     for i, a in enumerate(sc.agents):
-        steps, values = rec.scalars(f"/agents/{a.id}/x")
+        try:
+            steps, values = rec.scalars(f"/agents/{a.id}/x")
+        except KeyError:  # nothing of this agent reached the file (a recorder killed early)
+            steps, values = np.zeros(0, dtype=np.int64), np.zeros((0, n))
         x[steps, i] = values
         samples[a.id] = int(len(steps))
     t = np.arange(K) * sc.dt
@@ -38,16 +49,16 @@ def report(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"scenario": sc.name, "seed": sc.seed, "run_id": run.get("run_id"), "recording": str(path)}
     complete = all(s == K for s in samples.values())
     out.update(metrics_mod.summarise(t, e_true, sc.tolerance) if complete else {"t_conv": None, "e_final": None})
-    jumps = [json.loads(text.split(" | ", 1)[1]) for _, text in rec.texts("/events")]
+    jumps = [json.loads(text.split(" | ", 1)[1]) for _, text in _texts(rec, "/events")]
     out["jumps"] = jumps
     out["jump_count"] = len(jumps)
-    msgs = [json.loads(text) for _, text in rec.texts("/messages")]
+    msgs = [json.loads(text) for _, text in _texts(rec, "/messages")]
     per_agent = msgs[-1] if msgs else {}
     sent = sum(v["links_sent"] for v in per_agent.values())
     delivered = sum(v["delivered"] for v in per_agent.values())
     dropped = sum(v["dropped"] for v in per_agent.values())
     out["messages"] = {"sent": sent, "delivered": delivered, "dropped": dropped, "in_flight": sent - delivered - dropped, "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())}}
-    ledger = [json.loads(text) for _, text in rec.texts("/recorder")]
+    ledger = [json.loads(text) for _, text in _texts(rec, "/recorder")]
     out["recorder"] = {k: ledger[-1][k] for k in ("received", "missing", "recovered")} if ledger else None
     out["samples"] = samples
     out["complete"] = complete

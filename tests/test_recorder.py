@@ -48,3 +48,48 @@ def test_no_record(tmp_path):
     run = hanes("run", "scenarios/pursuit_evasion.toml", "--out", str(out), "--quiet", "--no-record")
     assert run.returncode == 0, run.stderr
     assert not (out / "run.rrd").exists() and "recorder" not in json.loads((out / "metrics.json").read_text())
+
+
+def test_killed_recorder_leaves_a_repairable_file(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from runtime_helpers import hosts_running
+
+    out = tmp_path / "lf"
+    rrd = out / "run.rrd"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd += ["--set", "t_final=60", "--set", "game.solver=decoupled"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        victim, deadline = None, time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            for line in hosts_running():
+                if "cli record" in line and str(rrd) in line:
+                    victim = int(line.split()[0])
+            time.sleep(0.1)
+        assert victim is not None, "the recorder never started"
+        while (not rrd.exists() or rrd.stat().st_size < 200_000) and time.monotonic() < deadline:
+            time.sleep(0.1)  # some flushed chunks on disk
+        os.kill(victim, signal.SIGKILL)
+        launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0  # the run itself is not harmed by losing its recorder
+    fix = hanes("record", "--repair", str(rrd))
+    assert fix.returncode == 0, fix.stderr
+    rec = read_rrd(rrd)
+    assert rec.has_footer
+    # the leader has no in-neighbours and runs ahead, so its telemetry is the first on disk
+    steps, values = rec.scalars("/agents/2/x")
+    z = np.load(out / "trajectory.npz")
+    assert 0 < len(steps) < z["t"].shape[0]  # what was flushed before the kill, and no more
+    assert np.array_equal(values[:, 0], z["x"][steps, 1, 0])  # exactly the run's values
+    r = json.loads(hanes("report", str(rrd), "--json").stdout)
+    assert r["complete"] is False and r["samples"]["2"] == len(steps)
+    assert wait_no_hosts() == []
