@@ -67,6 +67,8 @@ class Recorder:
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
         self.samples = 0
+        self.max_backlog = 0
+        self.t_start = time.monotonic()
 
     def _count(self, publisher: str, seq: int) -> None:
         led = self.ledger.setdefault(publisher, {"received": 0, "missing": 0, "last": 0})
@@ -147,6 +149,8 @@ class Recorder:
             "recovered": 0,
             "samples": self.samples,
             "publishers": ledger,
+            "max_backlog": self.max_backlog,
+            "wall_s": time.monotonic() - self.t_start,
             "codec": dict(self.decoder.counts),
         }
         last = (np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]))
@@ -176,6 +180,7 @@ class Recorder:
             grace_until = None
             while time.monotonic() < deadline:
                 await inbox.wait(0.1)
+                self.max_backlog = max(self.max_backlog, inbox.qsize())  # messages waiting to be filed
                 inbox.drain(self._absorb)
                 now = time.monotonic()
                 if now - last_flush > FLUSH_PERIOD_S:

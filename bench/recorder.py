@@ -1,0 +1,89 @@
+"""Recorder throughput: can `hanes record` keep up with N = 64 agents at 1000 steps/s?
+
+    python bench/recorder.py [--seconds 5] [--rate 1000]
+
+A publisher process plays 4 hosts x 16 agents (n = 2, m = 1), each host sending one
+telemetry message per step (x, u, e, V of its 16 agents) at ``--rate`` steps per second,
+through an embedded router to a real `hanes record` process.  Prints the scalars per
+second the recorder filed and wrote, its largest backlog (messages received but not yet
+filed, sampled each time it wakes), how long after the last message it finished, the
+ledger's missing count and the file size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+PUBLISHER = r"""
+import sys, time, numpy as np, zenoh
+from hanes_bus import codec
+from hanes_bus.keys import RunKeys
+from hanes_bus.session import client_config, open_session
+ep, run, steps, rate = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+keys = RunKeys(run)
+s = open_session(client_config([ep]))
+hosts = [[f"a{h * 16 + q}" for q in range(16)] for h in range(4)]
+pubs = [s.declare_publisher(keys.host(ids[0], "record"), congestion_control=zenoh.CongestionControl.BLOCK) for ids in hosts]
+res = {a: s.declare_publisher(keys.agent(a, "result"), congestion_control=zenoh.CongestionControl.BLOCK) for ids in hosts for a in ids}
+rng = np.random.default_rng(0)
+time.sleep(0.5)
+t0 = time.perf_counter()
+for k in range(steps):
+    for h, (ids, p) in enumerate(zip(hosts, pubs)):
+        body = {"ids": ids, "x": rng.normal(size=(16, 2)), "u": rng.normal(size=(16, 1)), "e": rng.normal(size=(16, 2)), "V": rng.random(16)}
+        p.put(codec.encode("record", ids[0], k + 1, k, k * 0.01, body))
+    lag = t0 + (k + 1) / rate - time.perf_counter()
+    if lag > 0:
+        time.sleep(lag)
+sent_s = time.perf_counter() - t0
+for a, p in res.items():
+    p.put(codec.encode("result", a, 1, steps, 0.0, {"links_sent": 0, "delivered": 0, "dropped": 0, "broadcasts": 0, "nash": {}}))
+print(sent_s, time.time(), flush=True)
+time.sleep(0.5)
+s.close()
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="how long to publish (default 5)")
+    ap.add_argument("--rate", type=float, default=1000.0, help="steps per second (default 1000)")
+    args = ap.parse_args()
+    from hanes_agents.scenario.generate import random_graph_scenario
+    from hanes_bus.keys import new_run_id
+    from hanes_bus.session import EmbeddedRouter
+
+    steps = int(args.seconds * args.rate)
+    tmp = Path(tempfile.mkdtemp(prefix="hanes-bench-rec-"))
+    scen = tmp / "r64.toml"
+    scen.write_text(random_graph_scenario(64, seed=3, t_final=(steps - 1) * 0.01))
+    out = tmp / "bench.rrd"
+    run = new_run_id()
+    with EmbeddedRouter() as router:
+        rec = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "record", str(scen), "--out", str(out), "--run", run, "--connect", router.endpoint], cwd=ROOT)
+        time.sleep(2.0)  # recorder subscribed
+        pub = subprocess.run([sys.executable, "-c", PUBLISHER, router.endpoint, run, str(steps), str(args.rate)], capture_output=True, text=True, cwd=ROOT)
+        if pub.returncode != 0:
+            raise SystemExit(pub.stderr)
+        sent_s, t_last = map(float, pub.stdout.split())
+        rec.wait(timeout=120)
+        t_done = time.time()
+    ledger = json.loads(Path(str(out) + ".ledger.json").read_text())
+    scalars = ledger["samples"] * (2 + 1 + 2 + 1)
+    print(f"published {steps} steps x 64 agents in {sent_s:.2f} s ({steps / sent_s:.0f} steps/s, target {args.rate:.0f})")
+    print(f"recorder: {ledger['samples']} samples = {scalars} scalars, {scalars / sent_s / 1e3:.0f} k scalars/s sustained")
+    print(f"  largest backlog {ledger['max_backlog']} messages ({ledger['max_backlog'] / 4:.0f} steps); finished {t_done - t_last:.2f} s after the last message")
+    print(f"  ledger: received {ledger['received']}, missing {ledger['missing']}; file {out.stat().st_size / 1e6:.1f} MB")
+
+
+if __name__ == "__main__":
+    main()
