@@ -34,6 +34,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import zenoh
+import zenoh.ext
 
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
@@ -53,6 +54,7 @@ from .scenario.model import Scenario
 
 HELLO_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.2
+EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
 
 
@@ -109,7 +111,7 @@ class Host:
         self.host_subs: dict[str, Any] = {}
         self.decoder = codec.Decoder()
         self.link = LinkLayer(sc.seed, sc.faults)
-        self.seq = {a: 0 for a in self.ids}
+        self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
         self.counts = {"foreign": 0}  # samples outside the key schema
@@ -123,8 +125,9 @@ class Host:
     # -- bus ------------------------------------------------------------------------------
 
     def _send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
-        self.seq[agent] += 1
-        data = codec.encode(kind, agent, self.seq[agent], step, step * self.sc.dt, body)
+        # one sequence per publisher (agent and topic), so a receiver sees gaps as losses
+        seq = self.seq[(agent, topic)] = self.seq.get((agent, topic), 0) + 1
+        data = codec.encode(kind, agent, seq, step, step * self.sc.dt, body)
         self.pubs[agent][topic].put(data)
 
     def _send_batch(self, step: int, bc: np.ndarray, x: np.ndarray) -> None:
@@ -132,6 +135,16 @@ class Host:
         self.host_seq += 1
         data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x})
         self.step_pub.put(data)
+
+    @staticmethod
+    def _cached(session: zenoh.Session, key: str, samples: int):
+        return zenoh.ext.declare_advanced_publisher(
+            session,
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            cache=zenoh.ext.CacheConfig(max_samples=samples),
+            publisher_detection=True,
+        )
 
     def _telemetry(self, grp: Group, k: int) -> None:
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
@@ -489,11 +502,16 @@ class Host:
             # costs ~24 us per put here and did not shorten the round trip (measured).
             block = zenoh.CongestionControl.BLOCK
             self.pubs = {
-                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "event", "status", "result")}
+                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "status")}
                 for a in self.ids
             }
+            # What a recorder must not lose is kept in Zenoh's advanced-publisher cache, sized
+            # for the whole run, so a recorder that joins late or restarts gets it all again.
+            for a in self.ids:
+                self.pubs[a]["event"] = self._cached(session, k.agent(a, "event"), EVENT_CACHE)
+                self.pubs[a]["result"] = self._cached(session, k.agent(a, "result"), 1)
             self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
-            self.record_pub = session.declare_publisher(k.host(self.host_id, "record"), congestion_control=block)
+            self.record_pub = self._cached(session, k.host(self.host_id, "record"), self.sc.steps) if self.opts.telemetry else None
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
             await self._hello()

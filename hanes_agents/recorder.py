@@ -10,8 +10,10 @@ Nothing lost: every message carries its publisher's sequence number; the recorde
 keeps a ledger per publisher (received, missing = gaps in the sequence) and writes it
 to ``FILE.ledger.json`` and into the recording (``/recorder``).
 
-This first version does not recover history for late joins (issue 4 asks for Zenoh's
-advanced publisher cache or a queryable); the launcher starts it before any agent.
+Telemetry, jump events and results are published with Zenoh's advanced publisher (a
+cache sized for the whole run) and read with advanced subscribers (history of late
+publishers), so a recorder that starts late or is restarted after a crash still gets
+every sample; ``recovered`` counts those that came from a cache.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import zenoh
+import zenoh.ext
 
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
@@ -69,13 +73,21 @@ class Recorder:
         self.samples = 0
         self.max_backlog = 0
         self.t_start = time.monotonic()
+        self.wall_start = time.time()
 
-    def _count(self, publisher: str, seq: int) -> None:
-        led = self.ledger.setdefault(publisher, {"received": 0, "missing": 0, "last": 0})
+    def _count(self, publisher: str, seq: int, wall: float) -> bool:
+        """Ledger entry for one message; False for a duplicate (already filed)."""
+        led = self.ledger.setdefault(publisher, {"received": 0, "missing": 0, "last": 0, "recovered": 0, "duplicates": 0})
+        if seq <= led["last"]:
+            led["duplicates"] += 1
+            return False
         led["received"] += 1
         if seq > led["last"] + 1:
             led["missing"] += seq - led["last"] - 1
-        led["last"] = max(led["last"], seq)
+        led["last"] = seq
+        if wall < self.wall_start:  # sent before this recorder existed: history from a cache
+            led["recovered"] += 1
+        return True
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
         key, data = item
@@ -92,7 +104,8 @@ class Recorder:
         if msg is None:
             return
         # publishers number their messages per sender id; host batches have their own counter
-        self._count(f"{kind}/{msg.sender}", msg.seq)
+        if not self._count(f"{kind}/{msg.sender}/{topic}", msg.seq, msg.wall):
+            return
         if kind == "host" and topic == "record":
             b = msg.body
             for q, a in enumerate(b["ids"]):
@@ -142,11 +155,11 @@ class Recorder:
                 jp["j"] = n + 1
             steps = np.array([jp["step"] for jp in jumps], dtype=np.int64)
             rec.text_events("/events", steps, steps * self.sc.dt, np.arange(1, len(jumps) + 1), [format_jump(jp) for jp in jumps])
-        ledger = {p: {"received": v["received"], "missing": v["missing"]} for p, v in sorted(self.ledger.items())}
+        ledger = {p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")} for p, v in sorted(self.ledger.items())}
         summary = {
             "received": sum(v["received"] for v in ledger.values()),
             "missing": sum(v["missing"] for v in ledger.values()),
-            "recovered": 0,
+            "recovered": sum(v["recovered"] for v in ledger.values()),
             "samples": self.samples,
             "publishers": ledger,
             "max_backlog": self.max_backlog,
@@ -173,7 +186,16 @@ class Recorder:
             # the scenario as run, so `hanes report` can recompute the metrics from this file alone
             run = {"file": self.sc.path, "overrides": self.overrides, "text": self.scenario_text, "run_id": self.keys.run_id}
             rec.text_events("/run/scenario", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(run)])
-            sub = session.declare_subscriber(self.keys.namespace(), inbox.handler)
+            # Telemetry, events and results through advanced subscribers: they fetch what the
+            # publishers' caches hold (everything, for a late or restarted recorder) and then
+            # follow live; control through a plain one.
+            k = self.keys
+            hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=max(self.sc.steps, 10_000))
+            subs = [
+                zenoh.ext.declare_advanced_subscriber(session, key, inbox.handler, history=hist, subscriber_detection=True)
+                for key in (f"hanes/{k.run_id}/host/*/record", k.agents("event"), k.agents("result"))
+            ]
+            subs.append(session.declare_subscriber(f"hanes/{k.run_id}/control/*", inbox.handler))
             token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this
             deadline = time.monotonic() + timeout
             last_flush = time.monotonic()
@@ -195,7 +217,8 @@ class Recorder:
             inbox.drain(self._absorb)
             self._finish(rec)
             token.undeclare()
-            sub.undeclare()
+            for sub in subs:
+                sub.undeclare()
         finally:
             rec.close()
             session.close()

@@ -35,6 +35,8 @@ def _base(mode: str, connect: Sequence[str], listen: Sequence[str], lease_ms: in
     # Routers and peers otherwise wait scouting/delay (500 ms for a router) in open()
     # for scouted peers; with scouting off there is nothing to wait for.
     c.insert_json5("scouting/delay", "0")
+    # Zenoh's advanced publishers (cache, history for late subscribers) need timestamps.
+    c.insert_json5("timestamping/enabled", "true")
     if lease_ms is not None:
         if int(lease_ms) != lease_ms or lease_ms <= 0:
             raise ValueError(f"lease_ms must be a positive integer, got {lease_ms!r}")

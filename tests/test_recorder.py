@@ -93,3 +93,50 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     r = json.loads(hanes("report", str(rrd), "--json").stdout)
     assert r["complete"] is False and r["samples"]["2"] == len(steps)
     assert wait_no_hosts() == []
+
+
+def test_restarted_recorder_recovers_every_sample(tmp_path):
+    """kill -9 the recorder mid-run, start a new one: it gets the history from the publishers' caches."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from runtime_helpers import hosts_running
+
+    out = tmp_path / "lf"
+    rrd = out / "run.rrd"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd += ["--set", "t_final=40", "--set", "game.solver=decoupled"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    second = None
+    try:
+        victim, deadline = None, time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            for line in hosts_running():
+                if "cli record" in line and str(rrd) in line:
+                    victim, argv = int(line.split()[0]), line.split()[1:]
+            time.sleep(0.1)
+        assert victim is not None, "the recorder never started"
+        while (not rrd.exists() or rrd.stat().st_size < 100_000) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        os.kill(victim, signal.SIGKILL)
+        time.sleep(0.5)
+        second = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # same run, same file
+        launcher.communicate(timeout=120)
+        _, err = second.communicate(timeout=120)
+    finally:
+        for p in (launcher, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    assert launcher.returncode == 0 and second.returncode == 0, err
+    z = np.load(out / "trajectory.npz")
+    rec = read_rrd(rrd)
+    for i, a in enumerate(["1", "2", "3", "4"]):
+        steps, values = rec.scalars(f"/agents/{a}/x")
+        assert np.array_equal(steps, np.arange(z["t"].shape[0])) and np.array_equal(values[:, 0], z["x"][:, i, 0])
+    ledger = json.loads((out / "run.rrd.ledger.json").read_text())
+    assert ledger["missing"] == 0 and ledger["recovered"] > 0  # part of it came from the caches
+    assert wait_no_hosts() == []
