@@ -54,6 +54,7 @@ from .scenario.model import Scenario
 
 HELLO_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.2
+LAUNCHER_ID = "launcher"  # the launcher's liveliness token: hanes/<run>/alive/launcher
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
 
@@ -68,7 +69,7 @@ class Options:
     run_id: str
     startup_timeout: float = 30.0
     step_timeout: float = 10.0  # silence from a needed neighbour that counts as lost
-    stop_timeout: float = 10.0
+    stop_timeout: float = 3600.0  # after the result: wait for stop, or for the launcher's token to vanish
     on_peer_loss: str = "stop"  # stop | continue (hold its last value, treat its messages as lost)
     lease_ms: int | None = None
     mode: str = "lockstep"  # lockstep | realtime
@@ -116,7 +117,7 @@ class Host:
         self.host_seq_rec = 0
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
-        self.finished = False
+        self.launcher_gone = False
         self.start_at: float | None = None
         self.rt_arrivals: list[tuple[str, int, np.ndarray, float]] = []
         self.lost: set[str] = set()
@@ -206,19 +207,22 @@ class Host:
     def _drain(self) -> None:
         self.inbox.drain(self._absorb)
 
-    async def _wait(self, ready, what: str, timeout: float, missing=None) -> None:
+    async def _wait(self, ready, what: str, timeout: float, missing=None, blocking=None) -> None:
         """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise.
 
         ``missing()``, if given, counts the messages still needed, so the inbox wakes this
-        task once they are all there instead of once per message.
+        task once they are all there instead of once per message.  ``blocking()`` names
+        the lost agents whose messages are still needed (default: every lost agent); a
+        lost agent whose messages have all arrived (a leader that finished) is no failure.
         """
         deadline = time.monotonic() + timeout
         while True:
             self._drain()
             if ready():
                 return
-            if self.lost and self.opts.on_peer_loss == "stop" and not self.finished:
-                raise PeerLost(f"{', '.join(sorted(self.lost))} disappeared while waiting for {what}")
+            stuck = sorted(blocking() if blocking else self.lost)
+            if stuck and self.opts.on_peer_loss == "stop":
+                raise PeerLost(f"{', '.join(stuck)} disappeared while waiting for {what}")
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {what} within {timeout:g} s")
@@ -228,7 +232,9 @@ class Host:
         self.loop.call_soon_threadsafe(self._alive_changed, agent_id, alive)
 
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
-        if agent_id in self.remote_ids and not alive:
+        if agent_id == LAUNCHER_ID:
+            self.launcher_gone = not alive
+        elif agent_id in self.remote_ids and not alive:
             self.lost.add(agent_id)
             if agent_id in self.peers:
                 self.peers[agent_id].alive = False
@@ -328,11 +334,17 @@ class Host:
                 if s >= 0 and (j, s) in sent_local:
                     self._deliver(j, i, s, q, sent_local[(j, s)], rows, srcs, sends, vals)
             if remote_links:
+                def absent() -> list[tuple[str, int]]:
+                    return [(a, k - d) for a, d in needs if k - d >= 0 and (k - d) not in self.peers[a].steps]
+
                 def missing() -> int:  # messages, not agents: one process batches its agents
-                    return len({(self.peers[a].host, k - d) for a, d in needs if k - d >= 0 and (k - d) not in self.peers[a].steps and a not in self.lost})
+                    return len({(self.peers[a].host, s_) for a, s_ in absent() if a not in self.lost})
+
+                def blocking() -> list[str]:
+                    return [a for a, _ in absent() if a in self.lost]
 
                 t3 = clock()
-                await self._wait(lambda: missing() == 0, f"step {k} from in-neighbours", self.opts.step_timeout, missing)
+                await self._wait(lambda: missing() == 0, f"step {k} from in-neighbours", self.opts.step_timeout, missing, blocking)
                 t_wait += clock() - t3
                 for q, j, a, d, i in remote_links:
                     s = k - d
@@ -529,8 +541,7 @@ class Host:
                 await self._steps(grp)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
-            self.finished = True  # from now on a neighbour leaving is no longer a failure
-            await self._wait(lambda: self.stop_requested, "stop from the launcher", self.opts.stop_timeout)
+            await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)
         finally:
             ann = getattr(self, "_announcer", None)
             if ann is not None:

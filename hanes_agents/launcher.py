@@ -26,12 +26,13 @@ import numpy as np
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import RunKeys, new_run_id
-from hanes_bus.liveliness import watch_alive
+from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter
 
 from .core import build_plant, reference, true_errors
 from .experiment import build_metrics, nash_summary, write_json, write_trajectory
 from .nash import solve
+from .host import LAUNCHER_ID
 from .recorder import RECORDER_ID
 from .scenario.model import Scenario
 from .simulate import SimResult, jump_counter, number_jumps
@@ -208,6 +209,8 @@ class Launcher:
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if agent_id == RECORDER_ID:
             self.recorder_up = alive
+        elif agent_id == LAUNCHER_ID:
+            pass
         elif not alive:
             self.loop.call_soon_threadsafe(self.lost.append, agent_id)
 
@@ -258,6 +261,8 @@ class Launcher:
                 watch_alive(s, self.keys, self._on_alive),
             ]
             stop_pub = s.declare_publisher(self.keys.control("stop"))
+            # agents that finished wait for stop, or leave when this token vanishes (launcher killed)
+            token = declare_alive(s, self.keys, LAUNCHER_ID)
             self.start_pub = s.declare_publisher(self.keys.control("start"))
             try:
                 self.endpoint = router.endpoint
@@ -291,6 +296,7 @@ class Launcher:
                         self.recorder.wait()
                 for sub in subs:
                     sub.undeclare()
+                token.undeclare()
         return self._write(reason, time.perf_counter() - t0)
 
     # -- results --------------------------------------------------------------------------

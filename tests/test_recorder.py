@@ -108,7 +108,8 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
-    cmd += ["--set", "t_final=40", "--set", "game.solver=decoupled"]
+    # long enough that the agents (whose caches the new recorder reads) outlive its start-up
+    cmd += ["--set", "t_final=100", "--set", "game.solver=decoupled"]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     second = None
     try:
@@ -122,16 +123,16 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
         while (not rrd.exists() or rrd.stat().st_size < 100_000) and time.monotonic() < deadline:
             time.sleep(0.1)
         os.kill(victim, signal.SIGKILL)
-        time.sleep(0.5)
         second = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # same run, same file
-        launcher.communicate(timeout=120)
+        _, lerr = launcher.communicate(timeout=120)
         _, err = second.communicate(timeout=120)
     finally:
         for p in (launcher, second):
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait()
-    assert launcher.returncode == 0 and second.returncode == 0, err
+    assert launcher.returncode == 0, lerr
+    assert second.returncode == 0, err
     z = np.load(out / "trajectory.npz")
     rec = read_rrd(rrd)
     for i, a in enumerate(["1", "2", "3", "4"]):
