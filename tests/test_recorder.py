@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 
 from hanes_agents.recording.rrd_reader import read_rrd
-from runtime_helpers import hanes, wait_no_hosts
+from runtime_helpers import hanes, hosts_running, wait_no_hosts
 
 
 def test_recorded_run_holds_every_sample(tmp_path):
@@ -50,36 +55,44 @@ def test_no_record(tmp_path):
     assert not (out / "run.rrd").exists() and "recorder" not in json.loads((out / "metrics.json").read_text())
 
 
+def _run_and_kill_recorder(out, t_final, min_bytes):
+    """Start a recorded run, SIGKILL its recorder once FILE.rrd has ``min_bytes``.
+
+    Returns (launcher process, the recorder's command line) with the launcher still running.
+    """
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rrd = out / "run.rrd"
+    victim, argv, deadline = None, None, time.monotonic() + 60
+    while victim is None and time.monotonic() < deadline:
+        for line in hosts_running():
+            if "cli record" in line and str(rrd) in line:
+                victim, argv = int(line.split()[0]), line.split()[1:]
+        time.sleep(0.1)
+    assert victim is not None, "the recorder never started"
+    while (not rrd.exists() or rrd.stat().st_size < min_bytes) and time.monotonic() < deadline:
+        time.sleep(0.1)  # some flushed chunks on disk
+    os.kill(victim, signal.SIGKILL)
+    return launcher, argv
+
+
+def _reap(*procs):
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 def test_killed_recorder_leaves_a_repairable_file(tmp_path):
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from runtime_helpers import hosts_running
-
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
-    cmd += ["--set", "t_final=60", "--set", "game.solver=decoupled"]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = None
     try:
-        victim, deadline = None, time.monotonic() + 60
-        while victim is None and time.monotonic() < deadline:
-            for line in hosts_running():
-                if "cli record" in line and str(rrd) in line:
-                    victim = int(line.split()[0])
-            time.sleep(0.1)
-        assert victim is not None, "the recorder never started"
-        while (not rrd.exists() or rrd.stat().st_size < 200_000) and time.monotonic() < deadline:
-            time.sleep(0.1)  # some flushed chunks on disk
-        os.kill(victim, signal.SIGKILL)
+        launcher, _ = _run_and_kill_recorder(out, 60, 200_000)
         launcher.communicate(timeout=120)
     finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
+        _reap(launcher)
     assert launcher.returncode == 0  # the run itself is not harmed by losing its recorder
     fix = hanes("record", "--repair", str(rrd))
     assert fix.returncode == 0, fix.stderr
@@ -97,44 +110,20 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
 
 def test_restarted_recorder_recovers_every_sample(tmp_path):
     """kill -9 the recorder mid-run, start a new one: it gets the history from the publishers' caches."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from runtime_helpers import hosts_running
-
     out = tmp_path / "lf"
-    rrd = out / "run.rrd"
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
-    # long enough that the agents (whose caches the new recorder reads) outlive its start-up
-    cmd += ["--set", "t_final=100", "--set", "game.solver=decoupled"]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    second = None
+    launcher = second = None
     try:
-        victim, deadline = None, time.monotonic() + 60
-        while victim is None and time.monotonic() < deadline:
-            for line in hosts_running():
-                if "cli record" in line and str(rrd) in line:
-                    victim, argv = int(line.split()[0]), line.split()[1:]
-            time.sleep(0.1)
-        assert victim is not None, "the recorder never started"
-        while (not rrd.exists() or rrd.stat().st_size < 100_000) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        os.kill(victim, signal.SIGKILL)
+        # long enough that the agents (whose caches the new recorder reads) outlive its start-up
+        launcher, argv = _run_and_kill_recorder(out, 100, 100_000)
         second = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # same run, same file
         _, lerr = launcher.communicate(timeout=120)
         _, err = second.communicate(timeout=120)
     finally:
-        for p in (launcher, second):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+        _reap(launcher, second)
     assert launcher.returncode == 0, lerr
     assert second.returncode == 0, err
     z = np.load(out / "trajectory.npz")
-    rec = read_rrd(rrd)
+    rec = read_rrd(out / "run.rrd")
     for i, a in enumerate(["1", "2", "3", "4"]):
         steps, values = rec.scalars(f"/agents/{a}/x")
         assert np.array_equal(steps, np.arange(z["t"].shape[0])) and np.array_equal(values[:, 0], z["x"][:, i, 0])
