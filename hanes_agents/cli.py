@@ -165,7 +165,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not args.recording.exists():
         print(f"hanes: error: {args.recording}: no such file", file=sys.stderr)
         return EXIT_USAGE
-    r = report(args.recording)
+    r = report(args.recording, plot=args.plot)
     if args.json:
         from .experiment import _jsonable
 
@@ -264,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="recompute a run's metrics from its .rrd recording")
     p.add_argument("recording", type=Path, metavar="FILE.rrd")
     p.add_argument("--json", action="store_true", help="print JSON (the same keys as metrics.json)")
+    p.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="also draw states, controls, errors and values from the recording")
     p.set_defaults(func=cmd_report)
 
     for name, helptext in (("agent", "run one agent of a scenario (normally started by `hanes run`)"), ("host", "run several agents of a scenario in one process")):

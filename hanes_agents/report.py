@@ -28,7 +28,8 @@ def _texts(rec, entity: str) -> list[tuple[int, str]]:
         return []
 
 
-def report(path: Path) -> dict[str, Any]:
+def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
+    """Metrics from the recording at ``path``; with ``plot``, also the overview figure."""
     rec = read_rrd(path, repair=True)
     (_, run_json), *_ = rec.texts("/run/scenario")
     run = json.loads(run_json)
@@ -63,7 +64,29 @@ def report(path: Path) -> dict[str, Any]:
     out["samples"] = samples
     out["complete"] = complete
     out["repaired"] = rec.repaired
+    if plot is not None:
+        _plot(rec, sc, t, x, e_true, ref, jumps, plot)
+        out["plot"] = str(plot)
     return out
+
+
+def _plot(rec, sc, t, x, e_true, ref, jumps, path: Path) -> None:
+    """The same figure as ``hanes simulate --plot``, drawn from the recording."""
+    from . import plots
+    from .simulate import SimResult
+
+    K, N = len(t), sc.N
+    u = np.full((K, N, sc.m), np.nan)
+    V = np.full((K, N), np.nan)
+    for i, a in enumerate(sc.agents):
+        for name, arr in (("u", u), ("V", V)):
+            try:
+                steps, values = rec.scalars(f"/agents/{a.id}/{name}")
+            except KeyError:
+                continue
+            arr[steps, i] = values if name == "u" else values[:, 0]
+    res = SimResult(t, x, u, e_true, e_true, np.zeros(K, dtype=np.int64), V, ref, np.zeros((K, N), dtype=bool), None, jumps)
+    plots.overview(sc, res, path)
 
 
 def format_report(r: dict[str, Any]) -> str:

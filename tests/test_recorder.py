@@ -39,8 +39,9 @@ def test_recorded_run_holds_every_sample(tmp_path):
     assert wait_no_hosts() == []
 
     # the report recomputes the run's metrics from the recording alone
-    rep = hanes("report", str(rrd), "--json")
+    rep = hanes("report", str(rrd), "--json", "--plot", str(out / "report.png"))
     assert rep.returncode == 0, rep.stderr
+    assert (out / "report.png").stat().st_size > 10_000
     r = json.loads(rep.stdout)
     for key in ("t_conv", "e_final", "jumps", "jump_count"):
         assert r[key] == m[key]
