@@ -115,6 +115,7 @@ class Host:
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
+        self.drops: list[list[int]] = []  # (src, dst) of the messages dropped in this step
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.launcher_gone = False
@@ -151,8 +152,9 @@ class Host:
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
         if self.opts.telemetry:
             self.host_seq_rec += 1
-            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k]}
+            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k], "drops": self.drops}
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
+        self.drops = []
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample into the peer tables (never raises)."""
@@ -447,6 +449,7 @@ class Host:
 
     def _deliver(self, src: int, dst: int, s: int, row: int, x, rows, srcs, sends, vals) -> None:
         if self.link.decide(src, dst, s).dropped:
+            self.drops.append([src, dst])  # reported with this step's telemetry
             return
         rows.append(row)
         srcs.append(src)

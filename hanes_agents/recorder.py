@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import rerun as rr
 import zenoh
 import zenoh.ext
 
@@ -56,12 +57,19 @@ class _Rows:
     wall: list[float] = field(default_factory=list)
 
 
+def link_path(sc: Scenario, src: int, dst: int) -> str:
+    """Entity of the directed link src -> dst: ``/links/<src id>-><dst id>`` (``>`` escaped for Rerun)."""
+    return "/links/" + rr.escape_entity_path_part(f"{sc.agents[src].id}->{sc.agents[dst].id}")
+
+
 class Recorder:
     def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = ()):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
+        self.drop_total: dict[tuple[int, int], int] = {}  # per link: dropped so far
+        self.drop_rows: dict[tuple[int, int], list[tuple[int, float, int]]] = {}  # not yet written
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
@@ -118,6 +126,9 @@ class Recorder:
                 r.V.append(float(b["V"][q]))
                 r.wall.append(msg.wall)
                 self.samples += 1
+            for src, dst in b.get("drops", ()):
+                n = self.drop_total[(src, dst)] = self.drop_total.get((src, dst), 0) + 1
+                self.drop_rows.setdefault((src, dst), []).append((msg.step, msg.t, n))
         elif topic == "event" and msg.kind == "jump":
             self.jumps.append(msg.body)
             self.jump_steps.append(int(msg.body["step"]))
@@ -144,6 +155,11 @@ class Recorder:
             rec.scalars(f"{base}/e", steps, t, j, np.array(r.e), wall_time_s=wall)
             rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None], wall_time_s=wall)
             self.rows[a] = _Rows()
+        for (src, dst), rows in self.drop_rows.items():
+            if rows:
+                steps = np.array([r[0] for r in rows], dtype=np.int64)
+                rec.scalars(f"{link_path(self.sc, src, dst)}/dropped", steps, np.array([r[1] for r in rows]), self._jump_counter(steps), np.array([r[2] for r in rows], dtype=float))
+        self.drop_rows = {}
         rec.flush()
 
     def _finish(self, rec: RunRecording) -> None:
@@ -183,6 +199,11 @@ class Recorder:
         try:
             W = (np.asarray(self.sc.graph.adjacency) > 0)
             rec.static_graph("/comm", ids, [(ids[j], ids[i]) for i, j in zip(*np.nonzero(W))])
+            for i, j in zip(*np.nonzero(W)):  # each link's configured delay (steps) and loss, at step 0
+                f = self.sc.faults.link(int(j), int(i))
+                zero = (np.array([0]), np.array([0.0]), np.array([0]))
+                rec.scalars(f"{link_path(self.sc, int(j), int(i))}/delay", *zero, np.array([float(f.delay)]))
+                rec.scalars(f"{link_path(self.sc, int(j), int(i))}/loss", *zero, np.array([float(f.loss)]))
             # the scenario as run, so `hanes report` can recompute the metrics from this file alone
             run = {"file": self.sc.path, "overrides": self.overrides, "text": self.scenario_text, "run_id": self.keys.run_id}
             rec.text_events("/run/scenario", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(run)])

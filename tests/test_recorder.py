@@ -34,6 +34,14 @@ def test_recorded_run_holds_every_sample(tmp_path):
             assert np.array_equal(values, arr)  # bit for bit
     events = rec.texts("/events")
     assert [s for s, _ in events] == [250] and "agent=2" in events[0][1]
+    # every dropped message is on its link's timeline: the cumulative count ends at the agent's own tally
+    from hanes_agents.recorder import link_path
+    from hanes_agents.scenario import load_scenario
+
+    sc = load_scenario("scenarios/leader_follower.toml")
+    steps, dropped = rec.scalars(f"{link_path(sc, 1, 0)}/dropped")  # agent 2 -> agent 1
+    assert dropped[-1, 0] == m["agents"]["1"]["links"]["1->0"]["dropped"] > 0
+    assert np.all(np.diff(dropped[:, 0]) == 1) and np.all(np.diff(steps) > 0)
     nodes, edges = rec.graph("/comm")
     assert len(nodes) == 4 and len(edges) == 8  # the paper's A_topo has 8 directed links
     assert wait_no_hosts() == []
