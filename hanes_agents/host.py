@@ -88,7 +88,6 @@ class _Peer:
     ready: bool = False  # its handshake is done
     host: str | None = None  # host id of the process that publishes its steps
     nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
-    alive: bool = True
 
 
 class Host:
@@ -102,7 +101,7 @@ class Host:
         self.hosted = set(self.idx)
         self.plant = build_plant(sc)
         uses = self.plant.uses
-        self.in_nb = {i: [int(j) for j in np.flatnonzero(uses[i])] for i in self.idx}
+        self.in_nb = {i: [int(j) for j in self.plant.in_links(i)] for i in self.idx}
         self.out_nb = {i: [int(j) for j in np.flatnonzero(uses[:, i])] for i in self.idx}
         remote = {j for i in self.idx for j in self.in_nb[i] + self.out_nb[i]} - self.hosted
         self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}
@@ -238,8 +237,6 @@ class Host:
             self.launcher_gone = not alive
         elif agent_id in self.remote_ids and not alive:
             self.lost.add(agent_id)
-            if agent_id in self.peers:
-                self.peers[agent_id].alive = False
 
     # -- phases ---------------------------------------------------------------------------
 
@@ -263,7 +260,6 @@ class Host:
 
         self._announcer = asyncio.ensure_future(announce())
         await self._wait(ready, "hello from every agent", self.opts.startup_timeout)
-        self.stats["silent_at_start"] = [a for a, p in self.peers.items() if not p.hello]
 
     async def _nash(self) -> Strategy:
         sc = self.sc
@@ -410,12 +406,12 @@ class Host:
             for q in np.flatnonzero(bc):
                 i = idx[q]
                 for d_i in listeners[i]:  # hosted listeners get it through memory
-                    pending.append((start + sc.faults.link(i, d_i).delay * period, i, d_i, k, grp.x[q].copy()))
+                    pending.append((start + self.link.delay_seconds(i, d_i, k, period), i, d_i, k, grp.x[q].copy()))
             self._drain()
             for a, s_, x, wall in self.rt_arrivals:
                 j = id_index[a]
                 for d_i in listeners[j]:
-                    pending.append((wall + sc.faults.link(j, d_i).delay * period, j, d_i, s_, x))
+                    pending.append((wall + self.link.delay_seconds(j, d_i, s_, period), j, d_i, s_, x))
             self.rt_arrivals.clear()
             now = time.time()
             due = [p for p in pending if p[0] <= now]
