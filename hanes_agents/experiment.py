@@ -13,12 +13,12 @@ import numpy as np
 from . import metrics as metrics_mod
 from .graph import local_error_matrix
 from .nash import initial_error, nash_gaps, solve
+from .nash.report import GAP_MAX_DIM
 from .nash.strategy import Strategy
 from .riccati import care
 from .scenario.model import Scenario
 from .simulate import SimResult, simulate
 
-GAP_LIMIT = 256  # N n above which Nash gaps (global Lyapunov/Riccati solves) are skipped
 
 
 def critic_reference(sc: Scenario) -> np.ndarray:
@@ -34,7 +34,7 @@ def critic_reference(sc: Scenario) -> np.ndarray:
 
 def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, Any]:
     """``metrics.json`` → ``nash``: the solver, its residual and iterations, and the Nash gaps."""
-    gaps = nash_gaps(sc, strategy, initial_error(sc)) if sc.N * sc.n <= GAP_LIMIT else None
+    gaps = nash_gaps(sc, strategy, initial_error(sc)) if sc.N * sc.n <= GAP_MAX_DIM else None
     return {
         "solver": strategy.solver if sc.game.gain_source == "solver" else "critic",
         "residual": strategy.residual,
