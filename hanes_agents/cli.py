@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from . import sweep
+
 EXIT_USAGE = 2
 EXIT_NO_SOLUTION = 3
 
@@ -276,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--agents", required=True, metavar="ID,ID,...", help="comma-separated agent ids to host")
         _bus_args(p, run_required=False)
         p.set_defaults(func=cmd_host)
+
+    sweep.add_parser(sub)
     return parser
 
 

@@ -8,13 +8,20 @@ run exactly this code on the same inputs, they produce the same trajectory.
 
 Step k (t_k = k dt), for every agent i of the group:
 
+0. ``network(k)``    the network layer: in-neighbours that are gone (told by the caller:
+                     liveliness, a stalled barrier) or silent (nothing, state or heartbeat,
+                     arrived for ``emergency.silence``) are lost; a change is a mode
+                     switch (normal <-> emergency, a jump of the hybrid automaton) that
+                     drops lost followers and recomputes the local gain
+                     (:mod:`hanes_agents.emergency`);
 1. ``jump(k)``       scheduled disturbances are added to x_i; then, with its own x_i and
                      the neighbour values held at the end of step k-1, the agent checks
                      C_i / D_i and the jump decision (or a scheduled jump); a jump resets
                      x_i[c] to a seeded draw in [sigma, sigma_bar];
 2. ``broadcast(k)``  the trigger rule (or a jump) decides whether x_i is published;
-3. ``deliver(...)``  the caller hands over the messages that arrive at step k
-                     (sent at step k - d on each in-link, unless dropped); newest wins;
+3. ``deliver(...)``  the caller hands over the states that arrive at step k (each
+                     message's fate from :mod:`hanes_bus.faults`); newest by send step
+                     wins; ``hear(...)`` notes every arrival, heartbeats included;
 4. ``control(k)``    e_i from x_i and the held values, u_i = -K_i e_i (+ leader
                      feed-forward), the critic's update, the record, and the flow
                      x_i <- Phi_i x_i + Gamma_i u_i (exact zero-order hold).
@@ -32,6 +39,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import critic as critic_mod
+from . import emergency as em_mod
 from .graph import effective_adjacency, local_error_matrix
 from .hybrid import jump as jump_mod
 from .hybrid.sets import flow_and_jump_sets
@@ -129,11 +137,11 @@ class Group:
         self.R = np.array([a.R for a in agents])
         self.A = np.array([a.A for a in agents])
         self.Phi, self.Gam, self.Bpinv = plant.Phi[idx], plant.Gam[idx], plant.Bpinv[idx]
-        self.s, self.g = plant.s[idx], plant.g[idx]
-        self.nbr, self.nbr_w, self.uses = plant.nbr[idx], plant.nbr_w[idx], plant.uses[idx]
+        self.s, self.g = plant.s[idx].copy(), plant.g[idx].copy()
+        self.nbr, self.nbr_w, self.uses = plant.nbr[idx], plant.nbr_w[idx].copy(), plant.uses[idx]
         self.pinned = self.g > 0
         self.out_degree = plant.out_degree()[idx]
-        self.K, self.P = strategy.K[idx], strategy.P[idx]
+        self.K, self.P = strategy.K[idx].copy(), strategy.P[idx].copy()
         c = sc.hybrid.component
         if not self.local:
             # How agent i's jump of x_i[c] by delta moves the stacked vector z: z + delta v_i.
@@ -161,6 +169,7 @@ class Group:
         self.declined = np.zeros(G, dtype=np.int64)
         self.broadcasts = np.zeros(G, dtype=np.int64)
         self.links_sent = 0
+        self.stale = 0  # states that arrived older than the value held (late copies, duplicates)
         self.jumps: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self._sched: dict[int, list] = {}
@@ -175,6 +184,22 @@ class Group:
         self.rec_V = np.zeros((K, G))
         self.rec_bc = np.zeros((K, G), dtype=bool)
         self.rec_P_hat = np.zeros((K, G, n, n)) if self.use_critic else None
+
+        # network layer (emergency mode)
+        self.em = sc.emergency
+        self.silence_steps = int(round(self.em.silence / sc.dt))
+        self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
+        self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone
+        self.lost = np.zeros((G, N), dtype=bool)
+        self.mode = np.zeros(G, dtype=np.int8)
+        self.mode_switches: list[dict[str, Any]] = []
+        self.is_leader = np.array([r == "leader" for r in self.roles_all])
+        self._base = (self.nbr_w.copy(), self.s.copy(), self.K.copy(), self.P.copy())
+        self._gain_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+        self.prev_held = self.held.copy()
+        self.prev_step = np.full((G, N), -1, dtype=np.int64)
+        self._leader_snap: dict[tuple[int, int], tuple[int, np.ndarray, int, np.ndarray]] = {}
+        self.rec_mode = np.zeros((K, G), dtype=np.int8)
 
         self._jumping = np.zeros(G, dtype=bool)
         self._e_hat: np.ndarray | None = None
@@ -230,6 +255,72 @@ class Group:
         return np.einsum("ia,ia->i", z, Pz), np.einsum("ib,ib->i", vP, self.v), np.einsum("ib,ib->i", vP, z)
 
     # -- phases --------------------------------------------------------------------------
+
+    def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
+        """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
+        self.heard_at[rows, src] = k
+
+    def network(self, k: int) -> list[dict[str, Any]]:
+        """Phase 0: lost in-neighbours and mode switches; returns this step's switches."""
+        if not self.em.enabled:
+            return []
+        lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
+        out = []
+        for r in np.flatnonzero((lost != self.lost).any(axis=1)):
+            newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
+            for j in np.flatnonzero(newly & self.is_leader):
+                self._leader_snap[(r, j)] = (int(self.held_step[r, j]), self.held[r, j].copy(), int(self.prev_step[r, j]), self.prev_held[r, j].copy())
+            for j in np.flatnonzero(back):
+                self._leader_snap.pop((r, j), None)
+            self.lost[r] = lost[r]
+            policy = self._reconfigure(r)
+            before, after = int(self.mode[r]), int(lost[r].any())
+            self.mode[r] = after
+            ids = [a.id for a in self.sc.agents]
+            why = "gone" if (self.gone & newly).any() else "silent"
+            out.append({
+                "agent": ids[self.idx[r]], "t": k * self.sc.dt, "step": k, "kind": "mode",
+                "mode_before": em_mod.MODE_NAMES[before], "mode_after": em_mod.MODE_NAMES[after],
+                "lost": [ids[j] for j in np.flatnonzero(newly)], "rejoined": [ids[j] for j in np.flatnonzero(back)],
+                "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])], "s": float(self.s[r]),
+                "policy": policy, "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
+                "x": self.x[r].tolist(),
+            })
+        for (r, j), (ls, lv, ps, pv) in self._leader_snap.items():
+            self.held[r, j] = em_mod.extrapolate(k, ls, lv, ps, pv, self.em.leader)
+        self.mode_switches.extend(out)
+        return out
+
+    def _reconfigure(self, r: int) -> str:
+        """Weights and gain of hosted row r for its current lost set; returns the policy used."""
+        base_w, base_s, base_K, base_P = self._base
+        if self.zero_sum or not self.local:
+            return "hold"  # global strategies act on held values; nothing to drop
+        lost_slot = self.lost[r, self.nbr[r]] & (base_w[r] > 0)
+        leader_slot = self.is_leader[self.nbr[r]]
+        w = np.where(lost_slot & ~leader_slot, 0.0, base_w[r])
+        s_new = float(w.sum() + self.g[r])
+        parts = []
+        if (lost_slot & ~leader_slot).any():
+            parts.append("drop")
+        if s_new <= 1e-12:  # nothing would be left: hold every lost neighbour instead
+            w, s_new, parts = base_w[r].copy(), float(base_s[r]), ["hold"]
+        if (lost_slot & leader_slot).any():
+            parts.append(f"{self.em.leader} leader")
+        self.nbr_w[r] = w
+        policy = "+".join(parts) or "normal"
+        if abs(s_new - base_s[r]) <= 1e-12 * max(1.0, base_s[r]):
+            self.s[r], self.K[r], self.P[r] = base_s[r], base_K[r], base_P[r]
+        else:
+            self.s[r] = s_new
+            if not self.use_critic:
+                key = (int(self.idx[r]), round(s_new, 12))
+                if key not in self._gain_cache:
+                    self._gain_cache[key] = em_mod.emergency_gain(self.A[r], self.sc.agents[self.idx[r]].B, self.Q[r], self.R[r], s_new)
+                self.K[r], self.P[r] = self._gain_cache[key]
+        if self.use_critic:
+            self._critic_gains()
+        return policy
 
     def jump(self, k: int) -> list[dict[str, Any]]:
         """Phase 1: scheduled events and jumps; returns this step's jump records."""
@@ -293,10 +384,27 @@ class Group:
 
     def deliver(self, rows: np.ndarray, src: np.ndarray, send_step: np.ndarray, values: np.ndarray) -> None:
         """Phase 3: messages arriving now; hosted row ``rows[q]`` gets ``values[q]`` from ``src[q]``."""
+        if len(send_step) > 1:  # several copies from one sender at once: the newest must land last
+            o = np.argsort(send_step, kind="stable")
+            rows, src, send_step, values = rows[o], src[o], send_step[o], values[o]
         newer = send_step > self.held_step[rows, src]
         r, s_ = rows[newer], src[newer]
+        self.prev_held[r, s_] = self.held[r, s_]
+        self.prev_step[r, s_] = self.held_step[r, s_]
         self.held[r, s_] = values[newer]
         self.held_step[r, s_] = send_step[newer]
+        self.stale += int((~newer).sum())
+
+    def coast(self, k: int) -> None:
+        """A step the controller missed (its process was paused): the plant flows with the
+        last control, nothing is sent, and the record shows it."""
+        x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
+        e = self.local_errors(self.x, x_ref)
+        u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])
+        self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
+        self.rec_V[k] = self._value_terms(e, self._views(self.x, e))[0]
+        self.rec_mode[k] = self.mode
+        self.x = np.einsum("inm,im->in", self.Phi, self.x) + np.einsum("inm,im->in", self.Gam, u)
 
     def control(self, k: int) -> None:
         """Phase 4: errors, critic, control, record, flow."""
@@ -319,6 +427,7 @@ class Group:
             self._e_prev = e
             self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
         self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
+        self.rec_mode[k] = self.mode
         self.rec_V[k] = self._value_terms(e, z)[0]
         x_now = self.x
         self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from . import fault_schedule
 from . import metrics as metrics_mod
 from .graph import local_error_matrix
 from .nash import initial_error, nash_gaps, solve
@@ -49,6 +50,9 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m.update(metrics_mod.summarise(res.t, res.e_true, sc.tolerance))
     m["jumps"] = res.jumps
     m["jump_count"] = len(res.jumps)
+    m["mode_switches"] = res.mode_switches
+    m["mode_switch_count"] = len(res.mode_switches)
+    m["faults"] = fault_schedule.planned(sc)
     m["declined_jumps"] = {a.id: int(res.declined[i]) for i, a in enumerate(sc.agents)}
     m["events"] = res.events
     m["messages"] = res.messages
@@ -77,6 +81,8 @@ def write_trajectory(path: Path, res: SimResult) -> None:
     arrays = {"t": res.t, "x": res.x, "u": res.u, "e": res.e, "e_true": res.e_true, "j": res.j, "V": res.V, "ref": res.ref, "broadcast": res.broadcast}
     if res.P_hat is not None:
         arrays["P_hat"] = res.P_hat
+    if res.mode is not None:
+        arrays["mode"] = res.mode
     if res.lateness is not None:
         arrays["lateness"] = res.lateness
     np.savez(path, **arrays)

@@ -29,6 +29,7 @@ import gc
 import os
 import sys
 import time
+from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -57,6 +58,7 @@ PROGRESS_PERIOD_S = 0.2
 LAUNCHER_ID = "launcher"  # the launcher's liveliness token: hanes/<run>/alive/launcher
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
+COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the process was paused
 
 
 class PeerLost(RuntimeError):
@@ -82,7 +84,9 @@ class Options:
 class _Peer:
     """What this host knows about one other agent."""
 
-    steps: dict[int, np.ndarray | None] = field(default_factory=dict)  # send step -> state (None = tick)
+    buffer: list[tuple[int, np.ndarray | None]] = field(default_factory=list)  # (send step, state or None = heartbeat), not yet filed
+    walls: list[float] = field(default_factory=list)  # real time: wall time each buffered message was sent
+    max_step: int = -1  # newest send step received (a publisher's messages arrive in order)
     heard: set[str] = field(default_factory=set)
     hello: bool = False
     ready: bool = False  # its handshake is done
@@ -110,7 +114,7 @@ class Host:
         self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
         self.host_subs: dict[str, Any] = {}
         self.decoder = codec.Decoder()
-        self.link = LinkLayer(sc.seed, sc.faults)
+        self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
@@ -119,8 +123,22 @@ class Host:
         self.stop_requested = False
         self.launcher_gone = False
         self.start_at: float | None = None
-        self.rt_arrivals: list[tuple[str, int, np.ndarray, float]] = []
-        self.lost: set[str] = set()
+        self.dead: set[str] = set()  # remote agents whose liveliness token is gone
+        self.gone: set[str] = set()  # remote agents not waited for (dead, or the barrier stalled on them)
+        self.gone_log: list[dict[str, Any]] = []
+        self.id_index = {a.id: i for i, a in enumerate(sc.agents)}
+        self.row_of = {i: q for q, i in enumerate(self.idx)}
+        self.listeners = {j: [i for i in self.idx if j in self.in_nb[i]] for j in range(sc.N)}
+        self.remote_links: dict[str, list[tuple[int, int]]] = {}
+        for i in self.idx:
+            for j in self.in_nb[i]:
+                if j not in self.hosted:
+                    self.remote_links.setdefault(sc.agents[j].id, []).append((j, i))
+        self.since: dict[str, int | None] = {a: 0 for a in self.remote_links}  # first send step waited for
+        self.dmin: dict[str, int] = {}
+        self.k_now = 0
+        self.late = 0  # copies that arrived after their step (from a sender that fell behind)
+        self.period = sc.dt * opts.time_scale
         self.stats: dict[str, Any] = {}
 
     # -- bus ------------------------------------------------------------------------------
@@ -151,7 +169,7 @@ class Host:
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
         if self.opts.telemetry:
             self.host_seq_rec += 1
-            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k], "drops": self.drops}
+            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k], "mode": grp.rec_mode[k], "drops": self.drops}
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
         self.drops = []
 
@@ -197,13 +215,19 @@ class Host:
         body = msg.body
         for q, a in enumerate(body["ids"]):
             peer = self.peers.get(a)
-            if peer is None:
+            if peer is None or a not in self.remote_links:
                 continue
+            if msg.step <= peer.max_step and a not in self.gone:
+                continue  # an old copy (e.g. a restarted sender's first messages overlap)
+            peer.max_step = max(peer.max_step, msg.step)
+            peer.buffer.append((msg.step, body["x"][q] if body["bc"][q] else None))
             if self.opts.mode == "realtime":
-                if body["bc"][q]:
-                    self.rt_arrivals.append((a, msg.step, body["x"][q], msg.wall))
-            else:
-                peer.steps[msg.step] = body["x"][q] if body["bc"][q] else None
+                peer.walls.append(msg.wall)
+            if a in self.gone and a not in self.dead and msg.step >= self.k_now - self.dmin.get(a, 0):
+                # current again (resumed, restarted, reconnected): wait for it from here on
+                self.gone.discard(a)
+                self.since[a] = msg.step
+                self.gone_log.append({"agent": a, "step": self.k_now, "why": "back"})
 
     def _drain(self) -> None:
         self.inbox.drain(self._absorb)
@@ -221,7 +245,7 @@ class Host:
             self._drain()
             if ready():
                 return
-            stuck = sorted(blocking() if blocking else self.lost)
+            stuck = sorted(blocking() if blocking else self.dead)
             if stuck and self.opts.on_peer_loss == "stop":
                 raise PeerLost(f"{', '.join(stuck)} disappeared while waiting for {what}")
             left = deadline - time.monotonic()
@@ -235,8 +259,12 @@ class Host:
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
         if agent_id == LAUNCHER_ID:
             self.launcher_gone = not alive
-        elif agent_id in self.remote_ids and not alive:
-            self.lost.add(agent_id)
+        elif agent_id in self.remote_ids:
+            if alive:
+                self.dead.discard(agent_id)
+            else:
+                self.dead.add(agent_id)
+                self._mark_gone([agent_id], "liveliness", self.k_now)
 
     # -- phases ---------------------------------------------------------------------------
 
@@ -298,129 +326,202 @@ class Host:
         res = coupled_residuals(game, P)[rows]
         return Strategy("coupled", True, K, P, float(res.max()), r, np.array([]), time.perf_counter() - t0, {"distributed": True, "contraction": monitor.contraction})
 
-    async def _steps(self, grp: Group) -> None:
-        sc = self.sc
-        idx = self.idx
-        row_of = {i: q for q, i in enumerate(idx)}
-        # in-links of hosted agents: (row, src index, src id, delay)
-        in_links = [(row_of[i], j, sc.agents[j].id, sc.faults.link(j, i).delay) for i in idx for j in self.in_nb[i]]
-        remote_links = [(q, j, a, d, idx[q]) for q, j, a, d in in_links if j not in self.hosted]
-        local_links = [(q, j, d, idx[q]) for q, j, a, d in in_links if j in self.hosted]
-        sent_local: dict[tuple[int, int], np.ndarray] = {}
-        max_d = max([d for *_, d, _ in local_links] + [0])
-        keep = {}  # per remote sender: the largest delay on its links to us
-        for _, _, a, d, _ in remote_links:
-            keep[a] = max(keep.get(a, 0), d)
-        needs = sorted({(a, d) for _, _, a, d, _ in remote_links})  # (sender, delay): one message each per step
+    # -- network layer -------------------------------------------------------------------
+
+    def _network(self, grp: Group, k: int) -> None:
+        """Phase 0: tell the group who is gone, publish its mode switches."""
+        grp.gone[:] = False
+        for a in self.gone:
+            grp.gone[self.id_index[a]] = True
+        for sw in grp.network(k):
+            self._send(sw["agent"], "event", "mode", k, sw)
+
+    def _file(self, a: str, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None) -> None:
+        """Decide the fate of sender a's message sent at step s on each of its links to us."""
+        j = self.id_index[a]
+        for i in self.listeners[j]:
+            d = self.link.decide(j, i, s, count=x is not None)
+            if d.dropped:
+                if x is not None:
+                    self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
+                continue
+            for when, delay in zip(d.arrivals, d.delays):
+                if wall is None:  # lockstep: at a step (a copy that is already late lands now)
+                    if when < k:
+                        self.late += 1
+                    arrivals[max(when, k)].append((self.row_of[i], j, s, x))
+                else:  # real time: released delay * period after it was sent
+                    arrivals.setdefault(None, []).append((wall + delay * self.period, self.row_of[i], j, s, x))
+
+    @staticmethod
+    def _land(grp: Group, items: list, k: int) -> None:
+        """Copies arriving at step k: every one is heard, the states are delivered."""
+        if not items:
+            return
+        rows = np.array([it[0] for it in items])
+        srcs = np.array([it[1] for it in items])
+        grp.hear(rows, srcs, k)
+        st = [it for it in items if it[3] is not None]
+        if st:
+            grp.deliver(np.array([it[0] for it in st]), np.array([it[1] for it in st]), np.array([it[2] for it in st]), np.array([it[3] for it in st]))
+
+    def _mark_gone(self, agents: Sequence[str], why: str, k: int) -> None:
+        for a in agents:
+            if a not in self.gone:
+                self.gone.add(a)
+                self.since[a] = None
+                self.gone_log.append({"agent": a, "step": k, "why": why})
+
+    # -- steps ----------------------------------------------------------------------------
+
+    async def _steps(self, grp: Group, k0: int = 0) -> None:
+        """Lockstep from step k0: a conservative barrier on every remote in-neighbour.
+
+        Step k needs sender a's message of step ``k - dmin_a`` (``dmin_a``: the fewest
+        steps any copy takes on a's links to us); every message is decided as soon as it
+        is here and waits in ``arrivals`` for its step.  A sender that is gone (liveliness
+        lost, or the barrier stalled on it for ``emergency.stall`` s) is not waited for
+        until a message of it arrives that is current again.
+        """
+        sc, idx = self.sc, self.idx
+        em = sc.emergency
+        remote = {a: [(j, i) for j, i in lks] for a, lks in self.remote_links.items()}
+        self.dmin = {a: min(self.link.min_delay(j, i) for j, i in lks) for a, lks in remote.items()}
+        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
+        arrivals: dict[int, list] = defaultdict(list)
         last_progress = 0.0
         clock = time.perf_counter
         t_pub = t_wait = 0.0
         t_start, cpu_start = clock(), time.process_time()
-        for k in range(sc.steps):
+        stall = em.stall if em.enabled else self.opts.step_timeout
+
+        def waiting(k: int) -> list[str]:
+            return [a for a, d in self.dmin.items()
+                    if a not in self.gone and self.since[a] is not None and k - d >= self.since[a] and self.peers[a].max_step < k - d]
+
+        for k in range(k0, sc.steps):
+            self.k_now = k
+            self._network(grp, k)
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
             t1 = clock()
-            self._send_batch(k, bc, grp.x)  # states, and ticks for the agents that did not broadcast
-            for q in np.flatnonzero(bc):
-                sent_local[(idx[q], k)] = grp.x[q].copy()
+            self._send_batch(k, bc, grp.x)  # states, and heartbeats for the agents that did not broadcast
             t2 = clock()
             t_pub += t2 - t1
-            rows, srcs, sends, vals = [], [], [], []
-            for q, j, d, i in local_links:
-                s = k - d
-                if s >= 0 and (j, s) in sent_local:
-                    self._deliver(j, i, s, q, sent_local[(j, s)], rows, srcs, sends, vals)
-            if remote_links:
-                def absent() -> list[tuple[str, int]]:
-                    return [(a, k - d) for a, d in needs if k - d >= 0 and (k - d) not in self.peers[a].steps]
-
-                def missing() -> int:  # messages, not agents: one process batches its agents
-                    return len({(self.peers[a].host, s_) for a, s_ in absent() if a not in self.lost})
-
-                def blocking() -> list[str]:
-                    return [a for a, _ in absent() if a in self.lost]
-
+            for j, i in local:
+                q = self.row_of[j]
+                d = self.link.decide(j, i, k, count=bool(bc[q]))
+                if d.dropped:
+                    if bc[q]:
+                        self.drops.append([j, i, k])
+                    continue
+                for when in d.arrivals:
+                    arrivals[when].append((self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
+            if remote:
                 t3 = clock()
-                await self._wait(lambda: missing() == 0, f"step {k} from in-neighbours", self.opts.step_timeout, missing, blocking)
+                while True:
+                    try:
+                        await self._wait(lambda: not waiting(k), f"step {k} from in-neighbours", stall,
+                                         lambda: len({self.peers[a].host for a in waiting(k)}),
+                                         lambda: [a for a in waiting(k) if a in self.dead])
+                        break
+                    except (TimeoutError, PeerLost) as exc:
+                        if not (em.enabled or self.opts.on_peer_loss == "continue"):
+                            raise
+                        self._mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
                 t_wait += clock() - t3
-                for q, j, a, d, i in remote_links:
-                    s = k - d
-                    if s < 0 or a in self.lost:
-                        continue
-                    x = self.peers[a].steps.get(s)
-                    if x is not None:
-                        self._deliver(j, i, s, q, x, rows, srcs, sends, vals)
-                for a, d in keep.items():  # no later step needs what was sent at k - d
-                    self.peers[a].steps.pop(k - d, None)
-            if rows:
-                grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
+                for a in remote:
+                    peer = self.peers[a]
+                    for s_, x in peer.buffer:
+                        self._file(a, s_, x, arrivals, k)
+                    peer.buffer.clear()
+            self._land(grp, arrivals.pop(k, []), k)
             grp.control(k)
             self._telemetry(grp, k)
-            if max_d >= 0:
-                for i in idx:
-                    sent_local.pop((i, k - max_d), None)
             now = time.monotonic()
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
                 self._status(grp, k)
                 await asyncio.sleep(0)  # let the hello announcer finish its round
+        if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
+            last = sc.steps - 1
+            try:
+                await self._wait(lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone), "the last step messages", stall)
+            except (TimeoutError, PeerLost):
+                pass
+            for a in remote:
+                for s_, x in self.peers[a].buffer:
+                    self._file(a, s_, x, arrivals, sc.steps)
+                self.peers[a].buffer.clear()
         total = clock() - t_start
         # where the loop's time went: publishing, waiting at the barrier, everything else
         # (the control step, decoding and filing messages, the fault decisions)
         # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
         self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait, "cpu_s": time.process_time() - cpu_start}
 
-    async def _steps_realtime(self, grp: Group) -> dict[str, Any]:
+    async def _steps_realtime(self, grp: Group, k0: int = 0) -> dict[str, Any]:
         """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.
 
-        Link delays are injected in wall time: a state sent at wall time w on a link with
-        delay d steps is released to the receiver at w + d * period.  Returns lateness
-        statistics: lateness = tick start - deadline; a miss is a tick whose work ended
-        after the next deadline.
+        Every tick publishes a step message (states or heartbeats).  Link delays are
+        injected in wall time: a copy with a delay of d steps is released d * period after
+        it was sent.  A tick that starts more than ``COAST_S`` late (the process was
+        paused) is not computed: the plant flows with the last control
+        (:meth:`Group.coast`) until the clock is caught up.  Returns lateness statistics:
+        lateness = tick start - deadline; a miss is a tick whose work ended after the next
+        deadline.
         """
         sc, idx = self.sc, self.idx
-        period = sc.dt * self.opts.time_scale
-        row_of = {i: q for q, i in enumerate(idx)}
-        id_index = {a.id: i for i, a in enumerate(sc.agents)}
-        listeners = {j: [i for i in idx if j in self.in_nb[i]] for j in range(sc.N)}
-        self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
-        await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
+        period = self.period
+        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
+        if k0 == 0:
+            self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
+            await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
         t0 = self.start_at
-        pending: list[tuple[float, int, int, int, np.ndarray]] = []  # (release, src, dst, send step, x)
+        pending: list[tuple[float, int, int, int, np.ndarray | None]] = []  # (release, row, src, send step, x)
         late = np.zeros(sc.steps)
-        missed = 0
+        missed = coasted = 0
         last_status = 0.0
-        for k in range(sc.steps):
+        for k in range(k0, sc.steps):
+            self.k_now = k
             deadline = t0 + k * period
             wait = deadline - time.time()
             if wait > 0:
                 await asyncio.sleep(wait)
+            elif -wait > max(COAST_S, 3 * period):
+                late[k] = -wait
+                grp.coast(k)
+                coasted += 1
+                self._telemetry(grp, k)
+                continue
             start = time.time()
             late[k] = start - deadline
+            self._network(grp, k)
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
-            if bc.any():
-                self._send_batch(k, bc, grp.x)
-            for q in np.flatnonzero(bc):
-                i = idx[q]
-                for d_i in listeners[i]:  # hosted listeners get it through memory
-                    pending.append((start + self.link.delay_seconds(i, d_i, k, period), i, d_i, k, grp.x[q].copy()))
+            self._send_batch(k, bc, grp.x)
+            for j, i in local:
+                q = self.row_of[j]
+                d = self.link.decide(j, i, k, count=bool(bc[q]))
+                if d.dropped:
+                    if bc[q]:
+                        self.drops.append([j, i, k])
+                    continue
+                for delay in d.delays:
+                    pending.append((start + delay * period, self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
             self._drain()
-            for a, s_, x, wall in self.rt_arrivals:
-                j = id_index[a]
-                for d_i in listeners[j]:
-                    pending.append((wall + self.link.delay_seconds(j, d_i, s_, period), j, d_i, s_, x))
-            self.rt_arrivals.clear()
+            got: dict = {}
+            for a, peer in self.peers.items():
+                for (s_, x), w in zip(peer.buffer, peer.walls):
+                    self._file(a, s_, x, got, k, wall=w)
+                peer.buffer.clear()
+                peer.walls.clear()
+            pending += got.get(None, [])
             now = time.time()
-            due = [p for p in pending if p[0] <= now]
+            due = sorted((p for p in pending if p[0] <= now), key=lambda p: p[3])
             pending = [p for p in pending if p[0] > now]
-            rows, srcs, sends, vals = [], [], [], []
-            for _, j, i, s_, x in sorted(due, key=lambda p: p[3]):
-                self._deliver(j, i, s_, row_of[i], x, rows, srcs, sends, vals)
-            if rows:
-                grp.deliver(np.array(rows), np.array(srcs), np.array(sends), np.array(vals))
+            self._land(grp, [p[1:] for p in due], k)
             grp.control(k)
             self._telemetry(grp, k)
             if time.time() > deadline + period:
@@ -428,29 +529,23 @@ class Host:
             if start - last_status > PROGRESS_PERIOD_S:
                 last_status = start
                 self._status(grp, k)
+        run = late[k0:]
+        n_ticks = max(1, run.size)
         return {
             "period_s": period,
-            "lateness_p50_s": float(np.percentile(late, 50)),
-            "lateness_p99_s": float(np.percentile(late, 99)),
-            "lateness_max_s": float(late.max()),
+            "lateness_p50_s": float(np.percentile(run, 50)) if run.size else 0.0,
+            "lateness_p99_s": float(np.percentile(run, 99)) if run.size else 0.0,
+            "lateness_max_s": float(run.max()) if run.size else 0.0,
             "missed": int(missed),
-            "miss_rate": missed / sc.steps,
-            "lateness": late,  # per tick, s
+            "coasted": int(coasted),
+            "miss_rate": missed / n_ticks,
+            "lateness": late,  # per tick, s (0 before a restart's first step)
         }
 
     def _status(self, grp: Group, k: int) -> None:
         """Progress for the launcher: this host's step and message counts so far."""
         tot = self.link.totals()
         self._send(self.ids[0], "status", "progress", k, {"agents": self.ids, "sent": grp.links_sent, "dropped": tot.get("dropped", 0)})
-
-    def _deliver(self, src: int, dst: int, s: int, row: int, x, rows, srcs, sends, vals) -> None:
-        if self.link.decide(src, dst, s).dropped:
-            self.drops.append([src, dst])  # reported with this step's telemetry
-            return
-        rows.append(row)
-        srcs.append(src)
-        sends.append(s)
-        vals.append(x)
 
     def _results(self, grp: Group, strategy: Strategy, wall: dict[str, float]) -> None:
         link_stats = self.link.stats()
@@ -465,6 +560,12 @@ class Host:
                 "V": grp.rec_V[:, q].copy(),
                 "broadcast": grp.rec_bc[:, q].copy(),
                 "jumps": [jp for jp in grp.jumps if jp["agent"] == a],
+                "mode_switches": [sw for sw in grp.mode_switches if sw["agent"] == a],
+                "mode": grp.rec_mode[:, q].copy(),
+                "gone_log": self.gone_log,
+                "stale": grp.stale if q == 0 else 0,  # per process; counted once
+                "late": self.late if q == 0 else 0,
+                "duplicated": int(sum(v["duplicated"] for v in mine.values())),
                 "events": [ev for ev in grp.events if ev["agent"] == a],
                 "declined": int(grp.declined[q]),
                 "broadcasts": int(grp.broadcasts[q]),

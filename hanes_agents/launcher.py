@@ -311,7 +311,8 @@ class Launcher:
         V = np.full((K, N), np.nan)
         bc = np.zeros((K, N), dtype=bool)
         P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
-        jumps, events = [], []
+        jumps, switches, events = [], [], []
+        mode = np.zeros((K, N), dtype=np.int8)
         declined = np.zeros(N, dtype=np.int64)
         sent = delivered = dropped = 0
         broadcasts = {}
@@ -321,7 +322,10 @@ class Launcher:
             if P_hat is not None and "P_hat" in r:
                 P_hat[:, i] = r["P_hat"]
             jumps += r["jumps"]
+            switches += r.get("mode_switches", [])
             events += r["events"]
+            if "mode" in r:
+                mode[:, i] = r["mode"]
             declined[i] = r["declined"]
             sent += r["links_sent"]
             delivered += r["delivered"]
@@ -329,9 +333,14 @@ class Launcher:
             broadcasts[aid] = r["broadcasts"]
         t = np.arange(K) * sc.dt
         ref = np.array([reference(sc, tk, n)[0] for tk in t])
-        jumps = number_jumps(jumps, {a.id: i for i, a in enumerate(sc.agents)})
-        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref), jump_counter(jumps, K), V, ref, bc, P_hat, jumps, events)
-        res.messages = {"sent": sent, "delivered": delivered, "dropped": dropped, "in_flight": sent - delivered - dropped, "broadcasts": broadcasts}
+        jumps, switches = number_jumps(jumps, switches, {a.id: i for i, a in enumerate(sc.agents)})
+        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref), jump_counter(jumps + switches, K), V, ref, bc, P_hat, jumps, switches, mode, events)
+        res.messages = {
+            "sent": sent, "delivered": delivered, "dropped": dropped,
+            "duplicated": sum(r.get("duplicated", 0) for r in self.results.values()),
+            "stale": sum(r.get("stale", 0) for r in self.results.values()),
+            "in_flight": sent - delivered - dropped, "broadcasts": broadcasts,
+        }
         res.declined = declined
         loops = [r["wall"]["loop_s"] for r in self.results.values()]
         res.loop_s = max(loops) if loops else 0.0

@@ -126,9 +126,10 @@ class Recorder:
                 r.V.append(float(b["V"][q]))
                 r.wall.append(msg.wall)
                 self.samples += 1
-            for src, dst in b.get("drops", ()):
+            for src, dst, *sent in b.get("drops", ()):
                 n = self.drop_total[(src, dst)] = self.drop_total.get((src, dst), 0) + 1
-                self.drop_rows.setdefault((src, dst), []).append((msg.step, msg.t, n))
+                s = int(sent[0]) if sent else msg.step  # on the step the message was sent
+                self.drop_rows.setdefault((src, dst), []).append((s, s * self.sc.dt, n))
         elif topic == "event" and msg.kind == "jump":
             self.jumps.append(msg.body)
             self.jump_steps.append(int(msg.body["step"]))

@@ -13,7 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from hanes_bus.faults import delay_steps, dropped
+from collections import defaultdict
+
+from hanes_bus.faults import LinkFates, lockstep_steps
+from hanes_bus.link import BLOCK
 
 from .core import Group, Plant, build_plant, reference, true_errors
 from .nash.strategy import Strategy
@@ -35,6 +38,8 @@ class SimResult:
     broadcast: np.ndarray  # (K, N) bool
     P_hat: np.ndarray | None  # (K, N, n, n) critic estimate, when the critic runs
     jumps: list[dict[str, Any]] = field(default_factory=list)
+    mode_switches: list[dict[str, Any]] = field(default_factory=list)
+    mode: np.ndarray | None = None  # (K, N) 0 normal, 1 emergency
     events: list[dict[str, Any]] = field(default_factory=list)
     messages: dict[str, Any] = field(default_factory=dict)
     declined: np.ndarray | None = None  # (N,) jump decisions that chose to flow
@@ -42,18 +47,44 @@ class SimResult:
     lateness: np.ndarray | None = None  # (K, N) real-time runs: tick start - deadline, s
 
 
-def links(sc: Scenario, plant: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Directed links in use: (src, dst, delay steps, loss)."""
+def links(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """Directed links in use: (src, dst)."""
     dst, src = np.nonzero(plant.uses)
-    delay = np.array([sc.faults.link(int(a), int(b)).delay for a, b in zip(src, dst)], dtype=np.int64)
-    loss = np.array([sc.faults.link(int(a), int(b)).loss for a, b in zip(src, dst)], dtype=float)
-    return src, dst, delay, loss
+    return src, dst
 
 
-def number_jumps(jumps: list[dict[str, Any]], order: dict[str, int]) -> list[dict[str, Any]]:
-    """Hybrid time j: jumps counted in (step, agent index) order, j = 1, 2, ..."""
-    ranked = sorted(jumps, key=lambda jp: (jp["step"], order[jp["agent"]]))
-    return [{**jp, "j": n + 1} for n, jp in enumerate(ranked)]
+class LinkBlocks:
+    """Fates of all links for one block of send steps at a time, as (L, BLOCK) arrays."""
+
+    def __init__(self, sc: Scenario, src: np.ndarray, dst: np.ndarray):
+        self.links = [LinkFates(sc.seed, sc.faults, int(a), int(b)) for a, b in zip(src, dst)]
+        self.block = -1
+
+    def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lost, arrival, copy arrival or -1) of the messages sent at step k on every link."""
+        b, i = divmod(k, BLOCK)
+        if b != self.block:
+            steps = np.arange(b * BLOCK, (b + 1) * BLOCK)
+            fs = [lf.fates(steps) for lf in self.links]
+            self.lost = np.array([f.lost for f in fs]).reshape(len(fs), BLOCK)
+            self.arrive = steps[None, :] + lockstep_steps(np.array([f.delay for f in fs]).reshape(len(fs), BLOCK))
+            cd = np.array([f.copy_delay for f in fs]).reshape(len(fs), BLOCK)
+            self.copy = np.where(np.isnan(cd), -1, steps[None, :] + lockstep_steps(np.nan_to_num(cd)))
+            self.block = b
+        return self.lost[:, i], self.arrive[:, i], self.copy[:, i]
+
+
+def number_jumps(jumps: list[dict[str, Any]], switches: list[dict[str, Any]], order: dict[str, int]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Hybrid time j: state jumps and mode switches counted together, j = 1, 2, ...
+
+    Order: step, then mode switches (phase 0) before state jumps (phase 1), then agent index.
+    """
+    tagged = [(jp["step"], 1, order[jp["agent"]], n, jp) for n, jp in enumerate(jumps)]
+    tagged += [(sw["step"], 0, order[sw["agent"]], n, sw) for n, sw in enumerate(switches)]
+    out_j, out_s = [], []
+    for q, (*_, rec) in enumerate(sorted(tagged, key=lambda r: r[:4])):
+        (out_s if rec.get("kind") == "mode" else out_j).append({**rec, "j": q + 1})
+    return out_j, out_s
 
 
 def jump_counter(jumps: list[dict[str, Any]], K: int) -> np.ndarray:
@@ -63,53 +94,66 @@ def jump_counter(jumps: list[dict[str, Any]], K: int) -> np.ndarray:
 
 
 def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
-    """Run ``sc`` with ``strategy`` and return the full trajectory and records."""
+    """Run ``sc`` with ``strategy`` and return the full trajectory and records.
+
+    Every step each link carries a message -- the sender's state if it broadcast, a
+    heartbeat otherwise -- whose fate (lost, delay, duplicate) comes from
+    :class:`hanes_bus.faults.LinkFates`; copies wait in a queue until their arrival step.
+    """
     N, n, K = sc.N, sc.n, sc.steps
     plant = build_plant(sc)
     grp = Group(sc, strategy, range(N), plant)
-    src, dst, ldelay, lloss = links(sc, plant)
-    ring = int(ldelay.max(initial=0)) + 1
-    sent_val = np.zeros((ring, N, n))
-    sent_flag = np.zeros((ring, N), dtype=bool)
-    delivered = dropped_n = 0
+    src, dst = links(plant)
+    blocks = LinkBlocks(sc, src, dst)
+    queue: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
+    delivered = dropped_n = duplicated = 0
 
     t0 = time.perf_counter()
     for k in range(K):
+        grp.network(k)
         grp.jump(k)
         bc = grp.broadcast(k)
-        sent_flag[k % ring] = bc
-        sent_val[k % ring] = grp.x
         if src.size:
-            s_step = k - delay_steps(src, dst, k, ldelay)
-            arrived = (s_step >= 0) & sent_flag[s_step % ring, src]
-            lost = arrived & dropped(sc.seed, src, dst, s_step, lloss)
-            ok = arrived & ~lost
-            dropped_n += int(lost.sum())
-            delivered += int(ok.sum())
-            grp.deliver(dst[ok], src[ok], s_step[ok], sent_val[s_step[ok] % ring, src[ok]])
+            lost, arrive, copy = blocks.at(k)
+            state = bc[src]
+            dropped_n += int((lost & state).sum())
+            delivered += int((~lost & state & (arrive < K)).sum())
+            duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
+            for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
+                for a in np.unique(when[ok]):
+                    sel = np.flatnonzero(ok & (when == a))
+                    queue[int(a)].append((sel, np.full(sel.size, k), state[sel], grp.x[src[sel]].copy()))
+        for sel, sent, is_state, vals in queue.pop(k, ()):
+            grp.hear(dst[sel], src[sel], k)
+            if is_state.any():
+                grp.deliver(dst[sel][is_state], src[sel][is_state], sent[is_state], vals[is_state])
         grp.control(k)
     loop_s = time.perf_counter() - t0
 
     t = np.arange(K) * sc.dt
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
-    jumps = number_jumps(grp.jumps, {a.id: i for i, a in enumerate(sc.agents)})
+    jumps, switches = number_jumps(grp.jumps, grp.mode_switches, {a.id: i for i, a in enumerate(sc.agents)})
     return SimResult(
         t=t,
         x=grp.rec_x,
         u=grp.rec_u,
         e=grp.rec_e,
         e_true=true_errors(sc, plant, grp.rec_x, ref),
-        j=jump_counter(jumps, K),
+        j=jump_counter(jumps + switches, K),
         V=grp.rec_V,
         ref=ref,
         broadcast=grp.rec_bc,
         P_hat=grp.rec_P_hat,
         jumps=jumps,
+        mode_switches=switches,
+        mode=grp.rec_mode,
         events=grp.events,
         messages={
             "sent": grp.links_sent,
             "delivered": delivered,
             "dropped": dropped_n,
+            "duplicated": duplicated,
+            "stale": grp.stale,
             "in_flight": grp.links_sent - delivered - dropped_n,
             "broadcasts": {a.id: int(grp.broadcasts[i]) for i, a in enumerate(sc.agents)},
         },

@@ -1,10 +1,8 @@
 """Receiver-side link layer: the shared seeded fault decisions, applied and counted.
 
 Each receiving agent asks ``decide(src, dst, send_step)`` for every message it gets.
-The answer comes from :func:`hanes_bus.faults.dropped` and
-:func:`hanes_bus.faults.delay_steps` with the same keys the reference simulator uses,
-so both drop and delay exactly the same messages.  A message sent at step ``s`` on a
-link with delay ``d`` is available from step ``s + d`` on, unless it is dropped.
+The answer comes from :class:`hanes_bus.faults.LinkFates` with the same keys the
+reference simulator uses, so both lose, delay and duplicate exactly the same messages.
 
 Not thread-safe: use it from the agent's event loop only.
 """
@@ -28,64 +26,95 @@ BLOCK = 256
 
 @dataclass(frozen=True, slots=True)
 class Delivery:
-    """The fate of one message.  ``delay_steps``/``arrival_step`` are moot when ``dropped``."""
+    """The fate of one message: the copies that arrive (none when ``dropped``).
+
+    ``delays`` are real steps (a real-time receiver holds a copy ``delay * period``
+    seconds); ``arrivals`` the lockstep steps at which the copies become available.
+    """
 
     dropped: bool
-    delay_steps: int
-    arrival_step: int
+    delays: tuple[float, ...]
+    arrivals: tuple[int, ...]
 
 
 @dataclass(slots=True)
 class LinkStats:
-    received: int = 0  # messages decided (= delivered + dropped)
+    received: int = 0  # messages decided (= delivered + dropped + in_flight)
     delivered: int = 0
     dropped: int = 0
-    delayed: int = 0  # delivered with delay_steps > 0
-    delay_steps: int = 0  # total delay of the delivered messages, in steps
+    in_flight: int = 0  # due after the run's last step
+    delayed: int = 0  # delivered with a lockstep delay > 0
+    delay_steps: int = 0  # total lockstep delay of the delivered messages, in steps
+    duplicated: int = 0  # delivered twice
 
 
 class LinkLayer:
-    """Seeded drop/delay decisions per directed link ``src -> dst``, with counters."""
+    """Seeded fates per directed link ``src -> dst`` (:mod:`hanes_bus.faults`), with counters.
 
-    def __init__(self, seed: int, faults: FaultModel, on_event: EventCallback | None = None) -> None:
+    Heartbeats (``count=False``) get the same fates as states -- a link that is down is down
+    for both -- but only states are counted.
+    """
+
+    def __init__(self, seed: int, faults: FaultModel, on_event: EventCallback | None = None, horizon: int | None = None) -> None:
+        """``horizon``: steps in the run; a copy due at or after it is counted in flight, not delivered."""
         self.seed = seed
+        self.horizon = horizon
         self.faults = faults
         self.on_event = on_event
         self._stats: dict[tuple[int, int], LinkStats] = {}
-        self._blocks: dict[tuple[int, int], tuple[int, list[bool], list[int]]] = {}  # newest block per link
+        self._links: dict[tuple[int, int], _faults.LinkFates] = {}
+        self._blocks: dict[tuple[int, int], tuple[int, _faults.Fates]] = {}  # newest block per link
 
-    def decide(self, src: int, dst: int, send_step: int) -> Delivery:
-        lost, d = self._decisions(src, dst, send_step)
+    def fates_of(self, src: int, dst: int) -> _faults.LinkFates:
+        lf = self._links.get((src, dst))
+        if lf is None:
+            lf = self._links[(src, dst)] = _faults.LinkFates(self.seed, self.faults, src, dst)
+        return lf
+
+    def min_delay(self, src: int, dst: int) -> int:
+        """The fewest whole steps any copy on this link takes (what a lockstep receiver waits for)."""
+        return self.faults.link(src, dst).min_delay_steps()
+
+    def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
+        f, q = self._block(src, dst, send_step)
+        if f.lost[q]:
+            out = Delivery(True, (), ())
+        else:
+            arrivals = tuple(f.lockstep(q))
+            delays = (float(f.delay[q]),) if len(arrivals) == 1 else (float(f.delay[q]), float(f.copy_delay[q]))
+            out = Delivery(False, delays, arrivals)
+        if count:
+            self._count(src, dst, send_step, out)
+        return out
+
+    def _count(self, src: int, dst: int, send_step: int, out: Delivery) -> None:
         st = self._stats.get((src, dst))
         if st is None:
             st = self._stats[(src, dst)] = LinkStats()
         st.received += 1
-        if lost:
+        if out.dropped:
             st.dropped += 1
-            self._emit("drop", src, dst, send_step, d)
-        else:
-            st.delivered += 1
-            if d:
-                st.delayed += 1
-                st.delay_steps += d
-                self._emit("delay", src, dst, send_step, d)
-        return Delivery(lost, d, send_step + d)
+            self._emit("drop", src, dst, send_step, 0)
+            return
+        if self.horizon is not None and out.arrivals[0] >= self.horizon:
+            st.in_flight += 1
+            return
+        st.delivered += 1
+        d = out.arrivals[0] - send_step
+        if len(out.arrivals) > 1:
+            st.duplicated += 1
+        if d:
+            st.delayed += 1
+            st.delay_steps += d
+            self._emit("delay", src, dst, send_step, d)
 
-    def _decisions(self, src: int, dst: int, send_step: int) -> tuple[bool, int]:
+    def _block(self, src: int, dst: int, send_step: int) -> tuple[_faults.Fates, int]:
         b, i = divmod(send_step, BLOCK)
         cached = self._blocks.get((src, dst))
         if cached is None or cached[0] != b:
-            link = self.faults.link(src, dst)
-            steps = np.arange(b * BLOCK, (b + 1) * BLOCK)
-            # Exactly the simulator's functions, vectorised over the block's steps.
-            lost = _faults.dropped(self.seed, src, dst, steps, link.loss)
-            delay = _faults.delay_steps(src, dst, steps, link.delay)
-            cached = self._blocks[(src, dst)] = (b, lost.tolist(), delay.tolist())
-        return cached[1][i], cached[2][i]
-
-    def delay_seconds(self, src: int, dst: int, send_step: int, dt: float) -> float:
-        """Real-time mode: how long to hold the message (``delay_steps * dt`` for now)."""
-        return self._decisions(src, dst, send_step)[1] * dt
+            # Exactly the simulator's function, vectorised over the block's steps.
+            cached = self._blocks[(src, dst)] = (b, self.fates_of(src, dst).fates(np.arange(b * BLOCK, (b + 1) * BLOCK)))
+        return cached[1], i
 
     def stats(self) -> dict[str, dict[str, int]]:
         """Counters per link seen so far, keyed ``"src->dst"``."""

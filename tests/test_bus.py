@@ -474,37 +474,38 @@ def test_link_layer_matches_shared_fault_decisions():
     seed = 42
     fm = FaultModel(
         default=LinkFault(delay=2, loss=0.3),
-        overrides={(1, 0): LinkFault(), (0, 2): LinkFault(delay=1, loss=1.0)},
+        overrides={(1, 0): LinkFault(), (0, 2): LinkFault(delay=1, loss=1.0), (2, 1): LinkFault(delay=4, jitter=2, duplicate=0.2)},
     )
     events = []
     ll = LinkLayer(seed, fm, on_event=lambda *e: events.append(e))
     steps = np.arange(400)
     for src, dst in [(0, 1), (1, 0), (0, 2), (2, 1)]:
-        lf = fm.link(src, dst)
-        want = faults.dropped(seed, src, dst, steps, lf.loss)
+        want = faults.LinkFates(seed, fm, src, dst).fates(steps)
         got = [ll.decide(src, dst, int(s)) for s in steps]
-        assert [g.dropped for g in got] == want.tolist()
-        for s in (0, 1, 255, 256, 257, 399):  # scalar calls agree too, across block boundaries
-            assert got[s].dropped == faults.dropped(seed, src, dst, s, lf.loss)
-        for s, g in zip(steps, got):
-            assert g.delay_steps == faults.delay_steps(src, dst, int(s), lf.delay)
-            assert g.arrival_step == s + g.delay_steps
+        assert [g.dropped for g in got] == want.lost.tolist()
+        for s, g in zip(steps, got):  # scalar calls agree with the vector, across block boundaries
+            if not g.dropped:
+                assert g.arrivals[0] == s + faults.lockstep_steps(want.delay[s]) and g.delays[0] == want.delay[s]
+                assert len(g.arrivals) == 1 + (not np.isnan(want.copy_delay[s]))
+                assert min(g.arrivals) - s >= ll.min_delay(src, dst)
     st = ll.stats()
     assert list(st) == ["0->1", "0->2", "1->0", "2->1"]
-    assert st["1->0"] == {"received": 400, "delivered": 400, "dropped": 0, "delayed": 0, "delay_steps": 0}
+    assert st["1->0"] == {"received": 400, "delivered": 400, "dropped": 0, "in_flight": 0, "delayed": 0, "delay_steps": 0, "duplicated": 0}
     assert st["0->2"]["dropped"] == 400 and st["0->2"]["delivered"] == 0
     for s in st.values():
         assert s["received"] == s["delivered"] + s["dropped"] == 400
     lossy = st["0->1"]
     assert 80 < lossy["dropped"] < 160  # ~30 % of 400
     assert lossy["delayed"] == lossy["delivered"] and lossy["delay_steps"] == 2 * lossy["delivered"]
+    assert 40 < st["2->1"]["duplicated"] < 120  # ~20 %
     tot = ll.totals()
     assert tot["received"] == 1600 and tot["dropped"] == sum(s["dropped"] for s in st.values())
     drops = [e for e in events if e[0] == "drop"]
     delays = [e for e in events if e[0] == "delay"]
     assert len(drops) == tot["dropped"] and len(delays) == tot["delayed"]
     assert all(e[4] == 2 for e in delays if (e[1], e[2]) == (0, 1))
-    assert ll.delay_seconds(0, 1, 5, 0.01) == pytest.approx(0.02) and ll.delay_seconds(1, 0, 5, 0.01) == 0.0
+    # heartbeats get the same fates but are not counted
+    assert ll.decide(0, 1, 5, count=False) == ll.decide(0, 1, 5, count=False) and ll.stats()["0->1"]["received"] == 400
     # A fresh layer decides the same in any order: decisions are pure functions of the keys.
     again = LinkLayer(seed, fm)
     assert [again.decide(0, 1, int(s)).dropped for s in steps[::-1]] == faults.dropped(seed, 0, 1, steps[::-1], 0.3).tolist()

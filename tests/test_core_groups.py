@@ -5,6 +5,8 @@ This is what lets separate agent processes reproduce the reference simulator exa
 
 from __future__ import annotations
 
+from collections import defaultdict
+
 import numpy as np
 import pytest
 
@@ -12,30 +14,40 @@ from hanes_agents.core import Group, build_plant
 from hanes_agents.nash import solve
 from hanes_agents.scenario import load_scenario
 from hanes_agents.simulate import links, simulate
-from hanes_bus.faults import delay_steps, dropped
+from hanes_bus.link import LinkLayer
 
 
 def partitioned(sc, parts):
-    """Run the scenario with one Group per part, messages moved by hand (as the bus will)."""
+    """Run the scenario with one Group per part, messages moved by hand (as the bus will).
+
+    Fates come per message from the receiver-side LinkLayer, not from the simulator's
+    vectorised blocks, so this also checks that the two agree.
+    """
     strategy = solve(sc)
     plant = build_plant(sc)
     groups = [Group(sc, strategy, p, plant) for p in parts]
     owner = {int(i): (g, r) for g in groups for r, i in enumerate(g.idx)}
-    src, dst, ldelay, lloss = links(sc, plant)
-    sent = {}
+    src, dst = links(plant)
+    layer = LinkLayer(sc.seed, sc.faults)
+    queue = defaultdict(list)
     for k in range(sc.steps):
         for g in groups:
+            g.network(k)
             g.jump(k)
+        states = {}
         for g in groups:
             bc = g.broadcast(k)
-            for r in np.flatnonzero(bc):
-                sent[(int(g.idx[r]), k)] = g.x[r].copy()
-        for s_, d_, dl, ls in zip(src, dst, ldelay, lloss):
-            s_step = k - int(delay_steps(s_, d_, k, dl))
-            if s_step < 0 or (int(s_), s_step) not in sent or dropped(sc.seed, int(s_), int(d_), s_step, ls):
-                continue
-            g, r = owner[int(d_)]
-            g.deliver(np.array([r]), np.array([s_]), np.array([s_step]), sent[(int(s_), s_step)][None])
+            for r, i in enumerate(g.idx):
+                states[int(i)] = g.x[r].copy() if bc[r] else None
+        for s_, d_ in zip(src, dst):
+            fate = layer.decide(int(s_), int(d_), k, count=states[int(s_)] is not None)
+            for when in fate.arrivals:
+                queue[when].append((int(s_), int(d_), k, states[int(s_)]))
+        for s_, d_, sent, x in queue.pop(k, []):
+            g, r = owner[d_]
+            g.hear(np.array([r]), np.array([s_]), k)
+            if x is not None:
+                g.deliver(np.array([r]), np.array([s_]), np.array([sent]), x[None])
         for g in groups:
             g.control(k)
     x = np.zeros((sc.steps, sc.N, sc.n))
@@ -52,6 +64,11 @@ def partitioned(sc, parts):
         ("scenarios/leader_follower.toml", ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"]),
         ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
         ("scenarios/leader_follower.toml", ["game.gain_source=critic", "t_final=5.0"]),
+        ("scenarios/leader_follower.toml", ["faults.default.jitter=2.5", "faults.default.delay=2", "faults.default.duplicate=0.3",
+                                            "faults.default.reorder=0.2", "t_final=6.0"]),
+        ("scenarios/leader_follower.toml", ["faults.default.burst.p=0.05", "faults.default.burst.r=0.3", "faults.default.jitter=1.5",
+                                            "faults.default.jitter_dist=normal", "t_final=6.0"]),
+        ("scenarios/leader_follower_partition.toml", []),
     ],
 )
 def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):

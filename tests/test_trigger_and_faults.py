@@ -5,7 +5,7 @@ import pytest
 
 from hanes_agents.scenario.model import Trigger
 from hanes_agents.trigger import advance_eta, fires
-from hanes_bus.faults import FaultModel, LinkFault, delay_steps, dropped
+from hanes_bus.faults import FaultModel, LinkFault, dropped
 from hanes_bus.seeded import uniform
 
 
@@ -62,7 +62,6 @@ def test_fault_model_defaults_and_overrides():
     assert fm.link(0, 1) == LinkFault(delay=5, loss=0.0)
     assert fm.link(1, 0) == LinkFault(delay=2, loss=0.1)
     assert not fm.is_perfect and FaultModel().is_perfect
-    assert delay_steps(np.array([0, 1]), np.array([1, 0]), 7, np.array([5, 2])).tolist() == [5, 2]
     with pytest.raises(ValueError):
         LinkFault(delay=-1)
     with pytest.raises(ValueError):

@@ -211,6 +211,24 @@ class Event:
     dx: np.ndarray | None = None  # disturbance: added to the state
 
 
+LEADER_POLICIES = ("hold", "extrapolate")
+
+
+@dataclass(frozen=True)
+class Emergency:
+    """The network layer of triggering: lost neighbours and the emergency mode (docs/formulation.md §7).
+
+    A neighbour is lost when its liveliness token vanishes (crash), when the lockstep barrier
+    has waited ``stall`` wall seconds for it (pause), or when nothing from it -- state or
+    heartbeat -- has passed the link for ``silence`` simulated seconds (outage, partition).
+    """
+
+    enabled: bool = True
+    silence: float = 0.5  # s of simulated time
+    stall: float = 1.0  # s of wall time (lockstep barrier)
+    leader: str = "hold"  # a lost leader's last value: hold | extrapolate
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -226,6 +244,7 @@ class Scenario:
     trigger: Trigger
     events: tuple[Event, ...]
     faults: FaultModel
+    emergency: Emergency = field(default_factory=Emergency)
     tolerance: float = 0.05
     description: str = ""
 
