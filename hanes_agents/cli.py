@@ -97,7 +97,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin)
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -180,9 +180,10 @@ def cmd_report(args: argparse.Namespace) -> int:
 def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
     p.add_argument("--run", required=run_required, default="default", metavar="RUN", help="run id: the key namespace hanes/RUN/** (default: 'default')")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)")
-    p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease: how long a stopped peer is still seen alive (default 1000)")
+    p.add_argument("--lease-ms", type=int, default=10000, help="Zenoh lease: how long a stopped process is still seen alive (default 10000, Zenoh's own; a pause is detected sooner by emergency.stall/silence)")
     p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
     p.add_argument("--telemetry", action="store_true", help="publish every step's x, u, e, V for `hanes record`")
+    p.add_argument("--rejoin", type=int, default=0, metavar="N", help="the N-th restart of these agents: join the run under way (started by `hanes run` for a scheduled restart)")
     _mode_args(p)
 
 
@@ -235,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     _mode_args(p)
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)")
     p.add_argument("--timeout", type=float, default=None, metavar="S", help="give up after S seconds (default 60 s + steps x agents / 500)")
-    p.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease for liveliness (default 1000)")
+    p.add_argument("--lease-ms", type=int, default=10000, help="Zenoh lease (default 10000): a stopped process outliving it loses its session; pauses are detected sooner by emergency.stall/silence")
     p.add_argument(
         "--on-agent-loss",
         choices=("stop", "continue"),

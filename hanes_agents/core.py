@@ -98,11 +98,24 @@ def build_plant(sc: Scenario) -> Plant:
     return Plant(np.array(Phi), np.array(Gam), s, g, nbr, nbr_w, uses, np.array(Bpinv), M)
 
 
-def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Local errors from the true states, (K, N, n): (M kron I)(x - 1 kron x_0), or x (zero-sum)."""
+def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:
+    """Local errors from the true states, (K, N, n): (M kron I)(x - 1 kron x_0), or x (zero-sum).
+
+    ``exclude``: agents that crashed; the others' errors are taken over the graph without
+    them (what the survivors' emergency mode regulates), theirs are NaN.
+    """
     if plant.M is None:
-        return x.copy()
-    return np.einsum("ij,kjn->kin", plant.M, x - ref[:, None, :])
+        out = x.copy()
+    elif not len(exclude):
+        return np.einsum("ij,kjn->kin", plant.M, x - ref[:, None, :])
+    else:
+        adj = np.array(sc.graph.adjacency, dtype=float)
+        adj[:, list(exclude)] = 0.0
+        adj[list(exclude), :] = 0.0
+        M = local_error_matrix(adj, sc.graph.pinning, sc.leaders)
+        out = np.einsum("ij,kjn->kin", M, np.nan_to_num(x - ref[:, None, :]))
+    out[:, list(exclude)] = np.nan
+    return out
 
 
 def reference(sc: Scenario, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:

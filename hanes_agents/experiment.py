@@ -58,10 +58,10 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["messages"] = res.messages
     m["nash"] = nash
     m["controls"] = {
-        a.id: {"min": float(res.u[:, i].min()), "max": float(res.u[:, i].max()), "mean": float(res.u[:, i].mean())}
+        a.id: {"min": float(np.nanmin(res.u[:, i])), "max": float(np.nanmax(res.u[:, i])), "mean": float(np.nanmean(res.u[:, i]))}
         for i, a in enumerate(sc.agents)
     }
-    m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(res.t, res.e_true, sc.game.Q_team), res.t))
+    m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(res.t, np.nan_to_num(res.e_true), sc.game.Q_team), res.t))
     if res.P_hat is not None:
         P_ref = critic_reference(sc)
         P_fin = res.P_hat[-1]

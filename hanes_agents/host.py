@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import math
 import os
+import signal
 import sys
 import time
 from collections import defaultdict
@@ -41,7 +43,7 @@ from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import RunKeys
 from hanes_bus.link import LinkLayer
-from hanes_bus.liveliness import declare_alive, watch_alive
+from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
 
 from .core import Group, build_plant
@@ -58,6 +60,9 @@ PROGRESS_PERIOD_S = 0.2
 LAUNCHER_ID = "launcher"  # the launcher's liveliness token: hanes/<run>/alive/launcher
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
+RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
+REJOIN_SLACK = 50  # steps: a gone sender this close behind is waited for again
+FROZEN_S = 1.5  # a gap this long between two looks at the inbox (which wakes every 0.5 s): we were stopped
 COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the process was paused
 
 
@@ -78,6 +83,7 @@ class Options:
     time_scale: float = 1.0  # realtime: wall seconds per simulated second
     rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
     telemetry: bool = False  # publish every step's x, u, e, V for a recorder
+    rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way
 
 
 @dataclass
@@ -139,6 +145,13 @@ class Host:
         self.k_now = 0
         self.late = 0  # copies that arrived after their step (from a sender that fell behind)
         self.period = sc.dt * opts.time_scale
+        # a restarted process's messages come from a new publisher: "<id>~r<n>" in ledgers
+        self.life = f"~r{opts.rejoin}" if opts.rejoin else ""
+        # scheduled process faults of the hosted agents, by step (executed by this process on itself)
+        self.faults_at = {int(round(f.t / sc.dt)): f for f in sc.faults.agent_faults if f.agent in self.hosted}
+        self.grp: Group | None = None
+        self.first_step = 0
+        self.frozen = False  # this process was stopped: catch up before the next step
         self.stats: dict[str, Any] = {}
 
     # -- bus ------------------------------------------------------------------------------
@@ -146,7 +159,7 @@ class Host:
     def _send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
         # one sequence per publisher (agent and topic), so a receiver sees gaps as losses
         seq = self.seq[(agent, topic)] = self.seq.get((agent, topic), 0) + 1
-        data = codec.encode(kind, agent, seq, step, step * self.sc.dt, body)
+        data = codec.encode(kind, agent + self.life, seq, step, step * self.sc.dt, body)
         self.pubs[agent][topic].put(data)
 
     def _send_batch(self, step: int, bc: np.ndarray, x: np.ndarray) -> None:
@@ -168,7 +181,7 @@ class Host:
     def _telemetry(self, grp: Group, k: int) -> None:
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
         if self.opts.telemetry:
-            self.host_seq_rec += 1
+            self.host_seq_rec = k + 1  # one record per step: a restart's gap shows as missing steps
             body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k], "mode": grp.rec_mode[k], "drops": self.drops}
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
         self.drops = []
@@ -219,14 +232,18 @@ class Host:
                 continue
             if msg.step <= peer.max_step and a not in self.gone:
                 continue  # an old copy (e.g. a restarted sender's first messages overlap)
+            since = self.since.get(a)
+            if since is not None and msg.step < since:
+                continue  # from before we (re)joined
             peer.max_step = max(peer.max_step, msg.step)
             peer.buffer.append((msg.step, body["x"][q] if body["bc"][q] else None))
             if self.opts.mode == "realtime":
                 peer.walls.append(msg.wall)
-            if a in self.gone and a not in self.dead and msg.step >= self.k_now - self.dmin.get(a, 0):
-                # current again (resumed, restarted, reconnected): wait for it from here on
+            if a in self.gone and a not in self.dead and msg.step >= self.k_now - self.dmin.get(a, 0) - REJOIN_SLACK:
+                # recent again (resumed, restarted, reconnected): wait for it from our next step on;
+                # it is at most REJOIN_SLACK steps behind and needs nothing we have not sent
                 self.gone.discard(a)
-                self.since[a] = msg.step
+                self.since[a] = max(msg.step, self.k_now + 1 - self.dmin.get(a, 0))
                 self.gone_log.append({"agent": a, "step": self.k_now, "why": "back"})
 
     def _drain(self) -> None:
@@ -241,10 +258,16 @@ class Host:
         lost agent whose messages have all arrived (a leader that finished) is no failure.
         """
         deadline = time.monotonic() + timeout
+        last = time.monotonic()
         while True:
             self._drain()
             if ready():
                 return
+            now = time.monotonic()
+            if now - last > FROZEN_S:  # we were stopped (SIGSTOP): that time was not spent waiting
+                deadline += now - last
+                self.frozen = True
+            last = now
             stuck = sorted(blocking() if blocking else self.dead)
             if stuck and self.opts.on_peer_loss == "stop":
                 raise PeerLost(f"{', '.join(stuck)} disappeared while waiting for {what}")
@@ -328,6 +351,19 @@ class Host:
 
     # -- network layer -------------------------------------------------------------------
 
+    def _fault(self, k: int) -> None:
+        """A scheduled process fault at step k: announce it, then SIGKILL or SIGSTOP ourselves.
+
+        The launcher sends SIGCONT after a pause and starts a restart's new process.
+        """
+        f = self.faults_at.pop(k, None)
+        if f is None:
+            return
+        self._send(self.ids[0], "status", "fault", k, {"agents": self.ids, "kind": f.kind, "t": f.t, "duration": f.duration, "wall": time.time()})
+        time.sleep(0.05)  # let Zenoh's thread send it
+        os.kill(os.getpid(), signal.SIGSTOP if f.kind == "pause" else signal.SIGKILL)
+        self.frozen = True  # SIGCONT: we are back
+
     def _network(self, grp: Group, k: int) -> None:
         """Phase 0: tell the group who is gone, publish its mode switches."""
         grp.gone[:] = False
@@ -372,6 +408,64 @@ class Host:
                 self.since[a] = None
                 self.gone_log.append({"agent": a, "step": k, "why": why})
 
+    def _resubscribe(self) -> None:
+        """Declare the step and stop subscriptions again after this process was stopped.
+
+        Measured: after a SIGSTOP longer than the lease, the session reconnects and its
+        publishers and tokens work again, but the subscriptions to the other processes'
+        step keys received nothing more; fresh declarations do.
+        """
+        for key in list(self.host_subs):
+            old = self.host_subs[key]
+            ke = self.keys.host(key) if key != "_stop" else self.keys.control("stop")
+            self.host_subs[key] = self.session.declare_subscriber(ke, self.inbox.handler)
+            old.undeclare()
+        if "_stop" not in self.host_subs:
+            self.host_subs["_stop"] = self.session.declare_subscriber(self.keys.control("stop"), self.inbox.handler)
+
+    async def _catch_up(self, grp: Group, k: int) -> int:
+        """Lockstep, after this process was stopped: the others went on without us.
+
+        The plant does not stop with its controller: coast (last control held, nothing
+        sent) up to the step the in-neighbours are at now, then rejoin from there.
+        """
+        self.frozen = False
+        self._resubscribe()
+        # After a stop longer than the lease the router has dropped our session: Zenoh
+        # reconnects by itself, which takes a moment; wait for fresh steps from a neighbour.
+        t_resume = time.monotonic()
+        deadline = t_resume + RECONNECT_S
+        refreshed = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() - refreshed > 0.5:
+                # our own lease ran out while we were stopped, so our session may have reported
+                # everyone's token as gone; ask who is alive now
+                alive = alive_now(self.session, self.keys, timeout=0.5)
+                self.dead = {a for a in self.remote_ids if a not in alive}
+                refreshed = time.monotonic()
+            self._drain()
+            ahead = [p.max_step for a, p in self.peers.items() if a in self.remote_links and a not in self.dead]
+            # every live in-neighbour's messages reach us up to where we stand (they may be
+            # waiting for us) or beyond: the backlog is in
+            if ahead and min(ahead) >= k - 1 and time.monotonic() - t_resume > 0.3:
+                break
+            await self.inbox.wait(0.1)
+        ahead = [p.max_step for a, p in self.peers.items() if a in self.remote_links and a not in self.dead]
+        target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
+        for s_ in range(k, target):
+            grp.coast(s_)
+            self._telemetry(grp, s_)
+        for a, peer in self.peers.items():
+            if a in self.remote_links:
+                peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - self.dmin.get(a, 0)]
+                if a not in self.dead:
+                    self.gone.discard(a)
+                    self.since[a] = target - self.dmin.get(a, 0)
+        grp.heard_at[:] = target
+        self.gone_log.append({"agent": ",".join(self.ids), "step": target, "why": f"resumed: coasted steps {k}..{target - 1}",
+                              "reconnect_s": time.monotonic() - t_resume})
+        return target
+
     # -- steps ----------------------------------------------------------------------------
 
     async def _steps(self, grp: Group, k0: int = 0) -> None:
@@ -399,8 +493,16 @@ class Host:
             return [a for a, d in self.dmin.items()
                     if a not in self.gone and self.since[a] is not None and k - d >= self.since[a] and self.peers[a].max_step < k - d]
 
-        for k in range(k0, sc.steps):
+        k = k0 - 1
+        while k + 1 < sc.steps:
+            k += 1
             self.k_now = k
+            self._fault(k)
+            if self.frozen and remote:
+                k = await self._catch_up(grp, k)
+                if k >= sc.steps:
+                    break
+                self.k_now = k
             self._network(grp, k)
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
@@ -480,6 +582,7 @@ class Host:
         t0 = self.start_at
         pending: list[tuple[float, int, int, int, np.ndarray | None]] = []  # (release, row, src, send step, x)
         late = np.zeros(sc.steps)
+        coast = np.zeros(sc.steps, dtype=bool)
         missed = coasted = 0
         last_status = 0.0
         for k in range(k0, sc.steps):
@@ -490,12 +593,18 @@ class Host:
                 await asyncio.sleep(wait)
             elif -wait > max(COAST_S, 3 * period):
                 late[k] = -wait
+                coast[k] = True
                 grp.coast(k)
+                grp.heard_at[:] = k  # we were the ones stopped: our neighbours were not silent
                 coasted += 1
                 self._telemetry(grp, k)
                 continue
             start = time.time()
             late[k] = start - deadline
+            self._fault(k)
+            if self.frozen:  # paused in _fault: the next ticks are coasted
+                self.frozen = False
+                continue
             self._network(grp, k)
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
@@ -529,7 +638,7 @@ class Host:
             if start - last_status > PROGRESS_PERIOD_S:
                 last_status = start
                 self._status(grp, k)
-        run = late[k0:]
+        run = late[k0:][~coast[k0:]]  # the ticks computed, not the ones coasted
         n_ticks = max(1, run.size)
         return {
             "period_s": period,
@@ -554,6 +663,7 @@ class Host:
             mine = {k: v for k, v in link_stats.items() if k.endswith(f"->{i}")}
             body = {
                 "index": i,
+                "first_step": self.first_step,
                 "x": grp.rec_x[:, q].copy(),
                 "u": grp.rec_u[:, q].copy(),
                 "e": grp.rec_e[:, q].copy(),
@@ -584,6 +694,80 @@ class Host:
             if grp.rec_P_hat is not None:
                 body["P_hat"] = grp.rec_P_hat[:, q].copy()
             self._send(a, "result", "result", self.sc.steps, body)
+
+    # -- restart --------------------------------------------------------------------------
+
+    def _on_held_query(self, query: zenoh.Query) -> None:  # Zenoh thread
+        """Reply with this process's step and what it holds of every agent (its own included)."""
+        grp = self.grp
+        if grp is None:
+            return
+        try:
+            held = {}
+            for j in range(self.sc.N):
+                q = int(np.argmax(grp.held_step[:, j])) if grp.G else 0
+                held[self.sc.agents[j].id] = [int(grp.held_step[q, j]), grp.held[q, j].copy()]
+            for q, a in enumerate(self.ids):
+                held[a] = [int(self.k_now), grp.x[q].copy()]
+            body = {"step": int(self.k_now), "held": held, "t0": self.start_at}
+            query.reply(self.keys.host(self.host_id, "held"), codec.encode("held", self.host_id, 1, self.k_now, self.k_now * self.sc.dt, body))
+        except Exception as exc:  # never into Zenoh's thread
+            print(f"hanes host: held query failed: {exc}", file=sys.stderr)
+
+    def _resync(self, grp: Group) -> int:
+        """A restarted process joins the run: the step it starts at, and the states it starts from.
+
+        Asks every process (queryable ``host/*/held``) for its step and what it holds; our
+        agents restart from the freshest value anyone holds of them (the plant did not stop),
+        and their neighbours' values are the freshest held too.  Starts two steps after the
+        newest step reported, so the messages it waits for are sent after it subscribed.
+        """
+        sc, k = self.sc, self.keys
+        best: dict[str, tuple[int, np.ndarray]] = {}
+        newest = -1
+        t0 = None
+        deadline = time.monotonic() + self.opts.startup_timeout
+        while newest < 0 and time.monotonic() < deadline:
+            replies = self.session.get(f"hanes/{k.run_id}/host/*/held", target=zenoh.QueryTarget.ALL,
+                                       consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                msg = self.decoder.try_decode(reply.ok.payload.to_bytes())
+                if msg is None or msg.sender in self.ids:
+                    continue
+                newest = max(newest, int(msg.body["step"]))
+                t0 = msg.body.get("t0") if msg.body.get("t0") is not None else t0
+                for a, (s_, x) in msg.body["held"].items():
+                    if s_ >= 0 and (a not in best or s_ > best[a][0]):
+                        best[a] = (int(s_), np.asarray(x, dtype=float))
+            if newest < 0:
+                time.sleep(0.2)
+        if newest < 0:
+            raise TimeoutError("no running agent process answered (host/*/held): nothing to rejoin")
+        k0 = min(newest + 2, sc.steps - 1)
+        if self.opts.mode == "realtime":
+            if t0 is None:
+                raise TimeoutError("the running processes did not report the run's start time")
+            self.start_at = t0
+            k0 = min(int(math.ceil((time.time() - t0) / self.period)) + 2, sc.steps - 1)
+        for q, a in enumerate(self.ids):
+            if a in best:
+                grp.x[q] = best[a][1]
+                grp.x_hat[q] = best[a][1]
+        for j, a in enumerate(x.id for x in sc.agents):
+            if a in best:
+                grp.held[:, j] = best[a][1]
+                grp.held_step[:, j] = best[a][0]
+        grp.heard_at[:] = k0
+        for a in self.since:
+            self.since[a] = k0 - self.dmin_of(a)
+        self.first_step = k0
+        self.gone_log.append({"agent": ",".join(self.ids), "step": k0, "why": f"rejoined (restart {self.opts.rejoin})"})
+        return k0
+
+    def dmin_of(self, a: str) -> int:
+        return min(self.link.min_delay(j, i) for j, i in self.remote_links[a])
 
     # -- main -----------------------------------------------------------------------------
 
@@ -624,21 +808,33 @@ class Host:
                 self.pubs[a]["result"] = self._cached(session, k.agent(a, "result"), 1)
             self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
             self.record_pub = self._cached(session, k.host(self.host_id, "record"), self.sc.steps) if self.opts.telemetry else None
+            subs.append(session.declare_queryable(k.host(self.host_id, "held"), self._on_held_query))
+            if self.opts.rejoin:
+                # every process's step messages: we have missed the hellos that name them
+                subs.append(session.declare_subscriber(f"hanes/{k.run_id}/host/*/step", self.inbox.handler))
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
-            await self._hello()
-            t1 = time.perf_counter()
-            strategy = await self._nash()
-            t2 = time.perf_counter()
-            grp = Group(self.sc, strategy, self.idx, self.plant)
+            k0 = 0
+            if self.opts.rejoin:
+                strategy = solve(self.sc, eigenvalues=False)  # the same gains the others computed together
+                t1 = t2 = time.perf_counter()
+                grp = Group(self.sc, strategy, self.idx, self.plant)
+                k0 = self._resync(grp)
+            else:
+                await self._hello()
+                t1 = time.perf_counter()
+                strategy = await self._nash()
+                t2 = time.perf_counter()
+                grp = Group(self.sc, strategy, self.idx, self.plant)
+            self.grp = grp
             # Everything allocated so far (numpy, scipy, the scenario) lives for the whole run:
             # keep the cyclic garbage collector from walking it again in the step loop.
             gc.collect()
             gc.freeze()
             if self.opts.mode == "realtime":
-                self.stats["timing"] = await self._steps_realtime(grp)
+                self.stats["timing"] = await self._steps_realtime(grp, k0)
             else:
-                await self._steps(grp)
+                await self._steps(grp, k0)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
             await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)

@@ -30,6 +30,7 @@ from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter
 
 from .core import build_plant, reference, true_errors
+from . import fault_schedule
 from .experiment import build_metrics, nash_summary, write_json, write_trajectory
 from .nash import solve
 from .host import LAUNCHER_ID
@@ -52,7 +53,7 @@ class RunOptions:
     mode: str = "lockstep"
     agents_per_process: int = 1
     timeout: float | None = None  # whole run; default grows with the number of steps
-    lease_ms: int = 1000
+    lease_ms: int = 10_000
     progress: bool = True
     time_scale: float = 1.0
     rt_priority: int = 0
@@ -119,23 +120,77 @@ class Launcher:
         self.endpoint: str | None = None
         self.recorder: subprocess.Popen | None = None
         self.recorder_up = False
+        self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
+        self.executed: list[dict[str, Any]] = []  # the process faults as carried out
+        self.expected: dict[str, str] = {}  # agent -> kind of a fault under way (its loss is planned)
+        self.telemetry: dict[str, dict[int, tuple]] = {}  # agent -> step -> (x, u, e, V, mode), for faulted agents
+        self.endpoint_for_respawn: str | None = None
 
     # -- children -------------------------------------------------------------------------
 
     def _spawn(self, endpoint: str) -> None:
+        for g in groups(self.sc, self.opts.agents_per_process):
+            self.children.append(self._spawn_group(endpoint, g))
+
+    def _spawn_group(self, endpoint: str, g: list[str], rejoin: int = 0) -> _Child:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        for g in groups(self.sc, self.opts.agents_per_process):
-            cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-            cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
-            cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
-            cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if self.opts.record else [])
-            for o in self.opts.overrides:
-                cmd += ["--set", o]
-            log = logs / f"host-{g[0]}.log"
-            with open(log, "wb") as fh:
-                proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-            self.children.append(_Child(g, proc, log))
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
+        cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
+        cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
+        # telemetry for the recorder, and for the launcher itself when a process is to be killed
+        telemetry = self.opts.record or self.faulty
+        cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if telemetry else [])
+        cmd += ["--rejoin", str(rejoin)] if rejoin else []
+        for o in self.opts.overrides:
+            cmd += ["--set", o]
+        log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        return _Child(g, proc, log)
+
+    def _child_of(self, agent: str) -> _Child:
+        return next(c for c in reversed(self.children) if agent in c.agents)
+
+    def _on_fault(self, body: dict[str, Any], step: int) -> None:
+        """A process announced its scheduled fault and is stopping or killing itself now."""
+        agents, kind, duration = list(body["agents"]), body["kind"], float(body["duration"])
+        child = self._child_of(agents[0])
+        entry = {"agents": agents, "kind": kind, "step": step, "t": step * self.sc.dt, "wall": body["wall"], "duration": duration, "pid": child.proc.pid}
+        self.executed.append(entry)
+        for a in agents:
+            self.expected[a] = kind
+        if kind == "pause":
+            self.loop.call_later(duration, self._resume, child, agents, entry)
+        elif kind == "restart":
+            self.loop.call_later(duration, self._restart, child, agents, entry)
+
+    def _resume(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
+        try:
+            os.killpg(child.proc.pid, signal.SIGCONT)
+            entry["resumed_wall"] = time.time()
+        except ProcessLookupError:
+            entry["resumed_wall"] = None
+        self.loop.call_later(self.opts.lease_ms / 1000 + 2.0, self._settle, agents)
+
+    def _restart(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
+        try:
+            child.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(child.proc.pid, signal.SIGKILL)
+            child.proc.wait()
+        n = 1 + sum(1 for e in self.executed if e["kind"] == "restart" and e["agents"] == agents and e is not entry)
+        new = self._spawn_group(self.endpoint, agents, rejoin=n)
+        self.children.append(new)
+        entry["restarted_wall"] = time.time()
+        entry["new_pid"] = new.proc.pid
+        self.loop.call_later(self.opts.lease_ms / 1000 + 5.0, self._settle, agents)
+
+    def _settle(self, agents: list[str]) -> None:
+        """A paused or restarted process is back: a later loss is a failure again."""
+        for a in agents:
+            self.expected.pop(a, None)
+        self.lost = [a for a in self.lost if a not in agents]
 
     def _spawn_recorder(self, endpoint: str) -> None:
         logs = self.opts.out_dir / "logs"
@@ -162,6 +217,12 @@ class Launcher:
         for c in self.children:
             rc = c.proc.poll()
             missing = set(c.agents) - set(self.results) - self.gone
+            if rc is not None and rc != 0 and missing and any(self.expected.get(a) in ("crash", "restart") for a in missing):
+                if all(self.expected.get(a) == "crash" for a in missing):
+                    self.gone |= missing  # planned: it will not report
+                continue
+            if rc is not None and rc != 0 and missing and c is not self._child_of(next(iter(missing))):
+                continue  # an earlier life of a restarted process
             if rc is not None and rc != 0 and missing:
                 tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
                 why = f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})"
@@ -199,8 +260,14 @@ class Launcher:
             return
         if topic == "result":
             self.results[agent_id] = msg.body
+        elif topic == "record":
+            b = msg.body
+            for q, a in enumerate(b["ids"]):
+                self.telemetry.setdefault(a, {})[msg.step] = (b["x"][q], b["u"][q], b["e"][q], float(b["V"][q]), int(b.get("mode", [0] * len(b["ids"]))[q]))
         elif topic == "status":
-            if msg.kind == "ready":
+            if msg.kind == "fault":
+                self._on_fault(msg.body, msg.step)
+            elif msg.kind == "ready":
                 self.ready.update(msg.body["agents"])
             else:
                 self.progress_step = max(self.progress_step, msg.step)
@@ -228,11 +295,13 @@ class Launcher:
             sent = sum(c[0] for c in self.counts.values())
             bar.show(max(self.progress_step, 0), len(self.results), N, sent, sum(c[1] for c in self.counts.values()))
             self._check_children()
-            gone = [a for a in self.lost if a not in self.results and a not in self.gone]
+            for a in [a for a in self.lost if self.expected.get(a) == "crash"]:
+                self.gone.add(a)  # planned crash: its data up to the crash came as telemetry
+            gone = [a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected]
             if gone:
                 await asyncio.sleep(0.2)  # its result may still be in flight
                 self._drain()
-                gone = sorted({a for a in gone if a not in self.results})
+                gone = sorted({a for a in gone if a not in self.results and a not in self.expected})
                 if gone:
                     why = f"agent {', '.join(gone)} disappeared (liveliness lost) at about step {self.progress_step + 1} before finishing"
                     if self.opts.on_agent_loss != "continue":
@@ -260,6 +329,8 @@ class Launcher:
                 s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
             ]
+            if self.faulty:
+                subs.append(s.declare_subscriber(f"hanes/{self.run_id}/host/*/record", self.inbox.handler))
             stop_pub = s.declare_publisher(self.keys.control("stop"))
             # agents that finished wait for stop, or leave when this token vanishes (launcher killed)
             token = declare_alive(s, self.keys, LAUNCHER_ID)
@@ -316,16 +387,21 @@ class Launcher:
         declined = np.zeros(N, dtype=np.int64)
         sent = delivered = dropped = 0
         broadcasts = {}
+        for aid, rows in self.telemetry.items():  # faulted processes: what they sent before going down
+            i = sc.index(aid)
+            for k_, (xk, uk, ek, Vk, mk) in rows.items():
+                x[k_, i], u[k_, i], e[k_, i], V[k_, i], mode[k_, i] = xk, uk, ek, Vk, mk
         for aid, r in self.results.items():
             i = int(r["index"])
-            x[:, i], u[:, i], e[:, i], V[:, i], bc[:, i] = r["x"], r["u"], r["e"], r["V"], r["broadcast"]
+            f = int(r.get("first_step", 0))  # a restarted process reports from its first step on
+            x[f:, i], u[f:, i], e[f:, i], V[f:, i], bc[f:, i] = r["x"][f:], r["u"][f:], r["e"][f:], r["V"][f:], r["broadcast"][f:]
             if P_hat is not None and "P_hat" in r:
                 P_hat[:, i] = r["P_hat"]
             jumps += r["jumps"]
             switches += r.get("mode_switches", [])
             events += r["events"]
             if "mode" in r:
-                mode[:, i] = r["mode"]
+                mode[f:, i] = r["mode"][f:]
             declined[i] = r["declined"]
             sent += r["links_sent"]
             delivered += r["delivered"]
@@ -334,7 +410,8 @@ class Launcher:
         t = np.arange(K) * sc.dt
         ref = np.array([reference(sc, tk, n)[0] for tk in t])
         jumps, switches = number_jumps(jumps, switches, {a.id: i for i, a in enumerate(sc.agents)})
-        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref), jump_counter(jumps + switches, K), V, ref, bc, P_hat, jumps, switches, mode, events)
+        crashed = sorted(sc.index(a) for a in self.gone)  # their states end at the crash: errors of the others only
+        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref, exclude=crashed), jump_counter(jumps + switches, K), V, ref, bc, P_hat, jumps, switches, mode, events)
         res.messages = {
             "sent": sent, "delivered": delivered, "dropped": dropped,
             "duplicated": sum(r.get("duplicated", 0) for r in self.results.values()),
@@ -355,7 +432,8 @@ class Launcher:
         sc, out = self.sc, self.opts.out_dir
         out.mkdir(parents=True, exist_ok=True)
         res = self._assemble()
-        complete = reason is None and len(self.results) == sc.N
+        planned_down = self.gone & {a for a, kd in self.expected.items() if kd == "crash"}
+        complete = reason is None and len(self.results) + len(planned_down - set(self.results)) == sc.N
         t0 = time.perf_counter()
         nash = nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
         agents_nash = {a: r["nash"] for a, r in self.results.items()}
@@ -370,6 +448,8 @@ class Launcher:
         else:
             m = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": self.opts.mode, "nash": nash}
             m["jumps"], m["messages"] = res.jumps, res.messages
+        m["faults"] = {**fault_schedule.planned(sc), "executed": self.executed}
+        m["crashed_agents"] = sorted(self.gone & self.faulty)
         m["complete"] = complete
         m["reason"] = reason
         m["run_id"] = self.run_id
@@ -382,6 +462,7 @@ class Launcher:
                 "codec": r["codec"],
                 "timing": {k: v for k, v in r["timing"].items() if k != "lateness"} if r.get("timing") else None,
                 "profile": r.get("profile"),
+                "network": r.get("gone_log", []),  # neighbours gone and back, as this process saw them
             }
             for a, r in sorted(self.results.items())
         }

@@ -5,6 +5,7 @@
     hanes/<run>/agent/<id>/<topic>   agent -> everyone (topics in TOPICS)
     hanes/<run>/host/<id>/step       one process's agents' step messages, batched
     hanes/<run>/host/<id>/record     the same agents' telemetry (x, u, e, V) for the recorder
+    hanes/<run>/host/<id>/held       queryable: what the process holds of every agent (a restart's state)
     hanes/<run>/alive/<id>           liveliness token of agent <id>
     hanes/<run>/control/<name>       launcher -> agents (e.g. "stop")
 
@@ -19,7 +20,7 @@ import secrets
 import time
 
 ROOT = "hanes"
-TOPICS = ("hello", "nash", "step", "record", "event", "status", "result")
+TOPICS = ("hello", "nash", "step", "record", "event", "status", "result", "held")
 
 _ID = re.compile(r"[A-Za-z0-9_-]+")
 
