@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -121,8 +122,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
         on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
-        record=None if args.no_record else (args.record or args.out / "run.rrd"),
+        record=None if args.no_record else (args.record or args.out / "run.rrd"), serve=args.serve,
     )
+    if args.serve and args.no_record:
+        print("hanes: error: run: --serve needs the recorder (drop --no-record)", file=sys.stderr)
+        return EXIT_USAGE
     m = Launcher(sc, opts).run()
     if not m["complete"]:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
@@ -155,9 +159,31 @@ def cmd_record(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides)
-    out = asyncio.run(rec.run(timeout=args.timeout))
-    print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
+    viewer = None
+    if args.viewer or args.serve:
+        from .recording.viewer import ViewerError, start_viewer
+
+        try:
+            viewer = start_viewer("web" if args.serve else "native", Path(str(args.out) + ".viewer.log"))
+        except ViewerError as err:
+            print(f"hanes record: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        where = viewer.web_url or viewer.grpc_url
+        Path(str(args.out) + ".viewer-url").write_text(where + "\n")
+        print(f"hanes record: viewer at {where}", file=sys.stderr, flush=True)
+    try:
+        rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides,
+                       viewer_url=viewer.grpc_url if viewer else None)
+        out = asyncio.run(rec.run(timeout=args.timeout))
+        print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
+        if viewer is not None and args.linger != 0:
+            print(f"hanes record: still serving {viewer.web_url or viewer.grpc_url}; Ctrl-C to stop", file=sys.stderr, flush=True)
+            viewer.proc.wait(timeout=None if args.linger < 0 else args.linger)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if viewer is not None:
+            viewer.stop()
     return 0
 
 
@@ -244,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="an agent crashes or goes silent: stop the run (default) or let the others hold its last value and finish",
     )
     p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)")
+    p.add_argument("--serve", action="store_true", help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address")
     p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
@@ -262,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repair", type=Path, metavar="FILE.rrd", help="instead: repair a recording whose writer was killed (rewritten in place, with a footer)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--viewer", action="store_true", help="also stream into a local Rerun viewer (needs a display)")
+    g.add_argument("--serve", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1 and print its address")
+    p.add_argument("--linger", type=float, default=-1, metavar="S", help="with --viewer/--serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("report", help="recompute a run's metrics from its .rrd recording")

@@ -359,7 +359,9 @@ class Host:
         f = self.faults_at.pop(k, None)
         if f is None:
             return
-        self._send(self.ids[0], "status", "fault", k, {"agents": self.ids, "kind": f.kind, "t": f.t, "duration": f.duration, "wall": time.time()})
+        body = {"agents": self.ids, "kind": f.kind, "t": f.t, "duration": f.duration, "wall": time.time()}
+        self._send(self.ids[0], "status", "fault", k, body)  # for the launcher, which resumes or restarts us
+        self._send(self.ids[0], "event", "fault", k, body)  # for the recording (cached)
         time.sleep(0.05)  # let Zenoh's thread send it
         os.kill(os.getpid(), signal.SIGSTOP if f.kind == "pause" else signal.SIGKILL)
         self.frozen = True  # SIGCONT: we are back
@@ -504,8 +506,11 @@ class Host:
                     break
                 self.k_now = k
             self._network(grp, k)
+            n_ev = len(grp.events)
             for jp in grp.jump(k):
                 self._send(jp["agent"], "event", "jump", k, jp)
+            for ev in grp.events[n_ev:]:  # scheduled disturbances applied at this step
+                self._send(ev["agent"], "event", "scheduled", k, ev)
             bc = grp.broadcast(k)
             t1 = clock()
             self._send_batch(k, bc, grp.x)  # states, and heartbeats for the agents that did not broadcast

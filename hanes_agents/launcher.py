@@ -59,6 +59,7 @@ class RunOptions:
     rt_priority: int = 0
     record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
+    serve: bool = False  # the recorder also serves the web viewer on 127.0.0.1 (for the run's duration)
 
 
 @dataclass
@@ -197,6 +198,7 @@ class Launcher:
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "record", str(self.opts.scenario_path), "--out", str(self.opts.record)]
         cmd += ["--run", self.run_id, "--connect", endpoint]
+        cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
         for o in self.opts.overrides:
             cmd += ["--set", o]
         log = logs / "recorder.log"
@@ -212,6 +214,9 @@ class Launcher:
             if time.monotonic() > deadline:
                 raise RunFailed(f"the recorder did not start within {timeout:.0f} s")
             await asyncio.sleep(0.05)
+        url = Path(str(self.opts.record) + ".viewer-url")
+        if self.opts.serve and url.exists():
+            print(f"hanes run: web viewer at {url.read_text().strip()} (while the run lasts; afterwards: rerun {self.opts.record} --web-viewer --bind 127.0.0.1)", file=sys.stderr, flush=True)
 
     def _check_children(self) -> None:
         for c in self.children:

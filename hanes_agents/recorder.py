@@ -37,10 +37,14 @@ from hanes_bus.keys import RunKeys
 from hanes_bus.liveliness import declare_alive
 from hanes_bus.session import client_config, open_session
 
-from .recording.rrd_writer import RunRecording, format_jump
+from hanes_bus.faults import LinkFates, link_state
+
+from .recording.rrd_writer import RunRecording, format_event, format_jump, format_mode
+from .simulate import number_jumps
 from .scenario.model import Scenario
 
 FLUSH_PERIOD_S = 0.5
+MODE_COLOURS = ((150, 150, 150), (220, 40, 40))  # graph nodes: normal, emergency
 RECORDER_ID = "recorder"  # its liveliness token: hanes/<run>/alive/recorder
 
 
@@ -54,6 +58,7 @@ class _Rows:
     u: list[np.ndarray] = field(default_factory=list)
     e: list[np.ndarray] = field(default_factory=list)
     V: list[float] = field(default_factory=list)
+    mode: list[int] = field(default_factory=list)
     wall: list[float] = field(default_factory=list)
 
 
@@ -63,8 +68,10 @@ def link_path(sc: Scenario, src: int, dst: int) -> str:
 
 
 class Recorder:
-    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = ()):
+    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = (),
+                 viewer_url: str | None = None):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
+        self.viewer_url = viewer_url
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
@@ -74,6 +81,9 @@ class Recorder:
         self.decoder = codec.Decoder()
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
         self.jumps: list[dict[str, Any]] = []
+        self.modes: list[dict[str, Any]] = []  # mode switches (emergency mode entered / left)
+        self.scheduled: list[dict[str, Any]] = []  # scheduled events (disturbances) as applied
+        self.faults: list[dict[str, Any]] = []  # process faults as carried out
         self.jump_steps: list[int] = []
         self.results: set[str] = set()
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
@@ -124,6 +134,7 @@ class Recorder:
                 r.u.append(b["u"][q])
                 r.e.append(b["e"][q])
                 r.V.append(float(b["V"][q]))
+                r.mode.append(int(b["mode"][q]) if "mode" in b else 0)
                 r.wall.append(msg.wall)
                 self.samples += 1
             for src, dst, *sent in b.get("drops", ()):
@@ -133,6 +144,14 @@ class Recorder:
         elif topic == "event" and msg.kind == "jump":
             self.jumps.append(msg.body)
             self.jump_steps.append(int(msg.body["step"]))
+        elif topic == "event" and msg.kind == "mode":
+            self.modes.append(msg.body)
+            self.jump_steps.append(int(msg.body["step"]))  # a mode switch is a jump of the automaton too
+        elif topic == "event" and msg.kind == "scheduled":
+            self.scheduled.append(msg.body)
+        elif topic == "event" and msg.kind == "fault":
+            self.faults.append({"what": msg.body["kind"], "agents": msg.body["agents"], "step": msg.step, "t": msg.step * self.sc.dt,
+                                "duration": msg.body.get("duration", 0.0)})
         elif topic == "result":
             self.results.add(who)
             self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
@@ -155,6 +174,7 @@ class Recorder:
             rec.scalars(f"{base}/u", steps, t, j, np.array(r.u), wall_time_s=wall)
             rec.scalars(f"{base}/e", steps, t, j, np.array(r.e), wall_time_s=wall)
             rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None], wall_time_s=wall)
+            rec.scalars(f"{base}/mode", steps, t, j, np.array(r.mode, dtype=float), wall_time_s=wall)
             self.rows[a] = _Rows()
         for (src, dst), rows in self.drop_rows.items():
             if rows:
@@ -163,15 +183,69 @@ class Recorder:
         self.drop_rows = {}
         rec.flush()
 
+    def _events(self, rec: RunRecording) -> None:
+        """/events: jumps and mode switches (numbered together: the hybrid j), scheduled events, faults."""
+        order = {a.id: i for i, a in enumerate(self.sc.agents)}
+        jumps, modes = number_jumps(self.jumps, self.modes, order)
+        rows = [(jp["step"], 1, jp["j"], "INFO", format_jump(jp)) for jp in jumps]
+        rows += [(sw["step"], 0, sw["j"], "WARN", format_mode(sw)) for sw in modes]
+        rows += [(int(ev["step"]), 2, None, "INFO", format_event("scheduled", {"what": ev.get("kind", "event"), **ev})) for ev in self.scheduled]
+        rows += [(f["step"], 0, None, "ERROR", format_event("fault", f)) for f in self.faults]
+        ids = [a.id for a in self.sc.agents]
+        for o in self.sc.faults.outages:  # link outages and partitions, as planned (the fault model is pure)
+            links = sorted(f"{ids[a]}->{ids[b]}" for a, b in o.links)
+            for step, what, level in ((o.start, "outage starts", "ERROR"), (min(o.end, self.sc.steps - 1), "outage ends", "INFO")):
+                rows.append((step, 0, None, level, format_event("fault", {"what": what, "name": o.name, "step": step, "t": step * self.sc.dt, "links": links})))
+        if not rows:
+            return
+        rows.sort(key=lambda r: (r[0], r[1]))
+        steps = np.array([r[0] for r in rows], dtype=np.int64)
+        rec.text_events("/events", steps, steps * self.sc.dt, self._jump_counter(steps), [r[4] for r in rows], level=[r[3] for r in rows])
+
+    def _links_over_time(self, rec: RunRecording) -> None:
+        """Each link's state per step -- the fault model's plan (up, lossy, down), and down while its
+        receiver counts the sender as lost -- as /links/<l>/state and the /comm graph over time."""
+        sc, K = self.sc, self.sc.steps
+        ids = [a.id for a in sc.agents]
+        W = np.asarray(sc.graph.adjacency) > 0
+        links = [(int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
+        steps_all = np.arange(K)
+        state = {}
+        for src, dst in links:
+            st = link_state(LinkFates(sc.seed, sc.faults, src, dst), steps_all)
+            state[(src, dst)] = st
+        for sw in sorted(self.modes, key=lambda sw: sw["step"]):  # receivers' view: a lost sender's link is down
+            dst = sc.index(sw["agent"])
+            for a in sw.get("neighbours_lost", []):
+                src = sc.index(a)
+                if (src, dst) in state:
+                    state[(src, dst)][sw["step"]:] = np.maximum(state[(src, dst)][sw["step"]:], 2)
+            for a in sw.get("rejoined", []):
+                src = sc.index(a)
+                if (src, dst) in state:
+                    plan = link_state(LinkFates(sc.seed, sc.faults, src, dst), steps_all[sw["step"]:])
+                    state[(src, dst)][sw["step"]:] = plan
+        change = np.zeros(K, dtype=bool)
+        change[0] = True
+        for (src, dst), st in state.items():
+            c = np.flatnonzero(np.diff(st) != 0) + 1
+            change[c] = True
+            keep = np.unique(np.concatenate([[0], c, [K - 1]]))
+            rec.scalars(f"{link_path(sc, src, dst)}/state", keep, keep * sc.dt, self._jump_counter(keep), st[keep].astype(float))
+        # the graph view: links not down, agents coloured by mode (grey normal, red emergency)
+        mode = np.zeros((K, sc.N), dtype=np.int8)
+        for sw in sorted(self.modes, key=lambda sw: sw["step"]):
+            mode[sw["step"]:, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
+        change[1:] |= (np.diff(mode, axis=0) != 0).any(axis=1)
+        at = np.flatnonzero(change)
+        colours = [[MODE_COLOURS[m] for m in mode[k]] for k in at]
+        edges = [[(ids[a], ids[b]) for (a, b), st in state.items() if st[k] < 2] for k in at]
+        rec.graph_over_time("/comm", at, at * sc.dt, self._jump_counter(at), ids, colours, edges)
+
     def _finish(self, rec: RunRecording) -> None:
         self._flush(rec)
-        if self.jumps:
-            order = {a.id: i for i, a in enumerate(self.sc.agents)}
-            jumps = sorted(self.jumps, key=lambda jp: (jp["step"], order.get(jp["agent"], 0)))
-            for n, jp in enumerate(jumps):
-                jp["j"] = n + 1
-            steps = np.array([jp["step"] for jp in jumps], dtype=np.int64)
-            rec.text_events("/events", steps, steps * self.sc.dt, np.arange(1, len(jumps) + 1), [format_jump(jp) for jp in jumps])
+        self._events(rec)
+        self._links_over_time(rec)
         ledger = {p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")} for p, v in sorted(self.ledger.items())}
         summary = {
             "received": sum(v["received"] for v in ledger.values()),
@@ -196,10 +270,9 @@ class Recorder:
         session = open_session(client_config(self.connect))
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        rec = RunRecording(self.out, agent_ids=ids)
+        rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url)
         try:
             W = (np.asarray(self.sc.graph.adjacency) > 0)
-            rec.static_graph("/comm", ids, [(ids[j], ids[i]) for i, j in zip(*np.nonzero(W))])
             for i, j in zip(*np.nonzero(W)):  # each link's configured delay (steps) and loss, at step 0
                 f = self.sc.faults.link(int(j), int(i))
                 zero = (np.array([0]), np.array([0.0]), np.array([0]))

@@ -50,9 +50,13 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {"scenario": sc.name, "seed": sc.seed, "run_id": run.get("run_id"), "recording": str(path)}
     complete = all(s == K for s in samples.values())
     out.update(metrics_mod.summarise(t, e_true, sc.tolerance) if complete else {"t_conv": None, "e_final": None})
-    jumps = [json.loads(text.split(" | ", 1)[1]) for _, text in _texts(rec, "/events")]
+    events = [(text.split(" ", 1)[0], json.loads(text.split(" | ", 1)[1])) for _, text in _texts(rec, "/events")]
+    jumps = [e for kind, e in events if kind == "jump"]
     out["jumps"] = jumps
     out["jump_count"] = len(jumps)
+    out["mode_switches"] = [e for kind, e in events if kind == "mode"]
+    out["mode_switch_count"] = len(out["mode_switches"])
+    out["faults"] = [e for kind, e in events if kind == "fault"]
     msgs = [json.loads(text) for _, text in _texts(rec, "/messages")]
     per_agent = msgs[-1] if msgs else {}
     sent = sum(v["links_sent"] for v in per_agent.values())
@@ -95,7 +99,7 @@ def format_report(r: dict[str, Any]) -> str:
     m = r["messages"]
     lines = [
         f"{r['recording']}: {r['scenario']} (seed {r['seed']}, run {r['run_id']}){'' if r['complete'] else ' — INCOMPLETE'}",
-        f"  t_conv {t_conv}, |e_final| {e_final}, {r['jump_count']} jumps",
+        f"  t_conv {t_conv}, |e_final| {e_final}, {r['jump_count']} jumps, {r['mode_switch_count']} mode switches",
         f"  messages sent {m['sent']} delivered {m['delivered']} dropped {m['dropped']}",
         f"  samples per agent: {', '.join(f'{a}={s}' for a, s in r['samples'].items())}",
     ]

@@ -25,7 +25,7 @@ import rerun.blueprint as rrb
 
 from .blueprint import default_blueprint
 
-__all__ = ["RunRecording", "write_trajectory", "format_jump"]
+__all__ = ["RunRecording", "write_trajectory", "format_jump", "format_mode", "format_event"]
 
 
 def _as_1d(name: str, a: Any, dtype: Any) -> np.ndarray:
@@ -51,6 +51,7 @@ class RunRecording:
         agent_ids: Sequence[str] | None = None,
         blueprint: rrb.Blueprint | None = None,
         write_footer: bool = True,
+        viewer_url: str | None = None,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -64,9 +65,13 @@ class RunRecording:
         self.recording_id = self._rec.get_recording_id()
         if blueprint is None:
             blueprint = default_blueprint(list(agent_ids) if agent_ids is not None else [])
-        # save() must be called before any data is logged; the blueprint goes into
-        # the same file as a separate store of kind "blueprint".
-        self._rec.save(self.path, default_blueprint=blueprint, write_footer=write_footer)
+        # The sinks must be set before any data is logged; the blueprint goes into the
+        # same file as a separate store of kind "blueprint".  ``viewer_url``: also tee the
+        # stream into a running viewer (hanes_agents.recording.viewer).
+        if viewer_url is None:
+            self._rec.save(self.path, default_blueprint=blueprint, write_footer=write_footer)
+        else:
+            self._rec.set_sinks(rr.FileSink(self.path, write_footer=write_footer), rr.GrpcSink(viewer_url), default_blueprint=blueprint)
         self._closed = False
 
     # ------------------------------------------------------------------ utils
@@ -181,6 +186,39 @@ class RunRecording:
             static=True,
         )
 
+    def graph_over_time(
+        self,
+        entity_path: str,
+        steps: np.ndarray,
+        sim_time_s: np.ndarray,
+        jump: np.ndarray,
+        node_ids: Sequence[str],
+        node_colors: Sequence[Sequence[tuple[int, int, int]]],
+        edges: Sequence[Sequence[tuple[str, str]]],
+    ) -> None:
+        """GraphNodes (colours per row) and directed GraphEdges (edge set per row), one row per step."""
+        self._check_open()
+        indexes, k = self._indexes(steps, sim_time_s, jump, None)
+        if len(node_colors) != k or len(edges) != k:
+            raise ValueError(f"{len(node_colors)} colour rows and {len(edges)} edge rows for {k} steps")
+        if k == 0:
+            return
+        nodes = [str(n) for n in node_ids]
+        rr.send_columns(
+            entity_path,
+            indexes=indexes,
+            columns=rr.GraphNodes.columns(node_ids=nodes * k, labels=nodes * k, colors=[c for row in node_colors for c in row]).partition([len(nodes)] * k),
+            recording=self._rec,
+        )
+        flat = [(str(a), str(b)) for row in edges for a, b in row]
+        rr.send_columns(
+            entity_path,
+            indexes=indexes,
+            columns=[*rr.GraphEdges.columns(edges=flat).partition([len(row) for row in edges]),
+                     *rr.GraphEdges.columns(graph_type=["directed"] * k)],
+            recording=self._rec,
+        )
+
     def flush(self, timeout_sec: float = 60.0) -> None:
         """Block until everything sent so far is encoded into the file."""
         self._check_open()
@@ -221,6 +259,21 @@ def format_jump(jump: Mapping[str, Any]) -> str:
         f"jump agent={payload['agent']} reason={payload['reason']} "
         f"step={payload['step']} t={payload['t']!r} j={payload['j']} | {json.dumps(payload)}"
     )
+
+
+def format_mode(sw: Mapping[str, Any]) -> str:
+    """One TextLog line for a mode switch (emergency mode entered or left); trailing JSON."""
+    payload = {k: sw[k] for k in ("agent", "t", "step", "j", "mode_before", "mode_after", "lost", "rejoined", "neighbours_lost", "s", "policy", "reason") if k in sw}
+    what = f"lost {','.join(sw['lost'])}" if sw.get("lost") else f"back {','.join(sw.get('rejoined', []))}"
+    return (f"mode agent={payload['agent']} {payload['mode_before']}->{payload['mode_after']} ({what}; {payload.get('policy', '')}) "
+            f"step={payload['step']} t={float(payload['t'])!r} | {json.dumps(payload)}")
+
+
+def format_event(kind: str, event: Mapping[str, Any]) -> str:
+    """One TextLog line for a scheduled event or a fault (``kind``: scheduled | fault); trailing JSON."""
+    body = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in event.items()}
+    head = " ".join(f"{k}={body[k]}" for k in ("what", "agent", "agents", "links") if k in body and k != "links")
+    return f"{kind} {head} step={body.get('step')} | {json.dumps(body, default=float)}"
 
 
 def write_trajectory(
