@@ -139,3 +139,32 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     ledger = json.loads((out / "run.rrd.ledger.json").read_text())
     assert ledger["missing"] == 0 and ledger["recovered"] > 0  # part of it came from the caches
     assert wait_no_hosts() == []
+
+
+def test_serve_web_viewer_on_loopback_only(tmp_path):
+    """`hanes run --serve`: the recorder tees into a Rerun web viewer bound to 127.0.0.1."""
+    import re
+    import urllib.request
+
+    out = tmp_path / "lf"
+    p = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--serve", "--quiet",
+                          "--set", "t_final=40"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url_file = out / "run.rrd.viewer-url"
+        deadline = time.monotonic() + 60
+        while not url_file.exists() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        url = url_file.read_text().strip()
+        web_port, grpc_port = (int(v) for v in re.findall(r"127\.0\.0\.1(?::|%3A)(\d+)", url))
+        assert urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=5).status == 200
+        listening = subprocess.run(["ss", "-Hltn"], capture_output=True, text=True).stdout
+        for port in (web_port, grpc_port):  # bound to loopback, not to every interface
+            binds = [line.split()[3] for line in listening.splitlines() if line.split()[3].endswith(f":{port}")]
+            assert binds == [f"127.0.0.1:{port}"], binds
+        _, err = p.communicate(timeout=120)
+    finally:
+        _reap(p)
+    assert p.returncode == 0, err
+    assert read_rrd(out / "run.rrd").has_footer  # the file sink is not disturbed by the viewer sink
+    assert subprocess.run(["pgrep", "-f", f"rerun --bind 127.0.0.1 --port {grpc_port}"], capture_output=True).returncode == 1  # the viewer was stopped
+    assert wait_no_hosts() == []

@@ -22,6 +22,10 @@ CASES = {
     "lf-faults": ("scenarios/leader_follower.toml", ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"]),
     "pe": ("scenarios/pursuit_evasion.toml", []),
     "pe-faults": ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
+    # every link fault at once: jitter, Gilbert-Elliott bursts, duplicates, reordering
+    "lf-all-faults": ("scenarios/leader_follower.toml", ["faults.default.delay=3", "faults.default.jitter=2.5", "faults.default.burst.p=0.05",
+                                                         "faults.default.burst.r=0.3", "faults.default.duplicate=0.2", "faults.default.reorder=0.1",
+                                                         "t_final=8.0"]),
 }
 
 

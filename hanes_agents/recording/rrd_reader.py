@@ -153,17 +153,34 @@ class Recording:
                 flat.append("\n".join(row or []))
         return [(int(s), flat[i]) for s, i in zip(idx["step"], order)]
 
-    def graph(self, entity_path: str) -> tuple[list[str], list[tuple[str, str]]]:
-        """(node ids, edges) of a static graph entity (last static write wins)."""
+    def graph(self, entity_path: str, step: int | None = None) -> tuple[list[str], list[tuple[str, str]]]:
+        """(node ids, edges) of a graph entity: its static graph, or -- when it changes over
+        time -- the graph in force at ``step`` (default: the first one written)."""
         nodes: list[str] = []
         edges: list[tuple[str, str]] = []
+        rows: dict[str, list[tuple[int, list]]] = {_NODES: [], _EDGES: []}
         for p in self._parts.get(entity_path, []):
-            if p.indexes:
+            for comp in (_NODES, _EDGES):
+                if comp not in p.components:
+                    continue
+                values = p.components[comp].to_pylist()
+                if not p.indexes:
+                    if comp == _NODES:
+                        nodes = list(values[-1] or [])
+                    else:
+                        edges = [(e["first"], e["second"]) for e in (values[-1] or [])]
+                elif "step" in p.indexes:
+                    rows[comp] += list(zip(_index_to_numpy(p.indexes["step"]).tolist(), values))
+        for comp, found in rows.items():
+            if not found or (comp == _NODES and nodes) or (comp == _EDGES and edges):
                 continue
-            if _NODES in p.components:
-                nodes = list(p.components[_NODES].to_pylist()[-1] or [])
-            if _EDGES in p.components:
-                edges = [(e["first"], e["second"]) for e in (p.components[_EDGES].to_pylist()[-1] or [])]
+            found.sort(key=lambda r: r[0])
+            at = [v for s_, v in found if step is None or s_ <= step]
+            value = (at[0] if step is None else at[-1]) if at else []
+            if comp == _NODES:
+                nodes = list(value or [])
+            else:
+                edges = [(e["first"], e["second"]) for e in (value or [])]
         return nodes, edges
 
     def __repr__(self) -> str:
