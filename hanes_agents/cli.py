@@ -98,7 +98,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin, zenoh_config=args.zenoh_config)
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -114,7 +114,7 @@ def cmd_host(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .launcher import EXIT_RUN_FAILED, Launcher, RunOptions
+    from .launcher import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
 
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
@@ -123,11 +123,25 @@ def cmd_run(args: argparse.Namespace) -> int:
         timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
         on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
         record=None if args.no_record else (args.record or args.out / "run.rrd"), serve=args.serve,
+        connect=args.router_connect or [], run_id=args.run_id, spawn=args.spawn, zenoh_config=args.zenoh_config,
     )
+    ids = [a.id for a in sc.agents]
+    if args.spawn not in ("all", "none"):
+        unknown = [a for a in args.spawn.split(",") if a not in ids]
+        if unknown:
+            print(f"hanes: error: {sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {', '.join(ids)})", file=sys.stderr)
+            return EXIT_USAGE
+    if args.spawn != "all" and not args.router_connect:
+        print("hanes: error: run: --spawn needs --connect (agents started elsewhere must reach the router)", file=sys.stderr)
+        return EXIT_USAGE
     if args.serve and args.no_record:
         print("hanes: error: run: --serve needs the recorder (drop --no-record)", file=sys.stderr)
         return EXIT_USAGE
-    m = Launcher(sc, opts).run()
+    try:
+        m = Launcher(sc, opts).run()
+    except RunFailed as err:  # before the run could start (e.g. no router at --connect)
+        print(f"hanes run: {err}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     if not m["complete"]:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -173,7 +187,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"hanes record: viewer at {where}", file=sys.stderr, flush=True)
     try:
         rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides,
-                       viewer_url=viewer.grpc_url if viewer else None)
+                       viewer_url=viewer.grpc_url if viewer else None, zenoh_config=args.zenoh_config)
         out = asyncio.run(rec.run(timeout=args.timeout))
         print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
         if viewer is not None and args.linger != 0:
@@ -185,6 +199,15 @@ def cmd_record(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.stop()
     return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from .router import run_router
+
+    if args.config is not None and not args.config.exists():
+        print(f"hanes: error: {args.config}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    return run_router(args.listen, args.connect, args.config, args.lease_ms, args.ready_file)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -210,7 +233,13 @@ def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
     p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
     p.add_argument("--telemetry", action="store_true", help="publish every step's x, u, e, V for `hanes record`")
     p.add_argument("--rejoin", type=int, default=0, metavar="N", help="the N-th restart of these agents: join the run under way (started by `hanes run` for a scheduled restart)")
+    _zenoh_config_arg(p)
     _mode_args(p)
+
+
+def _zenoh_config_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
+                   help="base Zenoh config (TLS, access control; see deploy/); --connect replaces its endpoints")
 
 
 def _mode_args(p: argparse.ArgumentParser) -> None:
@@ -271,6 +300,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)")
     p.add_argument("--serve", action="store_true", help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address")
+    p.add_argument("--connect", dest="router_connect", action="append", default=None, metavar="ENDPOINT",
+                   help="use the Zenoh router(s) at ENDPOINT instead of starting one (repeatable); the agents connect there too")
+    p.add_argument("--run", dest="run_id", default=None, metavar="RUN", help="run id (default: a new one); agents started elsewhere join with `hanes host --run RUN`")
+    p.add_argument("--spawn", default="all", metavar="all|none|ID,ID,...", help="which agents this launcher starts (default all); the others are started elsewhere with `hanes host`")
+    _zenoh_config_arg(p)
     p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
@@ -289,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repair", type=Path, metavar="FILE.rrd", help="instead: repair a recording whose writer was killed (rewritten in place, with a footer)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
+    _zenoh_config_arg(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--viewer", action="store_true", help="also stream into a local Rerun viewer (needs a display)")
     g.add_argument("--serve", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1 and print its address")
@@ -310,6 +345,16 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--agents", required=True, metavar="ID,ID,...", help="comma-separated agent ids to host")
         _bus_args(p, run_required=False)
         p.set_defaults(func=cmd_host)
+
+    p = sub.add_parser("router", help="run a Zenoh router (for runs across machines)",
+                       description="Run a Zenoh router in this process until Ctrl-C or SIGTERM.  Agents, recorders and launchers "
+                                   "on any machine connect to it with --connect.  Example: hanes router --listen tcp/0.0.0.0:7447")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="where to listen, e.g. tcp/10.0.0.1:7447 or tls/10.0.0.1:7447 (repeatable; default: the config file's)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="other routers to connect to (repeatable)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE.json5", help="Zenoh router config (TLS, access control; see deploy/)")
+    p.add_argument("--lease-ms", type=int, default=None, help="Zenoh lease (default: the config's, else Zenoh's 10000)")
+    p.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_router)
 
     sweep.add_parser(sub)
     return parser

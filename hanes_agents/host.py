@@ -33,6 +33,7 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -84,6 +85,7 @@ class Options:
     rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
     telemetry: bool = False  # publish every step's x, u, e, V for a recorder
     rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way
+    zenoh_config: Path | None = None  # base Zenoh config file (TLS, access control)
 
 
 @dataclass
@@ -788,7 +790,7 @@ class Host:
                 print(f"hanes host {','.join(self.ids)}: cannot use SCHED_FIFO ({err}); normal priority", file=sys.stderr)
         self.loop = asyncio.get_running_loop()
         self.inbox = AsyncInbox(self.loop)
-        session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms))
+        session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config))
         subs, tokens = [], []
         try:
             k = self.keys

@@ -27,7 +27,7 @@ from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import RunKeys, new_run_id
 from hanes_bus.liveliness import declare_alive, watch_alive
-from hanes_bus.session import EmbeddedRouter
+from hanes_bus.session import EmbeddedRouter, client_config, open_session
 
 from .core import build_plant, reference, true_errors
 from . import fault_schedule
@@ -60,6 +60,10 @@ class RunOptions:
     record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
     serve: bool = False  # the recorder also serves the web viewer on 127.0.0.1 (for the run's duration)
+    connect: Sequence[str] = ()  # external Zenoh router(s); empty: start one in this process
+    run_id: str | None = None  # default: a new one
+    spawn: str = "all"  # all | none | comma-separated ids: the agents this launcher starts
+    zenoh_config: Path | None = None  # base Zenoh config for every session (TLS, access control)
 
 
 @dataclass
@@ -103,10 +107,28 @@ class _Progress:
             print(file=sys.stderr)
 
 
+class _ExternalRouter:
+    """The launcher's session as a client of routers started elsewhere (``hanes router``)."""
+
+    def __init__(self, opts: RunOptions):
+        self.opts = opts
+        self.endpoint = ",".join(opts.connect)
+
+    def __enter__(self) -> _ExternalRouter:
+        try:
+            self.session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config))
+        except Exception as exc:
+            raise RunFailed(f"cannot reach the router at {self.endpoint}: {exc}") from None
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.session.close()
+
+
 class Launcher:
     def __init__(self, sc: Scenario, opts: RunOptions):
         self.sc, self.opts = sc, opts
-        self.run_id = new_run_id()
+        self.run_id = opts.run_id or new_run_id()
         self.keys = RunKeys(self.run_id)
         self.results: dict[str, dict[str, Any]] = {}
         self.children: list[_Child] = []
@@ -119,6 +141,7 @@ class Launcher:
         self.started = False
         self.decoder = codec.Decoder()
         self.endpoint: str | None = None
+        self.endpoints: list[str] = []
         self.recorder: subprocess.Popen | None = None
         self.recorder_up = False
         self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
@@ -130,14 +153,17 @@ class Launcher:
     # -- children -------------------------------------------------------------------------
 
     def _spawn(self, endpoint: str) -> None:
+        mine = None if self.opts.spawn == "all" else set() if self.opts.spawn == "none" else set(self.opts.spawn.split(","))
         for g in groups(self.sc, self.opts.agents_per_process):
-            self.children.append(self._spawn_group(endpoint, g))
+            g = [a for a in g if mine is None or a in mine]
+            if g:
+                self.children.append(self._spawn_group(endpoint, g))
 
     def _spawn_group(self, endpoint: str, g: list[str], rejoin: int = 0) -> _Child:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-        cmd += ["--run", self.run_id, "--connect", endpoint, "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
+        cmd += ["--run", self.run_id, *self._bus_args(), "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
         cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
         # telemetry for the recorder, and for the launcher itself when a process is to be killed
         telemetry = self.opts.record or self.faulty
@@ -149,6 +175,10 @@ class Launcher:
         with open(log, "wb") as fh:
             proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
         return _Child(g, proc, log)
+
+    def _bus_args(self) -> list[str]:
+        out = [a for ep in self.endpoints for a in ("--connect", ep)]
+        return out + (["--zenoh-config", str(self.opts.zenoh_config)] if self.opts.zenoh_config else [])
 
     def _child_of(self, agent: str) -> _Child:
         return next(c for c in reversed(self.children) if agent in c.agents)
@@ -197,7 +227,7 @@ class Launcher:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "record", str(self.opts.scenario_path), "--out", str(self.opts.record)]
-        cmd += ["--run", self.run_id, "--connect", endpoint]
+        cmd += ["--run", self.run_id, *self._bus_args()]
         cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
         for o in self.opts.overrides:
             cmd += ["--set", o]
@@ -327,7 +357,8 @@ class Launcher:
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
         t0 = time.perf_counter()
-        with EmbeddedRouter(lease_ms=self.opts.lease_ms) as router:
+        router_cm = _ExternalRouter(self.opts) if self.opts.connect else EmbeddedRouter(lease_ms=self.opts.lease_ms)
+        with router_cm as router:
             s = router.session
             subs = [
                 s.declare_subscriber(self.keys.agents("result"), self.inbox.handler),
@@ -342,6 +373,7 @@ class Launcher:
             self.start_pub = s.declare_publisher(self.keys.control("start"))
             try:
                 self.endpoint = router.endpoint
+                self.endpoints = list(self.opts.connect) or [router.endpoint]
                 if self.opts.record:
                     self._spawn_recorder(router.endpoint)
                     await self._await_recorder()

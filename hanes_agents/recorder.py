@@ -69,9 +69,10 @@ def link_path(sc: Scenario, src: int, dst: int) -> str:
 
 class Recorder:
     def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = (),
-                 viewer_url: str | None = None):
+                 viewer_url: str | None = None, zenoh_config: Path | None = None):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
         self.viewer_url = viewer_url
+        self.zenoh_config = zenoh_config
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
@@ -267,7 +268,7 @@ class Recorder:
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         inbox = AsyncInbox(loop)
-        session = open_session(client_config(self.connect))
+        session = open_session(client_config(self.connect, file=self.zenoh_config))
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
         rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url)

@@ -25,11 +25,15 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def _base(mode: str, connect: Sequence[str], listen: Sequence[str], lease_ms: int | None) -> zenoh.Config:
-    c = zenoh.Config()
+def _base(mode: str, connect: Sequence[str], listen: Sequence[str], lease_ms: int | None, file: str | Path | None = None) -> zenoh.Config:
+    # A user's json5 file (TLS, access control, ...) is the base; the endpoints given here
+    # replace the file's, and when none are given the file's stay.
+    c = config_from_file(file) if file else zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("connect/endpoints", json.dumps(_endpoints(connect, "connect")))
-    c.insert_json5("listen/endpoints", json.dumps(_endpoints(listen, "listen")))
+    if connect or not file:
+        c.insert_json5("connect/endpoints", json.dumps(_endpoints(connect, "connect")))
+    if listen or not file:
+        c.insert_json5("listen/endpoints", json.dumps(_endpoints(listen, "listen")))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
     # Routers and peers otherwise wait scouting/delay (500 ms for a router) in open()
@@ -58,14 +62,18 @@ def _endpoints(eps: Sequence[str], what: str) -> list[str]:
     return out
 
 
-def router_config(listen: Sequence[str], lease_ms: int | None = None) -> zenoh.Config:
-    """Router listening exactly on ``listen``, connecting nowhere."""
-    return _base("router", (), listen, lease_ms)
+def router_config(listen: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None,
+                  connect: Sequence[str] = ()) -> zenoh.Config:
+    """Router listening exactly on ``listen`` (and connecting to other routers at ``connect``)."""
+    return _base("router", connect, listen, lease_ms, file)
 
 
-def client_config(connect: Sequence[str], lease_ms: int | None = None) -> zenoh.Config:
+def client_config(connect: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None) -> zenoh.Config:
     """Client connecting to the routers at ``connect``; it never listens."""
-    return _base("client", connect, (), lease_ms)
+    c = _base("client", connect, (), lease_ms, file)
+    if file:  # a client never listens, whatever the shared file says
+        c.insert_json5("listen/endpoints", "[]")
+    return c
 
 
 def peer_config(connect: Sequence[str], listen: Sequence[str] = (), lease_ms: int | None = None) -> zenoh.Config:
@@ -81,10 +89,17 @@ def config_from_file(path: str | Path) -> zenoh.Config:
 
     Multicast scouting stays off unless the file turns it on explicitly.
     """
-    c = zenoh.Config.from_file(str(path))
+    try:
+        c = zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh raises its own error type with the parser's message
+        raise ConfigError(f"{path}: not a valid Zenoh config: {exc}") from None
     if json.loads(c.get_json("scouting/multicast/enabled")) is None:
         c.insert_json5("scouting/multicast/enabled", "false")
     return c
+
+
+class ConfigError(ValueError):
+    """A Zenoh config file that cannot be used (the message names the file and why)."""
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
