@@ -19,18 +19,22 @@ Definitions (printed again with the tables):
 * detection, wall s: real time: steps x dt (the ticks are on the wall clock).  Lockstep
   (recorded runs): the ``wall_time`` of agent 3's ``/agents/3/mode`` sample at the switch
   step in ``run.rrd`` (agent 3's clock when it published that step) - fault ``wall``.
-* back: real time, after SIGCONT (pause) or the new process's spawn (restart): (step of
-  agent 3's switch back to normal) x dt - (``resumed_wall`` / ``restarted_wall`` -
-  fault ``wall`` + fault step x dt).  Down = (back step - detection step) x dt.
+* down: (agent 3 back to normal - agent 3 to emergency) x dt, simulated time.
+* back: wall time from SIGCONT (pause, ``resumed_wall``) or the new process's spawn
+  (restart, ``restarted_wall``) to agent 3's switch back to normal.
 * recover: time from agent 3's switch back to normal until the run's true errors
-  (``trajectory.npz`` -> ``e_true``) stay within the scenario tolerance of the fault-free
-  lockstep run's (``max_i |e_i(t) - e_i^ref(t)| < tol`` from then to the end; a NaN
-  counts as outside).  The reference is the lockstep run (bit-identical to ``hanes
-  simulate``); the fault-free real-time runs' own distance from it is printed as the
-  noise floor.  ``peak`` = max over t >= fault of that distance.
+  (``trajectory.npz`` -> ``e_true``, norm per agent) stay within the scenario tolerance
+  of the fault-free run's (``max_i |e_i(t) - e_i^ref(t)| < tol`` from then to the end; a
+  NaN counts as outside).  The reference is ``hanes simulate`` of the fault-free
+  scenario (bit-identical to lockstep); the fault-free runs' own distance from it is
+  printed as the floor.  ``peak`` = max of that distance from the switch back on.
 * e_final, t_conv: ``metrics.json`` (over the agents alive at the end; for a crash the
   survivors' errors are over the graph without the crashed agent).
 * extra: mode switches other than agent 3 losing / regaining agent 4.
+
+Every process a run starts is stopped: each run has a timeout (SIGINT to the launcher,
+then SIGKILL), processes left with this run's scenario path on their command line are
+killed by pid, and ``pgrep -f "hanes_agents.cli (host|record)"`` is reported at the end.
 """
 
 from __future__ import annotations
@@ -67,11 +71,11 @@ class Case:
     emergency: str = ""  # an [emergency] table's body
     record: bool = False  # a recording (lockstep: for the wall times)
     repeats: int | None = None  # None: --repeats
-    note: str = ""
+    t_final: float | None = None  # None: --t-final
 
 
 CASES = [
-    Case("base lockstep", "lockstep", "", record=True, repeats=1, note="deterministic: the reference trajectory"),
+    Case("base lockstep", "lockstep", "", record=True, repeats=1),  # deterministic
     Case("base realtime", "realtime", ""),
     Case("crash lockstep", "lockstep", "crash", record=True),
     Case("crash realtime", "realtime", "crash"),
@@ -80,6 +84,9 @@ CASES = [
     Case("pause realtime silence=0.1", "realtime", "pause", duration=1.5, emergency="silence = 0.1"),
     Case("pause lockstep stall=1.0", "lockstep", "pause", duration=1.5, record=True),
     Case("pause lockstep stall=0.2", "lockstep", "pause", duration=1.5, emergency="stall = 0.2", record=True),
+    # in lockstep the others run ~500 steps/s while agent 4 is stopped: at t_final = 8 s they
+    # are done before it is back, so the rejoin needs a longer run
+    Case("pause lockstep stall=1.0 T=20", "lockstep", "pause", duration=1.5, record=True, t_final=20.0),
 ]
 
 
@@ -192,6 +199,8 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
     r.e_final, r.t_conv = m.get("e_final"), m.get("t_conv")
     z = np.load(out / "trajectory.npz")
     e = np.linalg.norm(z["e_true"], axis=2)  # (K, N), NaN for missing agents
+    if ref is not None and ref.shape != e.shape:
+        ref = None
     if not case.fault:
         r.extra = [(s["agent"], s["step"], s["mode_after"]) for s in m["mode_switches"]]
         if ref is not None:
@@ -206,40 +215,47 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
     det = _switch(m, True, k_f)
     back = _switch(m, False, det["step"]) if det else None
     r.extra = [(s["agent"], s["step"], s["mode_after"], s["lost"] or s["rejoined"]) for s in m["mode_switches"] if s is not det and s is not back]
+
+    wall_of = None  # step -> agent 3's wall clock when it published that step
+    if case.mode == "realtime":  # ticks on the wall clock: t0 + k dt, with t0 ~ fault wall - k_f dt
+        wall_of = lambda k: w_f + (k - k_f) * dt  # noqa: E731
+    elif case.record and (out / "run.rrd").exists():
+        from hanes_agents.recording.rrd_reader import read_rrd
+
+        rec = read_rrd(out / "run.rrd")
+        steps, _ = rec.scalars(f"/agents/{NEIGHBOUR}/mode")
+        wall = rec.index(f"/agents/{NEIGHBOUR}/mode", "wall_time")
+        table_ = dict(zip(steps.tolist(), wall.tolist()))
+        wall_of = table_.get
     if det is None:
         r.notes.append("no emergency switch of agent 3")
     else:
         r.det_steps = int(det["step"]) - k_f
-        if case.mode == "realtime":
-            r.det_s = r.det_steps * dt
-        elif case.record and (out / "run.rrd").exists():
-            from hanes_agents.recording.rrd_reader import read_rrd
-
-            rec = read_rrd(out / "run.rrd")
-            steps, _ = rec.scalars(f"/agents/{NEIGHBOUR}/mode")
-            wall = rec.index(f"/agents/{NEIGHBOUR}/mode", "wall_time")
-            at = np.flatnonzero(steps == det["step"])
-            if at.size:
-                r.det_s = float(wall[at[0]]) - w_f
+        w = wall_of(int(det["step"])) if wall_of else None
+        r.det_s = None if w is None else w - w_f
     if back is not None:
         k_b = int(back["step"])
         r.down_s = (k_b - int(det["step"])) * dt
-        if case.mode == "realtime":  # wall clock of the ticks: t0 + k dt, t0 ~ fault wall - k_f dt
-            w_ret = f.get("resumed_wall") or f.get("restarted_wall")
-            if w_ret:
-                r.back_s = (k_b - k_f) * dt - (float(w_ret) - w_f)
+        w_ret = f.get("resumed_wall") or f.get("restarted_wall")
+        w = wall_of(k_b) if wall_of else None
+        if w_ret and w is not None:
+            r.back_s = w - float(w_ret)
         if ref is not None and case.fault != "crash":
             dev = np.max(np.abs(e - ref), axis=1)
             dev = np.where(np.isnan(e).any(axis=1), np.nan, dev)
             k_s = _settle(dev, tol, k_b)
             r.recover_s = None if k_s is None else (k_s - k_b) * dt
-            r.peak = float(np.nanmax(dev[k_f:]))
+            r.peak = float(np.nanmax(dev[k_b:]))
     elif det is not None:
-        r.notes.append("agent 4 not back before the end")
+        r.notes.append(f"agent {FAULTED} not back before the end")
     if case.fault == "pause" and case.mode == "realtime":
-        row = z["x"][k_f, int(FAULTED) - 1]
-        if np.all(row == 0):
-            r.notes.append(f"x[{k_f}] of agent 4 is 0 (the paused tick has no row)")
+        if np.all(z["x"][k_f, int(FAULTED) - 1] == 0):
+            r.notes.append(f"x[{k_f}] of agent {FAULTED} is 0 (the paused tick has no row)")
+    if case.fault == "restart" and back is not None:
+        gap = np.flatnonzero(np.isnan(z["x"][:, int(FAULTED) - 1, 0]))
+        others = np.isnan(e[:, [0, 1]]).any(axis=1).sum()
+        if others:
+            r.notes.append(f"agent {FAULTED}'s x NaN for {gap.size} steps; e_true of agents 1, 2 (which do not hear it) NaN for {others}")
     return r
 
 
@@ -283,21 +299,40 @@ def main() -> None:
     print(f"bench/faults.py: leader_follower, t_final {args.t_final} s, dt {dt}, tolerance {tol}; agent {FAULTED} faulted at t = 2 s, "
           f"{repeats} repeat(s); runs in {work}", flush=True)
     results: list[Result] = []
-    ref = None
+    refs: dict[float, np.ndarray | None] = {}  # t_final -> fault-free ||e_true||, (K, N), from `hanes simulate`
+    foreign: set[str] = set()  # hanes host/record processes of other runs seen while we ran
     t_start = time.monotonic()
+
+    def reference(t_final: float) -> np.ndarray | None:
+        if t_final not in refs:
+            base = Case("ref", "lockstep", "")
+            scen, out = work / f"ref-T{t_final:g}.toml", work / f"ref-T{t_final:g}"
+            scen.write_text(scenario_text(base, t_final))
+            p = subprocess.run([sys.executable, "-m", "hanes_agents.cli", "simulate", str(scen), "--out", str(out)],
+                               cwd=ROOT, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+            refs[t_final] = np.linalg.norm(np.load(out / "trajectory.npz")["e_true"], axis=2) if p.returncode == 0 else None
+            if p.returncode != 0:
+                print(f"  reference simulate (t_final {t_final:g}) failed: {p.stderr.strip()[-200:]}")
+        return refs[t_final]
+
+    def note_foreign() -> None:
+        out = subprocess.run(["pgrep", "-af", "hanes_agents.cli (host|record|run)"], capture_output=True, text=True).stdout
+        foreign.update(ln for ln in out.splitlines() if "pgrep" not in ln and str(work) not in ln)
+
     try:
-        for ci, case in enumerate(cases):
+        for case in cases:
             tag = case.name.replace(" ", "_").replace("=", "")
+            t_final = case.t_final or args.t_final
             scenario = work / f"{tag}.toml"
-            scenario.write_text(scenario_text(case, args.t_final))
+            scenario.write_text(scenario_text(case, t_final))
             load_scenario(scenario)  # a bad table fails here, not in six processes
+            ref = reference(t_final)
             for rep in range(case.repeats or repeats):
                 out = work / f"{tag}-{rep}"
                 shutil.rmtree(out, ignore_errors=True)
+                note_foreign()
                 rc, run_s, err = run_once(scenario, out, case)
                 r = measure(case, rep, out, rc, run_s, err, ref, dt, tol)
-                if case.name == "base lockstep" and r.ok:
-                    ref = np.linalg.norm(np.load(out / "trajectory.npz")["e_true"], axis=2)
                 results.append(r)
                 bits = [f"{case.name} #{rep}: rc {rc}, {run_s:.1f} s"]
                 if r.error:
@@ -307,11 +342,11 @@ def main() -> None:
                 if r.down_s is not None:
                     bits.append(f"down {r.down_s:.2f} s")
                 if r.back_s is not None:
-                    bits.append(f"back {r.back_s:.3f} s after return")
+                    bits.append(f"back {r.back_s:.3f} s after SIGCONT/respawn")
                 if r.recover_s is not None or r.peak is not None:
-                    bits.append(f"recover {r.recover_s if r.recover_s is None else round(r.recover_s, 2)} s (peak {r.peak:.3f})")
+                    bits.append(f"recover {'never' if r.recover_s is None else f'{r.recover_s:.2f} s'} (peak after return {r.peak:.3f})")
                 if r.floor is not None:
-                    bits.append(f"max |e - e_ref| {r.floor:.4f}")
+                    bits.append(f"max |e - e_ref| {r.floor:.2e}")
                 bits.append(f"e_final {r.e_final:.4f}" if r.e_final is not None else "e_final -")
                 bits.append(f"t_conv {r.t_conv}")
                 if r.extra:
@@ -322,46 +357,60 @@ def main() -> None:
         time.sleep(0.5)
         left = subprocess.run(["pgrep", "-af", "hanes_agents.cli (host|record)"], capture_output=True, text=True).stdout
         left = [ln for ln in left.splitlines() if "pgrep" not in ln]
+        ours = [ln for ln in left if str(work) in ln]
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
 
     by = {c.name: [r for r in results if r.case == c.name] for c in cases}
-    print(f"\nDetection (agent 3 -> emergency after agent 4's fault at step 200), {time.monotonic() - t_start:.0f} s of runs; "
-          "median [min..max] over the runs")
+    print(f"\n{len(results)} runs in {time.monotonic() - t_start:.0f} s; median [min..max] over the runs that completed (ok)")
+    print(f"\nDetection: agent {NEIGHBOUR} -> emergency (lost {FAULTED}) after agent {FAULTED}'s fault at step 200 (t = 2 s)")
     rows = []
     for c in cases:
-        rs = by[c.name]
         if not c.fault:
             continue
+        rs = by[c.name]
         good = [r for r in rs if r.ok]
         returns = c.fault != "crash"
+        backs = [r for r in good if r.down_s is not None]
         rows.append([c.name, f"{len(good)}/{len(rs)}", stat([r.det_steps for r in good], "{:.0f}"), stat([r.det_s for r in good]),
-                     stat([r.down_s for r in good], "{:.2f}") if returns else "-",
-                     stat([r.back_s for r in good], "{:.3f}") if returns and c.mode == "realtime" else "-"])
-    print(table(rows, ["case", "ok", "steps", "wall s", "down s", "back s"]))
+                     "-" if not returns else stat([r.down_s for r in backs], "{:.2f}") if backs else "not back",
+                     "-" if not returns else stat([r.back_s for r in backs], "{:.3f}") if backs else "not back"])
+    print(table(rows, ["case", "ok", "steps", "wall s", "down (sim s)", "back s"]))
 
-    print(f"\nRe-stabilisation and final error (tolerance {tol})")
+    print(f"\nRe-stabilisation and final error (tolerance {tol}; e_ref = fault-free `hanes simulate`, = lockstep)")
     rows = []
     for c in cases:
         rs = by[c.name]
         good = [r for r in rs if r.ok]
-        n_extra = [len(r.extra) for r in good]
-        rows.append([c.name, f"{len(good)}/{len(rs)}", stat([r.recover_s for r in good], "{:.2f}") if c.fault not in ("", "crash") else "-",
-                     stat([r.peak for r in good]) if c.fault not in ("", "crash") else (stat([r.floor for r in good], "{:.4f}") + " (floor)" if c.fault == "" and c.mode == "realtime" else "-"),
-                     stat([r.e_final for r in good], "{:.4f}"), stat([r.t_conv for r in good], "{:.2f}"),
-                     stat(n_extra, "{:.0f}") if good else "-"])
+        backs = [r for r in good if r.down_s is not None]
+        if c.fault in ("", "crash"):
+            rec = peak = "-"
+            if not c.fault:
+                peak = stat([r.floor for r in good], "{:.1e}") + " (floor)"
+        elif not backs:
+            rec = peak = "not back"
+        else:
+            rec, peak = stat([r.recover_s for r in backs], "{:.2f}"), stat([r.peak for r in backs])
+        rows.append([c.name, f"{len(good)}/{len(rs)}", rec, peak, stat([r.e_final for r in good], "{:.4f}"),
+                     stat([r.t_conv for r in good], "{:.2f}"), stat([len(r.extra) for r in good], "{:.0f}") if good else "-"])
     print(table(rows, ["case", "ok", "recover s", "peak |e-e_ref|", "e_final", "t_conv s", "extra"]))
     print(f"""
-steps   : agent 3's emergency switch step - the fault step (metrics.json mode_switches, faults.executed)
-wall s  : realtime: steps x dt; lockstep: run.rrd wall_time of /agents/3/mode at the switch step - faults.executed wall
-          (the faulted process announces, then SIGKILLs / SIGSTOPs itself 50 ms later)
-down s  : (agent 3 back to normal - agent 3 to emergency) x dt
-back s  : realtime: agent 3 back to normal - SIGCONT (pause) / new process spawned (restart), wall clock
-recover : agent 3 back to normal -> max_i |e_true_i - e_ref_i| < {tol} to the end; e_ref = fault-free lockstep run (= simulate)
-peak    : max_t>=fault of max_i |e_true_i - e_ref_i|; (floor): the fault-free realtime run's own max distance from e_ref
-e_final, t_conv : metrics.json (survivors only after a crash, over the graph without agent 4); "never" = not below {tol} by t_final
-extra   : mode switches besides agent 3 losing / regaining agent 4 (listed per run above)""")
-    print(f"\nleftover hanes host/record processes: {len(left)}" + "".join(f"\n  {ln}" for ln in left))
+steps   : agent 3's emergency switch step - the fault step (metrics.json mode_switches, faults.executed[0])
+wall s  : from faults.executed[0].wall (the faulted process announces the fault, then SIGKILLs / SIGSTOPs itself
+          50 ms later) to the switch: realtime: steps x dt; lockstep: run.rrd wall_time of /agents/3/mode at the switch step
+down    : (agent 3 back to normal - agent 3 to emergency) steps x dt (simulated time; in realtime = wall time)
+back s  : wall time from SIGCONT (pause: resumed_wall) / the new process's spawn (restart: restarted_wall) to agent 3's
+          switch back to normal (realtime: fault wall + steps x dt; lockstep: run.rrd wall_time)
+recover : from agent 3's switch back to normal until max_i |e_true_i(t) - e_ref_i(t)| < {tol} holds to the end
+          (e_true: trajectory.npz, norm per agent; NaN = not recovered); "never" = still above at t_final
+peak    : max of that distance from agent 3's switch back on; (floor): a fault-free run's max distance from e_ref
+          over the whole run (lockstep: 0 = bit-identical to simulate; realtime: timing noise)
+e_final, t_conv : metrics.json (after a crash: the survivors, over the graph without agent 4); "never" = t_conv None
+extra   : mode switches other than agent 3 losing / regaining agent 4 (listed per run above)""")
+    print(f"\nleftover hanes host/record processes of this benchmark: {len(ours)}" + "".join(f"\n  {ln}" for ln in ours))
+    if len(left) > len(ours) or foreign:
+        print(f"other hanes processes (not started by this benchmark) running now: {len(left) - len(ours)}; "
+              f"seen at run starts: {len(foreign)} distinct - they share the CPU with these runs")
     if args.json:
         args.json.write_text(json.dumps([r.__dict__ for r in results], indent=1, default=str))
         print(f"wrote {args.json}")

@@ -215,12 +215,12 @@ def summary(name: str, rows: list[dict], g: dict) -> list[tuple[str, dict | None
             else:
                 print(line(r, base, tag))
     if len(base["per_agent"]) <= 8:
-        print("broadcasts per agent (" + ", ".join(base["per_agent"]) + "):")
+        print("broadcasts per agent (agents " + " ".join(f"{a:>5s}" for a in base["per_agent"]) + "):")
         seen = set()
         for key, r in [("baseline", base)] + picks:
             if r is not None and params(r) not in seen:
                 seen.add(params(r))
-                print(f"  {r['rule']:9s} {params(r):32s} " + " ".join(f"{v:5d}" for v in base["per_agent"].values() if False) + " ".join(f"{v:5d}" for v in r["per_agent"].values()))
+                print(f"  {r['rule']:9s} {params(r):32s} " + " ".join(f"{v:5d}" for v in r["per_agent"].values()))
     return picks
 
 
@@ -295,10 +295,10 @@ def figure(rows: list[dict], out: Path) -> None:
         print("\n(matplotlib not installed: no figure)")
         return
     base = rows[0]
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = plt.subplots(figsize=(9.5, 5))
     per = sorted((r for r in rows if r["rule"] == "periodic"), key=lambda r: r["period"])
-    ax.plot([r["e_final"] for r in per], [r["sent"] for r in per], "s-", color="0.4", label="periodic, period 1/2/5/10/20")
-    for r in per:
+    ax.plot([r["e_final"] for r in per], [r["sent"] for r in per], "s-", color="0.4", label="periodic, period " + "/".join(str(r["period"]) for r in per))
+    for r in per[1:]:
         ax.annotate(f"p={r['period']}", (r["e_final"], r["sent"]), textcoords="offset points", xytext=(5, 3), fontsize=7, color="0.4")
     markers = {1e-3: "o", 1e-4: "^", 0.0: "v"}
     for rule, color in (("static", "tab:blue"), ("dynamic", "tab:red")):
@@ -308,17 +308,15 @@ def figure(rows: list[dict], out: Path) -> None:
                 ax.scatter([r["e_final"] for r in pts], [r["sent"] for r in pts], marker=mk, color=color, alpha=0.75,
                            s=22, label=f"{rule}, floor={f:g}")
     ax.scatter([base["e_final"]], [base["sent"]], marker="*", s=220, color="k", zorder=5, label="baseline: periodic, period 1")
-    ax.axvline(REL * base["e_final"] + ABS_MAIN, color="k", ls="--", lw=0.8)
-    ax.axvline(REL * base["e_final"], color="k", ls=":", lw=0.8)
-    ax.text(REL * base["e_final"] + ABS_MAIN, ax.get_ylim()[0], " main bound", fontsize=7, va="bottom")
-    ax.text(REL * base["e_final"], ax.get_ylim()[0], " strict", fontsize=7, va="bottom", ha="right")
+    ax.axvline(REL * base["e_final"] + ABS_MAIN, color="k", ls="--", lw=0.8, label=f"e_final bound, A = {ABS_MAIN:g}")
+    ax.axvline(REL * base["e_final"], color="k", ls=":", lw=0.8, label="e_final bound, A = 0 (strict)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("e_final (norm of stacked true local errors at t = 25 s)")
     ax.set_ylabel("state messages sent (links)")
     ax.set_title("leader_follower: messages vs final error")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=130)
@@ -348,9 +346,11 @@ def main() -> None:
     pts = grid(g)
     tasks = [(src, p) for src in scenarios.values() for p in pts]
     print(f"{len(tasks)} simulator runs ({len(pts)} per scenario), {args.jobs} workers")
-    print(f"criterion: match iff e_final <= {REL} e_final(P) + A and e_tail <= {REL} e_tail(P) + A and t_conv <= t_conv(P) + dt")
-    print(f"  P = periodic, period 1; e_tail = max |e| over the last {TAIL:.0%} of the run; A = {ABS_MAIN:g} (main, floor fixed at")
-    print(f"  its default {DEFAULT_FLOOR:g}) or A = 0 (strict, any floor on the grid); reduction = 1 - sent/sent(P)")
+    print("criteria (P = periodic, period 1; reduction = 1 - sent/sent(P); a point matches P iff):")
+    print(f"  final : e_final <= {REL} e_final(P) + {ABS_MAIN:g}                                  and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}")
+    print(f"  main  : e_final <= {REL} e_final(P) + {ABS_MAIN:g} and e_tail <= {REL} e_tail(P) + {ABS_MAIN:g} and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}")
+    print(f"  strict: e_final <= {REL} e_final(P)         and e_tail <= {REL} e_tail(P)         and t_conv <= t_conv(P) + dt; any floor")
+    print(f"  e_tail = max over the last {TAIL:.0%} of the run of |e| (stacked true local errors); ISE = integral of |e|^2 dt")
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
             results = list(ex.map(_task, tasks, chunksize=4))
@@ -366,26 +366,29 @@ def main() -> None:
         tradeoff(name, rows, g)
 
     print("\n=== headline: message reduction vs periodic (period 1) at the same final error")
-    print(f"{'scenario':16s} {'N':>3s} {'P sent':>7s} {'static (main)':>14s} {'dynamic (main)':>15s} {'static (strict)':>16s} {'dynamic (strict)':>17s} {'periodic p>1 (main)':>20s}")
+    print("    reduction % (messages sent) of the best matching grid point")
+    print(f"{'scenario':16s} {'N':>3s} {'P sent':>7s} {'criterion':>9s} {'static':>16s} {'dynamic':>16s} {'periodic p>1':>16s}")
     for name, rows in by.items():
         base = rows[0]
         d = dict(picks[name])
-        cells = []
-        for key in ("main/static", "main/dynamic", "strict/static", "strict/dynamic", "main/periodic"):
-            r = d[key]
-            cells.append("   no match" if r is None else f"{red(r, base):6.1f}% ({r['sent']})")
         n = load(scenarios[name], []).N
-        print(f"{name:16s} {n:3d} {base['sent']:7d} {cells[0]:>14s} {cells[1]:>15s} {cells[2]:>16s} {cells[3]:>17s} {cells[4]:>20s}")
+        for label, *_ in CRITERIA:
+            cells = []
+            for rule in ("static", "dynamic", "periodic"):
+                r = d[f"{label}/{rule}"]
+                cells.append("no match" if r is None else f"{red(r, base):5.1f}% ({r['sent']})")
+            print(f"{name:16s} {n:3d} {base['sent']:7d} {label:>9s} {cells[0]:>16s} {cells[1]:>16s} {cells[2]:>16s}")
     print(f"\nsimulator runs: {t_sims:.1f} s")
 
     if not args.no_plot and not args.quick:
         figure(by["leader_follower"], args.plot)
 
     if not args.no_lockstep:
-        # the headline event-triggered point: dynamic rule, main criterion, on leader_follower
+        # the headline event-triggered point: dynamic rule, main (else strict) criterion, on leader_follower
         # (--quick: pursuit_evasion, a 3 s run)
         name = "pursuit_evasion" if args.quick else "leader_follower"
-        r = dict(picks[name])["main/dynamic"] or dict(picks[name])["main/static"]
+        d = dict(picks[name])
+        r = next((d[k] for k in ("main/dynamic", "strict/dynamic", "main/static", "strict/static") if d[k] is not None), None)
         if r is not None:
             p = {k: r[k] for k in ("rule", "sigma", "theta", "floor", "period") if k in r}
             with tempfile.TemporaryDirectory(prefix="hanes-trig-") as tmp:

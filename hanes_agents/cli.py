@@ -98,7 +98,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         except KeyError:
             print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin, zenoh_config=args.zenoh_config)
+    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin, zenoh_config=args.zenoh_config, launcher_grace=args.launcher_grace)
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -124,6 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
         record=None if args.no_record else (args.record or args.out / "run.rrd"), serve=args.serve,
         connect=args.router_connect or [], run_id=args.run_id, spawn=args.spawn, zenoh_config=args.zenoh_config,
+        router_grace=args.router_grace,
     )
     ids = [a.id for a in sc.agents]
     if args.spawn not in ("all", "none"):
@@ -234,6 +235,8 @@ def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
     p.add_argument("--telemetry", action="store_true", help="publish every step's x, u, e, V for `hanes record`")
     p.add_argument("--rejoin", type=int, default=0, metavar="N", help="the N-th restart of these agents: join the run under way (started by `hanes run` for a scheduled restart)")
     _zenoh_config_arg(p)
+    p.add_argument("--launcher-grace", type=float, default=15.0, metavar="S",
+                   help="after the result: wait S s for a launcher whose token vanished (the router may be restarting); default 15")
     _mode_args(p)
 
 
@@ -303,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", dest="router_connect", action="append", default=None, metavar="ENDPOINT",
                    help="use the Zenoh router(s) at ENDPOINT instead of starting one (repeatable); the agents connect there too")
     p.add_argument("--run", dest="run_id", default=None, metavar="RUN", help="run id (default: a new one); agents started elsewhere join with `hanes host --run RUN`")
+    p.add_argument("--router-grace", type=float, default=15.0, metavar="S", help="with --connect: how long the router may be gone before the run fails (default 15)")
     p.add_argument("--spawn", default="all", metavar="all|none|ID,ID,...", help="which agents this launcher starts (default all); the others are started elsewhere with `hanes host`")
     _zenoh_config_arg(p)
     p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)")

@@ -86,6 +86,7 @@ class Options:
     telemetry: bool = False  # publish every step's x, u, e, V for a recorder
     rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way
     zenoh_config: Path | None = None  # base Zenoh config file (TLS, access control)
+    launcher_grace: float = 15.0  # after the result: how long the launcher's token may be gone (router away)
 
 
 @dataclass
@@ -702,6 +703,23 @@ class Host:
                 body["P_hat"] = grp.rec_P_hat[:, q].copy()
             self._send(a, "result", "result", self.sc.steps, body)
 
+    async def _await_stop(self) -> None:
+        """After the result: wait for ``stop``, or for the launcher's token to vanish for good.
+
+        A token also vanishes while the router is away; the result stays in the advanced
+        publisher's cache, so wait ``launcher_grace`` s for the launcher to come back.
+        """
+        while True:
+            await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)
+            if self.stop_requested:
+                return
+            try:
+                if self.opts.launcher_grace <= 0:
+                    return
+                await self._wait(lambda: self.stop_requested or not self.launcher_gone, "the launcher to come back", self.opts.launcher_grace, blocking=list)
+            except TimeoutError:
+                return  # it is gone: nobody is left to collect the result
+
     # -- restart --------------------------------------------------------------------------
 
     def _on_held_query(self, query: zenoh.Query) -> None:  # Zenoh thread
@@ -844,7 +862,7 @@ class Host:
                 await self._steps(grp, k0)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
-            await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)
+            await self._await_stop()
         finally:
             ann = getattr(self, "_announcer", None)
             if ann is not None:

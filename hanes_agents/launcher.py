@@ -22,11 +22,13 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import zenoh
+import zenoh.ext
 
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import RunKeys, new_run_id
-from hanes_bus.liveliness import declare_alive, watch_alive
+from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter, client_config, open_session
 
 from .core import build_plant, reference, true_errors
@@ -64,6 +66,7 @@ class RunOptions:
     run_id: str | None = None  # default: a new one
     spawn: str = "all"  # all | none | comma-separated ids: the agents this launcher starts
     zenoh_config: Path | None = None  # base Zenoh config for every session (TLS, access control)
+    router_grace: float = 15.0  # external router: how long it may be gone before the run fails
 
 
 @dataclass
@@ -142,6 +145,9 @@ class Launcher:
         self.decoder = codec.Decoder()
         self.endpoint: str | None = None
         self.endpoints: list[str] = []
+        self.router_down_since: float | None = None
+        self.recover_until: float | None = None
+        self.router_outages: list[dict[str, float]] = []
         self.recorder: subprocess.Popen | None = None
         self.recorder_up = False
         self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
@@ -169,6 +175,8 @@ class Launcher:
         telemetry = self.opts.record or self.faulty
         cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if telemetry else [])
         cmd += ["--rejoin", str(rejoin)] if rejoin else []
+        # the embedded router dies with this launcher: then there is nothing to wait for
+        cmd += ["--launcher-grace", "0" if not self.opts.connect else repr(self.opts.router_grace)]
         for o in self.opts.overrides:
             cmd += ["--set", o]
         log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
@@ -330,6 +338,8 @@ class Launcher:
             sent = sum(c[0] for c in self.counts.values())
             bar.show(max(self.progress_step, 0), len(self.results), N, sent, sum(c[1] for c in self.counts.values()))
             self._check_children()
+            if self.opts.connect and self._router_down():
+                continue  # every token vanishes with the router: not the agents' fault
             for a in [a for a in self.lost if self.expected.get(a) == "crash"]:
                 self.gone.add(a)  # planned crash: its data up to the crash came as telemetry
             gone = [a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected]
@@ -346,6 +356,34 @@ class Launcher:
             if time.monotonic() > deadline:
                 raise RunFailed(f"timeout: {len(self.results)}/{N} agents finished within {timeout:.0f} s")
 
+    def _router_down(self) -> bool:
+        """External router: is our session without a router?  Fails the run after ``router_grace`` s.
+
+        While it is down every liveliness token is reported gone; once it is back the
+        agents' tokens are asked for again and those alive are no longer counted lost.
+        """
+        now = time.monotonic()
+        if self.session.info.routers_zid():
+            if self.router_down_since is not None:
+                self.router_outages.append({"down_s": now - self.router_down_since, "wall": time.time()})
+                self.router_down_since = None
+                self.recover_until = now + self.opts.router_grace  # the agents reconnect at their own pace
+            if self.recover_until is not None:
+                alive = alive_now(self.session, self.keys, timeout=0.5)
+                self.lost = [a for a in self.lost if a not in alive]
+                waiting = [a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected]
+                if waiting and now < self.recover_until:
+                    return True
+                self.recover_until = None
+            return False
+        if self.router_down_since is None:
+            self.router_down_since = now
+            print(f"hanes run: lost the Zenoh router at {self.endpoint}; waiting up to {self.opts.router_grace:g} s for it", file=sys.stderr, flush=True)
+        if now - self.router_down_since > self.opts.router_grace:
+            raise RunFailed(f"lost the Zenoh router at {self.endpoint} for more than {self.opts.router_grace:g} s "
+                            f"(at about step {self.progress_step + 1}; the agents went on in emergency mode)")
+        return True
+
     def _drain(self) -> None:
         self.inbox.drain(self._absorb)
 
@@ -360,8 +398,12 @@ class Launcher:
         router_cm = _ExternalRouter(self.opts) if self.opts.connect else EmbeddedRouter(lease_ms=self.opts.lease_ms)
         with router_cm as router:
             s = router.session
+            self.session = s
+            # results through an advanced subscriber: a result published while the router was
+            # away is fetched from the agent's cache when the connection comes back
+            hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
             subs = [
-                s.declare_subscriber(self.keys.agents("result"), self.inbox.handler),
+                zenoh.ext.declare_advanced_subscriber(s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True),
                 s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
             ]
@@ -515,6 +557,7 @@ class Launcher:
         m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
         m["processes"] = len(self.children)
         m["router"] = self.endpoint
+        m["router_outages"] = self.router_outages
         m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode
         if self.opts.record:
             ledger = Path(str(self.opts.record) + ".ledger.json")

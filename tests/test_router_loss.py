@@ -1,0 +1,75 @@
+"""Router loss: agents connected to an external `hanes router` that is killed mid-run.
+
+Real processes on 127.0.0.1: a router, a launcher using it (`hanes run --connect`) and
+its agents in real time.  The agents must go into emergency mode rather than hang, and
+recover when the router returns; if it does not return, the launcher says so clearly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from hanes_bus.session import free_port
+from runtime_helpers import wait_no_hosts
+
+
+def _router(ep: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "router", "--listen", ep],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
+    if p is not None and p.poll() is None:
+        os.killpg(p.pid, sig)
+        p.wait()
+
+
+def _run_and_kill_router(tmp_path, restart_after: float | None):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = _router(ep)
+    run = second = None
+    try:
+        time.sleep(1.0)
+        run = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--set", "t_final=10",
+                                "--mode", "realtime", "--connect", ep, "--out", str(tmp_path / "run"), "--quiet", "--no-record",
+                                "--router-grace", "4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(6.0)  # handshake and gains take about 2 s; then some 4 s of the run
+        _kill(router)
+        t_kill = time.monotonic()
+        if restart_after is not None:
+            time.sleep(restart_after)
+            second = _router(ep)  # the same endpoint
+        _, err = run.communicate(timeout=120)
+        return run.returncode, err, time.monotonic() - t_kill
+    finally:
+        _kill(run)
+        _kill(router)
+        _kill(second, signal.SIGTERM)
+
+
+def test_agents_ride_out_a_router_restart(tmp_path):
+    rc, err, _ = _run_and_kill_router(tmp_path, restart_after=1.5)
+    assert rc == 0, err
+    assert "lost the Zenoh router" in err  # said while it happened
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["complete"] and len(m["router_outages"]) == 1 and m["router_outages"][0]["down_s"] > 1.0
+    for a in ("1", "3", "4"):  # every follower lost its neighbours with the router, and got them back
+        modes = [s["mode_after"] for s in m["mode_switches"] if s["agent"] == a]
+        assert modes[0] == "emergency" and modes[-1] == "normal", (a, modes)
+    assert m["e_final"] < 0.1  # re-stabilised
+    assert wait_no_hosts() == []
+
+
+def test_launcher_reports_a_router_that_does_not_return(tmp_path):
+    rc, err, took = _run_and_kill_router(tmp_path, restart_after=None)
+    assert rc == 1
+    assert "lost the Zenoh router at tcp/127.0.0.1:" in err and "for more than 4 s" in err
+    assert took < 15  # the grace, not a hang
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["complete"] is False and "lost the Zenoh router" in m["reason"]
+    assert wait_no_hosts() == []
