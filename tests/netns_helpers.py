@@ -135,14 +135,14 @@ class Lab:
         info = json.loads(ip("-n", ns, "-s", "-j", "link", "show", "dev", dev).stdout)[0]["stats64"]
         return int(info["rx"]["bytes"]), int(info["tx"]["bytes"])
 
-    def established(self, ns: str, port: int) -> list[tuple[str, str]]:
-        """(local, peer) addresses of the established TCP connections to local ``port`` in ``ns``."""
+    def established(self, ns: str, port: int) -> list[tuple[str, str, str]]:
+        """(local address, peer address, peer port) of the established TCP connections to local ``port`` in ``ns``."""
         out = self.run_in(ns, "ss", "-Htn", timeout=10).stdout
         conns = []
         for line in out.splitlines():
             parts = line.split()
             if len(parts) >= 5 and parts[0] == "ESTAB" and parts[3].endswith(f":{port}"):
-                conns.append((parts[3].rsplit(":", 1)[0], parts[4].rsplit(":", 1)[0]))
+                conns.append((parts[3].rsplit(":", 1)[0], *parts[4].rsplit(":", 1)))
         return conns
 
     # -- teardown -------------------------------------------------------------------------
