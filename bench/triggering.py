@@ -1,7 +1,7 @@
 """Message reduction of event-triggered broadcasting at the same final error.
 
-    python bench/triggering.py            # full grids, figure (about 1-2 min on 2 cores)
-    python bench/triggering.py --quick    # coarse grids, shorter random run (~15 s)
+    python bench/triggering.py            # full grids + figure (85-100 s on 2 busy cores)
+    python bench/triggering.py --quick    # coarse grids, shorter random run (15-25 s)
 
 Scenarios: ``scenarios/leader_follower.toml``, ``scenarios/pursuit_evasion.toml`` and a
 seeded random 16-agent graph (``random_graph_scenario(16, seed=3, t_final=10.0)``; its
@@ -107,9 +107,21 @@ def load(source: tuple[str, str], ov: list[str]):
     return load_scenario(what, ov) if kind == "path" else load_scenario_text(what, "random16", ov)
 
 
+_STRATEGIES: dict = {}
+
+
+def strategy_for(source: tuple[str, str], sc):
+    """The game's solution, once per scenario and process: [trigger] does not enter the game
+    (``Group`` copies the gains, so sharing the object between runs is safe)."""
+    key = (source, sc.seed)
+    if key not in _STRATEGIES:
+        _STRATEGIES[key] = solve(sc)
+    return _STRATEGIES[key]
+
+
 def simulate_point(source: tuple[str, str], p: dict, keep: bool = False):
     sc = load(source, overrides(p))
-    res = simulate(sc, solve(sc))
+    res = simulate(sc, solve(sc) if keep else strategy_for(source, sc))
     s = metrics_mod.summarise(res.t, res.e_true, sc.tolerance)
     norms = np.linalg.norm(res.e_true.reshape(len(res.t), -1), axis=1)
     k0 = int(math.floor((1.0 - TAIL) * len(res.t)))

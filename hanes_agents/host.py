@@ -168,7 +168,8 @@ class Host:
     def _send_batch(self, step: int, bc: np.ndarray, x: np.ndarray) -> None:
         """This process's step message: one per step for all hosted agents (``bc``: who broadcast)."""
         self.host_seq += 1
-        data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x})
+        # only the states that were broadcast travel; the others' entries are heartbeats
+        data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x[bc]})
         self.step_pub.put(data)
 
     @staticmethod
@@ -229,6 +230,7 @@ class Host:
     def _absorb_batch(self, msg: codec.Message) -> None:
         """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
         body = msg.body
+        row = np.cumsum(body["bc"]) - 1  # where agent q's state is in body["x"] (the broadcast ones only)
         for q, a in enumerate(body["ids"]):
             peer = self.peers.get(a)
             if peer is None or a not in self.remote_links:
@@ -239,7 +241,7 @@ class Host:
             if since is not None and msg.step < since:
                 continue  # from before we (re)joined
             peer.max_step = max(peer.max_step, msg.step)
-            peer.buffer.append((msg.step, body["x"][q] if body["bc"][q] else None))
+            peer.buffer.append((msg.step, body["x"][row[q]] if body["bc"][q] else None))
             if self.opts.mode == "realtime":
                 peer.walls.append(msg.wall)
             if a in self.gone and a not in self.dead and msg.step >= self.k_now - self.dmin.get(a, 0) - REJOIN_SLACK:
