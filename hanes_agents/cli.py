@@ -242,7 +242,9 @@ def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
 
 def _zenoh_config_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
-                   help="base Zenoh config (TLS, access control; see deploy/); --connect replaces its endpoints")
+                   help="base Zenoh config (TLS, access control; see deploy/); --connect replaces its endpoints. "
+                        "For hanes run, {cn} and {run} in the path give each process its own: 'certs/{cn}.json5' "
+                        "-> agent-<id>, host-<first id>, recorder, launcher")
 
 
 def _mode_args(p: argparse.ArgumentParser) -> None:

@@ -110,16 +110,25 @@ class _Progress:
             print(file=sys.stderr)
 
 
+def zenoh_config_for(path: Path | None, cn: str, run_id: str) -> Path | None:
+    """The Zenoh config of one process: ``{cn}`` and ``{run}`` in the path are replaced, so
+    ``--zenoh-config 'certs/{cn}.json5'`` gives each process its own certificate (deploy/)."""
+    return Path(str(path).replace("{cn}", cn).replace("{run}", run_id)) if path else None
+
+
 class _ExternalRouter:
     """The launcher's session as a client of routers started elsewhere (``hanes router``)."""
 
-    def __init__(self, opts: RunOptions):
-        self.opts = opts
+    def __init__(self, opts: RunOptions, run_id: str):
+        self.opts, self.run_id = opts, run_id
         self.endpoint = ",".join(opts.connect)
 
     def __enter__(self) -> _ExternalRouter:
+        cfg = zenoh_config_for(self.opts.zenoh_config, "launcher", self.run_id)
+        if cfg is not None and not cfg.exists():
+            raise RunFailed(f"{cfg}: no such Zenoh config (from --zenoh-config {self.opts.zenoh_config})")
         try:
-            self.session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config))
+            self.session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=cfg))
         except Exception as exc:
             raise RunFailed(f"cannot reach the router at {self.endpoint}: {exc}") from None
         return self
@@ -169,7 +178,8 @@ class Launcher:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-        cmd += ["--run", self.run_id, *self._bus_args(), "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
+        cn = f"agent-{g[0]}" if len(g) == 1 else f"host-{g[0]}"  # its identity under access control (deploy/)
+        cmd += ["--run", self.run_id, *self._bus_args(cn), "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
         cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
         # telemetry for the recorder, and for the launcher itself when a process is to be killed
         telemetry = self.opts.record or self.faulty
@@ -184,9 +194,11 @@ class Launcher:
             proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
         return _Child(g, proc, log)
 
-    def _bus_args(self) -> list[str]:
+    def _bus_args(self, cn: str) -> list[str]:
+        """--connect and --zenoh-config for a child whose certificate common name is ``cn``."""
         out = [a for ep in self.endpoints for a in ("--connect", ep)]
-        return out + (["--zenoh-config", str(self.opts.zenoh_config)] if self.opts.zenoh_config else [])
+        cfg = zenoh_config_for(self.opts.zenoh_config, cn, self.run_id)
+        return out + (["--zenoh-config", str(cfg)] if cfg else [])
 
     def _child_of(self, agent: str) -> _Child:
         return next(c for c in reversed(self.children) if agent in c.agents)
@@ -235,7 +247,7 @@ class Launcher:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "record", str(self.opts.scenario_path), "--out", str(self.opts.record)]
-        cmd += ["--run", self.run_id, *self._bus_args()]
+        cmd += ["--run", self.run_id, *self._bus_args("recorder")]
         cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
         for o in self.opts.overrides:
             cmd += ["--set", o]
@@ -395,7 +407,7 @@ class Launcher:
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
         t0 = time.perf_counter()
-        router_cm = _ExternalRouter(self.opts) if self.opts.connect else EmbeddedRouter(lease_ms=self.opts.lease_ms)
+        router_cm = _ExternalRouter(self.opts, self.run_id) if self.opts.connect else EmbeddedRouter(lease_ms=self.opts.lease_ms)
         with router_cm as router:
             s = router.session
             self.session = s
