@@ -83,10 +83,10 @@ CASES = [
     Case("pause realtime silence=0.5", "realtime", "pause", duration=1.5),
     Case("pause realtime silence=0.1", "realtime", "pause", duration=1.5, emergency="silence = 0.1"),
     Case("pause lockstep stall=1.0", "lockstep", "pause", duration=1.5, record=True),
+    # In lockstep the three others run on at 1000+ steps/s once they stop waiting for agent 4:
+    # they finish before it resumes (tried up to t_final = 40 s: a rejoin in 1 of 5 runs), so
+    # these two measure detection and the final error, not a rejoin.
     Case("pause lockstep stall=0.2", "lockstep", "pause", duration=1.5, emergency="stall = 0.2", record=True),
-    # in lockstep the others run ~500 steps/s while agent 4 is stopped: at t_final = 8 s they
-    # are done before it is back, so the rejoin needs a longer run
-    Case("pause lockstep stall=1.0 T=20", "lockstep", "pause", duration=1.5, record=True, t_final=20.0),
 ]
 
 
@@ -227,8 +227,11 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
         wall = rec.index(f"/agents/{NEIGHBOUR}/mode", "wall_time")
         table_ = dict(zip(steps.tolist(), wall.tolist()))
         wall_of = table_.get
+    early = [s["step"] for s in m["mode_switches"] if s["agent"] == NEIGHBOUR and FAULTED in s["lost"] and s["step"] < k_f]
+    if early:
+        r.notes.append(f"agent {NEIGHBOUR} lost agent {FAULTED} before the fault, at step(s) {early}")
     if det is None:
-        r.notes.append("no emergency switch of agent 3")
+        r.notes.append(f"no emergency switch of agent {NEIGHBOUR} at or after the fault")
     else:
         r.det_steps = int(det["step"]) - k_f
         w = wall_of(int(det["step"])) if wall_of else None

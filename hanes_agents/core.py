@@ -107,15 +107,24 @@ def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray, excl
     if plant.M is None:
         out = x.copy()
     elif not len(exclude):
-        return np.einsum("ij,kjn->kin", plant.M, x - ref[:, None, :])
+        # 0 * NaN would spread a missing agent's gap to agents that do not hear it
+        return _unknown_where_used(plant.M, x, np.einsum("ij,kjn->kin", plant.M, np.nan_to_num(x - ref[:, None, :])))
     else:
         adj = np.array(sc.graph.adjacency, dtype=float)
         adj[:, list(exclude)] = 0.0
         adj[list(exclude), :] = 0.0
         M = local_error_matrix(adj, sc.graph.pinning, sc.leaders)
-        out = np.einsum("ij,kjn->kin", M, np.nan_to_num(x - ref[:, None, :]))
+        out = _unknown_where_used(M, x, np.einsum("ij,kjn->kin", M, np.nan_to_num(x - ref[:, None, :])))
     out[:, list(exclude)] = np.nan
     return out
+
+
+def _unknown_where_used(M: np.ndarray, x: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """NaN in e_i exactly where an agent that i's error uses has no state (it was down)."""
+    down = np.isnan(x).any(axis=2)  # (K, N)
+    if down.any():
+        e[(down.astype(float) @ (M != 0).T.astype(float)) > 0] = np.nan
+    return e
 
 
 def reference(sc: Scenario, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:

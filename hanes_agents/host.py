@@ -293,6 +293,7 @@ class Host:
             else:
                 self.dead.add(agent_id)
                 self._mark_gone([agent_id], "liveliness", self.k_now)
+                self.inbox.wake()  # a barrier waiting for it must not sleep on until its next timeout
 
     # -- phases ---------------------------------------------------------------------------
 
@@ -612,8 +613,12 @@ class Host:
             start = time.time()
             late[k] = start - deadline
             self._fault(k)
-            if self.frozen:  # paused in _fault: the next ticks are coasted
+            if self.frozen:  # paused in _fault: this tick and the missed ones are coasted
                 self.frozen = False
+                coast[k] = True
+                grp.coast(k)
+                grp.heard_at[:] = k
+                self._telemetry(grp, k)
                 continue
             self._network(grp, k)
             for jp in grp.jump(k):

@@ -77,6 +77,13 @@ class AsyncInbox:
         except Exception:  # e.g. RuntimeError: Event loop is closed
             self.errors += 1
 
+    def wake(self) -> None:
+        """Wake a waiting consumer now, with or without items (call from the loop's thread),
+        e.g. when something other than a message changed what it waits for."""
+        waiter, self._waiter = self._waiter, None
+        if waiter is not None:
+            _release(waiter)
+
     async def wait(self, timeout: float | None = None, min_items: int = 1) -> bool:
         """Until at least ``min_items`` items are waiting (True) or ``timeout`` passes (False).
 

@@ -475,3 +475,39 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
     while leftovers() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert leftovers() == []
+
+
+def test_hanes_run_spawns_each_process_under_its_own_identity(pki, tmp_path):
+    """`hanes run --connect tls/... --zenoh-config 'DIR/{cn}.json5'`: agents and recorder are
+    started by the launcher, each with its own certificate; the ACL lets every one do its job."""
+    cfg = pki / "any"
+    hanes = [sys.executable, "-m", "hanes_agents.cli"]
+    sets = ["--set", "t_final=3"]
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    ready = tmp_path / "router.ready"
+    with open(tmp_path / "router.log", "wb") as fh:
+        router = subprocess.Popen([*hanes, "router", "--config", str(cfg / "router.json5"), "--listen", ep, "--ready-file", str(ready)],
+                                  stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not ready.exists():
+            assert router.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        run = subprocess.run([*hanes, "run", str(SCENARIO), *sets, "--connect", ep, "--zenoh-config", str(cfg / "{cn}.json5"),
+                              "--out", str(tmp_path / "out"), "--quiet", "--timeout", "60"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert run.returncode == 0, run.stderr
+        m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+        assert m["complete"] and m["processes"] == 4 and m["recorder"]["missing"] == 0
+        sim = subprocess.run([*hanes, "simulate", str(SCENARIO), *sets, "--out", str(tmp_path / "sim")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert sim.returncode == 0
+        assert np.array_equal(np.load(tmp_path / "out" / "trajectory.npz")["x"], np.load(tmp_path / "sim" / "trajectory.npz")["x"])
+        # one placeholder too many is a clear error, not a hang
+        bad = subprocess.run([*hanes, "run", str(SCENARIO), *sets, "--connect", ep, "--zenoh-config", str(cfg / "{cn}-nope.json5"),
+                              "--out", str(tmp_path / "bad"), "--quiet"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert bad.returncode == 1 and "launcher-nope.json5: no such Zenoh config" in bad.stderr
+    finally:
+        if router.poll() is None:
+            os.killpg(router.pid, signal.SIGTERM)
+            router.wait(timeout=10)
+    assert _procs_mentioning(str(tmp_path)) == []
