@@ -235,6 +235,10 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
     else:
         r.det_steps = int(det["step"]) - k_f
         w = wall_of(int(det["step"])) if wall_of else None
+        # lockstep: the neighbour's own log of when it counted agent 4 gone is the direct measure
+        seen = [g["wall"] for g in m["agents"].get(NEIGHBOUR, {}).get("network", []) if g.get("agent") == FAULTED and "wall" in g and g.get("why") != "back"]
+        if case.mode == "lockstep" and seen:
+            w = seen[0]
         r.det_s = None if w is None else w - w_f
     if back is not None:
         k_b = int(back["step"])

@@ -414,7 +414,7 @@ class Host:
             if a not in self.gone:
                 self.gone.add(a)
                 self.since[a] = None
-                self.gone_log.append({"agent": a, "step": k, "why": why})
+                self.gone_log.append({"agent": a, "step": k, "why": why, "wall": time.time()})
 
     def _resubscribe(self) -> None:
         """Declare the step and stop subscriptions again after this process was stopped.
