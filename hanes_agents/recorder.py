@@ -39,6 +39,7 @@ from hanes_bus.session import client_config, open_session
 
 from hanes_bus.faults import LinkFates, link_state
 
+from .recording.blueprint import default_blueprint
 from .recording.rrd_writer import RunRecording, format_event, format_jump, format_mode
 from .simulate import number_jumps
 from .scenario.model import Scenario
@@ -271,7 +272,9 @@ class Recorder:
         session = open_session(client_config(self.connect, file=self.zenoh_config))
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url)
+        W = np.asarray(self.sc.graph.adjacency) > 0
+        links = [link_path(self.sc, int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
+        rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url, blueprint=default_blueprint(ids, links))
         try:
             W = (np.asarray(self.sc.graph.adjacency) > 0)
             for i, j in zip(*np.nonzero(W)):  # each link's configured delay (steps) and loss, at step 0

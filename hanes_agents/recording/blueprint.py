@@ -13,11 +13,11 @@ def _paths(agent_ids: Sequence[str], leaf: str) -> list[str] | str:
     return [f"/agents/{a}/{leaf}" for a in agent_ids]
 
 
-def default_blueprint(agent_ids: Sequence[str]) -> rrb.Blueprint:
-    """Time series of x/u/e/V per agent, the /comm graph and the /events log.
+def default_blueprint(agent_ids: Sequence[str], link_paths: Sequence[str] | None = None) -> rrb.Blueprint:
+    """Time series of x/u/e/V per agent; the /comm graph, the /events log, modes and link states.
 
-    Contents are listed explicitly per agent (rather than a ``*`` wildcard in the
-    middle of a path) so the blueprint only depends on plain entity-path filters.
+    Contents are listed explicitly per agent and link (rather than a ``*`` wildcard in
+    the middle of a path) so the blueprint only depends on plain entity-path filters.
     """
     ids = [str(a) for a in agent_ids]
     series = rrb.Vertical(
@@ -29,6 +29,9 @@ def default_blueprint(agent_ids: Sequence[str]) -> rrb.Blueprint:
     side = rrb.Vertical(
         rrb.GraphView(name="Communication graph", origin="/comm"),
         rrb.TextLogView(name="Events", origin="/events"),
+        rrb.TimeSeriesView(name="Modes (1 = emergency)", origin="/agents", contents=_paths(ids, "mode")),
+        rrb.TimeSeriesView(name="Link states (0 up, 1 lossy, 2 down)", origin="/links",
+                           contents=[f"{p}/state" for p in link_paths] if link_paths else "/links/**"),
     )
     return rrb.Blueprint(
         rrb.Horizontal(series, side, column_shares=[3, 1]),
