@@ -74,6 +74,8 @@ def test_partition_splits_the_graph_and_heals(tmp_path):
     assert len(rec.graph("/comm", step=0)[1]) == 8 and len(rec.graph("/comm", step=600)[1]) == 4
     texts = [t for _, t in rec.texts("/events")]
     assert sum(t.startswith("fault what=outage") for t in texts) == 2 and sum(t.startswith("mode ") for t in texts) == 4
+    assert rec.blueprint_views() == ["Communication graph", "Controls u", "Errors e", "Events", "Link states (0 up, 1 lossy, 2 down)",
+                                     "Modes (1 = emergency)", "States x", "Value functions V"]
     rep = json.loads(hanes("report", str(tmp_path / "run" / "run.rrd"), "--json").stdout)
     assert rep["mode_switch_count"] == 4 and rep["t_conv"] == mr["t_conv"]
     assert wait_no_hosts() == []

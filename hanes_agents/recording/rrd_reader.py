@@ -102,6 +102,21 @@ class Recording:
         """True if the file holds a blueprint store (kind "blueprint") for this app."""
         return any(b.application_id == self.application_id for b in self._blueprints)
 
+    def blueprint_views(self) -> list[str]:
+        """Names of the views in this app's stored blueprint (sorted; empty if there is none)."""
+        names: set[str] = set()
+        reader = RrdReader(str(self.path))
+        for store in reader.blueprints():
+            if store.application_id != self.application_id:
+                continue
+            for chunk in reader.stream(store=store):
+                batch = chunk.to_record_batch()
+                for field, col in zip(batch.schema, batch.columns):
+                    if field.name == "ViewBlueprint:display_name":
+                        for v in col.to_pylist():
+                            names.update(str(x) for x in (v if isinstance(v, list) else [v]) if x is not None)
+        return sorted(names)
+
     def entities(self) -> list[str]:
         """Entity paths with data, excluding Rerun-internal ones (``/__properties``)."""
         return sorted(p for p in self._parts if not p.startswith("/__"))
