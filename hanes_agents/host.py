@@ -20,18 +20,19 @@ Phases of a run:
    the shared seeded decision of :mod:`hanes_bus.link`.
 4. **result**: each agent publishes its trajectory and counters for the launcher, then
    waits for the launcher's ``stop``.
+
+The step loops are in :mod:`hanes_agents.host_loops`, the network layer (message fates,
+lost neighbours, process faults) in :mod:`hanes_agents.host_network`, and the rejoin of a
+restarted process in :mod:`hanes_agents.host_rejoin`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import gc
-import math
 import os
-import signal
 import sys
 import time
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -44,10 +45,13 @@ from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import RunKeys
 from hanes_bus.link import LinkLayer
-from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
+from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
 
 from .core import Group, build_plant
+from .host_loops import StepLoops
+from .host_network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
+from .host_rejoin import Rejoin
 from .nash import solve
 from .nash.coupled import Coupling, coupled_residuals, coupled_sweep
 from .nash.decoupled import decoupled_riccati, local_gains
@@ -57,18 +61,9 @@ from .nash.strategy import Strategy
 from .scenario.model import Scenario
 
 HELLO_PERIOD_S = 0.05
-PROGRESS_PERIOD_S = 0.2
 LAUNCHER_ID = "launcher"  # the launcher's liveliness token: hanes/<run>/alive/launcher
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
-RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
-REJOIN_SLACK = 50  # steps: a gone sender this close behind is waited for again
-FROZEN_S = 1.5  # a gap this long between two looks at the inbox (which wakes every 0.5 s): we were stopped
-COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the process was paused
-
-
-class PeerLost(RuntimeError):
-    """A neighbour this host waits for disappeared (liveliness) or went silent."""
 
 
 @dataclass
@@ -103,7 +98,7 @@ class _Peer:
     nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
 
 
-class Host:
+class Host(NetworkLayer, StepLoops, Rejoin):
     """Runs the agents ``ids`` of ``sc``; :meth:`run` returns when the launcher says stop."""
 
     def __init__(self, sc: Scenario, ids: Sequence[str], opts: Options):
@@ -355,317 +350,6 @@ class Host:
         res = coupled_residuals(game, P)[rows]
         return Strategy("coupled", True, K, P, float(res.max()), r, np.array([]), time.perf_counter() - t0, {"distributed": True, "contraction": monitor.contraction})
 
-    # -- network layer -------------------------------------------------------------------
-
-    def _fault(self, k: int) -> None:
-        """A scheduled process fault at step k: announce it, then SIGKILL or SIGSTOP ourselves.
-
-        The launcher sends SIGCONT after a pause and starts a restart's new process.
-        """
-        f = self.faults_at.pop(k, None)
-        if f is None:
-            return
-        body = {"agents": self.ids, "kind": f.kind, "t": f.t, "duration": f.duration, "wall": time.time()}
-        self._send(self.ids[0], "status", "fault", k, body)  # for the launcher, which resumes or restarts us
-        self._send(self.ids[0], "event", "fault", k, body)  # for the recording (cached)
-        time.sleep(0.05)  # let Zenoh's thread send it
-        os.kill(os.getpid(), signal.SIGSTOP if f.kind == "pause" else signal.SIGKILL)
-        self.frozen = True  # SIGCONT: we are back
-
-    def _network(self, grp: Group, k: int) -> None:
-        """Phase 0: tell the group who is gone, publish its mode switches."""
-        grp.gone[:] = False
-        for a in self.gone:
-            grp.gone[self.id_index[a]] = True
-        for sw in grp.network(k):
-            self._send(sw["agent"], "event", "mode", k, sw)
-
-    def _file(self, a: str, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None) -> None:
-        """Decide the fate of sender a's message sent at step s on each of its links to us."""
-        j = self.id_index[a]
-        for i in self.listeners[j]:
-            d = self.link.decide(j, i, s, count=x is not None)
-            if d.dropped:
-                if x is not None:
-                    self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
-                continue
-            for when, delay in zip(d.arrivals, d.delays):
-                if wall is None:  # lockstep: at a step (a copy that is already late lands now)
-                    if when < k:
-                        self.late += 1
-                    arrivals[max(when, k)].append((self.row_of[i], j, s, x))
-                else:  # real time: released delay * period after it was sent
-                    arrivals.setdefault(None, []).append((wall + delay * self.period, self.row_of[i], j, s, x))
-
-    @staticmethod
-    def _land(grp: Group, items: list, k: int) -> None:
-        """Copies arriving at step k: every one is heard, the states are delivered."""
-        if not items:
-            return
-        rows = np.array([it[0] for it in items])
-        srcs = np.array([it[1] for it in items])
-        grp.hear(rows, srcs, k)
-        st = [it for it in items if it[3] is not None]
-        if st:
-            grp.deliver(np.array([it[0] for it in st]), np.array([it[1] for it in st]), np.array([it[2] for it in st]), np.array([it[3] for it in st]))
-
-    def _mark_gone(self, agents: Sequence[str], why: str, k: int) -> None:
-        for a in agents:
-            if a not in self.gone:
-                self.gone.add(a)
-                self.since[a] = None
-                self.gone_log.append({"agent": a, "step": k, "why": why, "wall": time.time()})
-
-    def _resubscribe(self) -> None:
-        """Declare the step and stop subscriptions again after this process was stopped.
-
-        Measured: after a SIGSTOP longer than the lease, the session reconnects and its
-        publishers and tokens work again, but the subscriptions to the other processes'
-        step keys received nothing more; fresh declarations do.
-        """
-        for key in list(self.host_subs):
-            old = self.host_subs[key]
-            ke = self.keys.host(key) if key != "_stop" else self.keys.control("stop")
-            self.host_subs[key] = self.session.declare_subscriber(ke, self.inbox.handler)
-            old.undeclare()
-        if "_stop" not in self.host_subs:
-            self.host_subs["_stop"] = self.session.declare_subscriber(self.keys.control("stop"), self.inbox.handler)
-
-    async def _catch_up(self, grp: Group, k: int) -> int:
-        """Lockstep, after this process was stopped: the others went on without us.
-
-        The plant does not stop with its controller: coast (last control held, nothing
-        sent) up to the step the in-neighbours are at now, then rejoin from there.
-        """
-        self.frozen = False
-        self._resubscribe()
-        # After a stop longer than the lease the router has dropped our session: Zenoh
-        # reconnects by itself, which takes a moment; wait for fresh steps from a neighbour.
-        t_resume = time.monotonic()
-        deadline = t_resume + RECONNECT_S
-        refreshed = 0.0
-        while time.monotonic() < deadline:
-            if time.monotonic() - refreshed > 0.5:
-                # our own lease ran out while we were stopped, so our session may have reported
-                # everyone's token as gone; ask who is alive now
-                alive = alive_now(self.session, self.keys, timeout=0.5)
-                self.dead = {a for a in self.remote_ids if a not in alive}
-                refreshed = time.monotonic()
-            self._drain()
-            ahead = [p.max_step for a, p in self.peers.items() if a in self.remote_links and a not in self.dead]
-            # every live in-neighbour's messages reach us up to where we stand (they may be
-            # waiting for us) or beyond: the backlog is in
-            if ahead and min(ahead) >= k - 1 and time.monotonic() - t_resume > 0.3:
-                break
-            await self.inbox.wait(0.1)
-        ahead = [p.max_step for a, p in self.peers.items() if a in self.remote_links and a not in self.dead]
-        target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
-        for s_ in range(k, target):
-            grp.coast(s_)
-            self._telemetry(grp, s_)
-        for a, peer in self.peers.items():
-            if a in self.remote_links:
-                peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - self.dmin.get(a, 0)]
-                if a not in self.dead:
-                    self.gone.discard(a)
-                    self.since[a] = target - self.dmin.get(a, 0)
-        grp.heard_at[:] = target
-        self.gone_log.append({"agent": ",".join(self.ids), "step": target, "why": f"resumed: coasted steps {k}..{target - 1}",
-                              "reconnect_s": time.monotonic() - t_resume})
-        return target
-
-    # -- steps ----------------------------------------------------------------------------
-
-    async def _steps(self, grp: Group, k0: int = 0) -> None:
-        """Lockstep from step k0: a conservative barrier on every remote in-neighbour.
-
-        Step k needs sender a's message of step ``k - dmin_a`` (``dmin_a``: the fewest
-        steps any copy takes on a's links to us); every message is decided as soon as it
-        is here and waits in ``arrivals`` for its step.  A sender that is gone (liveliness
-        lost, or the barrier stalled on it for ``emergency.stall`` s) is not waited for
-        until a message of it arrives that is current again.
-        """
-        sc, idx = self.sc, self.idx
-        em = sc.emergency
-        remote = {a: [(j, i) for j, i in lks] for a, lks in self.remote_links.items()}
-        self.dmin = {a: min(self.link.min_delay(j, i) for j, i in lks) for a, lks in remote.items()}
-        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
-        arrivals: dict[int, list] = defaultdict(list)
-        last_progress = 0.0
-        clock = time.perf_counter
-        t_pub = t_wait = 0.0
-        t_start, cpu_start = clock(), time.process_time()
-        stall = em.stall if em.enabled else self.opts.step_timeout
-
-        def waiting(k: int) -> list[str]:
-            return [a for a, d in self.dmin.items()
-                    if a not in self.gone and self.since[a] is not None and k - d >= self.since[a] and self.peers[a].max_step < k - d]
-
-        k = k0 - 1
-        while k + 1 < sc.steps:
-            k += 1
-            self.k_now = k
-            self._fault(k)
-            if self.frozen and remote:
-                k = await self._catch_up(grp, k)
-                if k >= sc.steps:
-                    break
-                self.k_now = k
-            self._network(grp, k)
-            n_ev = len(grp.events)
-            for jp in grp.jump(k):
-                self._send(jp["agent"], "event", "jump", k, jp)
-            for ev in grp.events[n_ev:]:  # scheduled disturbances applied at this step
-                self._send(ev["agent"], "event", "scheduled", k, ev)
-            bc = grp.broadcast(k)
-            t1 = clock()
-            self._send_batch(k, bc, grp.x)  # states, and heartbeats for the agents that did not broadcast
-            t2 = clock()
-            t_pub += t2 - t1
-            for j, i in local:
-                q = self.row_of[j]
-                d = self.link.decide(j, i, k, count=bool(bc[q]))
-                if d.dropped:
-                    if bc[q]:
-                        self.drops.append([j, i, k])
-                    continue
-                for when in d.arrivals:
-                    arrivals[when].append((self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
-            if remote:
-                t3 = clock()
-                while True:
-                    try:
-                        await self._wait(lambda: not waiting(k), f"step {k} from in-neighbours", stall,
-                                         lambda: len({self.peers[a].host for a in waiting(k)}),
-                                         lambda: [a for a in waiting(k) if a in self.dead])
-                        break
-                    except (TimeoutError, PeerLost) as exc:
-                        if not (em.enabled or self.opts.on_peer_loss == "continue"):
-                            raise
-                        self._mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
-                t_wait += clock() - t3
-                for a in remote:
-                    peer = self.peers[a]
-                    for s_, x in peer.buffer:
-                        self._file(a, s_, x, arrivals, k)
-                    peer.buffer.clear()
-            self._land(grp, arrivals.pop(k, []), k)
-            grp.control(k)
-            self._telemetry(grp, k)
-            now = time.monotonic()
-            if now - last_progress > PROGRESS_PERIOD_S:
-                last_progress = now
-                self._status(grp, k)
-                await asyncio.sleep(0)  # let the hello announcer finish its round
-        if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
-            last = sc.steps - 1
-            try:
-                await self._wait(lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone), "the last step messages", stall)
-            except (TimeoutError, PeerLost):
-                pass
-            for a in remote:
-                for s_, x in self.peers[a].buffer:
-                    self._file(a, s_, x, arrivals, sc.steps)
-                self.peers[a].buffer.clear()
-        total = clock() - t_start
-        # where the loop's time went: publishing, waiting at the barrier, everything else
-        # (the control step, decoding and filing messages, the fault decisions)
-        # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
-        self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait, "cpu_s": time.process_time() - cpu_start}
-
-    async def _steps_realtime(self, grp: Group, k0: int = 0) -> dict[str, Any]:
-        """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.
-
-        Every tick publishes a step message (states or heartbeats).  Link delays are
-        injected in wall time: a copy with a delay of d steps is released d * period after
-        it was sent.  A tick that starts more than ``COAST_S`` late (the process was
-        paused) is not computed: the plant flows with the last control
-        (:meth:`Group.coast`) until the clock is caught up.  Returns lateness statistics:
-        lateness = tick start - deadline; a miss is a tick whose work ended after the next
-        deadline.
-        """
-        sc, idx = self.sc, self.idx
-        period = self.period
-        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
-        if k0 == 0:
-            self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
-            await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
-        t0 = self.start_at
-        pending: list[tuple[float, int, int, int, np.ndarray | None]] = []  # (release, row, src, send step, x)
-        late = np.zeros(sc.steps)
-        coast = np.zeros(sc.steps, dtype=bool)
-        missed = coasted = 0
-        last_status = 0.0
-        for k in range(k0, sc.steps):
-            self.k_now = k
-            deadline = t0 + k * period
-            wait = deadline - time.time()
-            if wait > 0:
-                await asyncio.sleep(wait)
-            elif -wait > max(COAST_S, 3 * period):
-                late[k] = -wait
-                coast[k] = True
-                grp.coast(k)
-                grp.heard_at[:] = k  # we were the ones stopped: our neighbours were not silent
-                coasted += 1
-                self._telemetry(grp, k)
-                continue
-            start = time.time()
-            late[k] = start - deadline
-            self._fault(k)
-            if self.frozen:  # paused in _fault: this tick and the missed ones are coasted
-                self.frozen = False
-                coast[k] = True
-                grp.coast(k)
-                grp.heard_at[:] = k
-                self._telemetry(grp, k)
-                continue
-            self._network(grp, k)
-            for jp in grp.jump(k):
-                self._send(jp["agent"], "event", "jump", k, jp)
-            bc = grp.broadcast(k)
-            self._send_batch(k, bc, grp.x)
-            for j, i in local:
-                q = self.row_of[j]
-                d = self.link.decide(j, i, k, count=bool(bc[q]))
-                if d.dropped:
-                    if bc[q]:
-                        self.drops.append([j, i, k])
-                    continue
-                for delay in d.delays:
-                    pending.append((start + delay * period, self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
-            self._drain()
-            got: dict = {}
-            for a, peer in self.peers.items():
-                for (s_, x), w in zip(peer.buffer, peer.walls):
-                    self._file(a, s_, x, got, k, wall=w)
-                peer.buffer.clear()
-                peer.walls.clear()
-            pending += got.get(None, [])
-            now = time.time()
-            due = sorted((p for p in pending if p[0] <= now), key=lambda p: p[3])
-            pending = [p for p in pending if p[0] > now]
-            self._land(grp, [p[1:] for p in due], k)
-            grp.control(k)
-            self._telemetry(grp, k)
-            if time.time() > deadline + period:
-                missed += 1
-            if start - last_status > PROGRESS_PERIOD_S:
-                last_status = start
-                self._status(grp, k)
-        run = late[k0:][~coast[k0:]]  # the ticks computed, not the ones coasted
-        n_ticks = max(1, run.size)
-        return {
-            "period_s": period,
-            "lateness_p50_s": float(np.percentile(run, 50)) if run.size else 0.0,
-            "lateness_p99_s": float(np.percentile(run, 99)) if run.size else 0.0,
-            "lateness_max_s": float(run.max()) if run.size else 0.0,
-            "missed": int(missed),
-            "coasted": int(coasted),
-            "miss_rate": missed / n_ticks,
-            "lateness": late,  # per tick, s (0 before a restart's first step)
-        }
-
     def _status(self, grp: Group, k: int) -> None:
         """Progress for the launcher: this host's step and message counts so far."""
         tot = self.link.totals()
@@ -726,80 +410,6 @@ class Host:
                 await self._wait(lambda: self.stop_requested or not self.launcher_gone, "the launcher to come back", self.opts.launcher_grace, blocking=list)
             except TimeoutError:
                 return  # it is gone: nobody is left to collect the result
-
-    # -- restart --------------------------------------------------------------------------
-
-    def _on_held_query(self, query: zenoh.Query) -> None:  # Zenoh thread
-        """Reply with this process's step and what it holds of every agent (its own included)."""
-        grp = self.grp
-        if grp is None:
-            return
-        try:
-            held = {}
-            for j in range(self.sc.N):
-                q = int(np.argmax(grp.held_step[:, j])) if grp.G else 0
-                held[self.sc.agents[j].id] = [int(grp.held_step[q, j]), grp.held[q, j].copy()]
-            for q, a in enumerate(self.ids):
-                held[a] = [int(self.k_now), grp.x[q].copy()]
-            body = {"step": int(self.k_now), "held": held, "t0": self.start_at}
-            query.reply(self.keys.host(self.host_id, "held"), codec.encode("held", self.host_id, 1, self.k_now, self.k_now * self.sc.dt, body))
-        except Exception as exc:  # never into Zenoh's thread
-            print(f"hanes host: held query failed: {exc}", file=sys.stderr)
-
-    def _resync(self, grp: Group) -> int:
-        """A restarted process joins the run: the step it starts at, and the states it starts from.
-
-        Asks every process (queryable ``host/*/held``) for its step and what it holds; our
-        agents restart from the freshest value anyone holds of them (the plant did not stop),
-        and their neighbours' values are the freshest held too.  Starts two steps after the
-        newest step reported, so the messages it waits for are sent after it subscribed.
-        """
-        sc, k = self.sc, self.keys
-        best: dict[str, tuple[int, np.ndarray]] = {}
-        newest = -1
-        t0 = None
-        deadline = time.monotonic() + self.opts.startup_timeout
-        while newest < 0 and time.monotonic() < deadline:
-            replies = self.session.get(f"hanes/{k.run_id}/host/*/held", target=zenoh.QueryTarget.ALL,
-                                       consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
-            for reply in replies:
-                if reply.ok is None:
-                    continue
-                msg = self.decoder.try_decode(reply.ok.payload.to_bytes())
-                if msg is None or msg.sender in self.ids:
-                    continue
-                newest = max(newest, int(msg.body["step"]))
-                t0 = msg.body.get("t0") if msg.body.get("t0") is not None else t0
-                for a, (s_, x) in msg.body["held"].items():
-                    if s_ >= 0 and (a not in best or s_ > best[a][0]):
-                        best[a] = (int(s_), np.asarray(x, dtype=float))
-            if newest < 0:
-                time.sleep(0.2)
-        if newest < 0:
-            raise TimeoutError("no running agent process answered (host/*/held): nothing to rejoin")
-        k0 = min(newest + 2, sc.steps - 1)
-        if self.opts.mode == "realtime":
-            if t0 is None:
-                raise TimeoutError("the running processes did not report the run's start time")
-            self.start_at = t0
-            k0 = min(int(math.ceil((time.time() - t0) / self.period)) + 2, sc.steps - 1)
-        for q, a in enumerate(self.ids):
-            if a in best:
-                grp.x[q] = best[a][1]
-                grp.x_hat[q] = best[a][1]
-        for j, a in enumerate(x.id for x in sc.agents):
-            if a in best:
-                grp.held[:, j] = best[a][1]
-                grp.held_step[:, j] = best[a][0]
-        grp.heard_at[:] = k0
-        for a in self.since:
-            self.since[a] = k0 - self.dmin_of(a)
-        self.first_step = k0
-        self.gone_log.append({"agent": ",".join(self.ids), "step": k0, "why": f"rejoined (restart {self.opts.rejoin})"})
-        return k0
-
-    def dmin_of(self, a: str) -> int:
-        return min(self.link.min_delay(j, i) for j, i in self.remote_links[a])
 
     # -- main -----------------------------------------------------------------------------
 
