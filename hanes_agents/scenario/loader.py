@@ -7,22 +7,17 @@ and the reason.  See ``docs/scenario-format.md`` for the format.
 
 from __future__ import annotations
 
-import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from hanes_bus.faults import AGENT_FAULT_KINDS, JITTER_KINDS, AgentFault, FaultModel, GilbertElliott, LinkFault, Outage
-
 from ..graph import unreachable_from_reference
 from ..lti import uncontrollable_unstable_modes
-from .errors import ScenarioError, agent_path, join, suggest, unknown_key
+from .errors import ScenarioError, agent_path
 from .model import (
-    LEADER_POLICIES,
-    Emergency,
     CONSTRAINT_KINDS,
     CONSTRAINT_LEVELS,
     CONSTRAINT_SETS,
@@ -48,9 +43,10 @@ from .model import (
     Scenario,
     Trigger,
 )
+from .faults_section import emergency_section, faults_section
 from .overrides import apply_overrides, blame
+from .table import REQUIRED, Table, _agent_ref, _choice, _describe, _unknown_id
 
-REQUIRED: Any = object()  # sentinel default: the key must be present
 
 TOP_KEYS = ("name", "description", "dt", "t_final", "seed", "game", "defaults", "agents", "graph",
             "cost", "reference", "hybrid", "trigger", "events", "metrics", "faults", "emergency")
@@ -67,170 +63,6 @@ KIND_LEVEL = {"threshold": "agent", "max_gap": "pair", "value_budget": "global"}
 KIND_PARAMS = {"threshold": ("mu", "band"), "max_gap": ("bound",), "value_budget": ("budget", "share")}
 SYM_TOL = 1e-12  # relative asymmetry / negative-eigenvalue tolerance
 COND_MAX = 1e12  # R beyond this condition number is treated as singular
-
-
-def _describe(v: Any) -> str:
-    """A raw TOML value as a user would call it."""
-    if isinstance(v, bool):
-        return f"boolean {str(v).lower()}"
-    if isinstance(v, str):
-        return f"string '{v}'"
-    if isinstance(v, int):
-        return f"integer {v}"
-    if isinstance(v, float):
-        return f"float {v:g}"
-    if isinstance(v, list):
-        return "an array"
-    if isinstance(v, dict):
-        return "a table"
-    return type(v).__name__
-
-
-def _bounds(x: float, gt=None, ge=None, lt=None, le=None) -> str | None:
-    """Why ``x`` violates the bounds, or None."""
-    lo, lo_open = (gt, True) if gt is not None else (ge, False)
-    hi, hi_open = (lt, True) if lt is not None else (le, False)
-    bad = (lo is not None and (x <= lo if lo_open else x < lo)) or (hi is not None and (x >= hi if hi_open else x > hi))
-    if not bad:
-        return None
-    if lo is not None and hi is not None:
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-        return f"must lie in {rng}, got {x:g}"
-    if lo is not None:
-        return f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}"
-    return f"must be {'<' if hi_open else '<='} {hi:g}, got {x:g}"
-
-
-def _choice(value: str, choices: Iterable[str]) -> str:
-    choices = list(choices)
-    return f"must be one of {', '.join(repr(c) for c in choices)}, got '{value}'{suggest(value, choices)}"
-
-
-def _unknown_id(value: str, ids: Sequence[str]) -> str:
-    return f"no agent with id '{value}'{suggest(value, ids)}; ids: {', '.join(repr(i) for i in ids)}"
-
-
-class Table:
-    """One raw TOML table plus its path, so every typed read can name the field it failed on.
-
-    ``where`` maps keys to a different path: an agent's values inherited from
-    ``[defaults]`` are reported as ``defaults.KEY``, where the user wrote them.
-    """
-
-    def __init__(self, data: dict, path: str, file: str, where: dict[str, str] | None = None) -> None:
-        self.data, self.path, self.file, self.where = data, path, file, where or {}
-
-    def __contains__(self, key: str) -> bool:
-        return key in self.data
-
-    def field(self, key: str | None) -> str:
-        if key is None:
-            return self.path
-        return self.where.get(key) or join(self.path, key)
-
-    def error(self, key: str | None, reason: str) -> ScenarioError:
-        return ScenarioError(self.file, self.field(key), reason)
-
-    def check_keys(self, allowed: Iterable[str]) -> None:
-        allowed = tuple(allowed)
-        for key in self.data:
-            if key not in allowed:
-                raise self.error(key, unknown_key(key, allowed))
-
-    def raw(self, key: str, default: Any) -> Any:
-        if key in self.data:
-            return self.data[key]
-        if default is REQUIRED:
-            raise self.error(key, "required")
-        return default
-
-    def table(self, key: str) -> Table:
-        v = self.raw(key, {})
-        if not isinstance(v, dict):
-            raise self.error(key, f"expected a table, got {_describe(v)}")
-        return Table(v, self.field(key), self.file)
-
-    def tables(self, key: str, required: bool = False) -> list[Table]:
-        v = self.raw(key, REQUIRED if required else [])
-        if not isinstance(v, list) or not all(isinstance(e, dict) for e in v):
-            raise self.error(key, f"expected an array of tables ([[{key}]]), got {_describe(v)}")
-        return [Table(e, join(self.field(key), i), self.file) for i, e in enumerate(v)]
-
-    # -- scalars ---------------------------------------------------------------------
-    def get_str(self, key: str, default: Any, choices: Iterable[str] | None = None) -> str:
-        v = self.raw(key, default)
-        if not isinstance(v, str):
-            raise self.error(key, f"expected a string, got {_describe(v)}")
-        if choices is not None and v not in choices:
-            raise self.error(key, _choice(v, choices))
-        return v
-
-    def get_bool(self, key: str, default: Any) -> bool:
-        v = self.raw(key, default)
-        if not isinstance(v, bool):
-            raise self.error(key, f"expected a boolean (true or false), got {_describe(v)}")
-        return v
-
-    def get_int(self, key: str, default: Any, **bounds: float) -> int:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {_describe(v)}")
-        if (why := _bounds(v, **bounds)) is not None:
-            raise self.error(key, why)
-        return v
-
-    def get_float(self, key: str, default: Any, **bounds: float) -> float:
-        x = _number(self.raw(key, default), self.file, self.field(key))
-        if (why := _bounds(x, **bounds)) is not None:
-            raise self.error(key, why)
-        return x
-
-    # -- arrays ----------------------------------------------------------------------
-    def vector(self, key: str, default: Any, length: int, what: str = "") -> np.ndarray:
-        """A flat list of ``length`` numbers (a bare number when ``length`` is 1)."""
-        v = self.raw(key, default)
-        if isinstance(v, np.ndarray):
-            return v
-        f = self.field(key)
-        if not isinstance(v, list):
-            if length == 1 and not isinstance(v, (dict, str)):
-                return np.array([_number(v, self.file, f)])
-            raise self.error(key, f"expected an array of {length} numbers, got {_describe(v)}")
-        if len(v) != length:
-            raise self.error(key, f"wrong length: expected {length}{what} entries, got {len(v)}")
-        return np.array([_number(x, self.file, join(f, i)) for i, x in enumerate(v)])
-
-    def matrix(self, key: str, default: Any, rows: int | None = None, cols: int | None = None,
-               what: str = "") -> np.ndarray:
-        """A nested list (one inner list per row); a bare number is a 1 x 1 matrix."""
-        v = self.raw(key, default)
-        if isinstance(v, np.ndarray):
-            return v
-        f = self.field(key)
-        if not isinstance(v, list):
-            if isinstance(v, (dict, str)):
-                raise self.error(key, f"expected a matrix (array of rows), got {_describe(v)}")
-            v = [[v]]
-        if not v or not all(isinstance(r, list) for r in v):
-            raise self.error(key, "expected a matrix as a nonempty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]"
-                             + ("; a flat list is not a matrix (write [[a], [b]] for a column)" if v else ""))
-        if len({len(r) for r in v}) != 1 or not v[0]:
-            raise self.error(key, f"rows must be nonempty and equally long, got lengths {[len(r) for r in v]}")
-        M = np.array([[_number(x, self.file, f"{f}[{i}][{j}]") for j, x in enumerate(r)] for i, r in enumerate(v)])
-        if (rows is not None and M.shape[0] != rows) or (cols is not None and M.shape[1] != cols):
-            want = f"{rows if rows is not None else '*'} x {cols if cols is not None else '*'}"
-            raise self.error(key, f"wrong shape: expected {want}{what}, got {M.shape[0]} x {M.shape[1]}")
-        return M
-
-
-def _number(v: Any, file: str, field: str) -> float:
-    # bool is an int subclass in Python; TOML users never mean true == 1.
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ScenarioError(file, field, f"expected a number, got {_describe(v)}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise ScenarioError(file, field, f"must be finite, got {v}")
-    return x
 
 
 def _symmetric(t: Table, key: str, M: np.ndarray, name: str) -> np.ndarray:
@@ -260,23 +92,6 @@ def _roles(t: Table, key: str) -> tuple[str, ...]:
         if r not in ROLES:
             raise t.error(key, _choice(r, ROLES))
     return tuple(v)
-
-
-def _agent_ref(t: Table, key: str, ids: Sequence[str]) -> int:
-    """Index of the agent named by ``t[key]`` (ids may be written as integers, like in [[agents]])."""
-    v = t.raw(key, REQUIRED)
-    if isinstance(v, bool) or not isinstance(v, (str, int)):
-        raise t.error(key, f"expected an agent id, got {_describe(v)}")
-    if str(v) not in ids:
-        raise t.error(key, _unknown_id(str(v), ids))
-    return ids.index(str(v))
-
-
-def _id_index(t: Table, field: str, v: str, ids: Sequence[str]) -> int:
-    """Index of agent id ``v`` found inside a list at ``t[field]``."""
-    if v not in ids:
-        raise t.error(field, _unknown_id(v, ids))
-    return ids.index(v)
 
 
 def _kind_params(t: Table, kind: str, params: dict[str, tuple[str, ...]]) -> None:
@@ -470,7 +285,7 @@ def _reference(top: Table, n: int, gtype: str) -> Reference:
                      feedforward=t.get_bool("feedforward", True), **params)
 
 
-# -- hybrid, trigger, events, faults ------------------------------------------------------
+# -- hybrid, trigger, events (faults: faults_section.py) -----------------------------------
 def _constraint(t: Table, N: int) -> Constraint:
     every = sorted({p for ps in KIND_PARAMS.values() for p in ps})
     t.check_keys(("level", "kind", "set", "roles", *every))
@@ -541,139 +356,6 @@ def _events(top: Table, ids: list[str], n: int, t_final: float) -> tuple[Event, 
     return tuple(events)
 
 
-LINK_KEYS = ("delay", "jitter", "jitter_dist", "loss", "burst", "duplicate", "reorder", "reorder_gap")
-
-
-def _burst(t: Table, default: GilbertElliott | None) -> GilbertElliott | None:
-    if "burst" not in t:
-        return default
-    b = t.table("burst")
-    b.check_keys(("p", "r", "loss_bad", "loss_good"))
-    base = default or GilbertElliott(0.0, 1.0)
-    p = b.get_float("p", REQUIRED if default is None else base.p, ge=0, le=1)
-    r = b.get_float("r", REQUIRED if default is None else base.r, gt=0, le=1)
-    return GilbertElliott(p=p, r=r, loss_bad=b.get_float("loss_bad", base.loss_bad, ge=0, le=1),
-                          loss_good=b.get_float("loss_good", base.loss_good, ge=0, le=1))
-
-
-def _link_fault(t: Table, default: LinkFault) -> LinkFault:
-    loss = t.get_float("loss", default.loss, ge=0, le=1)
-    burst = _burst(t, default.burst)
-    if "loss" in t and "burst" in t and loss > 0:
-        raise t.error("burst", "set either loss (Bernoulli) or burst (Gilbert-Elliott), not both")
-    if "loss" in t and "burst" not in t:
-        burst = None  # a link's own Bernoulli loss replaces an inherited burst model
-    elif "burst" in t and "loss" not in t:
-        loss = 0.0
-    return LinkFault(
-        delay=t.get_float("delay", default.delay, ge=0), jitter=t.get_float("jitter", default.jitter, ge=0),
-        jitter_dist=t.get_str("jitter_dist", default.jitter_dist, JITTER_KINDS), loss=loss, burst=burst,
-        duplicate=t.get_float("duplicate", default.duplicate, ge=0, le=1),
-        reorder=t.get_float("reorder", default.reorder, ge=0, le=1),
-        reorder_gap=t.get_float("reorder_gap", default.reorder_gap, gt=0),
-    )
-
-
-def _window(t: Table, dt: float, t_final: float) -> tuple[int, int]:
-    start = t.get_float("start", REQUIRED, ge=0)
-    end = t.get_float("end", REQUIRED, gt=0)
-    if end <= start:
-        raise t.error("end", f"must be > start = {start:g}, got {end:g}")
-    if start > t_final:
-        raise t.error("start", f"must be <= t_final = {t_final:g}, got {start:g}")
-    return int(round(start / dt)), int(round(end / dt))
-
-
-def _outage(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final: float) -> Outage:
-    t.check_keys(("name", "start", "end", "links", "bidirectional", "groups"))
-    start, end = _window(t, dt, t_final)
-    graph_links = {(int(j), int(i)) for i, j in zip(*np.nonzero(adjacency > 0)) if i != j}
-    links: set[tuple[int, int]] = set()
-    if ("links" in t) == ("groups" in t):
-        raise t.error(None, "give exactly one of links (a list of [from, to] pairs) or groups (a partition)")
-    if "links" in t:
-        pairs = t.raw("links", REQUIRED)
-        if not isinstance(pairs, list) or not pairs:
-            raise t.error("links", "must be a non-empty list of [from, to] pairs of agent ids")
-        both = t.get_bool("bidirectional", True)
-        for q, pair in enumerate(pairs):
-            if not (isinstance(pair, list) and len(pair) == 2):
-                raise t.error(f"links[{q}]", f"must be a [from, to] pair of agent ids, got {_describe(pair)}")
-            a, b = (_id_index(t, f"links[{q}]", str(v), ids) for v in pair)
-            want = [(a, b), (b, a)] if both else [(a, b)]
-            hit = [lk for lk in want if lk in graph_links]
-            if not hit:
-                raise t.error(f"links[{q}]", f"no link between '{ids[a]}' and '{ids[b]}' in the graph")
-            links.update(hit)
-    else:
-        if "bidirectional" in t:
-            raise t.error("bidirectional", "only for links (a partition cuts both directions)")
-        groups = t.raw("groups", REQUIRED)
-        if not isinstance(groups, list) or len(groups) < 2 or not all(isinstance(g, list) and g for g in groups):
-            raise t.error("groups", "must list at least two non-empty groups of agent ids, e.g. [[\"a\", \"b\"], [\"c\"]]")
-        side: dict[int, int] = {}
-        for gq, group in enumerate(groups):
-            for q, v in enumerate(group):
-                i = _id_index(t, f"groups[{gq}][{q}]", str(v), ids)
-                if i in side:
-                    raise t.error(f"groups[{gq}][{q}]", f"agent '{ids[i]}' is in two groups")
-                side[i] = gq
-        rest = len(groups)  # agents left out form one more group
-        links = {(a, b) for a, b in graph_links if side.get(a, rest) != side.get(b, rest)}
-        if not links:
-            raise t.error("groups", "cuts no link of the graph")
-    return Outage(start=start, end=end, links=frozenset(links), name=t.get_str("name", f"outage {t.path}"))
-
-
-def _agent_fault(t: Table, ids: list[str], t_final: float) -> AgentFault:
-    t.check_keys(("agent", "kind", "t", "duration"))
-    kind = t.get_str("kind", REQUIRED, AGENT_FAULT_KINDS)
-    at = t.get_float("t", REQUIRED, ge=0)
-    if at > t_final:
-        raise t.error("t", f"must be <= t_final = {t_final:g}, got {at:g}")
-    if kind == "crash":
-        if "duration" in t:
-            raise t.error("duration", "not for a crash (a crashed agent stays down; use kind = \"restart\")")
-        duration = 0.0
-    else:
-        duration = t.get_float("duration", REQUIRED, gt=0)
-    return AgentFault(agent=_agent_ref(t, "agent", ids), kind=kind, t=at, duration=duration)
-
-
-def _faults(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final: float) -> FaultModel:
-    t.check_keys(("default", "links", "outages", "agents"))
-    d = t.table("default")
-    d.check_keys(LINK_KEYS)
-    default = _link_fault(d, LinkFault())
-    overrides: dict[tuple[int, int], LinkFault] = {}
-    seen: dict[tuple[int, int], str] = {}
-    for link in t.tables("links"):
-        link.check_keys(("from", "to") + LINK_KEYS)
-        src, dst = _agent_ref(link, "from", ids), _agent_ref(link, "to", ids)
-        if adjacency[dst, src] <= 0:
-            raise link.error(None, f"no link '{ids[src]}' -> '{ids[dst]}' in the graph: agent '{ids[dst]}' does not "
-                                   f"hear agent '{ids[src]}' (graph.adjacency[{dst}][{src}] = 0)")
-        if (src, dst) in seen:
-            raise link.error(None, f"duplicate link '{ids[src]}' -> '{ids[dst]}' (also {seen[src, dst]})")
-        seen[src, dst] = link.path
-        overrides[src, dst] = _link_fault(link, default)
-    outages = tuple(_outage(o, ids, adjacency, dt, t_final) for o in t.tables("outages"))
-    agent_faults = tuple(sorted((_agent_fault(a, ids, t_final) for a in t.tables("agents")), key=lambda f: f.t))
-    return FaultModel(default=default, overrides=overrides, outages=outages, agent_faults=agent_faults)
-
-
-def _emergency(t: Table, dt: float, faults: FaultModel) -> Emergency:
-    t.check_keys(("enabled", "silence", "stall", "leader"))
-    em = Emergency(enabled=t.get_bool("enabled", True), silence=t.get_float("silence", 0.5, gt=0),
-                   stall=t.get_float("stall", 1.0, gt=0), leader=t.get_str("leader", "hold", LEADER_POLICIES))
-    links = [faults.default, *faults.overrides.values()]
-    slowest = max(lf.delay + (3 * lf.jitter if lf.jitter_dist == "normal" else lf.jitter) + (lf.reorder_gap if lf.reorder else 0) for lf in links)
-    if em.enabled and em.silence / dt <= slowest:
-        raise t.error("silence", f"must exceed the slowest link delay ({slowest:g} steps = {slowest * dt:g} s), "
-                                 f"or every delayed link would count as silent; got {em.silence:g} s")
-    return em
-
-
 # -- entry points ---------------------------------------------------------------------------
 def _build(raw: dict, file: str) -> Scenario:
     top = Table(raw, "", file)
@@ -690,7 +372,7 @@ def _build(raw: dict, file: str) -> Scenario:
     graph = _graph(top.table("graph"), agents, gtype)
     metrics = top.table("metrics")
     metrics.check_keys(("tolerance",))
-    faults = _faults(top.table("faults"), ids, graph.adjacency, dt, t_final)
+    faults = faults_section(top.table("faults"), ids, graph.adjacency, dt, t_final)
     return Scenario(
         name=top.get_str("name", Path(file).stem),
         path=file,
@@ -705,7 +387,7 @@ def _build(raw: dict, file: str) -> Scenario:
         trigger=_trigger(top.table("trigger")),
         events=_events(top, ids, agents[0].n, t_final),
         faults=faults,
-        emergency=_emergency(top.table("emergency"), dt, faults),
+        emergency=emergency_section(top.table("emergency"), dt, faults),
         tolerance=metrics.get_float("tolerance", 0.05, gt=0),
         description=top.get_str("description", ""),
     )
