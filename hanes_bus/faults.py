@@ -273,9 +273,13 @@ class Fates:
         if self.lost[q]:
             return []
         s = int(self.steps[q])
-        out = [s + lockstep_steps(self.delay[q])]
-        if not math.isnan(self.copy_delay[q]):
-            out.append(s + lockstep_steps(self.copy_delay[q]))
+        # Python's round() is round-half-even like np.rint: the same steps as lockstep_steps,
+        # without numpy's per-call overhead on scalars
+        d = float(self.delay[q])
+        out = [s + (int(round(d)) if d > 0 else 0)]
+        c = float(self.copy_delay[q])
+        if not math.isnan(c):
+            out.append(s + (int(round(c)) if c > 0 else 0))
         return out
 
 

@@ -22,6 +22,7 @@ EventCallback = Callable[[str, int, int, int, int], None]  # (kind, src, dst, se
 # One scalar fault decision costs ~20 us of numpy overhead, a vector of BLOCK steps
 # about the same, so decisions are drawn per link in blocks of BLOCK steps.
 BLOCK = 256
+_NO_DELAY = (0.0,)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +65,7 @@ class LinkLayer:
         self._stats: dict[tuple[int, int], LinkStats] = {}
         self._links: dict[tuple[int, int], _faults.LinkFates] = {}
         self._blocks: dict[tuple[int, int], tuple[int, _faults.Fates]] = {}  # newest block per link
+        self._trivial: dict[tuple[int, int], bool] = {}
 
     def fates_of(self, src: int, dst: int) -> _faults.LinkFates:
         lf = self._links.get((src, dst))
@@ -76,6 +78,14 @@ class LinkLayer:
         return self.faults.link(src, dst).min_delay_steps()
 
     def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
+        trivial = self._trivial.get((src, dst))
+        if trivial is None:  # a perfect link without outages: every copy arrives at once
+            trivial = self._trivial[(src, dst)] = self.faults.link(src, dst).is_perfect and not self.faults.has_outage(src, dst)
+        if trivial:
+            out = Delivery(False, _NO_DELAY, (send_step,))
+            if count:
+                self._count(src, dst, send_step, out)
+            return out
         f, q = self._block(src, dst, send_step)
         if f.lost[q]:
             out = Delivery(True, (), ())
