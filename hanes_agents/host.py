@@ -126,6 +126,7 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.launcher_gone = False
+        self.launcher_seen = False  # a launcher's token was seen: someone collects the result
         self.start_at: float | None = None
         self.dead: set[str] = set()  # remote agents whose liveliness token is gone
         self.gone: set[str] = set()  # remote agents not waited for (dead, or the barrier stalled on them)
@@ -282,6 +283,7 @@ class Host(NetworkLayer, StepLoops, Rejoin):
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
         if agent_id == LAUNCHER_ID:
             self.launcher_gone = not alive
+            self.launcher_seen = self.launcher_seen or alive
         elif agent_id in self.remote_ids:
             if alive:
                 self.dead.discard(agent_id)
@@ -401,6 +403,15 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         publisher's cache, so wait ``launcher_grace`` s for the launcher to come back.
         """
         while True:
+            if not self.launcher_seen:  # agents started by hand and no `hanes run` to collect: do not wait an hour
+                try:
+                    await self._wait(lambda: self.stop_requested or self.launcher_seen, "a launcher", self.opts.startup_timeout, blocking=list)
+                except TimeoutError:
+                    print(f"hanes host {','.join(self.ids)}: no launcher (hanes run) appeared within {self.opts.startup_timeout:g} s "
+                          "to collect the result; leaving (a recorder, if one ran, has the run)", file=sys.stderr)
+                    return
+                if self.stop_requested:
+                    return
             await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)
             if self.stop_requested:
                 return
