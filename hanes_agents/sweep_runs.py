@@ -1,0 +1,279 @@
+"""``hanes sweep``: executing runs — the two engines, worker processes, interruption and progress.
+
+Engine ``run`` starts a ``hanes run`` subprocess per run (each in a session of its own,
+so a stop reaches its agent processes too); engine ``simulate`` calls
+``experiment.run_reference`` in a process pool.  Both call ``done(task, result)`` as runs
+finish and, on :class:`Interrupted`, stop everything they started before re-raising.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from .sweep_grid import Task
+from .sweep_resume import metrics_complete, read_json
+
+STDERR_TAIL = 20  # lines of a failed run's stderr kept in run.json and echoed
+KILL_GRACE = 15.0  # s a `hanes run` child gets after SIGTERM (it stops its own agents in ~5 s)
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the sweep."""
+
+
+def _tail(path: Path, n: int = STDERR_TAIL) -> list[str]:
+    try:
+        return path.read_text(errors="replace").rstrip().splitlines()[-n:]
+    except OSError:
+        return []
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every live descendant of ``pid`` (Linux /proc; empty elsewhere)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for e in entries:
+        if not e.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{e}/stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rpartition(")")[2].split()[1])
+        children.setdefault(ppid, []).append(int(e))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _is_hanes(pid: int) -> bool:
+    try:
+        return b"hanes_agents" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop_processes(procs: Sequence[subprocess.Popen], grace: float = KILL_GRACE) -> None:
+    """SIGTERM every process's group, wait up to ``grace`` s, then SIGKILL what is left — and their agents.
+
+    A ``hanes run`` child stops its agent processes itself on SIGTERM; the agents run in
+    sessions of their own, so their pids are noted first and any that outlive their
+    launcher are killed too.
+    """
+    procs = [p for p in procs if p.poll() is None]
+    offspring = {p.pid: _descendants(p.pid) for p in procs}
+    for p in procs:
+        _signal_group(p.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            offspring[p.pid] = sorted(set(offspring[p.pid]) | set(_descendants(p.pid)))
+            _signal_group(p.pid, signal.SIGKILL)
+            p.wait()
+    time.sleep(0.2)
+    for pids in offspring.values():
+        for pid in pids:
+            if _is_hanes(pid):
+                _signal_group(pid, signal.SIGKILL)  # agents lead their own process groups
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+
+
+def _child_env() -> dict[str, str]:
+    """The environment for ``python -m hanes_agents.cli``: this package importable from any cwd."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+class RunEngine:
+    """``hanes run`` subprocesses, at most ``workers`` at a time (threads wait on them)."""
+
+    def __init__(self, scenario: Path, workers: int, agents_per_process: int, timeout: float | None, watchdog: float):
+        self.scenario, self.workers = scenario, workers
+        self.agents_per_process, self.timeout, self.watchdog = agents_per_process, timeout, watchdog
+        self.stopping = threading.Event()
+        self.lock = threading.Lock()
+        self.procs: set[subprocess.Popen] = set()
+        self.env = _child_env()
+
+    def command(self, task: Task) -> list[str]:
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(self.scenario), "--out", str(task.dir), "--no-record", "--quiet"]
+        cmd += ["--agents-per-process", str(self.agents_per_process)]
+        if self.timeout is not None:
+            cmd += ["--timeout", repr(self.timeout)]
+        for o in task.overrides:
+            cmd += ["--set", o]
+        return cmd
+
+    def run_one(self, task: Task) -> dict[str, Any]:
+        if self.stopping.is_set():
+            return {"status": "incomplete", "returncode": None, "elapsed_s": 0.0, "note": "not started (interrupted)"}
+        t0 = time.monotonic()
+        with open(task.dir / "stdout.txt", "wb") as out, open(task.dir / "stderr.txt", "wb") as err:
+            proc = subprocess.Popen(self.command(task), stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True, env=self.env)
+        with self.lock:
+            self.procs.add(proc)
+        note = None
+        try:
+            if self.stopping.is_set():
+                stop_processes([proc])
+            try:
+                rc = proc.wait(timeout=self.watchdog)
+            except subprocess.TimeoutExpired:
+                note = f"no exit within the sweep's watchdog of {self.watchdog:.0f} s; killed"
+                stop_processes([proc])
+                rc = proc.wait()
+        finally:
+            with self.lock:
+                self.procs.discard(proc)
+        out = {"returncode": rc, "elapsed_s": time.monotonic() - t0, "note": note}
+        if rc == 0 and metrics_complete(read_json(task.dir / "metrics.json")):
+            out["status"] = "ok"
+        else:
+            out["status"] = "incomplete" if self.stopping.is_set() else "failed"
+            out["stderr_tail"] = _tail(task.dir / "stderr.txt")
+        return out
+
+    def execute(self, tasks: Sequence[Task], done) -> None:
+        from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+        pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="sweep")
+        futs = {pool.submit(self.run_one, t): t for t in tasks}
+        try:
+            pending = set(futs)
+            while pending:
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    done(futs[f], f.result())
+        except Interrupted:
+            self.stopping.set()
+            for f in futs:
+                f.cancel()
+            with self.lock:
+                procs = list(self.procs)
+            print(f"\nsweep: interrupted; stopping {len(procs)} run(s)", file=sys.stderr, flush=True)
+            stop_processes(procs)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep decides; Ctrl-C must not spray tracebacks
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str, Any]:
+    """One reference run in a worker process (``hanes simulate`` without the printing)."""
+    import traceback
+
+    t0 = time.monotonic()
+    out = Path(out_dir)
+    try:
+        from .experiment import run_reference
+        from .scenario import load_scenario
+
+        run_reference(load_scenario(Path(scenario), overrides), out)
+    except Exception:  # noqa: BLE001 - recorded as a failed run, the sweep goes on
+        (out / "stderr.txt").write_text(traceback.format_exc())
+        return {"status": "failed", "returncode": 1, "elapsed_s": time.monotonic() - t0, "stderr_tail": _tail(out / "stderr.txt")}
+    return {"status": "ok", "returncode": 0, "elapsed_s": time.monotonic() - t0}
+
+
+class SimulateEngine:
+    """``experiment.run_reference`` in a pool of worker processes."""
+
+    def __init__(self, scenario: Path, workers: int):
+        self.scenario, self.workers = scenario, workers
+
+    def execute(self, tasks: Sequence[Task], done) -> None:
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_init)
+        futs = {pool.submit(simulate_one, str(self.scenario), t.overrides, str(t.dir)): t for t in tasks}
+        try:
+            pending = set(futs)
+            while pending:
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    try:
+                        res = f.result()
+                    except Exception as exc:  # noqa: BLE001 - a worker died (e.g. killed, out of memory)
+                        msg = f"worker failed: {type(exc).__name__}: {exc}"
+                        (futs[f].dir / "stderr.txt").write_text(msg + "\n")
+                        res = {"status": "failed", "returncode": None, "elapsed_s": None, "stderr_tail": [msg]}
+                    done(futs[f], res)
+        except Interrupted:
+            for f in futs:
+                f.cancel()
+            print("\nsweep: interrupted; stopping the workers", file=sys.stderr, flush=True)
+            for p in list((getattr(pool, "_processes", None) or {}).values()):
+                p.terminate()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def default_workers(engine: str) -> int:
+    """``run``: half the cores (each run is a launcher plus one process per agent); ``simulate``: all cores."""
+    cpus = os.cpu_count() or 1
+    return max(1, cpus // 2) if engine == "run" else cpus
+
+
+class Progress:
+    """``sweep 7/36 runs  (2 failed)  eta 40 s`` on stderr: in place on a terminal, every ~10 % otherwise."""
+
+    def __init__(self, total: int, already: int, todo: int):
+        self.total, self.count, self.todo = total, already, todo
+        self.ran = self.failed = 0
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self.last_decile = 0
+
+    def line(self) -> str:
+        left = self.todo - self.ran
+        if self.ran and left:
+            eta = f"eta {(time.monotonic() - self.t0) / self.ran * left:.0f} s"
+        else:
+            eta = "eta ?" if left else f"{time.monotonic() - self.t0:.0f} s"
+        return f"sweep {self.count}/{self.total} runs  ({self.failed} failed)  {eta}"
+
+    def step(self, status: str) -> None:
+        self.ran += 1
+        self.count += 1
+        self.failed += status == "failed"
+        if self.tty:
+            print("\r" + self.line() + "   ", end="", file=sys.stderr, flush=True)
+        elif int(10 * self.ran / max(1, self.todo)) > self.last_decile or self.ran == self.todo:
+            self.last_decile = int(10 * self.ran / max(1, self.todo))
+            print(self.line(), file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty and self.ran:
+            print(file=sys.stderr)
