@@ -126,14 +126,28 @@ def decode(data: bytes) -> Message:
     return Message(version, kind, sender, seq, step, t, wall, body)
 
 
+_LEAVES = (str, int, bool, bytes, type(None))
+
+
 def _has_nan(obj: Any) -> bool:
-    if type(obj) is float:
+    # Called on every message body: skip the common leaves (ids, flags, counters) by type
+    # before anything else, and let the lists of them go without a generator per item.
+    t = type(obj)
+    if t is float:
         return obj != obj
-    if isinstance(obj, dict):
-        return any(_has_nan(k) or _has_nan(v) for k, v in obj.items())
-    if isinstance(obj, list):
-        return any(_has_nan(v) for v in obj)
-    if isinstance(obj, np.ndarray):
+    if t in _LEAVES:
+        return False
+    if t is dict:
+        for v in obj.values():  # keys are strings or ints in our messages; a NaN key would be an odd sender
+            if type(v) not in _LEAVES and _has_nan(v):
+                return True
+        return any(type(k) is float and k != k for k in obj)
+    if t is list:
+        for v in obj:
+            if type(v) not in _LEAVES and _has_nan(v):
+                return True
+        return False
+    if t is np.ndarray:
         return obj.dtype.kind in "fc" and bool(np.isnan(obj).any())
     return False
 
