@@ -75,11 +75,15 @@ class Plant:
 def build_plant(sc: Scenario) -> Plant:
     N = sc.N
     Phi, Gam, Bpinv = [], [], []
+    done: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # agents often share (A, B)
     for a in sc.agents:
-        F, G = zoh(a.A, a.B, sc.dt)
+        key = (np.ascontiguousarray(a.A).tobytes(), np.ascontiguousarray(a.B).tobytes())
+        if key not in done:
+            done[key] = (*zoh(a.A, a.B, sc.dt), np.linalg.pinv(a.B))
+        F, G, Bp = done[key]
         Phi.append(F)
         Gam.append(G)
-        Bpinv.append(np.linalg.pinv(a.B))
+        Bpinv.append(Bp)
     if sc.game.type == "graphical":
         M = local_error_matrix(sc.graph.adjacency, sc.graph.pinning, sc.leaders)
         W = effective_adjacency(sc.graph.adjacency, sc.leaders)
