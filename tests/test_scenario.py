@@ -182,6 +182,7 @@ CASES = {
                          "bound = 1.0\n", "hybrid.constraints[0].level", "pair-level"),
     "post_jump order": (BASE + "[hybrid]\npost_jump = [0.5, 0.3]\n", "hybrid.post_jump", "lo < hi"),
     "negative delay": (edit(BASE, "delay = 1", "delay = -1"), "faults.default.delay", "must be >= 0"),
+    "delay in steps and seconds": (edit(BASE, "delay = 1", "delay = 1\ndelay_s = 0.1"), "faults.default.delay_s", "not both"),
     "negative jitter": (edit(BASE, "delay = 1", "delay = 1\njitter = -0.5"), "faults.default.jitter", "must be >= 0"),
     "loss and burst": (edit(BASE, "loss = 0.5", "loss = 0.5\nburst = {p = 0.1, r = 0.5}"), "faults.links[0].burst", "either loss"),
     "burst without r": (edit(BASE, "loss = 0.5", "burst = {p = 0.1}"), "faults.links[0].burst.r", "required"),

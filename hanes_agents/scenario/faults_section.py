@@ -10,7 +10,7 @@ from hanes_bus.faults import AGENT_FAULT_KINDS, JITTER_KINDS, AgentFault, FaultM
 from .model import LEADER_POLICIES, Emergency
 from .table import REQUIRED, Table, _agent_ref, _describe, _id_index
 
-LINK_KEYS = ("delay", "jitter", "jitter_dist", "loss", "burst", "duplicate", "reorder", "reorder_gap")
+LINK_KEYS = ("delay", "jitter", "delay_s", "jitter_s", "jitter_dist", "loss", "burst", "duplicate", "reorder", "reorder_gap")
 
 
 def _burst(t: Table, default: GilbertElliott | None) -> GilbertElliott | None:
@@ -25,7 +25,16 @@ def _burst(t: Table, default: GilbertElliott | None) -> GilbertElliott | None:
                           loss_good=b.get_float("loss_good", base.loss_good, ge=0, le=1))
 
 
-def _link_fault(t: Table, default: LinkFault) -> LinkFault:
+def _steps_or_seconds(t: Table, key: str, default: float, dt: float) -> float:
+    """``key`` in steps, or ``key_s`` in seconds (converted with dt); not both."""
+    if key in t and f"{key}_s" in t:
+        raise t.error(f"{key}_s", f"give {key} (steps) or {key}_s (seconds), not both")
+    if f"{key}_s" in t:
+        return t.get_float(f"{key}_s", None, ge=0) / dt
+    return t.get_float(key, default, ge=0)
+
+
+def _link_fault(t: Table, default: LinkFault, dt: float) -> LinkFault:
     loss = t.get_float("loss", default.loss, ge=0, le=1)
     burst = _burst(t, default.burst)
     if "loss" in t and "burst" in t and loss > 0:
@@ -35,7 +44,7 @@ def _link_fault(t: Table, default: LinkFault) -> LinkFault:
     elif "burst" in t and "loss" not in t:
         loss = 0.0
     return LinkFault(
-        delay=t.get_float("delay", default.delay, ge=0), jitter=t.get_float("jitter", default.jitter, ge=0),
+        delay=_steps_or_seconds(t, "delay", default.delay, dt), jitter=_steps_or_seconds(t, "jitter", default.jitter, dt),
         jitter_dist=t.get_str("jitter_dist", default.jitter_dist, JITTER_KINDS), loss=loss, burst=burst,
         duplicate=t.get_float("duplicate", default.duplicate, ge=0, le=1),
         reorder=t.get_float("reorder", default.reorder, ge=0, le=1),
@@ -114,7 +123,7 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
     t.check_keys(("default", "links", "outages", "agents"))
     d = t.table("default")
     d.check_keys(LINK_KEYS)
-    default = _link_fault(d, LinkFault())
+    default = _link_fault(d, LinkFault(), dt)
     overrides: dict[tuple[int, int], LinkFault] = {}
     seen: dict[tuple[int, int], str] = {}
     for link in t.tables("links"):
@@ -126,7 +135,7 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
         if (src, dst) in seen:
             raise link.error(None, f"duplicate link '{ids[src]}' -> '{ids[dst]}' (also {seen[src, dst]})")
         seen[src, dst] = link.path
-        overrides[src, dst] = _link_fault(link, default)
+        overrides[src, dst] = _link_fault(link, default, dt)
     outages = tuple(_outage(o, ids, adjacency, dt, t_final) for o in t.tables("outages"))
     agent_faults = tuple(sorted((_agent_fault(a, ids, t_final) for a in t.tables("agents")), key=lambda f: f.t))
     return FaultModel(default=default, overrides=overrides, outages=outages, agent_faults=agent_faults)
