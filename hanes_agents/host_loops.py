@@ -35,7 +35,7 @@ class StepLoops:
         em = sc.emergency
         remote = {a: [(j, i) for j, i in lks] for a, lks in self.remote_links.items()}
         self.dmin = {a: min(self.link.min_delay(j, i) for j, i in lks) for a, lks in remote.items()}
-        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
+        local = [q for q, j in enumerate(idx) if self.listeners[j]]  # hosted senders with hosted listeners
         arrivals: dict[int, list] = defaultdict(list)
         last_progress = 0.0
         clock = time.perf_counter
@@ -68,15 +68,8 @@ class StepLoops:
             self._send_batch(k, bc, grp.x)  # states, and heartbeats for the agents that did not broadcast
             t2 = clock()
             t_pub += t2 - t1
-            for j, i in local:
-                q = self.row_of[j]
-                d = self.link.decide(j, i, k, count=bool(bc[q]))
-                if d.dropped:
-                    if bc[q]:
-                        self.drops.append([j, i, k])
-                    continue
-                for when in d.arrivals:
-                    arrivals[when].append((self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
+            for q in local:
+                self._file(idx[q], k, grp.x[q].copy() if bc[q] else None, arrivals, k)
             if remote:
                 t3 = clock()
                 while True:
@@ -93,7 +86,7 @@ class StepLoops:
                 for a in remote:
                     peer = self.peers[a]
                     for s_, x in peer.buffer:
-                        self._file(a, s_, x, arrivals, k)
+                        self._file(self.id_index[a], s_, x, arrivals, k)
                     peer.buffer.clear()
             self._land(grp, arrivals.pop(k, []), k)
             grp.control(k)
@@ -111,7 +104,7 @@ class StepLoops:
                 pass
             for a in remote:
                 for s_, x in self.peers[a].buffer:
-                    self._file(a, s_, x, arrivals, sc.steps)
+                    self._file(self.id_index[a], s_, x, arrivals, sc.steps)
                 self.peers[a].buffer.clear()
         total = clock() - t_start
         # where the loop's time went: publishing, waiting at the barrier, everything else
@@ -132,7 +125,7 @@ class StepLoops:
         """
         sc, idx = self.sc, self.idx
         period = self.period
-        local = [(j, i) for i in idx for j in self.in_nb[i] if j in self.hosted]
+        local = [q for q, j in enumerate(idx) if self.listeners[j]]  # hosted senders with hosted listeners
         if k0 == 0:
             self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
             await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
@@ -171,20 +164,13 @@ class StepLoops:
                 self._send(jp["agent"], "event", "jump", k, jp)
             bc = grp.broadcast(k)
             self._send_batch(k, bc, grp.x)
-            for j, i in local:
-                q = self.row_of[j]
-                d = self.link.decide(j, i, k, count=bool(bc[q]))
-                if d.dropped:
-                    if bc[q]:
-                        self.drops.append([j, i, k])
-                    continue
-                for delay in d.delays:
-                    pending.append((start + delay * period, self.row_of[i], j, k, grp.x[q].copy() if bc[q] else None))
-            self._drain()
             got: dict = {}
+            for q in local:
+                self._file(idx[q], k, grp.x[q].copy() if bc[q] else None, got, k, wall=start)
+            self._drain()
             for a, peer in self.peers.items():
                 for (s_, x), w in zip(peer.buffer, peer.walls):
-                    self._file(a, s_, x, got, k, wall=w)
+                    self._file(self.id_index[a], s_, x, got, k, wall=w)
                 peer.buffer.clear()
                 peer.walls.clear()
             pending += got.get(None, [])

@@ -52,9 +52,9 @@ class NetworkLayer:
         for sw in grp.network(k):
             self._send(sw["agent"], "event", "mode", k, sw)
 
-    def _file(self, a: str, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None) -> None:
-        """Decide the fate of sender a's message sent at step s on each of its links to us."""
-        j = self.id_index[a]
+    def _file(self, j: int, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None) -> None:
+        """Decide the fate of agent j's message sent at step s on each of its links to our agents
+        (j remote, or hosted here: its hosted listeners get it through memory, same fates)."""
         for i in self.listeners[j]:
             d = self.link.decide(j, i, s, count=x is not None)
             if d.dropped:
