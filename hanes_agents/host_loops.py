@@ -22,6 +22,14 @@ COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the 
 
 
 class StepLoops:
+    def _jump(self, grp: Group, k: int) -> None:
+        """Phase 1, and its events: the jumps and the scheduled disturbances applied at step k."""
+        n_ev = len(grp.events)
+        for jp in grp.jump(k):
+            self._send(jp["agent"], "event", "jump", k, jp)
+        for ev in grp.events[n_ev:]:
+            self._send(ev["agent"], "event", "scheduled", k, ev)
+
     async def _steps(self, grp: Group, k0: int = 0) -> None:
         """Lockstep from step k0: a conservative barrier on every remote in-neighbour.
 
@@ -58,11 +66,7 @@ class StepLoops:
                     break
                 self.k_now = k
             self._network(grp, k)
-            n_ev = len(grp.events)
-            for jp in grp.jump(k):
-                self._send(jp["agent"], "event", "jump", k, jp)
-            for ev in grp.events[n_ev:]:  # scheduled disturbances applied at this step
-                self._send(ev["agent"], "event", "scheduled", k, ev)
+            self._jump(grp, k)
             bc = grp.broadcast(k)
             t1 = clock()
             self._send_batch(k, bc, grp.x)  # states, and heartbeats for the agents that did not broadcast
@@ -160,8 +164,7 @@ class StepLoops:
                 self._telemetry(grp, k)
                 continue
             self._network(grp, k)
-            for jp in grp.jump(k):
-                self._send(jp["agent"], "event", "jump", k, jp)
+            self._jump(grp, k)
             bc = grp.broadcast(k)
             self._send_batch(k, bc, grp.x)
             got: dict = {}
