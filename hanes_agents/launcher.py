@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -35,6 +34,7 @@ from .core import build_plant, reference, true_errors
 from . import fault_schedule
 from .experiment import build_metrics, nash_summary, write_json, write_trajectory
 from .nash import solve
+from .procgroup import kill_group, signal_group
 from .host import LAUNCHER_ID
 from .recorder import RECORDER_ID
 from .scenario.model import Scenario
@@ -217,19 +217,14 @@ class Launcher:
             self.loop.call_later(duration, self._restart, child, agents, entry)
 
     def _resume(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
-        try:
-            os.killpg(child.proc.pid, signal.SIGCONT)
-            entry["resumed_wall"] = time.time()
-        except ProcessLookupError:
-            entry["resumed_wall"] = None
+        entry["resumed_wall"] = time.time() if signal_group(child.proc.pid, signal.SIGCONT) else None
         self.loop.call_later(self.opts.lease_ms / 1000 + 2.0, self._settle, agents)
 
     def _restart(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
         try:
             child.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
-            os.killpg(child.proc.pid, signal.SIGKILL)
-            child.proc.wait()
+            kill_group(child.proc)
         n = 1 + sum(1 for e in self.executed if e["kind"] == "restart" and e["agents"] == agents and e is not entry)
         new = self._spawn_group(self.endpoint, agents, rejoin=n)
         self.children.append(new)
@@ -296,11 +291,7 @@ class Launcher:
                 pass
         for c in self.children:
             if c.proc.poll() is None:
-                try:
-                    os.killpg(c.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                c.proc.wait()
+                kill_group(c.proc)
 
     # -- bus ------------------------------------------------------------------------------
 
@@ -445,10 +436,7 @@ class Launcher:
                 if reason is not None:
                     for c in self.children:
                         if c.proc.poll() is None:
-                            try:
-                                os.killpg(c.proc.pid, signal.SIGTERM)
-                            except ProcessLookupError:
-                                pass
+                            signal_group(c.proc.pid, signal.SIGTERM)
                 self._stop_children()
                 if self.recorder is not None:
                     try:  # it finishes once it has every result (or 1 s after stop)

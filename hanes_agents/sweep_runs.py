@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from .procgroup import signal_group
 from .sweep_grid import Task
 from .sweep_resume import metrics_complete, read_json
 
@@ -66,13 +67,6 @@ def _is_hanes(pid: int) -> bool:
         return False
 
 
-def _signal_group(pid: int, sig: int) -> None:
-    try:
-        os.killpg(pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
-
-
 def stop_processes(procs: Sequence[subprocess.Popen], grace: float = KILL_GRACE) -> None:
     """SIGTERM every process's group, wait up to ``grace`` s, then SIGKILL what is left — and their agents.
 
@@ -83,20 +77,20 @@ def stop_processes(procs: Sequence[subprocess.Popen], grace: float = KILL_GRACE)
     procs = [p for p in procs if p.poll() is None]
     offspring = {p.pid: _descendants(p.pid) for p in procs}
     for p in procs:
-        _signal_group(p.pid, signal.SIGTERM)
+        signal_group(p.pid, signal.SIGTERM)
     deadline = time.monotonic() + grace
     for p in procs:
         try:
             p.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             offspring[p.pid] = sorted(set(offspring[p.pid]) | set(_descendants(p.pid)))
-            _signal_group(p.pid, signal.SIGKILL)
+            signal_group(p.pid, signal.SIGKILL)
             p.wait()
     time.sleep(0.2)
     for pids in offspring.values():
         for pid in pids:
             if _is_hanes(pid):
-                _signal_group(pid, signal.SIGKILL)  # agents lead their own process groups
+                signal_group(pid, signal.SIGKILL)  # agents lead their own process groups
                 try:
                     os.kill(pid, signal.SIGKILL)
                 except (ProcessLookupError, PermissionError):

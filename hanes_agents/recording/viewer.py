@@ -7,7 +7,6 @@ stream then tees into it with a :class:`rerun.GrpcSink` next to its file sink.
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -18,6 +17,8 @@ from pathlib import Path
 from urllib.parse import quote
 
 from hanes_bus.session import free_port
+
+from ..procgroup import kill_group, signal_group
 
 
 class ViewerError(RuntimeError):
@@ -33,15 +34,11 @@ class Viewer:
 
     def stop(self) -> None:
         if self.proc.poll() is None:
+            signal_group(self.proc.pid, signal.SIGTERM)
             try:
-                os.killpg(self.proc.pid, signal.SIGTERM)
                 self.proc.wait(timeout=5)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                self.proc.wait()
+            except subprocess.TimeoutExpired:
+                kill_group(self.proc)
 
 
 def _listening(port: int) -> bool:
