@@ -211,22 +211,17 @@ class Recorder:
         ids = [a.id for a in sc.agents]
         W = np.asarray(sc.graph.adjacency) > 0
         links = [(int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
-        steps_all = np.arange(K)
-        state = {}
-        for src, dst in links:
-            st = link_state(LinkFates(sc.seed, sc.faults, src, dst), steps_all)
-            state[(src, dst)] = st
-        for sw in sorted(self.modes, key=lambda sw: sw["step"]):  # receivers' view: a lost sender's link is down
-            dst = sc.index(sw["agent"])
+        plan = {(src, dst): link_state(LinkFates(sc.seed, sc.faults, src, dst), np.arange(K)) for src, dst in links}
+        state = {lk: st.copy() for lk, st in plan.items()}
+        modes = sorted(self.modes, key=lambda sw: sw["step"])
+        for sw in modes:  # receivers' view: a lost sender's link is down until it rejoins
+            dst, k = sc.index(sw["agent"]), sw["step"]
             for a in sw.get("neighbours_lost", []):
-                src = sc.index(a)
-                if (src, dst) in state:
-                    state[(src, dst)][sw["step"]:] = np.maximum(state[(src, dst)][sw["step"]:], 2)
+                if (sc.index(a), dst) in state:
+                    state[(sc.index(a), dst)][k:] = np.maximum(state[(sc.index(a), dst)][k:], 2)
             for a in sw.get("rejoined", []):
-                src = sc.index(a)
-                if (src, dst) in state:
-                    plan = link_state(LinkFates(sc.seed, sc.faults, src, dst), steps_all[sw["step"]:])
-                    state[(src, dst)][sw["step"]:] = plan
+                if (sc.index(a), dst) in state:
+                    state[(sc.index(a), dst)][k:] = plan[(sc.index(a), dst)][k:]
         change = np.zeros(K, dtype=bool)
         change[0] = True
         for (src, dst), st in state.items():
@@ -236,7 +231,7 @@ class Recorder:
             rec.scalars(f"{link_path(sc, src, dst)}/state", keep, keep * sc.dt, self._jump_counter(keep), st[keep].astype(float))
         # the graph view: links not down, agents coloured by mode (grey normal, red emergency)
         mode = np.zeros((K, sc.N), dtype=np.int8)
-        for sw in sorted(self.modes, key=lambda sw: sw["step"]):
+        for sw in modes:
             mode[sw["step"]:, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
         change[1:] |= (np.diff(mode, axis=0) != 0).any(axis=1)
         at = np.flatnonzero(change)

@@ -291,22 +291,23 @@ class LinkFates:
         self.fault = f = model.link(src, dst)
         self.chain = BurstChain(seed, src, dst, f.burst) if f.burst is not None else None
 
-    def loss_probability(self, steps: np.ndarray) -> np.ndarray:
-        """(S,) the probability that a message sent at each step is lost (1 in an outage)."""
+    def loss_probability(self, steps: np.ndarray, down: np.ndarray | None = None) -> np.ndarray:
+        """(S,) the probability that a message sent at each step is lost (1 in an outage;
+        ``down``: the outage mask, if the caller has it already)."""
         steps = np.asarray(steps, dtype=np.int64)
         f = self.fault
         if self.chain is not None:
             p = np.where(self.chain.bad(steps), f.burst.loss_bad, f.burst.loss_good)
         else:
             p = np.full(steps.shape, float(f.loss))
-        return np.where(self.model.down(self.src, self.dst, steps), 1.0, p)
+        return np.where(self.model.down(self.src, self.dst, steps) if down is None else down, 1.0, p)
 
     def fates(self, steps: np.ndarray) -> Fates:
         steps = np.asarray(steps, dtype=np.int64)
         f, src, dst, seed = self.fault, self.src, self.dst, self.seed
         down = self.model.down(src, dst, steps)
-        u = np.asarray(uniform(seed, STREAM_LOSS, src, dst, steps))
-        lost = down | (u < self.loss_probability(steps))
+        # the Bernoulli decision of `dropped`, with a per-step probability (1 when down)
+        lost = np.asarray(dropped(seed, src, dst, steps, self.loss_probability(steps, down)), dtype=bool)
         delay = _jittered(seed, STREAM_DELAY, STREAM_DELAY_2, f, src, dst, steps)
         if f.reorder > 0.0:
             delay = delay + np.where(np.asarray(uniform(seed, STREAM_REORDER, src, dst, steps)) < f.reorder, f.reorder_gap, 0.0)
