@@ -41,8 +41,8 @@ class StepLoops:
         """
         sc, idx = self.sc, self.idx
         em = sc.emergency
-        remote = {a: [(j, i) for j, i in lks] for a, lks in self.remote_links.items()}
-        self.dmin = {a: min(self.link.min_delay(j, i) for j, i in lks) for a, lks in remote.items()}
+        remote = self.remote_links
+        self.dmin = {a: self.dmin_of(a) for a in remote}
         local = [q for q, j in enumerate(idx) if self.listeners[j]]  # hosted senders with hosted listeners
         arrivals: dict[int, list] = defaultdict(list)
         last_progress = 0.0

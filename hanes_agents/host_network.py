@@ -44,6 +44,10 @@ class NetworkLayer:
         os.kill(os.getpid(), signal.SIGSTOP if f.kind == "pause" else signal.SIGKILL)
         self.frozen = True  # SIGCONT: we are back
 
+    def dmin_of(self, a: str) -> int:
+        """The fewest whole steps any copy takes on remote sender a's links to our agents."""
+        return min(self.link.min_delay(j, i) for j, i in self.remote_links[a])
+
     def _network(self, grp: Group, k: int) -> None:
         """Phase 0: tell the group who is gone, publish its mode switches."""
         grp.gone[:] = False

@@ -88,6 +88,3 @@ class Rejoin:
         self.first_step = k0
         self.gone_log.append({"agent": ",".join(self.ids), "step": k0, "why": f"rejoined (restart {self.opts.rejoin})"})
         return k0
-
-    def dmin_of(self, a: str) -> int:
-        return min(self.link.min_delay(j, i) for j, i in self.remote_links[a])
