@@ -267,19 +267,20 @@ class Launcher:
         for c in self.children:
             rc = c.proc.poll()
             missing = set(c.agents) - set(self.results) - self.gone
-            if rc is not None and rc != 0 and missing and any(self.expected.get(a) in ("crash", "restart") for a in missing):
+            if rc in (None, 0) or not missing:
+                continue
+            if any(self.expected.get(a) in ("crash", "restart") for a in missing):
                 if all(self.expected.get(a) == "crash" for a in missing):
                     self.gone |= missing  # planned: it will not report
                 continue
-            if rc is not None and rc != 0 and missing and c is not self._child_of(next(iter(missing))):
+            if c is not self._child_of(next(iter(missing))):
                 continue  # an earlier life of a restarted process
-            if rc is not None and rc != 0 and missing:
-                tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
-                why = f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})"
-                if self.opts.on_agent_loss != "continue":
-                    raise RunFailed(why)
-                self.gone |= missing
-                self.losses.append(why)
+            tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
+            why = f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})"
+            if self.opts.on_agent_loss != "continue":
+                raise RunFailed(why)
+            self.gone |= missing
+            self.losses.append(why)
 
     def _stop_children(self, grace: float = 5.0) -> None:
         """Wait up to ``grace`` s for the children to exit, then kill what is left."""
