@@ -220,7 +220,7 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
     if case.mode == "realtime":  # ticks on the wall clock: t0 + k dt, with t0 ~ fault wall - k_f dt
         wall_of = lambda k: w_f + (k - k_f) * dt  # noqa: E731
     elif case.record and (out / "run.rrd").exists():
-        from hanes_agents.recording.rrd_reader import read_rrd
+        from hanes_agents.recording import read_rrd
 
         rec = read_rrd(out / "run.rrd")
         steps, _ = rec.scalars(f"/agents/{NEIGHBOUR}/mode")

@@ -33,9 +33,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hanes_agents.graph import local_error_matrix  # noqa: E402
-from hanes_agents.nash import GraphicalGame, NotConverged, solve_coupled, solve_decoupled, solve_exact  # noqa: E402
-from hanes_agents.scenario.model import CoupledSolver  # noqa: E402
+from hanes_agents.linear import local_error_matrix  # noqa: E402
+from hanes_agents.nash import (  # noqa: E402
+    GraphicalGame,
+    NotConverged,
+    solve_coupled,
+    solve_decoupled,
+    solve_exact,
+)
+from hanes_agents.scenario import CoupledSolver  # noqa: E402
 
 A = np.array([[0.0, 1.0], [-4.0, -4.0]])
 B = np.array([[0.0], [1.0]])

@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0, help="how long to publish (default 5)")
     ap.add_argument("--rate", type=float, default=1000.0, help="steps per second (default 1000)")
     args = ap.parse_args()
-    from hanes_agents.scenario.generate import random_graph_scenario
+    from hanes_agents.scenario import random_graph_scenario
     from hanes_bus.keys import new_run_id
     from hanes_bus.session import EmbeddedRouter
 

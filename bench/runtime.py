@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402
+from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
 
 def run(scenario: Path, out: Path, *extra: str) -> dict:

@@ -56,10 +56,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hanes_agents import metrics as metrics_mod  # noqa: E402
 from hanes_agents.nash import solve  # noqa: E402
-from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402
-from hanes_agents.scenario.loader import load_scenario, load_scenario_text  # noqa: E402
+from hanes_agents.results import metrics as metrics_mod
+from hanes_agents.scenario import (  # noqa: E402
+    load_scenario,
+    load_scenario_text,
+    random_graph_scenario,  # noqa: E402
+)
 from hanes_agents.simulate import simulate  # noqa: E402
 
 REL = 1.05

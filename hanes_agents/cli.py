@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from . import sweep
+from hanes_agents import sweep
 
 EXIT_USAGE = 2
 EXIT_NO_SOLUTION = 3
@@ -35,7 +35,7 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace):
-    from .scenario import load_scenario
+    from hanes_agents.scenario import load_scenario
 
     overrides = list(args.overrides)
     if args.seed is not None:
@@ -62,21 +62,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_nash(args: argparse.Namespace) -> int:
-    from .nash.report import compare, format_table
+    from hanes_agents.nash import compare, format_table
 
     sc = _load(args)
     result = compare(sc)
     if args.json:
-        from .experiment import _jsonable
+        from hanes_agents.results import jsonable
 
-        print(json.dumps(result, indent=2, default=_jsonable))
+        print(json.dumps(result, indent=2, default=jsonable))
     else:
         print(format_table(result))
     return 0
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .experiment import run_reference
+    from hanes_agents.results import run_reference
 
     sc = _load(args)
     m = run_reference(sc, args.out, plot=args.plot)
@@ -88,7 +88,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_host(args: argparse.Namespace) -> int:
     import asyncio
 
-    from .host import Host, Options, PeerLost
+    from hanes_agents.runtime import Host, Options, PeerLost
 
     sc = _load(args)
     ids = [a for a in args.agents.split(",") if a]
@@ -114,7 +114,7 @@ def cmd_host(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .launcher import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
+    from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
 
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
@@ -154,10 +154,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     import asyncio
 
-    from .recorder import Recorder
+    from hanes_agents.recording import Recorder
 
     if args.repair:
-        from .recording.rrd_reader import read_rrd, repair_rrd
+        from hanes_agents.recording import read_rrd, repair_rrd
 
         src = args.repair
         if not src.exists():
@@ -176,7 +176,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     viewer = None
     if args.viewer or args.serve:
-        from .recording.viewer import ViewerError, start_viewer
+        from hanes_agents.recording import ViewerError, start_viewer
 
         try:
             viewer = start_viewer("web" if args.serve else "native", Path(str(args.out) + ".viewer.log"))
@@ -203,7 +203,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from .router import run_router
+    from hanes_agents.runtime import run_router
 
     if args.config is not None and not args.config.exists():
         print(f"hanes: error: {args.config}: no such file", file=sys.stderr)
@@ -212,16 +212,16 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .report import format_report, report
+    from hanes_agents.recording import format_report, report
 
     if not args.recording.exists():
         print(f"hanes: error: {args.recording}: no such file", file=sys.stderr)
         return EXIT_USAGE
     r = report(args.recording, plot=args.plot)
     if args.json:
-        from .experiment import _jsonable
+        from hanes_agents.results import jsonable
 
-        print(json.dumps(r, indent=2, default=_jsonable))
+        print(json.dumps(r, indent=2, default=jsonable))
     else:
         print(format_report(r))
     return 0
@@ -367,8 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .riccati import SolverError
-    from .scenario import ScenarioError
+    from hanes_agents.nash import SolverError
+    from hanes_agents.scenario import ScenarioError
 
     args = build_parser().parse_args(argv)
     if getattr(args, "connect", "absent") is None:

@@ -8,19 +8,17 @@ on the bus.  The step semantics are documented in :mod:`hanes_agents.core`.
 from __future__ import annotations
 
 import time
+from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from collections import defaultdict
-
+from hanes_agents.agent import Group, Plant, build_plant, reference, true_errors
+from hanes_agents.nash import Strategy
+from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, lockstep_steps
 from hanes_bus.link import BLOCK
-
-from .core import Group, Plant, build_plant, reference, true_errors
-from .nash.strategy import Strategy
-from .scenario.model import Scenario
 
 
 @dataclass

@@ -20,6 +20,9 @@ import secrets
 import time
 
 ROOT = "hanes"
+# Liveliness ids of the two processes that are not agents: hanes/<run>/alive/launcher, .../recorder.
+LAUNCHER_ID = "launcher"
+RECORDER_ID = "recorder"
 TOPICS = ("hello", "nash", "step", "record", "event", "status", "result", "held")
 
 _ID = re.compile(r"[A-Za-z0-9_-]+")

@@ -34,4 +34,4 @@ def max_diff(a: Path, b: Path, keys=("x", "u")) -> float:
     return max(float(np.max(np.abs(A[k] - B[k]))) for k in keys)
 
 
-from hanes_agents.scenario.generate import random_graph_scenario  # noqa: E402,F401
+from hanes_agents.scenario import random_graph_scenario  # noqa: E402,F401

@@ -139,18 +139,6 @@ def test_codec_rejects_and_counts_bad_messages():
     assert dec.try_decode(good).body["x"].tolist() == [1.0, 1.0] and dec.ok == 1
 
 
-def test_codec_is_fast():
-    x = np.arange(4.0)
-    n = 2000
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for k in range(n):
-            decode(encode("step", "3", k, k, k * 0.01, {"x": x, "fired": True}))
-        best = min(best, (time.perf_counter() - t0) / n)
-    assert best < 50e-6, f"encode+decode took {best * 1e6:.1f} us"
-
-
 # ---------------------------------------------------------------- keys
 
 

@@ -10,7 +10,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from hanes_agents.core import Group, build_plant
+from hanes_agents.agent import Group, build_plant
 from hanes_agents.nash import solve
 from hanes_agents.scenario import load_scenario
 from hanes_agents.simulate import links, simulate

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from hanes_agents import critic
+from hanes_agents.agent import critic
 from hanes_agents.nash import solve
 from hanes_agents.scenario import load_scenario_text
 from hanes_agents.simulate import simulate

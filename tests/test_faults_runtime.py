@@ -12,11 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from hanes_agents.recorder import link_path
-from hanes_agents.recording.rrd_reader import read_rrd
-from hanes_agents.scenario import load_scenario
 from runtime_helpers import hanes, max_diff, wait_no_hosts
+
+from hanes_agents.recording import link_path, read_rrd
+from hanes_agents.scenario import load_scenario
 
 LF = Path("scenarios/leader_follower.toml")
 PARTITION = "scenarios/leader_follower_partition.toml"

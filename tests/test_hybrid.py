@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from hanes_agents.hybrid import jump
-from hanes_agents.hybrid.sets import flow_and_jump_sets
-from hanes_agents.scenario.model import ROLES, Constraint
+from hanes_agents.hybrid import flow_and_jump_sets, jump
+from hanes_agents.scenario import ROLES, Constraint
 
 THRESH = Constraint("agent", "threshold", "jump", {"mu": 1.0, "band": 0.05})
 

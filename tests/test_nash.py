@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from hanes_agents.graph import local_error_matrix
+from hanes_agents.linear import local_error_matrix
 from hanes_agents.nash import (
     GraphicalGame,
     NoStabilisingSolution,
@@ -17,8 +17,10 @@ from hanes_agents.nash import (
     SolverError,
     TeamGame,
     closed_loop,
+    compare,
     coupled_residuals,
     coupled_update,
+    format_table,
     graphical_game,
     initial_error,
     lift,
@@ -33,11 +35,19 @@ from hanes_agents.nash import (
     solve_saddle,
     team_game,
 )
-from hanes_agents.nash.report import compare, format_table
-from hanes_agents.riccati import care, care_hamiltonian, care_newton
-from hanes_agents.scenario.model import Agent, CoupledSolver, FixedGains, Game, Graph, Hybrid, Reference, Scenario, Trigger
+from hanes_agents.nash.riccati import care, care_hamiltonian, care_newton
+from hanes_agents.scenario import (
+    Agent,
+    CoupledSolver,
+    FixedGains,
+    Game,
+    Graph,
+    Hybrid,
+    Reference,
+    Scenario,
+    Trigger,
+)
 from hanes_bus.faults import FaultModel
-
 
 # --------------------------------------------------------------------------- builders
 

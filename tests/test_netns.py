@@ -35,8 +35,15 @@ import time
 
 import numpy as np
 import pytest
-
-from netns_helpers import REPO, Lab, NetnsError, hanes_procs, unavailable, wait_alive, wait_file
+from netns_helpers import (
+    REPO,
+    Lab,
+    NetnsError,
+    hanes_procs,
+    unavailable,
+    wait_alive,
+    wait_file,
+)
 
 SCENARIO = "scenarios/leader_follower.toml"
 T_FINAL = 5.0
@@ -66,7 +73,7 @@ def lab(tmp_path):
 
 
 def test_run_across_namespaces_equals_simulate(lab, tmp_path):
-    from hanes_agents.recording.rrd_reader import read_rrd
+    from hanes_agents.recording import read_rrd
 
     t0 = time.monotonic()
     timings = {}

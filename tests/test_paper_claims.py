@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hanes_agents.experiment import run_reference
 from hanes_agents.nash import side_gaps, solve
+from hanes_agents.results import run_reference
 from hanes_agents.scenario import load_scenario
 
 

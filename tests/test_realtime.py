@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from runtime_helpers import hanes, wait_no_hosts
 
 

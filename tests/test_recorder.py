@@ -10,9 +10,9 @@ import sys
 import time
 
 import numpy as np
-
-from hanes_agents.recording.rrd_reader import read_rrd
 from runtime_helpers import hanes, hosts_running, wait_no_hosts
+
+from hanes_agents.recording import read_rrd
 
 
 def test_recorded_run_holds_every_sample(tmp_path):
@@ -35,7 +35,7 @@ def test_recorded_run_holds_every_sample(tmp_path):
     events = rec.texts("/events")
     assert [s for s, _ in events] == [250] and "agent=2" in events[0][1]
     # every dropped message is on its link's timeline: the cumulative count ends at the agent's own tally
-    from hanes_agents.recorder import link_path
+    from hanes_agents.recording import link_path
     from hanes_agents.scenario import load_scenario
 
     sc = load_scenario("scenarios/leader_follower.toml")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from hanes_agents.riccati import (
+from hanes_agents.nash.riccati import (
     NoStabilisingSolution,
     SolverError,
     care,

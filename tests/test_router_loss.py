@@ -14,8 +14,9 @@ import subprocess
 import sys
 import time
 
-from hanes_bus.session import free_port
 from runtime_helpers import wait_no_hosts
+
+from hanes_bus.session import free_port
 
 
 def _router(ep: str) -> subprocess.Popen:

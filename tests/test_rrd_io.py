@@ -13,8 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hanes_agents.recording import RunRecording, read_rrd, repair_rrd, write_trajectory
-from hanes_agents.recording.rrd_reader import rerun_cli
+from hanes_agents.recording import (
+    RunRecording,
+    read_rrd,
+    repair_rrd,
+    rerun_cli,
+    write_trajectory,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 IDS = ["1", "p2", "p3"]

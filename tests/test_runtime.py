@@ -14,8 +14,13 @@ import sys
 import time
 
 import pytest
-
-from runtime_helpers import hanes, hosts_running, max_diff, random_graph_scenario, wait_no_hosts
+from runtime_helpers import (
+    hanes,
+    hosts_running,
+    max_diff,
+    random_graph_scenario,
+    wait_no_hosts,
+)
 
 CASES = {
     "lf": ("scenarios/leader_follower.toml", []),

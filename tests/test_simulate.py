@@ -7,13 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from scenario_text import chain
 
-from hanes_agents.experiment import run_reference
 from hanes_agents.nash import solve
+from hanes_agents.results import run_reference
 from hanes_agents.scenario import load_scenario, load_scenario_text
 from hanes_agents.simulate import simulate
-
-from scenario_text import chain
 
 
 def _run(text: str):

@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from runtime_helpers import hanes, hosts_running
 
 SCEN = "scenarios/leader_follower.toml"

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from hanes_agents.scenario.model import Trigger
-from hanes_agents.trigger import advance_eta, fires
+from hanes_agents.hybrid import advance_eta, fires
+from hanes_agents.scenario import Trigger
 from hanes_bus.faults import FaultModel, LinkFault, dropped
 from hanes_bus.seeded import uniform
 

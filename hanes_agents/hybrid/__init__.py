@@ -1,1 +1,11 @@
-"""Hybrid core: flow/jump sets composed hierarchically, the jump map and the jump decision."""
+"""Hybrid core: flow/jump sets composed hierarchically, the jump map and decision, trigger rules.
+
+Pure numpy functions of one step's quantities.  May import: :mod:`hanes_agents.scenario`,
+:mod:`hanes_bus.seeded` (the seeded draws).
+"""
+
+from hanes_agents.hybrid import jump
+from hanes_agents.hybrid.sets import constraint_holds, flow_and_jump_sets
+from hanes_agents.hybrid.trigger import advance_eta, fires
+
+__all__ = ["advance_eta", "constraint_holds", "fires", "flow_and_jump_sets", "jump"]

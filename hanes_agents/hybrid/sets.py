@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..scenario.model import Constraint
+from hanes_agents.scenario import Constraint
 
 
 def constraint_holds(

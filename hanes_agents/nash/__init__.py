@@ -10,74 +10,84 @@ Zero-sum team game (:class:`TeamGame`):
 
 Every solver returns a :class:`Strategy`; :func:`nash_gaps` / :func:`side_gaps` measure how
 far a profile is from a Nash equilibrium / saddle point, :mod:`.report` compares solvers.
+
+Pure maths, no bus.  May import: :mod:`hanes_agents.linear`, :mod:`hanes_agents.scenario`.
 """
 
-from __future__ import annotations
-
-from ..riccati import NoStabilisingSolution, SolverError
-from ..scenario.model import Scenario
-from .coupled import NotConverged, coupled_residuals, coupled_update, solve_coupled
-from .decoupled import solve_decoupled
-from .exact import nash_residuals, solve_exact
-from .fixed import solve_fixed
-from .game import GraphicalGame, TeamGame, closed_loop, game_of, graphical_game, initial_error, lift, team_game
-from .gap import nash_gaps, profile_costs, side_gaps
-from .saddle import solve_saddle
-from .strategy import Strategy
+from hanes_agents.nash.coupled import (
+    Coupling,
+    NotConverged,
+    coupled_residuals,
+    coupled_sweep,
+    coupled_update,
+    solve_coupled,
+)
+from hanes_agents.nash.decoupled import decoupled_riccati, local_gains, solve_decoupled
+from hanes_agents.nash.exact import nash_residuals, solve_exact
+from hanes_agents.nash.fixed import solve_fixed
+from hanes_agents.nash.game import (
+    GraphicalGame,
+    TeamGame,
+    closed_loop,
+    game_of,
+    graphical_game,
+    initial_error,
+    lift,
+    team_game,
+)
+from hanes_agents.nash.gap import nash_gaps, profile_costs, side_gaps
+from hanes_agents.nash.iteration import Monitor
+from hanes_agents.nash.report import GAP_MAX_DIM, compare, format_table
+from hanes_agents.nash.riccati import (
+    DEFAULT_TOL,
+    NoStabilisingSolution,
+    SolverError,
+    care,
+    care_batch,
+    lyap,
+    lyap_batch,
+)
+from hanes_agents.nash.saddle import solve_saddle
+from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = [
-    "Strategy",
-    "GraphicalGame",
-    "TeamGame",
-    "graphical_game",
-    "team_game",
-    "game_of",
-    "lift",
-    "initial_error",
-    "closed_loop",
-    "solve",
-    "solve_decoupled",
-    "solve_coupled",
-    "solve_exact",
-    "solve_saddle",
-    "solve_fixed",
-    "coupled_update",
-    "coupled_residuals",
-    "nash_residuals",
-    "nash_gaps",
-    "side_gaps",
-    "profile_costs",
-    "NotConverged",
-    "NoStabilisingSolution",
-    "SolverError",
+    "DEFAULT_TOL",
+    "GAP_MAX_DIM",
     "SOLVERS_BY_GAME",
+    "Coupling",
+    "GraphicalGame",
+    "Monitor",
+    "NoStabilisingSolution",
+    "NotConverged",
+    "SolverError",
+    "Strategy",
+    "TeamGame",
+    "care",
+    "care_batch",
+    "closed_loop",
+    "compare",
+    "coupled_residuals",
+    "coupled_sweep",
+    "coupled_update",
+    "decoupled_riccati",
+    "format_table",
+    "game_of",
+    "graphical_game",
+    "initial_error",
+    "lift",
+    "local_gains",
+    "lyap",
+    "lyap_batch",
+    "nash_gaps",
+    "nash_residuals",
+    "profile_costs",
+    "side_gaps",
+    "solve",
+    "solve_coupled",
+    "solve_decoupled",
+    "solve_exact",
+    "solve_fixed",
+    "solve_saddle",
+    "team_game",
 ]
-
-SOLVERS_BY_GAME = {"graphical": ("decoupled", "coupled", "exact", "fixed"), "zero_sum": ("saddle",)}
-
-
-def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | None = None) -> Strategy:
-    """Solve ``scenario``'s game with ``solver`` (default ``scenario.game.solver``).
-
-    ``coupled`` uses ``scenario.game.coupled`` (relaxation, tol, max_iter), ``fixed`` uses
-    ``scenario.game.fixed``.  ``Strategy.eigenvalues`` are the global closed-loop
-    eigenvalues when N n <= 512 (``eigenvalues=True/False`` forces / skips them).
-    """
-    g = scenario.game
-    solver = g.solver if solver is None else solver
-    allowed = SOLVERS_BY_GAME.get(g.type)
-    if allowed is None:
-        raise ValueError(f"{scenario.name}: unknown game type {g.type!r}")
-    if solver not in allowed:
-        raise ValueError(f"{scenario.name}: solver {solver!r} does not apply to a {g.type} game (use one of {', '.join(allowed)})")
-    if solver == "saddle":
-        return solve_saddle(team_game(scenario), eigenvalues=eigenvalues)
-    game = graphical_game(scenario)
-    if solver == "decoupled":
-        return solve_decoupled(game, eigenvalues=eigenvalues)
-    if solver == "coupled":
-        c = g.coupled
-        return solve_coupled(game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=eigenvalues)
-    if solver == "exact":
-        return solve_exact(game, eigenvalues=eigenvalues)
-    return solve_fixed(game, consensus_gain=g.fixed.consensus_gain, tracking_gain=g.fixed.tracking_gain, eigenvalues=eigenvalues)

@@ -37,11 +37,16 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from ..riccati import DEFAULT_TOL, NoStabilisingSolution, care, care_batch
-from .decoupled import decoupled_riccati, local_gains
-from .game import GraphicalGame, closed_loop_eigenvalues
-from .iteration import Monitor, NotConverged
-from .strategy import Strategy
+from hanes_agents.nash.decoupled import decoupled_riccati, local_gains
+from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
+from hanes_agents.nash.iteration import Monitor, NotConverged
+from hanes_agents.nash.riccati import (
+    DEFAULT_TOL,
+    NoStabilisingSolution,
+    care,
+    care_batch,
+)
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["NotConverged", "Neighbour", "Coupling", "coupled_update", "coupled_sweep", "coupled_residuals", "solve_coupled"]
 

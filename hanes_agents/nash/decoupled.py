@@ -20,9 +20,9 @@ import time
 
 import numpy as np
 
-from ..riccati import DEFAULT_TOL, care_batch
-from .game import GraphicalGame, closed_loop_eigenvalues
-from .strategy import Strategy
+from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
+from hanes_agents.nash.riccati import DEFAULT_TOL, care_batch
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["solve_decoupled", "decoupled_riccati", "local_gains"]
 

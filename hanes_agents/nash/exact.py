@@ -28,11 +28,11 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.linalg import lapack
 
-from ..riccati import DEFAULT_TOL, HURWITZ_MARGIN, NoStabilisingSolution
-from .decoupled import solve_decoupled
-from .game import EIGENVALUE_MAX_DIM, GraphicalGame, lift
-from .iteration import Monitor
-from .strategy import Strategy
+from hanes_agents.nash.decoupled import solve_decoupled
+from hanes_agents.nash.game import EIGENVALUE_MAX_DIM, GraphicalGame, lift
+from hanes_agents.nash.iteration import Monitor
+from hanes_agents.nash.riccati import DEFAULT_TOL, HURWITZ_MARGIN, NoStabilisingSolution
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["solve_exact", "nash_residuals"]
 

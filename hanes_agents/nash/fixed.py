@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from ..riccati import DEFAULT_TOL, lyap_batch
-from .game import GraphicalGame, closed_loop_eigenvalues
-from .strategy import Strategy
+from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
+from hanes_agents.nash.riccati import DEFAULT_TOL, lyap_batch
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["solve_fixed", "fixed_gains"]
 

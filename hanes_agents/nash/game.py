@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..graph import local_error_matrix
-from ..scenario.model import Scenario
+from hanes_agents.linear import local_error_matrix
+from hanes_agents.scenario import Scenario
 
 __all__ = [
     "GraphicalGame",

@@ -36,10 +36,10 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg as sla
 
-from ..riccati import DEFAULT_TOL, NoStabilisingSolution, care, lyap
-from ..scenario.model import Scenario
-from .game import GraphicalGame, TeamGame, game_of, initial_error, lift
-from .strategy import Strategy
+from hanes_agents.nash.game import GraphicalGame, TeamGame, game_of, initial_error, lift
+from hanes_agents.nash.riccati import DEFAULT_TOL, NoStabilisingSolution, care, lyap
+from hanes_agents.nash.strategy import Strategy
+from hanes_agents.scenario import Scenario
 
 __all__ = ["nash_gaps", "side_gaps", "profile_costs"]
 

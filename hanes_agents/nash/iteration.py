@@ -6,7 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..riccati import SolverError
+from hanes_agents.nash.riccati import SolverError
 
 # Divergence test: the median ratio of successive update norms over this many iterations is >= 1.
 DIVERGENCE_WINDOW = 8

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ..riccati import SolverError
-from ..scenario.model import Scenario
-from . import SOLVERS_BY_GAME, solve
-from .gap import nash_gaps, side_gaps
-from .game import initial_error
+from hanes_agents.nash.game import initial_error
+from hanes_agents.nash.gap import nash_gaps, side_gaps
+from hanes_agents.nash.riccati import SolverError
+from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
+from hanes_agents.scenario import Scenario
 
 __all__ = ["compare", "format_table", "GAP_MAX_DIM", "EXACT_MAX_DIM"]
 

@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from ..riccati import DEFAULT_TOL, NoStabilisingSolution, care
-from .game import EIGENVALUE_MAX_DIM, TeamGame
-from .strategy import Strategy
+from hanes_agents.nash.game import EIGENVALUE_MAX_DIM, TeamGame
+from hanes_agents.nash.riccati import DEFAULT_TOL, NoStabilisingSolution, care
+from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["solve_saddle"]
 

@@ -1,15 +1,29 @@
-"""Recorder: HANES runs to/from Rerun .rrd files (rerun-sdk 0.41)."""
+"""The Rerun side (rerun-sdk 0.41): the recorder process, .rrd writer and reader, the
+blueprint, the viewer, and ``hanes report`` (metrics recomputed from a recording).
 
-from .blueprint import default_blueprint
-from .rrd_reader import Recording, read_rrd, repair_rrd
-from .rrd_writer import RunRecording, format_jump, write_trajectory
+May import: everything up to :mod:`hanes_agents.runtime`, and :mod:`hanes_bus`.
+"""
+
+from hanes_agents.recording.blueprint import default_blueprint
+from hanes_agents.recording.reader import Recording, read_rrd, repair_rrd, rerun_cli
+from hanes_agents.recording.recorder import Recorder, link_path
+from hanes_agents.recording.report import format_report, report
+from hanes_agents.recording.viewer import ViewerError, start_viewer
+from hanes_agents.recording.writer import RunRecording, format_jump, write_trajectory
 
 __all__ = [
+    "Recorder",
     "Recording",
     "RunRecording",
+    "ViewerError",
     "default_blueprint",
     "format_jump",
+    "format_report",
+    "link_path",
     "read_rrd",
     "repair_rrd",
+    "report",
+    "rerun_cli",
+    "start_viewer",
     "write_trajectory",
 ]

@@ -16,9 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
+from hanes_agents.runtime import kill_group, signal_group
 from hanes_bus.session import free_port
-
-from ..procgroup import kill_group, signal_group
 
 
 class ViewerError(RuntimeError):

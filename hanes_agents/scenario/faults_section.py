@@ -5,10 +5,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from hanes_bus.faults import AGENT_FAULT_KINDS, JITTER_KINDS, AgentFault, FaultModel, GilbertElliott, LinkFault, Outage
-
-from .model import LEADER_POLICIES, Emergency
-from .table import REQUIRED, Table, _agent_ref, _describe, _id_index
+from hanes_agents.scenario.model import LEADER_POLICIES, Emergency
+from hanes_agents.scenario.table import (
+    REQUIRED,
+    Table,
+    _agent_ref,
+    _describe,
+    _id_index,
+)
+from hanes_bus.faults import (
+    AGENT_FAULT_KINDS,
+    JITTER_KINDS,
+    AgentFault,
+    FaultModel,
+    GilbertElliott,
+    LinkFault,
+    Outage,
+)
 
 LINK_KEYS = ("delay", "jitter", "delay_s", "jitter_s", "jitter_dist", "loss", "burst", "duplicate", "reorder", "reorder_gap")
 

@@ -14,10 +14,13 @@ from typing import Sequence
 
 import numpy as np
 
-from ..graph import unreachable_from_reference
-from ..lti import uncontrollable_unstable_modes
-from .errors import ScenarioError, agent_path
-from .model import (
+from hanes_agents.linear import (
+    uncontrollable_unstable_modes,
+    unreachable_from_reference,
+)
+from hanes_agents.scenario.errors import ScenarioError, agent_path
+from hanes_agents.scenario.faults_section import emergency_section, faults_section
+from hanes_agents.scenario.model import (
     CONSTRAINT_KINDS,
     CONSTRAINT_LEVELS,
     CONSTRAINT_SETS,
@@ -43,10 +46,15 @@ from .model import (
     Scenario,
     Trigger,
 )
-from .faults_section import emergency_section, faults_section
-from .overrides import apply_overrides, blame
-from .table import REQUIRED, Table, _agent_ref, _choice, _describe, _unknown_id
-
+from hanes_agents.scenario.overrides import apply_overrides, blame
+from hanes_agents.scenario.table import (
+    REQUIRED,
+    Table,
+    _agent_ref,
+    _choice,
+    _describe,
+    _unknown_id,
+)
 
 TOP_KEYS = ("name", "description", "dt", "t_final", "seed", "game", "defaults", "agents", "graph",
             "cost", "reference", "hybrid", "trigger", "events", "metrics", "faults", "emergency")

@@ -12,7 +12,7 @@ import re
 import tomllib
 from typing import Any, Sequence
 
-from .errors import ScenarioError, agent_path, join
+from hanes_agents.scenario.errors import ScenarioError, agent_path, join
 
 
 def parse_value(text: str) -> Any:

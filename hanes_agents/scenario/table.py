@@ -13,7 +13,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .errors import ScenarioError, join, suggest, unknown_key
+from hanes_agents.scenario.errors import ScenarioError, join, suggest, unknown_key
 
 REQUIRED: Any = object()  # sentinel default: the key must be present
 

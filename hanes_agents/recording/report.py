@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics as metrics_mod
-from .core import build_plant, reference, true_errors
-from .recording.rrd_reader import read_rrd
-from .scenario import load_scenario_text
+from hanes_agents.agent import build_plant, reference, true_errors
+from hanes_agents.recording.reader import read_rrd
+from hanes_agents.results import metrics as metrics_mod
+from hanes_agents.scenario import load_scenario_text
 
 
 def _texts(rec, entity: str) -> list[tuple[int, str]]:
@@ -76,8 +76,8 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
 
 def _plot(rec, sc, t, x, e_true, ref, jumps, path: Path) -> None:
     """The same figure as ``hanes simulate --plot``, drawn from the recording."""
-    from . import plots
-    from .simulate import SimResult
+    from hanes_agents.results import plots
+    from hanes_agents.simulate import SimResult
 
     K, N = len(t), sc.N
     u = np.full((K, N, sc.m), np.nan)

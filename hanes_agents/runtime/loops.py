@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .core import Group
-from .host_network import PeerLost
+from hanes_agents.agent import Group
+from hanes_agents.runtime.network import PeerLost
 
 PROGRESS_PERIOD_S = 0.2
 COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the process was paused

@@ -24,21 +24,22 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
+from hanes_agents.agent import build_plant, fault_schedule, reference, true_errors
+from hanes_agents.nash import solve
+from hanes_agents.results import (
+    build_metrics,
+    nash_summary,
+    write_json,
+    write_trajectory_npz,
+)
+from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.scenario import Scenario
+from hanes_agents.simulate import SimResult, jump_counter, number_jumps
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
-from hanes_bus.keys import RunKeys, new_run_id
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter, client_config, open_session
-
-from .core import build_plant, reference, true_errors
-from . import fault_schedule
-from .experiment import build_metrics, nash_summary, write_json, write_trajectory
-from .nash import solve
-from .procgroup import kill_group, signal_group
-from .host import LAUNCHER_ID
-from .recorder import RECORDER_ID
-from .scenario.model import Scenario
-from .simulate import SimResult, jump_counter, number_jumps
 
 EXIT_RUN_FAILED = 1
 
@@ -564,7 +565,7 @@ class Launcher:
             ledger = Path(str(self.opts.record) + ".ledger.json")
             m["record"] = str(self.opts.record)
             m["recorder"] = json.loads(ledger.read_text()) if ledger.exists() else None
-        write_trajectory(out / "trajectory.npz", res)
+        write_trajectory_npz(out / "trajectory.npz", res)
         write_json(out / "metrics.json", m)
         return m
 

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any, Sequence
 
-from .sweep_grid import Param, Task
+from hanes_agents.sweep.grid import Param, Task
 
 MANIFEST = "sweep.json"
 RUN_INFO = "run.json"  # per run: parameters, fingerprint, status (written by the sweep)

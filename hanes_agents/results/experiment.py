@@ -10,16 +10,19 @@ from typing import Any
 
 import numpy as np
 
-from . import fault_schedule
-from . import metrics as metrics_mod
-from .graph import local_error_matrix
-from .nash import initial_error, nash_gaps, solve
-from .nash.report import GAP_MAX_DIM
-from .nash.strategy import Strategy
-from .riccati import care
-from .scenario.model import Scenario
-from .simulate import SimResult, simulate
-
+from hanes_agents.agent import fault_schedule
+from hanes_agents.linear import local_error_matrix
+from hanes_agents.nash import (
+    GAP_MAX_DIM,
+    Strategy,
+    care,
+    initial_error,
+    nash_gaps,
+    solve,
+)
+from hanes_agents.results import metrics as metrics_mod
+from hanes_agents.scenario import Scenario
+from hanes_agents.simulate import SimResult, simulate
 
 
 def critic_reference(sc: Scenario) -> np.ndarray:
@@ -77,7 +80,7 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     return m
 
 
-def write_trajectory(path: Path, res: SimResult) -> None:
+def write_trajectory_npz(path: Path, res: SimResult) -> None:
     arrays = {"t": res.t, "x": res.x, "u": res.u, "e": res.e, "e_true": res.e_true, "j": res.j, "V": res.V, "ref": res.ref, "broadcast": res.broadcast}
     if res.P_hat is not None:
         arrays["P_hat"] = res.P_hat
@@ -89,10 +92,10 @@ def write_trajectory(path: Path, res: SimResult) -> None:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+    path.write_text(json.dumps(data, indent=2, default=jsonable) + "\n")
 
 
-def _jsonable(o: Any) -> Any:
+def jsonable(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer, np.bool_)):
@@ -108,10 +111,10 @@ def run_reference(sc: Scenario, out_dir: Path, plot: bool = False) -> dict[str, 
     solve_s = time.perf_counter() - t0
     res = simulate(sc, strategy)
     m = build_metrics(sc, res, nash_summary(sc, strategy, solve_s))
-    write_trajectory(out_dir / "trajectory.npz", res)
+    write_trajectory_npz(out_dir / "trajectory.npz", res)
     write_json(out_dir / "metrics.json", m)
     if plot:
-        from . import plots
+        from hanes_agents.results import plots
 
         plots.overview(sc, res, out_dir / "overview.png")
         if res.P_hat is not None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .riccati import care_batch
+from hanes_agents.nash import care_batch
 
 MODE_NORMAL = 0
 MODE_EMERGENCY = 1

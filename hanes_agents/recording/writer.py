@@ -23,7 +23,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .blueprint import default_blueprint
+from hanes_agents.recording.blueprint import default_blueprint
 
 __all__ = ["RunRecording", "write_trajectory", "format_jump", "format_mode", "format_event"]
 

@@ -14,9 +14,8 @@ import time
 import numpy as np
 import zenoh
 
+from hanes_agents.agent import Group
 from hanes_bus import codec
-
-from .core import Group
 
 
 class Rejoin:

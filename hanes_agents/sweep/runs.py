@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from .procgroup import signal_group
-from .sweep_grid import Task
-from .sweep_resume import metrics_complete, read_json
+from hanes_agents.runtime import signal_group
+from hanes_agents.sweep.grid import Task
+from hanes_agents.sweep.resume import metrics_complete, read_json
 
 STDERR_TAIL = 20  # lines of a failed run's stderr kept in run.json and echoed
 KILL_GRACE = 15.0  # s a `hanes run` child gets after SIGTERM (it stops its own agents in ~5 s)
@@ -190,8 +190,8 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str,
     t0 = time.monotonic()
     out = Path(out_dir)
     try:
-        from .experiment import run_reference
-        from .scenario import load_scenario
+        from hanes_agents.results import run_reference
+        from hanes_agents.scenario import load_scenario
 
         run_reference(load_scenario(Path(scenario), overrides), out)
     except Exception:  # noqa: BLE001 - recorded as a failed run, the sweep goes on

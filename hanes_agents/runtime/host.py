@@ -41,27 +41,30 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
+from hanes_agents.agent import Group, build_plant
+from hanes_agents.nash import (
+    Coupling,
+    Monitor,
+    Strategy,
+    coupled_residuals,
+    coupled_sweep,
+    decoupled_riccati,
+    graphical_game,
+    local_gains,
+    solve,
+)
+from hanes_agents.runtime.loops import StepLoops
+from hanes_agents.runtime.network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
+from hanes_agents.runtime.rejoin import Rejoin
+from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
-from hanes_bus.keys import RunKeys
+from hanes_bus.keys import LAUNCHER_ID, RunKeys
 from hanes_bus.link import LinkLayer
 from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
 
-from .core import Group, build_plant
-from .host_loops import StepLoops
-from .host_network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
-from .host_rejoin import Rejoin
-from .nash import solve
-from .nash.coupled import Coupling, coupled_residuals, coupled_sweep
-from .nash.decoupled import decoupled_riccati, local_gains
-from .nash.game import graphical_game
-from .nash.iteration import Monitor
-from .nash.strategy import Strategy
-from .scenario.model import Scenario
-
 HELLO_PERIOD_S = 0.05
-LAUNCHER_ID = "launcher"  # the launcher's liveliness token: hanes/<run>/alive/launcher
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
 

@@ -69,7 +69,7 @@ def split_values(text: str) -> list[str]:
 
 def parse_grid(items: Sequence[str], file: str) -> list[Param]:
     """``--grid NAME=V1,V2,...`` items -> parameters (syntax only; values are checked by loading)."""
-    from .scenario import ScenarioError
+    from hanes_agents.scenario import ScenarioError
 
     params: list[Param] = []
     for item in items:
@@ -110,8 +110,7 @@ def run_name(params: Sequence[Param], point: Sequence[str], seed: int) -> str:
 
 def _grid_error(err, params: Sequence[Param], point: Sequence[str]):
     """A loader error about a grid item, reworded to point at ``--grid`` rather than ``--set``."""
-    from .scenario import ScenarioError
-    from .scenario.errors import suggest
+    from hanes_agents.scenario import ScenarioError, suggest
 
     reason = err.reason
     for p, v in zip(params, point):
@@ -126,7 +125,7 @@ def _grid_error(err, params: Sequence[Param], point: Sequence[str]):
 
 def validate(scenario: Path, base: Sequence[str], params: Sequence[Param], seed: int | None):
     """Load the scenario at every grid point (raises the first ScenarioError); returns the base scenario."""
-    from .scenario import ScenarioError, load_scenario
+    from hanes_agents.scenario import ScenarioError, load_scenario
 
     seed_item = [] if seed is None else [f"seed={seed}"]
     sc = load_scenario(scenario, list(base) + seed_item)

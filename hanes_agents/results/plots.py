@@ -10,8 +10,8 @@ matplotlib.use("Agg")  # no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .scenario.model import Scenario  # noqa: E402
-from .simulate import SimResult  # noqa: E402
+from hanes_agents.scenario import Scenario  # noqa: E402
+from hanes_agents.simulate import SimResult  # noqa: E402
 
 
 def overview(sc: Scenario, res: SimResult, path: Path) -> Path:

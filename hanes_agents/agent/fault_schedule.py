@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
+from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFault
-
-from .scenario.model import Scenario
 
 
 def _link(lf: LinkFault) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scenario.model import Trigger
+from hanes_agents.scenario import Trigger
 
 
 def fires(rule: Trigger, step: int, x: np.ndarray, x_hat: np.ndarray, e: np.ndarray, eta: np.ndarray) -> np.ndarray:

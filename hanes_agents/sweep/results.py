@@ -11,8 +11,8 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from .sweep_grid import COLUMNS, Param, Task
-from .sweep_resume import read_json
+from hanes_agents.sweep.grid import COLUMNS, Param, Task
+from hanes_agents.sweep.resume import read_json
 
 
 def result_row(params: Sequence[Param], task: Task) -> dict[str, Any]:
@@ -89,7 +89,7 @@ def _ci(values: Sequence[float]) -> tuple[float, float]:
 
 
 def _numeric(texts: Sequence[str]) -> list[float] | None:
-    from .scenario.overrides import parse_value
+    from hanes_agents.scenario import parse_value
 
     vals = [parse_value(t) for t in texts]
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):

@@ -33,109 +33,17 @@ which every agent process has).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
-from . import critic as critic_mod
-from . import emergency as em_mod
-from .graph import effective_adjacency, local_error_matrix
-from .hybrid import jump as jump_mod
-from .hybrid.sets import flow_and_jump_sets
-from .lti import zoh
-from .nash.strategy import Strategy
-from .scenario.model import Scenario
-from .trigger import advance_eta, fires
-
-
-@dataclass(frozen=True)
-class Plant:
-    """Everything constant during a run, for all N agents, derived once from the scenario."""
-
-    Phi: np.ndarray  # (N, n, n)
-    Gam: np.ndarray  # (N, n, m)
-    s: np.ndarray  # (N,) d_i + g_i (graphical) or 1
-    g: np.ndarray  # (N,) pinning
-    nbr: np.ndarray  # (N, D) neighbour index per slot (self where padded)
-    nbr_w: np.ndarray  # (N, D) weight per slot (0 where padded)
-    uses: np.ndarray  # (N, N) bool: agent i uses agent j's messages
-    Bpinv: np.ndarray  # (N, m, n)
-    M: np.ndarray | None  # (N, N) local error matrix (graphical)
-
-    def in_links(self, i: int) -> np.ndarray:
-        """Senders agent i listens to."""
-        return np.flatnonzero(self.uses[i])
-
-    def out_degree(self) -> np.ndarray:
-        """(N,) number of agents that use each agent's messages."""
-        return self.uses.sum(axis=0)
-
-
-def build_plant(sc: Scenario) -> Plant:
-    N = sc.N
-    Phi, Gam, Bpinv = [], [], []
-    done: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # agents often share (A, B)
-    for a in sc.agents:
-        key = (np.ascontiguousarray(a.A).tobytes(), np.ascontiguousarray(a.B).tobytes())
-        if key not in done:
-            done[key] = (*zoh(a.A, a.B, sc.dt), np.linalg.pinv(a.B))
-        F, G, Bp = done[key]
-        Phi.append(F)
-        Gam.append(G)
-        Bpinv.append(Bp)
-    if sc.game.type == "graphical":
-        M = local_error_matrix(sc.graph.adjacency, sc.graph.pinning, sc.leaders)
-        W = effective_adjacency(sc.graph.adjacency, sc.leaders)
-        s, g = np.diag(M).copy(), np.asarray(sc.graph.pinning, dtype=float)
-    else:
-        M, W = None, np.asarray(sc.graph.adjacency, dtype=float)
-        s, g = np.ones(N), np.zeros(N)
-    uses = W > 0
-    deg = max(1, int(uses.sum(axis=1).max()))
-    nbr = np.tile(np.arange(N)[:, None], (1, deg))
-    nbr_w = np.zeros((N, deg))
-    for i in range(N):
-        js = np.flatnonzero(uses[i])
-        nbr[i, : len(js)] = js
-        nbr_w[i, : len(js)] = W[i, js]
-    return Plant(np.array(Phi), np.array(Gam), s, g, nbr, nbr_w, uses, np.array(Bpinv), M)
-
-
-def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:
-    """Local errors from the true states, (K, N, n): (M kron I)(x - 1 kron x_0), or x (zero-sum).
-
-    ``exclude``: agents that crashed; the others' errors are taken over the graph without
-    them (what the survivors' emergency mode regulates), theirs are NaN.
-    """
-    if plant.M is None:
-        out = x.copy()
-    elif not len(exclude):
-        # 0 * NaN would spread a missing agent's gap to agents that do not hear it
-        return _unknown_where_used(plant.M, x, np.einsum("ij,kjn->kin", plant.M, np.nan_to_num(x - ref[:, None, :])))
-    else:
-        adj = np.array(sc.graph.adjacency, dtype=float)
-        adj[:, list(exclude)] = 0.0
-        adj[list(exclude), :] = 0.0
-        M = local_error_matrix(adj, sc.graph.pinning, sc.leaders)
-        out = _unknown_where_used(M, x, np.einsum("ij,kjn->kin", M, np.nan_to_num(x - ref[:, None, :])))
-    out[:, list(exclude)] = np.nan
-    return out
-
-
-def _unknown_where_used(M: np.ndarray, x: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """NaN in e_i exactly where an agent that i's error uses has no state (it was down)."""
-    down = np.isnan(x).any(axis=2)  # (K, N)
-    if down.any():
-        e[(down.astype(float) @ (M != 0).T.astype(float)) > 0] = np.nan
-    return e
-
-
-def reference(sc: Scenario, t: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(x_0(t), x_0'(t)); the zero-sum game regulates to the origin."""
-    if sc.game.type != "graphical":
-        return np.zeros(n), np.zeros(n)
-    return sc.reference.value_at(t)
+from hanes_agents.agent import critic as critic_mod
+from hanes_agents.agent import emergency as em_mod
+from hanes_agents.agent.plant import Plant, build_plant, reference
+from hanes_agents.hybrid import advance_eta, fires, flow_and_jump_sets
+from hanes_agents.hybrid import jump as jump_mod
+from hanes_agents.nash import Strategy
+from hanes_agents.scenario import Scenario
 
 
 class Group:

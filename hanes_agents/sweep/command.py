@@ -31,10 +31,29 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .sweep_grid import ALIASES, Task, parse_grid, run_name, validate
-from .sweep_resume import MANIFEST, RUN_INFO, check_manifest, is_done, make_manifest, run_fingerprint, write_json
-from .sweep_results import result_row, summary_plot, summary_table, write_csv
-from .sweep_runs import Interrupted, Progress, RunEngine, SimulateEngine, default_workers
+from hanes_agents.sweep.grid import ALIASES, Task, parse_grid, run_name, validate
+from hanes_agents.sweep.results import (
+    result_row,
+    summary_plot,
+    summary_table,
+    write_csv,
+)
+from hanes_agents.sweep.resume import (
+    MANIFEST,
+    RUN_INFO,
+    check_manifest,
+    is_done,
+    make_manifest,
+    run_fingerprint,
+    write_json,
+)
+from hanes_agents.sweep.runs import (
+    Interrupted,
+    Progress,
+    RunEngine,
+    SimulateEngine,
+    default_workers,
+)
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1

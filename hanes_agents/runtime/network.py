@@ -15,9 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
+from hanes_agents.agent import Group
 from hanes_bus.liveliness import alive_now
-
-from .core import Group
 
 RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
 REJOIN_SLACK = 50  # steps: a gone sender this close behind is waited for again

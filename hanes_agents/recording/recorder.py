@@ -31,22 +31,24 @@ import rerun as rr
 import zenoh
 import zenoh.ext
 
+from hanes_agents.recording.blueprint import default_blueprint
+from hanes_agents.recording.writer import (
+    RunRecording,
+    format_event,
+    format_jump,
+    format_mode,
+)
+from hanes_agents.scenario import Scenario
+from hanes_agents.simulate import number_jumps
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
-from hanes_bus.keys import RunKeys
+from hanes_bus.faults import LinkFates, link_state
+from hanes_bus.keys import RECORDER_ID, RunKeys
 from hanes_bus.liveliness import declare_alive
 from hanes_bus.session import client_config, open_session
 
-from hanes_bus.faults import LinkFates, link_state
-
-from .recording.blueprint import default_blueprint
-from .recording.rrd_writer import RunRecording, format_event, format_jump, format_mode
-from .simulate import number_jumps
-from .scenario.model import Scenario
-
 FLUSH_PERIOD_S = 0.5
 MODE_COLOURS = ((150, 150, 150), (220, 40, 40))  # graph nodes: normal, emergency
-RECORDER_ID = "recorder"  # its liveliness token: hanes/<run>/alive/recorder
 
 
 @dataclass

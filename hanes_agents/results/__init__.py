@@ -1,0 +1,27 @@
+"""What a run produced: metrics, ``metrics.json`` and ``trajectory.npz``, and figures.
+
+``plots`` (matplotlib) is imported on demand: ``from hanes_agents.results import plots``.
+May import: everything up to :mod:`hanes_agents.simulate`.
+"""
+
+from hanes_agents.results import metrics
+from hanes_agents.results.experiment import (
+    build_metrics,
+    critic_reference,
+    jsonable,
+    nash_summary,
+    run_reference,
+    write_json,
+    write_trajectory_npz,
+)
+
+__all__ = [
+    "build_metrics",
+    "critic_reference",
+    "jsonable",
+    "metrics",
+    "nash_summary",
+    "run_reference",
+    "write_json",
+    "write_trajectory_npz",
+]

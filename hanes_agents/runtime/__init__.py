@@ -1,0 +1,29 @@
+"""Agents as processes on Zenoh: the launcher (``hanes run``), the agent host and its loops,
+message fates and lost neighbours, rejoin after a restart, the router, process groups.
+
+May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
+"""
+
+from hanes_agents.runtime.host import Host, Options
+from hanes_agents.runtime.launcher import (
+    EXIT_RUN_FAILED,
+    Launcher,
+    RunFailed,
+    RunOptions,
+)
+from hanes_agents.runtime.network import PeerLost
+from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.router import run_router
+
+__all__ = [
+    "EXIT_RUN_FAILED",
+    "Host",
+    "Launcher",
+    "Options",
+    "PeerLost",
+    "RunFailed",
+    "RunOptions",
+    "kill_group",
+    "run_router",
+    "signal_group",
+]
