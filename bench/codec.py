@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hanes_bus.codec import decode, encode  # noqa: E402
+from hanes_bus.codec import decode, encode
 
 
 def _per_message(fn, n: int, repeats: int) -> list[float]:
@@ -39,14 +39,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     x = np.arange(4.0)
-    hanes = _per_message(lambda k: decode(encode("step", "3", k, k, k * 0.01, {"x": x, "fired": True})), args.messages, args.repeats)
+    hanes = _per_message(
+        lambda k: decode(encode("step", "3", k, k, k * 0.01, {"x": x, "fired": True})), args.messages, args.repeats
+    )
     plain = _per_message(
-        lambda k: msgpack.unpackb(msgpack.packb({"v": 1, "k": "step", "s": "3", "q": k, "n": k, "t": k * 0.01, "b": {"x": x.tolist(), "fired": True}})),
+        lambda k: msgpack.unpackb(
+            msgpack.packb(
+                {"v": 1, "k": "step", "s": "3", "q": k, "n": k, "t": k * 0.01, "b": {"x": x.tolist(), "fired": True}}
+            )
+        ),
         args.messages,
         args.repeats,
     )
     print(f"hanes codec  encode+decode: best {min(hanes) * 1e6:.1f} us, median {statistics.median(hanes) * 1e6:.1f} us")
-    print(f"plain msgpack (list, no checks): best {min(plain) * 1e6:.1f} us, median {statistics.median(plain) * 1e6:.1f} us")
+    print(
+        f"plain msgpack (list, no checks): best {min(plain) * 1e6:.1f} us, median {statistics.median(plain) * 1e6:.1f} us"
+    )
     print(f"ratio hanes / plain (best): {min(hanes) / min(plain):.2f}")
 
 

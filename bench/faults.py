@@ -6,7 +6,7 @@
 
 Every run is ``python -m hanes_agents.cli run SCENARIO --out DIR --quiet [--mode realtime]
 [--no-record]`` on the leader-follower scenario shortened to ``--t-final`` (8 s) with one
-``[[faults.agents]]`` table appended (agent 4 at t = 2 s), as tests/test_faults_runtime.py
+``[[faults.agents]]`` table appended (agent 4 at t = 2 s), as tests/test_runtime_faults.py
 does.  Agent 3 hears agent 4, so the fault is seen as agent 3's switch to emergency
 mode (``metrics.json`` -> ``mode_switches``: agent "3", lost ["4"]) and its return as
 agent 3's switch back (rejoined ["4"]).
@@ -118,7 +118,9 @@ def run_once(scenario: Path, out: Path, case: Case) -> tuple[int, float, str]:
     cmd += ["--mode", case.mode] if case.mode != "lockstep" else []
     cmd += [] if case.record else ["--no-record"]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     try:
         _, err = proc.communicate(timeout=RUN_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -186,7 +188,9 @@ class Result:
     notes: list = field(default_factory=list)
 
 
-def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, ref: np.ndarray | None, dt: float, tol: float) -> Result:
+def measure(
+    case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, ref: np.ndarray | None, dt: float, tol: float
+) -> Result:
     r = Result(case.name, rep, False, rc, run_s)
     mpath = out / "metrics.json"
     if rc != 0 or not mpath.exists():
@@ -214,7 +218,11 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
     k_f, w_f = int(f["step"]), float(f["wall"])
     det = _switch(m, True, k_f)
     back = _switch(m, False, det["step"]) if det else None
-    r.extra = [(s["agent"], s["step"], s["mode_after"], s["lost"] or s["rejoined"]) for s in m["mode_switches"] if s is not det and s is not back]
+    r.extra = [
+        (s["agent"], s["step"], s["mode_after"], s["lost"] or s["rejoined"])
+        for s in m["mode_switches"]
+        if s is not det and s is not back
+    ]
 
     wall_of = None  # step -> agent 3's wall clock when it published that step
     if case.mode == "realtime":  # ticks on the wall clock: t0 + k dt, with t0 ~ fault wall - k_f dt
@@ -227,7 +235,9 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
         wall = rec.index(f"/agents/{NEIGHBOUR}/mode", "wall_time")
         table_ = dict(zip(steps.tolist(), wall.tolist()))
         wall_of = table_.get
-    early = [s["step"] for s in m["mode_switches"] if s["agent"] == NEIGHBOUR and FAULTED in s["lost"] and s["step"] < k_f]
+    early = [
+        s["step"] for s in m["mode_switches"] if s["agent"] == NEIGHBOUR and FAULTED in s["lost"] and s["step"] < k_f
+    ]
     if early:
         r.notes.append(f"agent {NEIGHBOUR} lost agent {FAULTED} before the fault, at step(s) {early}")
     if det is None:
@@ -236,7 +246,11 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
         r.det_steps = int(det["step"]) - k_f
         w = wall_of(int(det["step"])) if wall_of else None
         # lockstep: the neighbour's own log of when it counted agent 4 gone is the direct measure
-        seen = [g["wall"] for g in m["agents"].get(NEIGHBOUR, {}).get("network", []) if g.get("agent") == FAULTED and "wall" in g and g.get("why") != "back"]
+        seen = [
+            g["wall"]
+            for g in m["agents"].get(NEIGHBOUR, {}).get("network", [])
+            if g.get("agent") == FAULTED and "wall" in g and g.get("why") != "back"
+        ]
         if case.mode == "lockstep" and seen:
             w = seen[0]
         r.det_s = None if w is None else w - w_f
@@ -262,7 +276,9 @@ def measure(case: Case, rep: int, out: Path, rc: int, run_s: float, err: str, re
         gap = np.flatnonzero(np.isnan(z["x"][:, int(FAULTED) - 1, 0]))
         others = np.isnan(e[:, [0, 1]]).any(axis=1).sum()
         if others:
-            r.notes.append(f"agent {FAULTED}'s x NaN for {gap.size} steps; e_true of agents 1, 2 (which do not hear it) NaN for {others}")
+            r.notes.append(
+                f"agent {FAULTED}'s x NaN for {gap.size} steps; e_true of agents 1, 2 (which do not hear it) NaN for {others}"
+            )
     return r
 
 
@@ -275,7 +291,11 @@ def stat(vals: list, fmt: str = "{:.3f}") -> str:
     if not v:
         return "-" if not vals else "never" if miss else "-"
     a = np.array(v, dtype=float)
-    s = fmt.format(np.median(a)) if len(a) == 1 else f"{fmt.format(np.median(a))} [{fmt.format(a.min())}..{fmt.format(a.max())}]"
+    s = (
+        fmt.format(np.median(a))
+        if len(a) == 1
+        else f"{fmt.format(np.median(a))} [{fmt.format(a.min())}..{fmt.format(a.max())}]"
+    )
     return s + (f" +{miss} never" if miss else "")
 
 
@@ -289,7 +309,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="runs per case (default 3)")
     ap.add_argument("--quick", action="store_true", help="one run per case")
-    ap.add_argument("--only", action="append", default=[], help="run only the cases whose name contains this (repeatable); the lockstep baseline always runs")
+    ap.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        help="run only the cases whose name contains this (repeatable); the lockstep baseline always runs",
+    )
     ap.add_argument("--t-final", type=float, default=8.0, help="scenario length, s (default 8)")
     ap.add_argument("--keep", type=Path, help="keep the runs' directories here (default: a temp dir, removed)")
     ap.add_argument("--json", type=Path, help="also write every run's numbers to this file")
@@ -303,8 +328,11 @@ def main() -> None:
     cases = [c for c in CASES if c.name == "base lockstep" or not args.only or any(o in c.name for o in args.only)]
     work = Path(tempfile.mkdtemp(prefix="hanes-bench-faults-")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
-    print(f"bench/faults.py: leader_follower, t_final {args.t_final} s, dt {dt}, tolerance {tol}; agent {FAULTED} faulted at t = 2 s, "
-          f"{repeats} repeat(s); runs in {work}", flush=True)
+    print(
+        f"bench/faults.py: leader_follower, t_final {args.t_final} s, dt {dt}, tolerance {tol}; agent {FAULTED} faulted at t = 2 s, "
+        f"{repeats} repeat(s); runs in {work}",
+        flush=True,
+    )
     results: list[Result] = []
     refs: dict[float, np.ndarray | None] = {}  # t_final -> fault-free ||e_true||, (K, N), from `hanes simulate`
     foreign: set[str] = set()  # hanes host/record processes of other runs seen while we ran
@@ -315,15 +343,24 @@ def main() -> None:
             base = Case("ref", "lockstep", "")
             scen, out = work / f"ref-T{t_final:g}.toml", work / f"ref-T{t_final:g}"
             scen.write_text(scenario_text(base, t_final))
-            p = subprocess.run([sys.executable, "-m", "hanes_agents.cli", "simulate", str(scen), "--out", str(out)],
-                               cwd=ROOT, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-            refs[t_final] = np.linalg.norm(np.load(out / "trajectory.npz")["e_true"], axis=2) if p.returncode == 0 else None
+            p = subprocess.run(
+                [sys.executable, "-m", "hanes_agents.cli", "simulate", str(scen), "--out", str(out)],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=RUN_TIMEOUT_S,
+            )
+            refs[t_final] = (
+                np.linalg.norm(np.load(out / "trajectory.npz")["e_true"], axis=2) if p.returncode == 0 else None
+            )
             if p.returncode != 0:
                 print(f"  reference simulate (t_final {t_final:g}) failed: {p.stderr.strip()[-200:]}")
         return refs[t_final]
 
     def note_foreign() -> None:
-        out = subprocess.run(["pgrep", "-af", "hanes_agents.cli (host|record|run)"], capture_output=True, text=True).stdout
+        out = subprocess.run(
+            ["pgrep", "-af", "hanes_agents.cli (host|record|run)"], capture_output=True, text=True
+        ).stdout
         foreign.update(ln for ln in out.splitlines() if "pgrep" not in ln and str(work) not in ln)
 
     try:
@@ -351,7 +388,9 @@ def main() -> None:
                 if r.back_s is not None:
                     bits.append(f"back {r.back_s:.3f} s after SIGCONT/respawn")
                 if r.recover_s is not None or r.peak is not None:
-                    bits.append(f"recover {'never' if r.recover_s is None else f'{r.recover_s:.2f} s'} (peak after return {r.peak:.3f})")
+                    bits.append(
+                        f"recover {'never' if r.recover_s is None else f'{r.recover_s:.2f} s'} (peak after return {r.peak:.3f})"
+                    )
                 if r.floor is not None:
                     bits.append(f"max |e - e_ref| {r.floor:.2e}")
                 bits.append(f"e_final {r.e_final:.4f}" if r.e_final is not None else "e_final -")
@@ -369,8 +408,12 @@ def main() -> None:
             shutil.rmtree(work, ignore_errors=True)
 
     by = {c.name: [r for r in results if r.case == c.name] for c in cases}
-    print(f"\n{len(results)} runs in {time.monotonic() - t_start:.0f} s; median [min..max] over the runs that completed (ok)")
-    print(f"\nDetection: agent {NEIGHBOUR} -> emergency (lost {FAULTED}) after agent {FAULTED}'s fault at step 200 (t = 2 s)")
+    print(
+        f"\n{len(results)} runs in {time.monotonic() - t_start:.0f} s; median [min..max] over the runs that completed (ok)"
+    )
+    print(
+        f"\nDetection: agent {NEIGHBOUR} -> emergency (lost {FAULTED}) after agent {FAULTED}'s fault at step 200 (t = 2 s)"
+    )
     rows = []
     for c in cases:
         if not c.fault:
@@ -379,9 +422,16 @@ def main() -> None:
         good = [r for r in rs if r.ok]
         returns = c.fault != "crash"
         backs = [r for r in good if r.down_s is not None]
-        rows.append([c.name, f"{len(good)}/{len(rs)}", stat([r.det_steps for r in good], "{:.0f}"), stat([r.det_s for r in good]),
-                     "-" if not returns else stat([r.down_s for r in backs], "{:.2f}") if backs else "not back",
-                     "-" if not returns else stat([r.back_s for r in backs], "{:.3f}") if backs else "not back"])
+        rows.append(
+            [
+                c.name,
+                f"{len(good)}/{len(rs)}",
+                stat([r.det_steps for r in good], "{:.0f}"),
+                stat([r.det_s for r in good]),
+                "-" if not returns else stat([r.down_s for r in backs], "{:.2f}") if backs else "not back",
+                "-" if not returns else stat([r.back_s for r in backs], "{:.3f}") if backs else "not back",
+            ]
+        )
     print(table(rows, ["case", "ok", "steps", "wall s", "down (sim s)", "back s"]))
 
     print(f"\nRe-stabilisation and final error (tolerance {tol}; e_ref = fault-free `hanes simulate`, = lockstep)")
@@ -398,8 +448,17 @@ def main() -> None:
             rec = peak = "not back"
         else:
             rec, peak = stat([r.recover_s for r in backs], "{:.2f}"), stat([r.peak for r in backs])
-        rows.append([c.name, f"{len(good)}/{len(rs)}", rec, peak, stat([r.e_final for r in good], "{:.4f}"),
-                     stat([r.t_conv for r in good], "{:.2f}"), stat([len(r.extra) for r in good], "{:.0f}") if good else "-"])
+        rows.append(
+            [
+                c.name,
+                f"{len(good)}/{len(rs)}",
+                rec,
+                peak,
+                stat([r.e_final for r in good], "{:.4f}"),
+                stat([r.t_conv for r in good], "{:.2f}"),
+                stat([len(r.extra) for r in good], "{:.0f}") if good else "-",
+            ]
+        )
     print(table(rows, ["case", "ok", "recover s", "peak |e-e_ref|", "e_final", "t_conv s", "extra"]))
     print(f"""
 steps   : agent 3's emergency switch step - the fault step (metrics.json mode_switches, faults.executed[0])
@@ -414,10 +473,14 @@ peak    : max of that distance from agent 3's switch back on; (floor): a fault-f
           over the whole run (lockstep: 0 = bit-identical to simulate; realtime: timing noise)
 e_final, t_conv : metrics.json (after a crash: the survivors, over the graph without agent 4); "never" = t_conv None
 extra   : mode switches other than agent 3 losing / regaining agent 4 (listed per run above)""")
-    print(f"\nleftover hanes host/record processes of this benchmark: {len(ours)}" + "".join(f"\n  {ln}" for ln in ours))
+    print(
+        f"\nleftover hanes host/record processes of this benchmark: {len(ours)}" + "".join(f"\n  {ln}" for ln in ours)
+    )
     if len(left) > len(ours) or foreign:
-        print(f"other hanes processes (not started by this benchmark) running now: {len(left) - len(ours)}; "
-              f"seen at run starts: {len(foreign)} distinct - they share the CPU with these runs")
+        print(
+            f"other hanes processes (not started by this benchmark) running now: {len(left) - len(ours)}; "
+            f"seen at run starts: {len(foreign)} distinct - they share the CPU with these runs"
+        )
     if args.json:
         args.json.write_text(json.dumps([r.__dict__ for r in results], indent=1, default=str))
         print(f"wrote {args.json}")

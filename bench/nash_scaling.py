@@ -33,15 +33,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hanes_agents.linear import local_error_matrix  # noqa: E402
-from hanes_agents.nash import (  # noqa: E402
+from hanes_agents.linear import local_error_matrix
+from hanes_agents.nash import (
     GraphicalGame,
     NotConverged,
     solve_coupled,
     solve_decoupled,
     solve_exact,
 )
-from hanes_agents.scenario import CoupledSolver  # noqa: E402
+from hanes_agents.scenario import CoupledSolver
 
 A = np.array([[0.0, 1.0], [-4.0, -4.0]])
 B = np.array([[0.0], [1.0]])
@@ -121,7 +121,10 @@ def run(max_n: int, repeats: int, budget: float) -> str:
             t_d, _ = best_of(lambda: solve_decoupled(game, eigenvalues=False), repeats)
             try:
                 t_c, sc = best_of(
-                    lambda: solve_coupled(game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=False), repeats
+                    lambda: solve_coupled(
+                        game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=False
+                    ),
+                    repeats,
                 )
                 cpl = f"{t_c * 1e3:10.2f} {sc.iterations:4d} {sc.info['contraction']:5.2f} {sc.residual:8.1e}"
             except NotConverged as exc:
@@ -160,7 +163,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-n", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--exact-budget", type=float, default=30.0, help="skip exact when its predicted time exceeds this (s)")
+    ap.add_argument(
+        "--exact-budget", type=float, default=30.0, help="skip exact when its predicted time exceeds this (s)"
+    )
     a = ap.parse_args(argv)
     print(run(a.max_n, a.repeats, a.exact_budget))
     return 0

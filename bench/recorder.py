@@ -69,9 +69,29 @@ def main() -> None:
     out = tmp / "bench.rrd"
     run = new_run_id()
     with EmbeddedRouter() as router:
-        rec = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "record", str(scen), "--out", str(out), "--run", run, "--connect", router.endpoint], cwd=ROOT)
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hanes_agents.cli",
+                "record",
+                str(scen),
+                "--out",
+                str(out),
+                "--run",
+                run,
+                "--connect",
+                router.endpoint,
+            ],
+            cwd=ROOT,
+        )
         time.sleep(2.0)  # recorder subscribed
-        pub = subprocess.run([sys.executable, "-c", PUBLISHER, router.endpoint, run, str(steps), str(args.rate)], capture_output=True, text=True, cwd=ROOT)
+        pub = subprocess.run(
+            [sys.executable, "-c", PUBLISHER, router.endpoint, run, str(steps), str(args.rate)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
         if pub.returncode != 0:
             raise SystemExit(pub.stderr)
         sent_s, t_last = map(float, pub.stdout.split())
@@ -79,10 +99,18 @@ def main() -> None:
         t_done = time.time()
     ledger = json.loads(Path(str(out) + ".ledger.json").read_text())
     scalars = ledger["samples"] * (2 + 1 + 2 + 1)
-    print(f"published {steps} steps x 64 agents in {sent_s:.2f} s ({steps / sent_s:.0f} steps/s, target {args.rate:.0f})")
-    print(f"recorder: {ledger['samples']} samples = {scalars} scalars, {scalars / sent_s / 1e3:.0f} k scalars/s sustained")
-    print(f"  largest backlog {ledger['max_backlog']} messages ({ledger['max_backlog'] / 4:.0f} steps); finished {t_done - t_last:.2f} s after the last message")
-    print(f"  ledger: received {ledger['received']}, missing {ledger['missing']}; file {out.stat().st_size / 1e6:.1f} MB")
+    print(
+        f"published {steps} steps x 64 agents in {sent_s:.2f} s ({steps / sent_s:.0f} steps/s, target {args.rate:.0f})"
+    )
+    print(
+        f"recorder: {ledger['samples']} samples = {scalars} scalars, {scalars / sent_s / 1e3:.0f} k scalars/s sustained"
+    )
+    print(
+        f"  largest backlog {ledger['max_backlog']} messages ({ledger['max_backlog'] / 4:.0f} steps); finished {t_done - t_last:.2f} s after the last message"
+    )
+    print(
+        f"  ledger: received {ledger['received']}, missing {ledger['missing']}; file {out.stat().st_size / 1e6:.1f} MB"
+    )
 
 
 if __name__ == "__main__":

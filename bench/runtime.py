@@ -32,7 +32,18 @@ from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
 def run(scenario: Path, out: Path, *extra: str) -> dict:
     # --no-record: this measures the runtime alone (bench/recorder.py measures the recorder)
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(scenario), "--out", str(out), "--quiet", "--no-record", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hanes_agents.cli",
+        "run",
+        str(scenario),
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-record",
+        *extra,
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if p.returncode != 0:
         raise SystemExit(f"run failed: {' '.join(cmd)}\n{p.stderr}")
@@ -68,16 +79,22 @@ def main() -> None:
     print("lockstep (per agent and step, mean over agents, microseconds of wall time: compute / publish / wait at")
     print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
     print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
-    print(f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}")
+    print(
+        f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}"
+    )
     for name, path, extra in cases:
         m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
-        print(f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}")
+        print(
+            f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}"
+        )
     print()
     for label, extra in (("normal priority", []), ("--rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"])):
         m = run(tmp / "rt16.toml", tmp / f"rt16{len(extra)}", "--mode", "realtime", *extra)
         rt = m["realtime"]
         print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16 processes, {m['steps']} ticks each, {label}:")
-        print(f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms")
+        print(
+            f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms"
+        )
     print(f"(outputs in {tmp})")
 
 

@@ -9,7 +9,7 @@ leader tracks a sinusoid its dynamics cannot follow exactly, so its error never 
 below the tolerance and ``t_conv`` is None for every rule).
 
 Baseline: ``trigger.rule = "periodic"``, ``period = 1`` (every agent broadcasts every step).
-Candidates (``hanes_agents/trigger.py``):
+Candidates (``hanes_agents/hybrid/trigger.py``):
 
 * static:  broadcast when |eps_i| > sigma |e_i| + floor;  grid over sigma (and floor);
 * dynamic: broadcast when eta_i + theta (sigma |e_i|^2 - |eps_i|^2) < 0 and |eps_i| > floor,
@@ -61,7 +61,7 @@ from hanes_agents.results import metrics as metrics_mod
 from hanes_agents.scenario import (  # noqa: E402
     load_scenario,
     load_scenario_text,
-    random_graph_scenario,  # noqa: E402
+    random_graph_scenario,
 )
 from hanes_agents.simulate import simulate  # noqa: E402
 
@@ -155,7 +155,9 @@ def grid(g: dict) -> list[dict]:
     pts += [{"rule": "periodic", "period": q} for q in g["periods"]]
     for fl in g["floors"]:
         pts += [{"rule": "static", "sigma": s, "floor": fl} for s in g["static_sigma"]]
-        pts += [{"rule": "dynamic", "sigma": s, "theta": th, "floor": fl} for s in g["dyn_sigma"] for th in g["dyn_theta"]]
+        pts += [
+            {"rule": "dynamic", "sigma": s, "theta": th, "floor": fl} for s in g["dyn_sigma"] for th in g["dyn_theta"]
+        ]
     return pts
 
 
@@ -178,7 +180,11 @@ CRITERIA = (
 
 
 def best(rows: list[dict], base: dict, slack: float, tail: bool, rule: str, floors=None) -> dict | None:
-    cand = [r for r in rows if r["rule"] == rule and (floors is None or r.get("floor") in floors) and matches(r, base, slack, tail)]
+    cand = [
+        r
+        for r in rows
+        if r["rule"] == rule and (floors is None or r.get("floor") in floors) and matches(r, base, slack, tail)
+    ]
     if rule == "periodic":
         cand = [r for r in cand if r["period"] > 1]
     return min(cand, key=lambda r: (r["sent"], r["e_final"])) if cand else None
@@ -245,7 +251,15 @@ def tradeoff(name: str, rows: list[dict], g: dict) -> None:
     print("    (the floor = 0.001 columns/blocks are the ones the final and main criteria search; strict searches all)")
 
     def cell(r: dict) -> str:
-        m = "***" if matches(r, base, 0.0) else "**" if matches(r, base, ABS_MAIN) else "*" if matches(r, base, ABS_MAIN, tail=False) else ""
+        m = (
+            "***"
+            if matches(r, base, 0.0)
+            else "**"
+            if matches(r, base, ABS_MAIN)
+            else "*"
+            if matches(r, base, ABS_MAIN, tail=False)
+            else ""
+        )
         return f"{red(r, base):5.1f}% {r['e_final']:8.2e}{m:3s}"
 
     per = [r for r in rows if r["rule"] == "periodic"]
@@ -258,7 +272,14 @@ def tradeoff(name: str, rows: list[dict], g: dict) -> None:
     for f in floors:
         print(f"dynamic   floor={f:g}  " + " ".join(f"{'theta=' + format(th, 'g'):>19s}" for th in g["dyn_theta"]))
         for s in g["dyn_sigma"]:
-            cells = [next(r for r in rows if r["rule"] == "dynamic" and r["sigma"] == s and r["theta"] == th and r["floor"] == f) for th in g["dyn_theta"]]
+            cells = [
+                next(
+                    r
+                    for r in rows
+                    if r["rule"] == "dynamic" and r["sigma"] == s and r["theta"] == th and r["floor"] == f
+                )
+                for th in g["dyn_theta"]
+            ]
             print(f"          sigma={s:<6g}     " + " ".join(f"{cell(c):>19s}" for c in cells))
 
 
@@ -272,12 +293,25 @@ def lockstep_check(name: str, source: tuple[str, str], p: dict, tmp: Path) -> No
         path.write_text(source[1])
     out = tmp / f"run-{name}"
     sets = [a for o in overrides(p) for a in ("--set", o)]
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(path), "--no-record", "--quiet", "--out", str(out), *sets]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hanes_agents.cli",
+        "run",
+        str(path),
+        "--no-record",
+        "--quiet",
+        "--out",
+        str(out),
+        *sets,
+    ]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     wall = time.perf_counter() - t0
     print(f"\n=== lockstep confirmation: {name}, {p['rule']} {params(p)}")
-    print("  $ " + " ".join(str(c) if " " not in str(c) else repr(str(c)) for c in cmd[1:]).replace(str(ROOT) + "/", ""))
+    print(
+        "  $ " + " ".join(str(c) if " " not in str(c) else repr(str(c)) for c in cmd[1:]).replace(str(ROOT) + "/", "")
+    )
     if proc.returncode != 0:
         print(f"  hanes run FAILED (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
         return
@@ -290,11 +324,17 @@ def lockstep_check(name: str, source: tuple[str, str], p: dict, tmp: Path) -> No
     ms = res.messages
     keys = ("sent", "delivered", "dropped")
     print(f"  {'':14s} {'sent':>6s} {'delivered':>9s} {'dropped':>7s} {'bcasts':>6s} {'e_final':>22s} {'t_conv':>7s}")
-    print(f"  {'simulator':14s} {ms['sent']:6d} {ms['delivered']:9d} {ms['dropped']:7d} {sum(ms['broadcasts'].values()):6d} {sim['e_final']:22.17g} {tc(sim['t_conv'])}")
-    print(f"  {'hanes run':14s} {m['messages']['sent']:6d} {m['messages']['delivered']:9d} {m['messages']['dropped']:7d} {sum(m['messages']['broadcasts'].values()):6d} {m['e_final']:22.17g} {tc(m['t_conv'])}")
+    print(
+        f"  {'simulator':14s} {ms['sent']:6d} {ms['delivered']:9d} {ms['dropped']:7d} {sum(ms['broadcasts'].values()):6d} {sim['e_final']:22.17g} {tc(sim['t_conv'])}"
+    )
+    print(
+        f"  {'hanes run':14s} {m['messages']['sent']:6d} {m['messages']['delivered']:9d} {m['messages']['dropped']:7d} {sum(m['messages']['broadcasts'].values()):6d} {m['e_final']:22.17g} {tc(m['t_conv'])}"
+    )
     equal = all(m["messages"][k] == ms[k] for k in keys) and m["messages"]["broadcasts"] == ms["broadcasts"]
-    print(f"  {m.get('processes')} processes, mode {m.get('mode')}, {wall:.1f} s wall; per-agent broadcasts equal: {m['messages']['broadcasts'] == ms['broadcasts']}; "
-          f"message counts equal: {equal}; broadcast pattern equal: {same_bc}; max |x_run - x_sim| = {dx:.1e}")
+    print(
+        f"  {m.get('processes')} processes, mode {m.get('mode')}, {wall:.1f} s wall; per-agent broadcasts equal: {m['messages']['broadcasts'] == ms['broadcasts']}; "
+        f"message counts equal: {equal}; broadcast pattern equal: {same_bc}; max |x_run - x_sim| = {dx:.1e}"
+    )
 
 
 # ----------------------------------------------------------------------------- figure
@@ -312,17 +352,39 @@ def figure(rows: list[dict], out: Path) -> None:
     base = rows[0]
     fig, ax = plt.subplots(figsize=(9.5, 5))
     per = sorted((r for r in rows if r["rule"] == "periodic"), key=lambda r: r["period"])
-    ax.plot([r["e_final"] for r in per], [r["sent"] for r in per], "s-", color="0.4", label="periodic, period " + "/".join(str(r["period"]) for r in per))
+    ax.plot(
+        [r["e_final"] for r in per],
+        [r["sent"] for r in per],
+        "s-",
+        color="0.4",
+        label="periodic, period " + "/".join(str(r["period"]) for r in per),
+    )
     for r in per[1:]:
-        ax.annotate(f"p={r['period']}", (r["e_final"], r["sent"]), textcoords="offset points", xytext=(5, 3), fontsize=7, color="0.4")
+        ax.annotate(
+            f"p={r['period']}",
+            (r["e_final"], r["sent"]),
+            textcoords="offset points",
+            xytext=(5, 3),
+            fontsize=7,
+            color="0.4",
+        )
     markers = {1e-3: "o", 1e-4: "^", 0.0: "v"}
     for rule, color in (("static", "tab:blue"), ("dynamic", "tab:red")):
         for f, mk in markers.items():
             pts = [r for r in rows if r["rule"] == rule and r["floor"] == f]
             if pts:
-                ax.scatter([r["e_final"] for r in pts], [r["sent"] for r in pts], marker=mk, color=color, alpha=0.75,
-                           s=22, label=f"{rule}, floor={f:g}")
-    ax.scatter([base["e_final"]], [base["sent"]], marker="*", s=220, color="k", zorder=5, label="baseline: periodic, period 1")
+                ax.scatter(
+                    [r["e_final"] for r in pts],
+                    [r["sent"] for r in pts],
+                    marker=mk,
+                    color=color,
+                    alpha=0.75,
+                    s=22,
+                    label=f"{rule}, floor={f:g}",
+                )
+    ax.scatter(
+        [base["e_final"]], [base["sent"]], marker="*", s=220, color="k", zorder=5, label="baseline: periodic, period 1"
+    )
     ax.axvline(REL * base["e_final"] + ABS_MAIN, color="k", ls="--", lw=0.8, label=f"e_final bound, A = {ABS_MAIN:g}")
     ax.axvline(REL * base["e_final"], color="k", ls=":", lw=0.8, label="e_final bound, A = 0 (strict)")
     ax.set_xscale("log")
@@ -345,9 +407,13 @@ def figure(rows: list[dict], out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="coarse grids and a shorter random-graph run")
-    ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes for the simulator runs")
+    ap.add_argument(
+        "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes for the simulator runs"
+    )
     ap.add_argument("--no-lockstep", action="store_true", help="skip the hanes run confirmation")
-    ap.add_argument("--plot", type=Path, default=ROOT / "docs/figures/triggering.png", help="figure path (full run only)")
+    ap.add_argument(
+        "--plot", type=Path, default=ROOT / "docs/figures/triggering.png", help="figure path (full run only)"
+    )
     ap.add_argument("--no-plot", action="store_true")
     args = ap.parse_args()
     g = QUICK if args.quick else FULL
@@ -362,17 +428,25 @@ def main() -> None:
     tasks = [(src, p) for src in scenarios.values() for p in pts]
     print(f"{len(tasks)} simulator runs ({len(pts)} per scenario), {args.jobs} workers")
     print("criteria (P = periodic, period 1; reduction = 1 - sent/sent(P); a point matches P iff):")
-    print(f"  final : e_final <= {REL} e_final(P) + {ABS_MAIN:g}                                  and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}")
-    print(f"  main  : e_final <= {REL} e_final(P) + {ABS_MAIN:g} and e_tail <= {REL} e_tail(P) + {ABS_MAIN:g} and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}")
-    print(f"  strict: e_final <= {REL} e_final(P)         and e_tail <= {REL} e_tail(P)         and t_conv <= t_conv(P) + dt; any floor")
-    print(f"  e_tail = max over the last {TAIL:.0%} of the run of |e| (stacked true local errors); ISE = integral of |e|^2 dt")
+    print(
+        f"  final : e_final <= {REL} e_final(P) + {ABS_MAIN:g}                                  and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}"
+    )
+    print(
+        f"  main  : e_final <= {REL} e_final(P) + {ABS_MAIN:g} and e_tail <= {REL} e_tail(P) + {ABS_MAIN:g} and t_conv <= t_conv(P) + dt; floor = {DEFAULT_FLOOR:g}"
+    )
+    print(
+        f"  strict: e_final <= {REL} e_final(P)         and e_tail <= {REL} e_tail(P)         and t_conv <= t_conv(P) + dt; any floor"
+    )
+    print(
+        f"  e_tail = max over the last {TAIL:.0%} of the run of |e| (stacked true local errors); ISE = integral of |e|^2 dt"
+    )
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
             results = list(ex.map(_task, tasks, chunksize=4))
     else:
         results = [_task(t) for t in tasks]
     t_sims = time.perf_counter() - t_start
-    by = {name: results[i * len(pts):(i + 1) * len(pts)] for i, name in enumerate(scenarios)}
+    by = {name: results[i * len(pts) : (i + 1) * len(pts)] for i, name in enumerate(scenarios)}
 
     picks = {}
     for name, rows in by.items():
@@ -382,7 +456,9 @@ def main() -> None:
 
     print("\n=== headline: message reduction vs periodic (period 1) at the same final error")
     print("    reduction % (messages sent) of the best matching grid point")
-    print(f"{'scenario':16s} {'N':>3s} {'P sent':>7s} {'criterion':>9s} {'static':>16s} {'dynamic':>16s} {'periodic p>1':>16s}")
+    print(
+        f"{'scenario':16s} {'N':>3s} {'P sent':>7s} {'criterion':>9s} {'static':>16s} {'dynamic':>16s} {'periodic p>1':>16s}"
+    )
     for name, rows in by.items():
         base = rows[0]
         d = dict(picks[name])
@@ -403,7 +479,9 @@ def main() -> None:
         # (--quick: pursuit_evasion, a 3 s run)
         name = "pursuit_evasion" if args.quick else "leader_follower"
         d = dict(picks[name])
-        r = next((d[k] for k in ("main/dynamic", "strict/dynamic", "main/static", "strict/static") if d[k] is not None), None)
+        r = next(
+            (d[k] for k in ("main/dynamic", "strict/dynamic", "main/static", "strict/static") if d[k] is not None), None
+        )
         if r is not None:
             p = {k: r[k] for k in ("rule", "sigma", "theta", "floor", "period") if k in r}
             with tempfile.TemporaryDirectory(prefix="hanes-trig-") as tmp:

@@ -12,8 +12,8 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from hanes_agents import sweep
 
@@ -57,7 +57,9 @@ def _summary(what: str, m: dict) -> str:
 def cmd_validate(args: argparse.Namespace) -> int:
     sc = _load(args)
     roles = ", ".join(f"{a.id}:{a.role}" for a in sc.agents)
-    print(f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, {sc.steps} steps of {sc.dt} s, seed {sc.seed}")
+    print(
+        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, {sc.steps} steps of {sc.dt} s, seed {sc.seed}"
+    )
     return 0
 
 
@@ -81,7 +83,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     sc = _load(args)
     m = run_reference(sc, args.out, plot=args.plot)
     print(_summary(sc.name, m))
-    print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}" + (f", {args.out / 'overview.png'}" if args.plot else ""))
+    print(
+        f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}"
+        + (f", {args.out / 'overview.png'}" if args.plot else "")
+    )
     return 0
 
 
@@ -96,9 +101,24 @@ def cmd_host(args: argparse.Namespace) -> int:
         try:
             sc.index(a)
         except KeyError:
-            print(f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})", file=sys.stderr)
+            print(
+                f"hanes: error: {sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(x.id for x in sc.agents)})",
+                file=sys.stderr,
+            )
             return EXIT_USAGE
-    opts = Options(connect=args.connect, run_id=args.run, lease_ms=args.lease_ms, on_peer_loss=args.on_peer_loss, mode=args.mode, time_scale=args.time_scale, rt_priority=args.rt_priority, telemetry=args.telemetry, rejoin=args.rejoin, zenoh_config=args.zenoh_config, launcher_grace=args.launcher_grace)
+    opts = Options(
+        connect=args.connect,
+        run_id=args.run,
+        lease_ms=args.lease_ms,
+        on_peer_loss=args.on_peer_loss,
+        mode=args.mode,
+        time_scale=args.time_scale,
+        rt_priority=args.rt_priority,
+        telemetry=args.telemetry,
+        rejoin=args.rejoin,
+        zenoh_config=args.zenoh_config,
+        launcher_grace=args.launcher_grace,
+    )
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
@@ -119,21 +139,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     opts = RunOptions(
-        args.scenario, overrides, args.out, mode=args.mode, agents_per_process=args.agents_per_process,
-        timeout=args.timeout, lease_ms=args.lease_ms, progress=not args.quiet, time_scale=args.time_scale,
-        on_agent_loss=args.on_agent_loss, rt_priority=args.rt_priority,
-        record=None if args.no_record else (args.record or args.out / "run.rrd"), serve=args.serve,
-        connect=args.router_connect or [], run_id=args.run_id, spawn=args.spawn, zenoh_config=args.zenoh_config,
+        args.scenario,
+        overrides,
+        args.out,
+        mode=args.mode,
+        agents_per_process=args.agents_per_process,
+        timeout=args.timeout,
+        lease_ms=args.lease_ms,
+        progress=not args.quiet,
+        time_scale=args.time_scale,
+        on_agent_loss=args.on_agent_loss,
+        rt_priority=args.rt_priority,
+        record=None if args.no_record else (args.record or args.out / "run.rrd"),
+        serve=args.serve,
+        connect=args.router_connect or [],
+        run_id=args.run_id,
+        spawn=args.spawn,
+        zenoh_config=args.zenoh_config,
         router_grace=args.router_grace,
     )
     ids = [a.id for a in sc.agents]
     if args.spawn not in ("all", "none"):
         unknown = [a for a in args.spawn.split(",") if a not in ids]
         if unknown:
-            print(f"hanes: error: {sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {', '.join(ids)})", file=sys.stderr)
+            print(
+                f"hanes: error: {sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {', '.join(ids)})",
+                file=sys.stderr,
+            )
             return EXIT_USAGE
     if args.spawn != "all" and not args.router_connect:
-        print("hanes: error: run: --spawn needs --connect (agents started elsewhere must reach the router)", file=sys.stderr)
+        print(
+            "hanes: error: run: --spawn needs --connect (agents started elsewhere must reach the router)",
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     if args.serve and args.no_record:
         print("hanes: error: run: --serve needs the recorder (drop --no-record)", file=sys.stderr)
@@ -147,7 +185,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
         return EXIT_RUN_FAILED
     print(_summary(f"{sc.name}: {m['processes']} processes", m))
-    print(f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}" + (f", {opts.record}" if opts.record else ""))
+    print(
+        f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}"
+        + (f", {opts.record}" if opts.record else "")
+    )
     return 0
 
 
@@ -167,7 +208,10 @@ def cmd_record(args: argparse.Namespace) -> int:
         repair_rrd(src, tmp)
         tmp.replace(src)
         rec = read_rrd(src)
-        print(f"hanes record: repaired {src} ({len(rec.entities())} entities, footer {'present' if rec.has_footer else 'missing'})", file=sys.stderr)
+        print(
+            f"hanes record: repaired {src} ({len(rec.entities())} entities, footer {'present' if rec.has_footer else 'missing'})",
+            file=sys.stderr,
+        )
         return 0
     if args.scenario is None or args.out is None or args.run is None:
         print("hanes: error: record: SCENARIO, --out and --run are required (or --repair FILE.rrd)", file=sys.stderr)
@@ -187,12 +231,24 @@ def cmd_record(args: argparse.Namespace) -> int:
         Path(str(args.out) + ".viewer-url").write_text(where + "\n")
         print(f"hanes record: viewer at {where}", file=sys.stderr, flush=True)
     try:
-        rec = Recorder(sc, args.run, args.out, args.connect, scenario_text=args.scenario.read_text(), overrides=overrides,
-                       viewer_url=viewer.grpc_url if viewer else None, zenoh_config=args.zenoh_config)
+        rec = Recorder(
+            sc,
+            args.run,
+            args.out,
+            args.connect,
+            scenario_text=args.scenario.read_text(),
+            overrides=overrides,
+            viewer_url=viewer.grpc_url if viewer else None,
+            zenoh_config=args.zenoh_config,
+        )
         out = asyncio.run(rec.run(timeout=args.timeout))
         print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
         if viewer is not None and args.linger != 0:
-            print(f"hanes record: still serving {viewer.web_url or viewer.grpc_url}; Ctrl-C to stop", file=sys.stderr, flush=True)
+            print(
+                f"hanes record: still serving {viewer.web_url or viewer.grpc_url}; Ctrl-C to stop",
+                file=sys.stderr,
+                flush=True,
+            )
             viewer.proc.wait(timeout=None if args.linger < 0 else args.linger)
     except subprocess.TimeoutExpired:
         pass
@@ -228,23 +284,61 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _bus_args(p: argparse.ArgumentParser, run_required: bool) -> None:
-    p.add_argument("--run", required=run_required, default="default", metavar="RUN", help="run id: the key namespace hanes/RUN/** (default: 'default')")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)")
-    p.add_argument("--lease-ms", type=int, default=10000, help="Zenoh lease: how long a stopped process is still seen alive (default 10000, Zenoh's own; a pause is detected sooner by emergency.stall/silence)")
-    p.add_argument("--on-peer-loss", choices=("stop", "continue"), default="stop", help="when a neighbour disappears: stop this host (default) or hold its last value")
+    p.add_argument(
+        "--run",
+        required=run_required,
+        default="default",
+        metavar="RUN",
+        help="run id: the key namespace hanes/RUN/** (default: 'default')",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)",
+    )
+    p.add_argument(
+        "--lease-ms",
+        type=int,
+        default=10000,
+        help="Zenoh lease: how long a stopped process is still seen alive (default 10000, Zenoh's own; a pause is detected sooner by emergency.stall/silence)",
+    )
+    p.add_argument(
+        "--on-peer-loss",
+        choices=("stop", "continue"),
+        default="stop",
+        help="when a neighbour disappears: stop this host (default) or hold its last value",
+    )
     p.add_argument("--telemetry", action="store_true", help="publish every step's x, u, e, V for `hanes record`")
-    p.add_argument("--rejoin", type=int, default=0, metavar="N", help="the N-th restart of these agents: join the run under way (started by `hanes run` for a scheduled restart)")
+    p.add_argument(
+        "--rejoin",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the N-th restart of these agents: join the run under way (started by `hanes run` for a scheduled restart)",
+    )
     _zenoh_config_arg(p)
-    p.add_argument("--launcher-grace", type=float, default=15.0, metavar="S",
-                   help="after the result: wait S s for a launcher whose token vanished (the router may be restarting); default 15")
+    p.add_argument(
+        "--launcher-grace",
+        type=float,
+        default=15.0,
+        metavar="S",
+        help="after the result: wait S s for a launcher whose token vanished (the router may be restarting); default 15",
+    )
     _mode_args(p)
 
 
 def _zenoh_config_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
-                   help="base Zenoh config (TLS, access control; see deploy/); --connect replaces its endpoints. "
-                        "For hanes run, {cn} and {run} in the path give each process its own: 'certs/{cn}.json5' "
-                        "-> agent-<id>, host-<first id>, recorder, launcher")
+    p.add_argument(
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="FILE.json5",
+        help="base Zenoh config (TLS, access control; see deploy/); --connect replaces its endpoints. "
+        "For hanes run, {cn} and {run} in the path give each process its own: 'certs/{cn}.json5' "
+        "-> agent-<id>, host-<first id>, recorder, launcher",
+    )
 
 
 def _mode_args(p: argparse.ArgumentParser) -> None:
@@ -254,8 +348,20 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
         default="lockstep",
         help="lockstep (default): a distributed barrier, identical to `hanes simulate`; realtime: tick on the wall clock, use the latest values",
     )
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="X", help="realtime: wall seconds per simulated second (default 1)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="P", help="realtime: run agent processes with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE; default 0 = normal)")
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="realtime: wall seconds per simulated second (default 1)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="realtime: run agent processes with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE; default 0 = normal)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -270,7 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("nash", help="solve the game with every applicable solver and compare gains, residuals and Nash gaps")
+    p = sub.add_parser(
+        "nash", help="solve the game with every applicable solver and compare gains, residuals and Nash gaps"
+    )
     _scenario_args(p)
     p.add_argument("--json", action="store_true", help="print machine-readable JSON instead of a table")
     p.set_defaults(func=cmd_nash)
@@ -292,26 +400,80 @@ def build_parser() -> argparse.ArgumentParser:
         "follow their progress, and write DIR/trajectory.npz and DIR/metrics.json like `hanes simulate`.",
     )
     _scenario_args(p)
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing; agent logs in DIR/logs)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output directory (created if missing; agent logs in DIR/logs)",
+    )
     _mode_args(p)
-    p.add_argument("--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S", help="give up after S seconds (default 60 s + steps x agents / 500)")
-    p.add_argument("--lease-ms", type=int, default=10000, help="Zenoh lease (default 10000): a stopped process outliving it loses its session; pauses are detected sooner by emergency.stall/silence")
+    p.add_argument(
+        "--agents-per-process", type=int, default=1, metavar="K", help="host K agents per process (default 1)"
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up after S seconds (default 60 s + steps x agents / 500)",
+    )
+    p.add_argument(
+        "--lease-ms",
+        type=int,
+        default=10000,
+        help="Zenoh lease (default 10000): a stopped process outliving it loses its session; pauses are detected sooner by emergency.stall/silence",
+    )
     p.add_argument(
         "--on-agent-loss",
         choices=("stop", "continue"),
         default="stop",
         help="an agent crashes or goes silent: stop the run (default) or let the others hold its last value and finish",
     )
-    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd", help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)")
-    p.add_argument("--serve", action="store_true", help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address")
-    p.add_argument("--connect", dest="router_connect", action="append", default=None, metavar="ENDPOINT",
-                   help="use the Zenoh router(s) at ENDPOINT instead of starting one (repeatable); the agents connect there too")
-    p.add_argument("--run", dest="run_id", default=None, metavar="RUN", help="run id (default: a new one); agents started elsewhere join with `hanes host --run RUN`")
-    p.add_argument("--router-grace", type=float, default=15.0, metavar="S", help="with --connect: how long the router may be gone before the run fails (default 15)")
-    p.add_argument("--spawn", default="all", metavar="all|none|ID,ID,...", help="which agents this launcher starts (default all); the others are started elsewhere with `hanes host`")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="FILE.rrd",
+        help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)",
+    )
+    p.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address",
+    )
+    p.add_argument(
+        "--connect",
+        dest="router_connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="use the Zenoh router(s) at ENDPOINT instead of starting one (repeatable); the agents connect there too",
+    )
+    p.add_argument(
+        "--run",
+        dest="run_id",
+        default=None,
+        metavar="RUN",
+        help="run id (default: a new one); agents started elsewhere join with `hanes host --run RUN`",
+    )
+    p.add_argument(
+        "--router-grace",
+        type=float,
+        default=15.0,
+        metavar="S",
+        help="with --connect: how long the router may be gone before the run fails (default 15)",
+    )
+    p.add_argument(
+        "--spawn",
+        default="all",
+        metavar="all|none|ID,ID,...",
+        help="which agents this launcher starts (default all); the others are started elsewhere with `hanes host`",
+    )
     _zenoh_config_arg(p)
-    p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)")
+    p.add_argument(
+        "--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_run)
 
@@ -322,27 +484,57 @@ def build_parser() -> argparse.ArgumentParser:
         "(ledger of received/missing messages in FILE.rrd.ledger.json).  `hanes run --record PATH` starts it for you.",
     )
     p.add_argument("scenario", type=Path, nargs="?", help="scenario file of the run")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="the run's scenario overrides")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="the run's scenario overrides"
+    )
     p.add_argument("--seed", type=int, help="the run's seed, if overridden")
     p.add_argument("--out", type=Path, metavar="FILE.rrd", help="recording to write")
     p.add_argument("--run", metavar="RUN", help="run id to record")
-    p.add_argument("--repair", type=Path, metavar="FILE.rrd", help="instead: repair a recording whose writer was killed (rewritten in place, with a footer)")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--repair",
+        type=Path,
+        metavar="FILE.rrd",
+        help="instead: repair a recording whose writer was killed (rewritten in place, with a footer)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint (default tcp/127.0.0.1:7447)",
+    )
     p.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="stop after S seconds at the latest")
     _zenoh_config_arg(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--viewer", action="store_true", help="also stream into a local Rerun viewer (needs a display)")
-    g.add_argument("--serve", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1 and print its address")
-    p.add_argument("--linger", type=float, default=-1, metavar="S", help="with --viewer/--serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)")
+    g.add_argument(
+        "--serve", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1 and print its address"
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=-1,
+        metavar="S",
+        help="with --viewer/--serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)",
+    )
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("report", help="recompute a run's metrics from its .rrd recording")
     p.add_argument("recording", type=Path, metavar="FILE.rrd")
     p.add_argument("--json", action="store_true", help="print JSON (the same keys as metrics.json)")
-    p.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="also draw states, controls, errors and values from the recording")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="also draw states, controls, errors and values from the recording",
+    )
     p.set_defaults(func=cmd_report)
 
-    for name, helptext in (("agent", "run one agent of a scenario (normally started by `hanes run`)"), ("host", "run several agents of a scenario in one process")):
+    for name, helptext in (
+        ("agent", "run one agent of a scenario (normally started by `hanes run`)"),
+        ("host", "run several agents of a scenario in one process"),
+    ):
         p = sub.add_parser(name, help=helptext)
         _scenario_args(p)
         if name == "agent":
@@ -352,12 +544,29 @@ def build_parser() -> argparse.ArgumentParser:
         _bus_args(p, run_required=False)
         p.set_defaults(func=cmd_host)
 
-    p = sub.add_parser("router", help="run a Zenoh router (for runs across machines)",
-                       description="Run a Zenoh router in this process until Ctrl-C or SIGTERM.  Agents, recorders and launchers "
-                                   "on any machine connect to it with --connect.  Example: hanes router --listen tcp/0.0.0.0:7447")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="where to listen, e.g. tcp/10.0.0.1:7447 or tls/10.0.0.1:7447 (repeatable; default: the config file's)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="other routers to connect to (repeatable)")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE.json5", help="Zenoh router config (TLS, access control; see deploy/)")
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router (for runs across machines)",
+        description="Run a Zenoh router in this process until Ctrl-C or SIGTERM.  Agents, recorders and launchers "
+        "on any machine connect to it with --connect.  Example: hanes router --listen tcp/0.0.0.0:7447",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="where to listen, e.g. tcp/10.0.0.1:7447 or tls/10.0.0.1:7447 (repeatable; default: the config file's)",
+    )
+    p.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT", help="other routers to connect to (repeatable)"
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.json5",
+        help="Zenoh router config (TLS, access control; see deploy/)",
+    )
     p.add_argument("--lease-ms", type=int, default=None, help="Zenoh lease (default: the config's, else Zenoh's 10000)")
     p.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_router)

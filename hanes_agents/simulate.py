@@ -72,7 +72,9 @@ class LinkBlocks:
         return self.lost[:, i], self.arrive[:, i], self.copy[:, i]
 
 
-def number_jumps(jumps: list[dict[str, Any]], switches: list[dict[str, Any]], order: dict[str, int]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def number_jumps(
+    jumps: list[dict[str, Any]], switches: list[dict[str, Any]], order: dict[str, int]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Hybrid time j: state jumps and mode switches counted together, j = 1, 2, ...
 
     Order: step, then mode switches (phase 0) before state jumps (phase 1), then agent index.

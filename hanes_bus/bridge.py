@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import asyncio
 import collections
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -99,7 +100,7 @@ class AsyncInbox:
                 break
             try:
                 await asyncio.wait_for(fut, timeout)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 self._waiter = None
                 return len(self._items) >= min_items
         return True

@@ -85,9 +85,7 @@ def _ext_hook(code: int, data: bytes) -> Any:
     return np.frombuffer(raw, dtype=dt).reshape(shape).copy()
 
 
-def encode(
-    kind: str, sender: str, seq: int, step: int, t: float, body: dict, wall: float | None = None
-) -> bytes:
+def encode(kind: str, sender: str, seq: int, step: int, t: float, body: dict, wall: float | None = None) -> bytes:
     """Pack one message; ``wall`` defaults to ``time.time()``."""
     if not isinstance(body, dict):
         raise TypeError(f"body must be a dict, got {type(body).__name__}")

@@ -29,8 +29,8 @@ send step (update-and-hold), so late copies and duplicates are stale and ignored
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -116,7 +116,14 @@ class LinkFault:
 
     @property
     def is_perfect(self) -> bool:
-        return self.delay == 0 and self.jitter == 0 and self.loss == 0 and self.burst is None and self.duplicate == 0 and self.reorder == 0
+        return (
+            self.delay == 0
+            and self.jitter == 0
+            and self.loss == 0
+            and self.burst is None
+            and self.duplicate == 0
+            and self.reorder == 0
+        )
 
     @property
     def lossy(self) -> bool:
@@ -310,7 +317,9 @@ class LinkFates:
         lost = np.asarray(dropped(seed, src, dst, steps, self.loss_probability(steps, down)), dtype=bool)
         delay = _jittered(seed, STREAM_DELAY, STREAM_DELAY_2, f, src, dst, steps)
         if f.reorder > 0.0:
-            delay = delay + np.where(np.asarray(uniform(seed, STREAM_REORDER, src, dst, steps)) < f.reorder, f.reorder_gap, 0.0)
+            delay = delay + np.where(
+                np.asarray(uniform(seed, STREAM_REORDER, src, dst, steps)) < f.reorder, f.reorder_gap, 0.0
+            )
         copy = np.full(steps.shape, np.nan)
         if f.duplicate > 0.0:
             dup = np.asarray(uniform(seed, STREAM_DUPLICATE, src, dst, steps)) < f.duplicate

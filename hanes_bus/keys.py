@@ -43,7 +43,7 @@ def new_run_id() -> str:
 class RunKeys:
     """Formats and parses the keys of one run."""
 
-    __slots__ = ("run_id", "_prefix")
+    __slots__ = ("_prefix", "run_id")
 
     def __init__(self, run_id: str) -> None:
         self.run_id = validate_id(run_id, "run id")

@@ -9,8 +9,8 @@ Not thread-safe: use it from the agent's event loop only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -56,7 +56,9 @@ class LinkLayer:
     for both -- but only states are counted.
     """
 
-    def __init__(self, seed: int, faults: FaultModel, on_event: EventCallback | None = None, horizon: int | None = None) -> None:
+    def __init__(
+        self, seed: int, faults: FaultModel, on_event: EventCallback | None = None, horizon: int | None = None
+    ) -> None:
         """``horizon``: steps in the run; a copy due at or after it is counted in flight, not delivered."""
         self.seed = seed
         self.horizon = horizon
@@ -80,7 +82,9 @@ class LinkLayer:
     def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
         trivial = self._trivial.get((src, dst))
         if trivial is None:  # a perfect link without outages: every copy arrives at once
-            trivial = self._trivial[(src, dst)] = self.faults.link(src, dst).is_perfect and not self.faults.has_outage(src, dst)
+            trivial = self._trivial[(src, dst)] = self.faults.link(src, dst).is_perfect and not self.faults.has_outage(
+                src, dst
+            )
         if trivial:
             out = Delivery(False, _NO_DELAY, (send_step,))
             if count:
@@ -123,7 +127,10 @@ class LinkLayer:
         cached = self._blocks.get((src, dst))
         if cached is None or cached[0] != b:
             # Exactly the simulator's function, vectorised over the block's steps.
-            cached = self._blocks[(src, dst)] = (b, self.fates_of(src, dst).fates(np.arange(b * BLOCK, (b + 1) * BLOCK)))
+            cached = self._blocks[(src, dst)] = (
+                b,
+                self.fates_of(src, dst).fates(np.arange(b * BLOCK, (b + 1) * BLOCK)),
+            )
         return cached[1], i
 
     def stats(self) -> dict[str, dict[str, int]]:

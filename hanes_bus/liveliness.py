@@ -8,7 +8,7 @@ process dies (the socket closes) and after the *agent's* lease
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 import zenoh
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import json
 import socket
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import zenoh
 
@@ -25,7 +25,9 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def _base(mode: str, connect: Sequence[str], listen: Sequence[str], lease_ms: int | None, file: str | Path | None = None) -> zenoh.Config:
+def _base(
+    mode: str, connect: Sequence[str], listen: Sequence[str], lease_ms: int | None, file: str | Path | None = None
+) -> zenoh.Config:
     # A user's json5 file (TLS, access control, ...) is the base; the endpoints given here
     # replace the file's, and when none are given the file's stay.
     c = config_from_file(file) if file else zenoh.Config()
@@ -62,8 +64,9 @@ def _endpoints(eps: Sequence[str], what: str) -> list[str]:
     return out
 
 
-def router_config(listen: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None,
-                  connect: Sequence[str] = ()) -> zenoh.Config:
+def router_config(
+    listen: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None, connect: Sequence[str] = ()
+) -> zenoh.Config:
     """Router listening exactly on ``listen`` (and connecting to other routers at ``connect``)."""
     return _base("router", connect, listen, lease_ms, file)
 

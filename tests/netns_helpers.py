@@ -72,7 +72,9 @@ class Lab:
     tag: str  # e.g. the pytest pid: namespaces are hanes-<tag>-<role>
     logs: Path
     namespaces: list[str] = field(default_factory=list)
-    links: dict[str, tuple[str, str, str, str]] = field(default_factory=dict)  # leaf -> (hub dev, hub addr, leaf dev, leaf addr)
+    links: dict[str, tuple[str, str, str, str]] = field(
+        default_factory=dict
+    )  # leaf -> (hub dev, hub addr, leaf dev, leaf addr)
     procs: list[Proc] = field(default_factory=list)
     hub: str | None = None
 
@@ -113,8 +115,15 @@ class Lab:
         self.logs.mkdir(parents=True, exist_ok=True)
         log = self.logs / f"{name}.log"
         with open(log, "wb") as fh:
-            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *args], cwd=REPO, stdout=fh, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+            p = subprocess.Popen(
+                ["ip", "netns", "exec", ns, sys.executable, *args],
+                cwd=REPO,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env=env,
+            )
         proc = Proc(name, ns, p, log)
         self.procs.append(proc)
         return proc
@@ -123,7 +132,9 @@ class Lab:
         return self.spawn(name, ns, "-m", "hanes_agents.cli", *args)
 
     def run_in(self, ns: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-        return subprocess.run(["ip", "netns", "exec", ns, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(
+            ["ip", "netns", "exec", ns, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+        )
 
     def tails(self) -> str:
         return "\n".join(p.tail() for p in self.procs)
@@ -219,13 +230,17 @@ finally:
 """
 
 
-def wait_alive(lab: Lab, ns: str, endpoint: str, run: str, ids: list[str], timeout: float = 20.0) -> subprocess.CompletedProcess:
+def wait_alive(
+    lab: Lab, ns: str, endpoint: str, run: str, ids: list[str], timeout: float = 20.0
+) -> subprocess.CompletedProcess:
     return lab.run_in(ns, sys.executable, "-c", PROBE, endpoint, run, ",".join(ids), str(timeout), timeout=timeout + 20)
 
 
 def hanes_procs(run: str) -> list[str]:
     """Command lines of hanes processes that mention ``run``."""
-    out = subprocess.run(["pgrep", "-af", "hanes_agents.cli (host|record|router|run)"], capture_output=True, text=True).stdout
+    out = subprocess.run(
+        ["pgrep", "-af", "hanes_agents.cli (host|record|router|run)"], capture_output=True, text=True
+    ).stdout
     return [line for line in out.splitlines() if run in line and "pgrep" not in line]
 
 

@@ -11,7 +11,9 @@ import numpy as np
 
 
 def hanes(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hanes_agents.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "hanes_agents.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:

@@ -52,4 +52,7 @@ loss = {loss}
 
 
 def chain(t_final=3.0, seed=1, solver="decoupled", hybrid="false", rule="periodic", delay=0, loss=0.0, extra="") -> str:
-    return CHAIN.format(t_final=t_final, seed=seed, solver=solver, hybrid=hybrid, rule=rule, delay=delay, loss=loss) + extra
+    return (
+        CHAIN.format(t_final=t_final, seed=seed, solver=solver, hybrid=hybrid, rule=rule, delay=delay, loss=loss)
+        + extra
+    )

@@ -66,7 +66,15 @@ def test_codec_round_trip_nested_and_bit_exact():
         "inf": float("inf"),
     }
     m = decode(encode("step", "a1", 5, 12, 0.12, body, wall=123.5))
-    assert (m.version, m.kind, m.sender, m.seq, m.step, m.t, m.wall) == (SCHEMA_VERSION, "step", "a1", 5, 12, 0.12, 123.5)
+    assert (m.version, m.kind, m.sender, m.seq, m.step, m.t, m.wall) == (
+        SCHEMA_VERSION,
+        "step",
+        "a1",
+        5,
+        12,
+        0.12,
+        123.5,
+    )
     b = m.body
     assert b["x"].dtype == np.float64 and b["x"].shape == (3, 4)
     assert b["x"].tobytes() == bits.tobytes()  # bit exact, -0.0 included
@@ -153,7 +161,13 @@ def test_keys_format_and_parse():
         assert k.parse(k.agent("a_b-3", topic)) == ("agent", "a_b-3", topic)
     assert k.parse(k.alive("x")) == ("alive", "x", None)
     assert k.parse(k.control("stop")) == ("control", None, "stop")
-    for bad in ["hanes/r2/agent/7/step", "hanes/r1/agent/7/bogus", "hanes/r1/agent/*/step", "hanes/r1/alive", "hanes/r1"]:
+    for bad in [
+        "hanes/r2/agent/7/step",
+        "hanes/r1/agent/7/bogus",
+        "hanes/r1/agent/*/step",
+        "hanes/r1/alive",
+        "hanes/r1",
+    ]:
         with pytest.raises(ValueError):
             k.parse(bad)
     with pytest.raises(ValueError, match="unknown topic"):
@@ -180,7 +194,14 @@ def test_runs_do_not_intersect():
     runs = ["a", "ab", "a-b", "a_b", new_run_id(), new_run_id()]
     for ra in runs:
         ka = RunKeys(ra)
-        exprs = [ka.agent("1", "step"), ka.agents("step"), ka.alive("1"), ka.alive_all(), ka.control("stop"), ka.namespace()]
+        exprs = [
+            ka.agent("1", "step"),
+            ka.agents("step"),
+            ka.alive("1"),
+            ka.alive_all(),
+            ka.control("stop"),
+            ka.namespace(),
+        ]
         assert zenoh.KeyExpr(ka.namespace()).includes(ka.agent("1", "step"))
         for rb in runs:
             if rb == ra:
@@ -263,7 +284,9 @@ def test_pub_sub_through_router_and_run_isolation(open_client):
     pub_s, sub_s = open_client(), open_client()
     got_a, got_b = [], []
     sub_b = sub_s.declare_subscriber(run_b.namespace(), lambda s: got_b.append(str(s.key_expr)))
-    sub_a = sub_s.declare_subscriber(run_a.agents("step"), lambda s: got_a.append((str(s.key_expr), s.payload.to_bytes())))
+    sub_a = sub_s.declare_subscriber(
+        run_a.agents("step"), lambda s: got_a.append((str(s.key_expr), s.payload.to_bytes()))
+    )
     pub = pub_s.declare_publisher(run_a.agent("1", "step"))
     assert wait_for(lambda: pub.matching_status.matching)
     payload = encode("step", "1", 0, 0, 0.0, {"x": np.arange(3.0)})
@@ -381,7 +404,10 @@ def spawn_agent(router):
         env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         p = subprocess.Popen(
             [sys.executable, "-c", CHILD, router.endpoint, run, agent, str(lease)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=REPO,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            cwd=REPO,
         )
         procs.append(p)
         assert p.stdout.readline().strip() == b"ready"
@@ -462,7 +488,11 @@ def test_link_layer_matches_shared_fault_decisions():
     seed = 42
     fm = FaultModel(
         default=LinkFault(delay=2, loss=0.3),
-        overrides={(1, 0): LinkFault(), (0, 2): LinkFault(delay=1, loss=1.0), (2, 1): LinkFault(delay=4, jitter=2, duplicate=0.2)},
+        overrides={
+            (1, 0): LinkFault(),
+            (0, 2): LinkFault(delay=1, loss=1.0),
+            (2, 1): LinkFault(delay=4, jitter=2, duplicate=0.2),
+        },
     )
     events = []
     ll = LinkLayer(seed, fm, on_event=lambda *e: events.append(e))
@@ -478,7 +508,15 @@ def test_link_layer_matches_shared_fault_decisions():
                 assert min(g.arrivals) - s >= ll.min_delay(src, dst)
     st = ll.stats()
     assert list(st) == ["0->1", "0->2", "1->0", "2->1"]
-    assert st["1->0"] == {"received": 400, "delivered": 400, "dropped": 0, "in_flight": 0, "delayed": 0, "delay_steps": 0, "duplicated": 0}
+    assert st["1->0"] == {
+        "received": 400,
+        "delivered": 400,
+        "dropped": 0,
+        "in_flight": 0,
+        "delayed": 0,
+        "delay_steps": 0,
+        "duplicated": 0,
+    }
     assert st["0->2"]["dropped"] == 400 and st["0->2"]["delivered"] == 0
     for s in st.values():
         assert s["received"] == s["delivered"] + s["dropped"] == 400
@@ -496,4 +534,6 @@ def test_link_layer_matches_shared_fault_decisions():
     assert ll.decide(0, 1, 5, count=False) == ll.decide(0, 1, 5, count=False) and ll.stats()["0->1"]["received"] == 400
     # A fresh layer decides the same in any order: decisions are pure functions of the keys.
     again = LinkLayer(seed, fm)
-    assert [again.decide(0, 1, int(s)).dropped for s in steps[::-1]] == faults.dropped(seed, 0, 1, steps[::-1], 0.3).tolist()
+    assert [again.decide(0, 1, int(s)).dropped for s in steps[::-1]] == faults.dropped(
+        seed, 0, 1, steps[::-1], 0.3
+    ).tolist()

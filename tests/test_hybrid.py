@@ -96,7 +96,9 @@ def test_worst_and_mean_over_interval_closed_forms():
     # E[delta^2] for delta ~ U[-0.7, -0.5] = (0.7^3 - 0.5^3) / (3 * 0.2)
     assert mean[0] == pytest.approx((0.7**3 - 0.5**3) / 0.6)
     # vertex inside the interval is the maximiser's worst case
-    v = jump.jump_value(np.array([1.0]), np.array([1.2]), np.array([0.0]), np.array([1.0]), 0.3, 0.5, np.array([-1]), "worst")
+    v = jump.jump_value(
+        np.array([1.0]), np.array([1.2]), np.array([0.0]), np.array([1.0]), 0.3, 0.5, np.array([-1]), "worst"
+    )
     assert v[0] == pytest.approx(-0.36)  # min of d^2 + 1.2 d at d = -0.6
 
 

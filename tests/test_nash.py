@@ -61,7 +61,13 @@ def scalar_game(W, pinning, leaders, a=-1.0, b=1.0, q=1.0, r=1.0, R_cross=None) 
     r = np.broadcast_to(np.asarray(r, dtype=float), (N,))
     Rc = np.zeros((N, N, 1, 1)) if R_cross is None else np.asarray(R_cross, dtype=float).reshape(N, N, 1, 1)
     return GraphicalGame(
-        A=np.array([[a]]), B=np.array([[b]]), M=M, Q=q.reshape(N, 1, 1).copy(), R=r.reshape(N, 1, 1).copy(), R_cross=Rc, leaders=leaders
+        A=np.array([[a]]),
+        B=np.array([[b]]),
+        M=M,
+        Q=q.reshape(N, 1, 1).copy(),
+        R=r.reshape(N, 1, 1).copy(),
+        R_cross=Rc,
+        leaders=leaders,
     )
 
 
@@ -80,13 +86,22 @@ def five_agent_game() -> tuple[GraphicalGame, np.ndarray]:
     Rc = np.zeros((5, 5, 1, 1))
     Rc[2, 1] = 0.3  # agent 2 dislikes its neighbour 1's effort
     Rc[4, 0] = 0.2  # ... and agent 4 the leader's, who is no in-neighbour of 4
-    game = GraphicalGame(A=np.array([[0.0, 1.0], [-1.0, -0.5]]), B=np.array([[0.0], [1.0]]), M=M, Q=Q, R=R, R_cross=Rc, leaders=leaders)
+    game = GraphicalGame(
+        A=np.array([[0.0, 1.0], [-1.0, -0.5]]), B=np.array([[0.0], [1.0]]), M=M, Q=Q, R=R, R_cross=Rc, leaders=leaders
+    )
     return game, rng.normal(size=10)
 
 
 def scalar_agent(i, role, x0, a=-1.0, q=1.0, r=1.0, R_others=None) -> Agent:
     return Agent(
-        id=str(i), role=role, A=np.array([[a]]), B=np.array([[1.0]]), x0=np.array([x0]), Q=np.array([[q]]), R=np.array([[r]]), R_others=R_others or {}
+        id=str(i),
+        role=role,
+        A=np.array([[a]]),
+        B=np.array([[1.0]]),
+        x0=np.array([x0]),
+        Q=np.array([[q]]),
+        R=np.array([[r]]),
+        R_others=R_others or {},
     )
 
 
@@ -119,7 +134,9 @@ def lqr(a, b, q, r, s=1.0):
 def test_decoupled_scalar_closed_form():
     # the paper's leader-follower graph: agent 1 leads; s = (1, 1, 2, 2)
     W = [[0, 1, 0, 0], [1, 0, 1, 1], [0, 1, 0, 1], [0, 1, 1, 0]]
-    game = scalar_game(W, [0, 1, 0, 0], [False, True, False, False], a=-1.0, b=0.7, q=[1.0, 1.5, 1.0, 1.0], r=[1.0, 2.0, 0.5, 1.0])
+    game = scalar_game(
+        W, [0, 1, 0, 0], [False, True, False, False], a=-1.0, b=0.7, q=[1.0, 1.5, 1.0, 1.0], r=[1.0, 2.0, 0.5, 1.0]
+    )
     assert game.s.tolist() == [1.0, 1.0, 2.0, 2.0]
     st = solve_decoupled(game)
     for i in range(4):
@@ -128,7 +145,9 @@ def test_decoupled_scalar_closed_form():
         assert st.K[i, 0, 0] == pytest.approx(game.s[i] * 0.7 * p / game.R[i, 0, 0], rel=1e-12)
     assert st.local and st.K.shape == (4, 1, 1) and st.residual <= 1e-9
     assert st.eigenvalues.shape == (4,) and np.all(st.eigenvalues.real < 0)
-    assert np.allclose(np.sort(st.eigenvalues.real), np.sort(np.linalg.eigvals(closed_loop(game, st.K, local=True)).real))
+    assert np.allclose(
+        np.sort(st.eigenvalues.real), np.sort(np.linalg.eigvals(closed_loop(game, st.K, local=True)).real)
+    )
 
 
 def test_fixed_gains_scalar_closed_form_and_instability():
@@ -145,8 +164,13 @@ def test_fixed_gains_scalar_closed_form_and_instability():
 
 def test_non_stabilisable_agents_raise():
     game = GraphicalGame(
-        A=np.diag([1.0, -1.0]), B=np.array([[0.0], [1.0]]), M=np.array([[1.0]]), Q=np.eye(2)[None], R=np.ones((1, 1, 1)),
-        R_cross=np.zeros((1, 1, 1, 1)), leaders=np.array([True]),
+        A=np.diag([1.0, -1.0]),
+        B=np.array([[0.0], [1.0]]),
+        M=np.array([[1.0]]),
+        Q=np.eye(2)[None],
+        R=np.ones((1, 1, 1)),
+        R_cross=np.zeros((1, 1, 1, 1)),
+        leaders=np.array([True]),
     )
     for solver in (solve_decoupled, solve_coupled, solve_exact):
         with pytest.raises(NoStabilisingSolution, match="agent 0.*not stabilisable"):
@@ -239,7 +263,16 @@ def test_exact_single_agent_is_lqr():
 
 def test_exact_two_agent_scalar_coupled_equations():
     # follower 1 hears leader 0 and dislikes its effort
-    game = scalar_game([[0, 0], [0.9, 0]], [1.2, 0], [True, False], a=0.3, b=1.0, q=[1.0, 2.0], r=[1.0, 0.5], R_cross=[[0, 0], [0.3, 0]])
+    game = scalar_game(
+        [[0, 0], [0.9, 0]],
+        [1.2, 0],
+        [True, False],
+        a=0.3,
+        b=1.0,
+        q=[1.0, 2.0],
+        r=[1.0, 0.5],
+        R_cross=[[0, 0], [0.3, 0]],
+    )
     st = solve_exact(game)
     K, res = nash_residuals(game, st.P)
     assert np.all(res <= 1e-9) and np.allclose(K, st.K, rtol=1e-12)
@@ -308,7 +341,13 @@ def test_saddle_scalar_closed_form():
 
 def test_saddle_without_stabilising_solution_raises():
     # maximiser's |R| too small: S = 1 - 4 < 0, a^2 + q S < 0
-    game = TeamGame(A=np.array([[-1.0]]), B=np.ones((2, 1, 1)), Q=np.array([[1.0]]), R=np.array([[[1.0]], [[-0.25]]]), sign=np.array([1.0, -1.0]))
+    game = TeamGame(
+        A=np.array([[-1.0]]),
+        B=np.ones((2, 1, 1)),
+        Q=np.array([[1.0]]),
+        R=np.array([[[1.0]], [[-0.25]]]),
+        sign=np.array([1.0, -1.0]),
+    )
     with pytest.raises(NoStabilisingSolution, match=r"zero-sum game Riccati.*S = .*-3"):
         solve_saddle(game)
     with pytest.raises(ValueError, match="maximises"):
@@ -337,7 +376,10 @@ def test_saddle_unilateral_and_side_deviations_gain_nothing():
     assert st.residual <= 1e-9 and np.all(st.eigenvalues.real < 0)
     # independent cross-checks of the game Riccati solution
     Bb, Rb = game.stacked()
-    for other in (care_hamiltonian(game.A, Bb, game.Q, Rb, require_psd=False), care_newton(game.A, Bb, game.Q, Rb, require_psd=False)):
+    for other in (
+        care_hamiltonian(game.A, Bb, game.Q, Rb, require_psd=False),
+        care_newton(game.A, Bb, game.Q, Rb, require_psd=False),
+    ):
         assert np.linalg.norm(other.P - st.P[0]) <= 1e-9 * np.linalg.norm(st.P[0])
     gaps = nash_gaps(game, st, z0)
     assert [g["sign"] for g in gaps] == [1, 1, -1, -1]
@@ -380,9 +422,18 @@ def test_pursuit_evasion_scenario():
 
 
 def test_solve_dispatch_from_a_hand_built_scenario():
-    agents = [scalar_agent(0, "leader", 1.0, q=1.5), scalar_agent(1, "follower", 0.2, R_others={0: np.array([[0.1]])}), scalar_agent(2, "follower", -0.4)]
+    agents = [
+        scalar_agent(0, "leader", 1.0, q=1.5),
+        scalar_agent(1, "follower", 0.2, R_others={0: np.array([[0.1]])}),
+        scalar_agent(2, "follower", -0.4),
+    ]
     adj = [[0, 1, 0], [1, 0, 0], [0, 1, 0]]  # the leader's in-edge is dropped
-    game_cfg = Game(type="graphical", solver="coupled", coupled=CoupledSolver(relaxation=0.9, tol=1e-12, max_iter=50), fixed=FixedGains(0.5, 0.7))
+    game_cfg = Game(
+        type="graphical",
+        solver="coupled",
+        coupled=CoupledSolver(relaxation=0.9, tol=1e-12, max_iter=50),
+        fixed=FixedGains(0.5, 0.7),
+    )
     sc = scenario(agents, adj, [1, 0, 0], game_cfg)
     g = graphical_game(sc)
     assert g.M.tolist() == [[1, 0, 0], [-1, 1, 0], [0, -1, 1]]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -24,13 +25,25 @@ from runtime_helpers import (
 
 CASES = {
     "lf": ("scenarios/leader_follower.toml", []),
-    "lf-faults": ("scenarios/leader_follower.toml", ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"]),
+    "lf-faults": (
+        "scenarios/leader_follower.toml",
+        ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"],
+    ),
     "pe": ("scenarios/pursuit_evasion.toml", []),
     "pe-faults": ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
     # every link fault at once: jitter, Gilbert-Elliott bursts, duplicates, reordering
-    "lf-all-faults": ("scenarios/leader_follower.toml", ["faults.default.delay=3", "faults.default.jitter=2.5", "faults.default.burst.p=0.05",
-                                                         "faults.default.burst.r=0.3", "faults.default.duplicate=0.2", "faults.default.reorder=0.1",
-                                                         "t_final=8.0"]),
+    "lf-all-faults": (
+        "scenarios/leader_follower.toml",
+        [
+            "faults.default.delay=3",
+            "faults.default.jitter=2.5",
+            "faults.default.burst.p=0.05",
+            "faults.default.burst.r=0.3",
+            "faults.default.duplicate=0.2",
+            "faults.default.reorder=0.1",
+            "t_final=8.0",
+        ],
+    ),
 }
 
 
@@ -51,7 +64,9 @@ def test_lockstep_run_equals_simulate(tmp_path, case):
     assert mr["complete"] and mr["processes"] == 4
     for key in ("t_conv", "e_final", "jumps"):
         assert mr[key] == ms[key]
-    assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {k: ms["messages"][k] for k in ("sent", "delivered", "dropped")}
+    assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {
+        k: ms["messages"][k] for k in ("sent", "delivered", "dropped")
+    }
     assert wait_no_hosts() == []
 
 
@@ -69,26 +84,33 @@ def test_random_16_agent_graph_hosted(tmp_path):
     assert wait_no_hosts() == []
 
 
+def _stepping(stderr: str) -> bool:
+    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
+
+
 def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
     """Start a run, SIGKILL agent 3's process once it is stepping; (returncode, stderr, seconds to exit)."""
-    # decoupled gains: no distributed Nash rounds, so 2 s after start the agents are stepping
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    # decoupled gains: no distributed Nash rounds.  The launcher's progress line at 10 % says
+    # the agents are stepping (start-up takes seconds on a loaded machine: no fixed sleep).
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
     cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled", *extra]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_path = out.parent / f"{out.name}.stderr"
+    with open(err_path, "w") as err_file:
+        launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
         victim = None
         deadline = time.monotonic() + 60
-        while victim is None and time.monotonic() < deadline:
+        while time.monotonic() < deadline and (victim is None or not _stepping(err_path.read_text())):
             for line in hosts_running():
                 if "--agents 3" in line and f"t_final={t_final}" in line:
                     victim = int(line.split()[0])
             time.sleep(0.2)
         assert victim is not None, "agent 3 never started"
-        time.sleep(2.0)  # let it get into the step loop
+        assert _stepping(err_path.read_text()), "the agents never started stepping"
         t_kill = time.monotonic()
         os.kill(victim, sig)
-        _, err = launcher.communicate(timeout=120)
-        return launcher.returncode, err, time.monotonic() - t_kill
+        launcher.wait(timeout=120)
+        return launcher.returncode, err_path.read_text(), time.monotonic() - t_kill
     finally:
         if launcher.poll() is None:
             launcher.kill()
@@ -136,7 +158,16 @@ def test_router_port_is_released(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_launcher_stops_every_child(tmp_path, sig):
     out = tmp_path / "int"
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hanes_agents.cli",
+        "run",
+        "scenarios/leader_follower.toml",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     cmd += ["--set", "t_final=600", "--set", "game.solver=decoupled"]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -119,7 +119,7 @@ def test_base_fixture_defaults_and_faults():
 
 
 def test_optional_tables_and_shorthands():
-    text = edit(BASE, 'id = "f2"\n', 'id = 7\nR = 2\nR_others = { L = 0.5 }\n')  # int id, scalar 1x1 matrices
+    text = edit(BASE, 'id = "f2"\n', "id = 7\nR = 2\nR_others = { L = 0.5 }\n")  # int id, scalar 1x1 matrices
     text = edit(text, 'agent = "f1"', "agent = 7")
     text += """
 [game]
@@ -152,81 +152,179 @@ CASES = {
     "shape Q": (edit(BASE, "Q = [[1.0, 0.0], [0.0, 1.0]]", "Q = [[1.0]]"), 'agents[1] (id "f1").Q', "wrong shape"),
     "shape x0": (edit(BASE, "x0 = [1.0, 0.0]", "x0 = [1.0]"), 'agents[1] (id "f1").x0', "wrong length"),
     "flat matrix": (edit(BASE, "B = [[0.0], [1.0]]", "B = [0.0, 1.0]"), "defaults.B", "flat list"),
-    "nonsymmetric Q": (edit(BASE, "Q = [[1.0, 0.0], [0.0, 1.0]]", "Q = [[1.0, 0.5], [0.0, 1.0]]"),
-                       'agents[1] (id "f1").Q', "not symmetric: max |Q - Q^T| = 0.5"),
-    "indefinite Q": (edit(BASE, "Q = [[1.0, 0.0], [0.0, 1.0]]", "Q = [[1.0, 0.0], [0.0, -2.0]]"),
-                     'agents[1] (id "f1").Q', "not positive semidefinite: smallest eigenvalue -2"),
+    "nonsymmetric Q": (
+        edit(BASE, "Q = [[1.0, 0.0], [0.0, 1.0]]", "Q = [[1.0, 0.5], [0.0, 1.0]]"),
+        'agents[1] (id "f1").Q',
+        "not symmetric: max |Q - Q^T| = 0.5",
+    ),
+    "indefinite Q": (
+        edit(BASE, "Q = [[1.0, 0.0], [0.0, 1.0]]", "Q = [[1.0, 0.0], [0.0, -2.0]]"),
+        'agents[1] (id "f1").Q',
+        "not positive semidefinite: smallest eigenvalue -2",
+    ),
     "singular R": (edit(BASE, AGENT_F1, AGENT_F1 + "R = [[0.0]]\n"), 'agents[1] (id "f1").R', "singular"),
-    "negative R minimiser": (edit(BASE, AGENT_F1, AGENT_F1 + "R = -1.0\n"), 'agents[1] (id "f1").R',
-                             "positive definite"),
+    "negative R minimiser": (
+        edit(BASE, AGENT_F1, AGENT_F1 + "R = -1.0\n"),
+        'agents[1] (id "f1").R',
+        "positive definite",
+    ),
     "positive R evader": (edit(PURSUIT, "R = [[-4.0]]", "R = [[4.0]]"), 'agents[2] (id "e1").R', "negative definite"),
     "unknown key": (edit(BASE, "dt = 0.1", "dt = 0.1\nt_finl = 2.0"), "t_finl", "did you mean 't_final'?"),
-    "unknown nested key": (BASE + "[game.coupled]\nrelaxtion = 0.3\n", "game.coupled.relaxtion",
-                           "did you mean 'relaxation'?"),
-    "unknown agent key": (edit(BASE, AGENT_F1, AGENT_F1 + "jump_wieght = 1.0\n"),
-                          'agents[1] (id "f1").jump_wieght', "did you mean 'jump_weight'?"),
-    "no spanning tree": (edit(BASE, "[0, 1, 0]]", "[0, 0, 0]]"), "graph: no spanning tree rooted at the "
-                         "leader/reference", "agent 'f2' is unreachable"),
+    "unknown nested key": (
+        BASE + "[game.coupled]\nrelaxtion = 0.3\n",
+        "game.coupled.relaxtion",
+        "did you mean 'relaxation'?",
+    ),
+    "unknown agent key": (
+        edit(BASE, AGENT_F1, AGENT_F1 + "jump_wieght = 1.0\n"),
+        'agents[1] (id "f1").jump_wieght',
+        "did you mean 'jump_weight'?",
+    ),
+    "no spanning tree": (
+        edit(BASE, "[0, 1, 0]]", "[0, 0, 0]]"),
+        "graph: no spanning tree rooted at the leader/reference",
+        "agent 'f2' is unreachable",
+    ),
     "no reference at all": (edit(BASE, 'role = "leader"', 'role = "follower"'), "graph.pinning", "reference"),
-    "not stabilisable": (edit(BASE, "A = [[0.0, 1.0], [0.0, 0.0]]", "A = [[1.0, 0.0], [0.0, -1.0]]"),
-                         "defaults.B", "not stabilisable: mode lambda = 1 "),
-    "heterogeneous graphical": (edit(BASE, AGENT_F1, AGENT_F1 + "A = [[0.0, 1.0], [0.0, -1.0]]\n"),
-                                'agents[1] (id "f1").A', "zero_sum"),
-    "mixed n": (edit(BASE, 'id = "f2"\n', 'id = "f2"\nA = [[0.0]]\nB = [[1.0]]\n'), 'agents[2] (id "f2").A',
-                "share n and m"),
-    "Zeno": (BASE + "[hybrid]\npost_jump = [0.9, 1.2]\n", "hybrid.post_jump",
-             "[0.9, 1.2] overlaps the jump set |x - mu| <= band", "(Zeno)"),
-    "Zeno user constraint": (BASE + "[hybrid]\n[[hybrid.constraints]]\nlevel = 'agent'\nkind = 'threshold'\n"
-                             "set = 'jump'\nmu = 0.4\nband = 0.01\n", "hybrid.post_jump", "Zeno"),
-    "constraint level": (BASE + "[[hybrid.constraints]]\nlevel = 'agent'\nkind = 'max_gap'\nset = 'flow'\n"
-                         "bound = 1.0\n", "hybrid.constraints[0].level", "pair-level"),
+    "not stabilisable": (
+        edit(BASE, "A = [[0.0, 1.0], [0.0, 0.0]]", "A = [[1.0, 0.0], [0.0, -1.0]]"),
+        "defaults.B",
+        "not stabilisable: mode lambda = 1 ",
+    ),
+    "heterogeneous graphical": (
+        edit(BASE, AGENT_F1, AGENT_F1 + "A = [[0.0, 1.0], [0.0, -1.0]]\n"),
+        'agents[1] (id "f1").A',
+        "zero_sum",
+    ),
+    "mixed n": (
+        edit(BASE, 'id = "f2"\n', 'id = "f2"\nA = [[0.0]]\nB = [[1.0]]\n'),
+        'agents[2] (id "f2").A',
+        "share n and m",
+    ),
+    "Zeno": (
+        BASE + "[hybrid]\npost_jump = [0.9, 1.2]\n",
+        "hybrid.post_jump",
+        "[0.9, 1.2] overlaps the jump set |x - mu| <= band",
+        "(Zeno)",
+    ),
+    "Zeno user constraint": (
+        BASE + "[hybrid]\n[[hybrid.constraints]]\nlevel = 'agent'\nkind = 'threshold'\n"
+        "set = 'jump'\nmu = 0.4\nband = 0.01\n",
+        "hybrid.post_jump",
+        "Zeno",
+    ),
+    "constraint level": (
+        BASE + "[[hybrid.constraints]]\nlevel = 'agent'\nkind = 'max_gap'\nset = 'flow'\nbound = 1.0\n",
+        "hybrid.constraints[0].level",
+        "pair-level",
+    ),
     "post_jump order": (BASE + "[hybrid]\npost_jump = [0.5, 0.3]\n", "hybrid.post_jump", "lo < hi"),
     "negative delay": (edit(BASE, "delay = 1", "delay = -1"), "faults.default.delay", "must be >= 0"),
-    "delay in steps and seconds": (edit(BASE, "delay = 1", "delay = 1\ndelay_s = 0.1"), "faults.default.delay_s", "not both"),
+    "delay in steps and seconds": (
+        edit(BASE, "delay = 1", "delay = 1\ndelay_s = 0.1"),
+        "faults.default.delay_s",
+        "not both",
+    ),
     "negative jitter": (edit(BASE, "delay = 1", "delay = 1\njitter = -0.5"), "faults.default.jitter", "must be >= 0"),
-    "loss and burst": (edit(BASE, "loss = 0.5", "loss = 0.5\nburst = {p = 0.1, r = 0.5}"), "faults.links[0].burst", "either loss"),
+    "loss and burst": (
+        edit(BASE, "loss = 0.5", "loss = 0.5\nburst = {p = 0.1, r = 0.5}"),
+        "faults.links[0].burst",
+        "either loss",
+    ),
     "burst without r": (edit(BASE, "loss = 0.5", "burst = {p = 0.1}"), "faults.links[0].burst.r", "required"),
-    "bad jitter kind": (edit(BASE, "delay = 1", "delay = 1\njitter_dist = \"cauchy\""), "faults.default.jitter_dist", "uniform"),
-    "outage both": (BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\nlinks = [["L", "f1"]]\ngroups = [["L"], ["f1"]]\n', "faults.outages[0]", "exactly one"),
-    "outage reversed": (BASE + '[[faults.outages]]\nstart = 0.5\nend = 0.1\nlinks = [["L", "f1"]]\n', "faults.outages[0].end", "must be > start"),
-    "outage unknown agent": (BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\nlinks = [["L", "zz"]]\n', "faults.outages[0].links[0]", "no agent with id 'zz'"),
-    "partition cuts nothing": (BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\ngroups = [["L", "f1", "f2"], []]\n', "faults.outages[0].groups", "at least two"),
-    "pause without duration": (BASE + '[[faults.agents]]\nagent = "f1"\nkind = "pause"\nt = 0.5\n', "faults.agents[0].duration", "required"),
-    "crash with duration": (BASE + '[[faults.agents]]\nagent = "f1"\nkind = "crash"\nt = 0.5\nduration = 1\n', "faults.agents[0].duration", "not for a crash"),
-    "silence below delay": (BASE + '[emergency]\nsilence = 0.05\n', "emergency.silence", "slowest link delay"),
+    "bad jitter kind": (
+        edit(BASE, "delay = 1", 'delay = 1\njitter_dist = "cauchy"'),
+        "faults.default.jitter_dist",
+        "uniform",
+    ),
+    "outage both": (
+        BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\nlinks = [["L", "f1"]]\ngroups = [["L"], ["f1"]]\n',
+        "faults.outages[0]",
+        "exactly one",
+    ),
+    "outage reversed": (
+        BASE + '[[faults.outages]]\nstart = 0.5\nend = 0.1\nlinks = [["L", "f1"]]\n',
+        "faults.outages[0].end",
+        "must be > start",
+    ),
+    "outage unknown agent": (
+        BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\nlinks = [["L", "zz"]]\n',
+        "faults.outages[0].links[0]",
+        "no agent with id 'zz'",
+    ),
+    "partition cuts nothing": (
+        BASE + '[[faults.outages]]\nstart = 0.1\nend = 0.5\ngroups = [["L", "f1", "f2"], []]\n',
+        "faults.outages[0].groups",
+        "at least two",
+    ),
+    "pause without duration": (
+        BASE + '[[faults.agents]]\nagent = "f1"\nkind = "pause"\nt = 0.5\n',
+        "faults.agents[0].duration",
+        "required",
+    ),
+    "crash with duration": (
+        BASE + '[[faults.agents]]\nagent = "f1"\nkind = "crash"\nt = 0.5\nduration = 1\n',
+        "faults.agents[0].duration",
+        "not for a crash",
+    ),
+    "silence below delay": (BASE + "[emergency]\nsilence = 0.05\n", "emergency.silence", "slowest link delay"),
     "loss above 1": (edit(BASE, "loss = 0.5", "loss = 1.5"), "faults.links[0].loss", "must lie in [0, 1]"),
     "loss below 0": (edit(BASE, "loss = 0.1", "loss = -0.1"), "faults.default.loss", "must lie in [0, 1]"),
-    "link not in graph": (edit(BASE, 'from = "L"\nto = "f1"', 'from = "f2"\nto = "L"'), "faults.links[0]",
-                          "agent 'L' does not hear agent 'f2'"),
-    "unknown event agent": (edit(BASE, 'agent = "f1"', 'agent = "f9"'), "events[0].agent",
-                            "no agent with id 'f9'"),
+    "link not in graph": (
+        edit(BASE, 'from = "L"\nto = "f1"', 'from = "f2"\nto = "L"'),
+        "faults.links[0]",
+        "agent 'L' does not hear agent 'f2'",
+    ),
+    "unknown event agent": (edit(BASE, 'agent = "f1"', 'agent = "f9"'), "events[0].agent", "no agent with id 'f9'"),
     "unknown link agent": (edit(BASE, 'to = "f1"', 'to = "zz"'), "faults.links[0].to", "no agent with id 'zz'"),
-    "unknown R_others agent": (edit(BASE, AGENT_F1, AGENT_F1 + "R_others = { f3 = [[0.5]] }\n"),
-                               'agents[1] (id "f1").R_others.f3', "no agent with id 'f3'"),
-    "R_others self": (edit(BASE, AGENT_F1, AGENT_F1 + "R_others = { f1 = [[0.5]] }\n"),
-                      'agents[1] (id "f1").R_others.f1', "own input weight"),
+    "unknown R_others agent": (
+        edit(BASE, AGENT_F1, AGENT_F1 + "R_others = { f3 = [[0.5]] }\n"),
+        'agents[1] (id "f1").R_others.f3',
+        "no agent with id 'f3'",
+    ),
+    "R_others self": (
+        edit(BASE, AGENT_F1, AGENT_F1 + "R_others = { f1 = [[0.5]] }\n"),
+        'agents[1] (id "f1").R_others.f1',
+        "own input weight",
+    ),
     "duplicate id": (edit(BASE, 'id = "f2"', 'id = "f1"'), "agents[2].id", "duplicate id 'f1'"),
     "bad id": (edit(BASE, 'id = "f2"', 'id = "f 2"'), "agents[2].id", "must match"),
     "bool for number": (edit(BASE, "dt = 0.1", "dt = true"), "dt", "expected a number, got boolean true"),
-    "bool in matrix": (edit(BASE, "B = [[0.0], [1.0]]", "B = [[0.0], [true]]"), "defaults.B[1][0]",
-                       "expected a number, got boolean"),
-    "bool for delay": (edit(BASE, "delay = 1", "delay = true"), "faults.default.delay", "expected a number, got boolean"),
+    "bool in matrix": (
+        edit(BASE, "B = [[0.0], [1.0]]", "B = [[0.0], [true]]"),
+        "defaults.B[1][0]",
+        "expected a number, got boolean",
+    ),
+    "bool for delay": (
+        edit(BASE, "delay = 1", "delay = true"),
+        "faults.default.delay",
+        "expected a number, got boolean",
+    ),
     "bad choice": (BASE + "[game]\nsolver = 'coupeld'\n", "game.solver", "did you mean 'coupled'?"),
     "saddle in graphical": (BASE + "[game]\nsolver = 'saddle'\n", "game.solver", "zero_sum game only"),
     "coupled in zero_sum": (edit(PURSUIT, 'solver = "saddle"', 'solver = "coupled"'), "game.solver", "'saddle' only"),
-    "leader in zero_sum": (edit(PURSUIT, 'role = "evader"\nA = [[-2.0]]             # [paper] a = -2',
-                                'role = "leader"\nA = [[-2.0]]'), 'agents[2] (id "e1").role', "not allowed"),
+    "leader in zero_sum": (
+        edit(PURSUIT, 'role = "evader"\nA = [[-2.0]]             # [paper] a = -2', 'role = "leader"\nA = [[-2.0]]'),
+        'agents[2] (id "e1").role',
+        "not allowed",
+    ),
     "reference in zero_sum": (PURSUIT + "\n[reference]\nvalue = 1.0\n", "reference", "origin"),
-    "incomplete zero_sum graph": (edit(PURSUIT, "[0.0, 0.5, 0.9, 0.5]", "[0.0, 0.0, 0.9, 0.5]"),
-                                  "graph.adjacency", "agent 'p1' does not hear agent 'p2'"),
+    "incomplete zero_sum graph": (
+        edit(PURSUIT, "[0.0, 0.5, 0.9, 0.5]", "[0.0, 0.0, 0.9, 0.5]"),
+        "graph.adjacency",
+        "agent 'p1' does not hear agent 'p2'",
+    ),
     "zero_sum without team_Q": (edit(PURSUIT, "[cost]\nteam_Q", "[cost]\nteam_Qx"), "cost.team_Qx", "unknown key"),
-    "wrong reference param": (BASE + "[reference]\nkind = 'constant'\nomega = 1.0\n", "reference.omega",
-                              "allowed: value"),
+    "wrong reference param": (
+        BASE + "[reference]\nkind = 'constant'\nomega = 1.0\n",
+        "reference.omega",
+        "allowed: value",
+    ),
     "jump event with dx": (edit(BASE, 'kind = "disturbance"', 'kind = "jump"'), "events[0].dx", "not allowed"),
     "event after t_final": (edit(BASE, "t = 0.5", "t = 5.0"), "events[0].t", "t_final"),
     "t_final below dt": (edit(BASE, "t_final = 1.0", "t_final = 0.05"), "t_final", "must be >= dt"),
     "critic rates length": (BASE + "[game.critic]\nrates = [0.5, 0.5]\n", "game.critic.rates", "wrong length"),
-    "no agents": ('dt = 0.1\n', "agents", "required"),
+    "no agents": ("dt = 0.1\n", "agents", "required"),
 }
 
 
@@ -262,8 +360,11 @@ def test_missing_file(tmp_path):
 
 # -- --set overrides ------------------------------------------------------------------------
 def test_override_changes_values():
-    s = load_scenario_text(BASE, FILE, ["dt=0.05", "game.solver=exact", "game.coupled.relaxation=0.25",
-                                        "faults.links.0.delay=3", "events.0.t=0.2"])
+    s = load_scenario_text(
+        BASE,
+        FILE,
+        ["dt=0.05", "game.solver=exact", "game.coupled.relaxation=0.25", "faults.links.0.delay=3", "events.0.t=0.2"],
+    )
     assert s.dt == 0.05 and s.steps == 21
     assert s.game.solver == "exact"  # unquoted: falls back to a plain string
     assert s.game.coupled.relaxation == 0.25  # [game] and [game.coupled] did not exist: created
@@ -280,18 +381,21 @@ def test_override_on_shipped_scenario():
     assert s.agents[2].x0[0] == 0.5 and s.faults.default.loss == 0.2
 
 
-@pytest.mark.parametrize("item, expected", [
-    ("trigger.period=0", ("trigger.period", "must be >= 1", "(from --set trigger.period=0)")),
-    ("dt=true", ("dt", "boolean", "from --set dt=true")),
-    ("game.slover=exact", ("game.slover", "did you mean 'solver'?", "from --set")),
-    ("agents.f1.x0=[1.0]", ('agents[1] (id "f1").x0', "wrong length", "from --set")),
-    ("agents.zz.x0=[1.0]", ("agents.zz.x0", "no agent with id 'zz'", "from --set")),
-    ("events.4.t=0.1", ("events.4.t", "not an index", "from --set")),
-    ("dt.x=1", ("dt.x", "not a table", "from --set")),
-    ("dt", ("--set", "expected dotted.key=VALUE")),
-    ("=3", ("--set", "expected dotted.key=VALUE")),
-    ("game..solver=exact", ("--set", "expected dotted.key=VALUE")),
-])
+@pytest.mark.parametrize(
+    "item, expected",
+    [
+        ("trigger.period=0", ("trigger.period", "must be >= 1", "(from --set trigger.period=0)")),
+        ("dt=true", ("dt", "boolean", "from --set dt=true")),
+        ("game.slover=exact", ("game.slover", "did you mean 'solver'?", "from --set")),
+        ("agents.f1.x0=[1.0]", ('agents[1] (id "f1").x0', "wrong length", "from --set")),
+        ("agents.zz.x0=[1.0]", ("agents.zz.x0", "no agent with id 'zz'", "from --set")),
+        ("events.4.t=0.1", ("events.4.t", "not an index", "from --set")),
+        ("dt.x=1", ("dt.x", "not a table", "from --set")),
+        ("dt", ("--set", "expected dotted.key=VALUE")),
+        ("=3", ("--set", "expected dotted.key=VALUE")),
+        ("game..solver=exact", ("--set", "expected dotted.key=VALUE")),
+    ],
+)
 def test_bad_override(item, expected):
     fail(BASE, *expected, overrides=(item,))
 

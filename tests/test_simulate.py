@@ -57,8 +57,11 @@ def test_static_trigger_sends_fewer_messages_than_periodic():
 def test_jump_happens_at_the_analytic_crossing_time():
     # leader alone with zero gain: x(t) = 2 e^{-t}; the jump set |x - 1| <= 0.05 is entered
     # at t* = ln(2 / 1.05); the first sample at or after t* jumps.
-    text = chain(solver="fixed", hybrid="true", t_final=2.0) + "\n[game.fixed]\ntracking_gain = 0.0\nconsensus_gain = 0.0\n"
-    text = text.replace('[hybrid]\nenabled = true', '[hybrid]\nenabled = true\nroles = ["leader"]\ndecision = "always"')
+    text = (
+        chain(solver="fixed", hybrid="true", t_final=2.0)
+        + "\n[game.fixed]\ntracking_gain = 0.0\nconsensus_gain = 0.0\n"
+    )
+    text = text.replace("[hybrid]\nenabled = true", '[hybrid]\nenabled = true\nroles = ["leader"]\ndecision = "always"')
     sc, r = _run(text)
     t_star = math.log(2.0 / 1.05)
     leader_jumps = [j for j in r.jumps if j["agent"] == "1"]
@@ -102,7 +105,9 @@ def test_dynamic_trigger_sends_fewer_messages_than_periodic():
 def test_pairwise_flow_constraint_forces_a_jump_when_violated():
     # agent 3 starts 0.5 away from agent 2, outside the flow set |x_3 - x_2| <= 0.3: it must jump
     extra = '\n[[hybrid.constraints]]\nlevel = "pair"\nkind = "max_gap"\nset = "flow"\nbound = 0.3\n'
-    text = chain(hybrid="true", t_final=1.0, extra=extra).replace("[hybrid]\nenabled = true", '[hybrid]\nenabled = true\nroles = ["leader"]')
+    text = chain(hybrid="true", t_final=1.0, extra=extra).replace(
+        "[hybrid]\nenabled = true", '[hybrid]\nenabled = true\nroles = ["leader"]'
+    )
     _, r = _run(text)
     first = r.jumps[0]
     assert first["step"] == 0 and first["reason"] == "left flow set"

@@ -73,7 +73,9 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
     table = rows(out)
     assert len(table) == 12
     assert list(table[0])[:4] == ["loss", "delay", "seed", "status"]
-    assert {(r["loss"], r["delay"], r["seed"]) for r in table} == {(l, d, s) for l in ("0", "0.3") for d in ("0", "5") for s in "012"}
+    assert {(r["loss"], r["delay"], r["seed"]) for r in table} == {
+        (l, d, s) for l in ("0", "0.3") for d in ("0", "5") for s in "012"
+    }
     for r in table:
         assert r["status"] == "ok", r
         assert (int(r["dropped"]) == 0) if r["loss"] == "0" else (int(r["dropped"]) > 0), r
@@ -85,7 +87,10 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
         assert m["complete"] and m["seed"] == int(r["seed"]) and m["processes"] == 2
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["seeds"] == [0, 1, 2] and manifest["engine"] == "run" and manifest["overrides"] == BASE
-    assert [(g["name"], g["key"], g["values"]) for g in manifest["grid"]] == [("loss", "faults.default.loss", ["0", "0.3"]), ("delay", "faults.default.delay", ["0", "5"])]
+    assert [(g["name"], g["key"], g["values"]) for g in manifest["grid"]] == [
+        ("loss", "faults.default.loss", ["0", "0.3"]),
+        ("delay", "faults.default.delay", ["0", "5"]),
+    ]
     assert (out / "summary.png").stat().st_size > 10_000
     # the summary table on stdout: one line per grid point
     lines = res.stdout.strip().splitlines()
@@ -115,14 +120,36 @@ def test_resume_skips_finished_runs(lf_sweep, tmp_path):
     after = {p.parent.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*/run.json")}
     assert [k for k in stamps if after[k] != stamps[k]] == [victim]
     old, new = rows(src), rows(out)
-    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in new] == [{k: v for k, v in r.items() if k != "wall_s"} for r in old]
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in new] == [
+        {k: v for k, v in r.items() if k != "wall_s"} for r in old
+    ]
     assert [r for r in new if r["run"] != victim] == [r for r in old if r["run"] != victim]
 
     # a different sweep in the same directory is refused, unless --force (which reuses what still fits)
-    other = hanes("sweep", SCEN, "--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "2", *_sets(BASE), "--out", str(out))
+    other = hanes(
+        "sweep", SCEN, "--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "2", *_sets(BASE), "--out", str(out)
+    )
     assert other.returncode == 2
-    assert other.stderr.count("\n") == 1 and "sweep.json" in other.stderr and "the seeds" in other.stderr and "--force" in other.stderr
-    forced = hanes("sweep", SCEN, "--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "2", *_sets(BASE), "--out", str(out), "--force")
+    assert (
+        other.stderr.count("\n") == 1
+        and "sweep.json" in other.stderr
+        and "the seeds" in other.stderr
+        and "--force" in other.stderr
+    )
+    forced = hanes(
+        "sweep",
+        SCEN,
+        "--grid",
+        "loss=0,0.3",
+        "--grid",
+        "delay=0,5",
+        "--seeds",
+        "2",
+        *_sets(BASE),
+        "--out",
+        str(out),
+        "--force",
+    )
     assert forced.returncode == 0, forced.stderr
     assert "8 done, 0 to run" in forced.stderr and len(rows(out)) == 8
     assert wait_none_mine() == []
@@ -168,7 +195,21 @@ def test_same_seed_same_results_simulate_and_run(lf_sweep, tmp_path):
 def test_failed_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
     out = tmp_path / "fail"
     # a 0.5 s run timeout: every `hanes run` gives up before its agents are up and exits 1
-    res = hanes("sweep", SCEN, "--grid", "loss=0,0.3", "--seed-list", "4", *_sets(BASE), "--timeout", "0.5", "-j", "2", "--out", str(out))
+    res = hanes(
+        "sweep",
+        SCEN,
+        "--grid",
+        "loss=0,0.3",
+        "--seed-list",
+        "4",
+        *_sets(BASE),
+        "--timeout",
+        "0.5",
+        "-j",
+        "2",
+        "--out",
+        str(out),
+    )
     assert res.returncode == 1, res.stderr
     table = rows(out)
     assert [(r["loss"], r["seed"], r["status"]) for r in table] == [("0", "4", "failed"), ("0.3", "4", "failed")]
@@ -177,7 +218,11 @@ def test_failed_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
         run = out / "runs" / r["run"]
         assert "timeout" in (run / "stderr.txt").read_text()
         info = json.loads((run / "run.json").read_text())
-        assert info["status"] == "failed" and info["returncode"] == 1 and any("timeout" in ln for ln in info["stderr_tail"])
+        assert (
+            info["status"] == "failed"
+            and info["returncode"] == 1
+            and any("timeout" in ln for ln in info["stderr_tail"])
+        )
         assert f"run {r['run']} failed (exit 1)" in res.stderr
     assert "(2 failed)" in res.stderr
     assert wait_none_mine() == []

@@ -26,7 +26,9 @@ MODE_EMERGENCY = 1
 MODE_NAMES = ("normal", "emergency")
 
 
-def emergency_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+def emergency_gain(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, s: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(K, P) of the decoupled local Nash strategy with ``s_i' = s`` (> 0); P verified by care_batch."""
     if s <= 0:
         raise ValueError(f"s must be > 0, got {s!r}")

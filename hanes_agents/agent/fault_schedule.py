@@ -29,10 +29,18 @@ def planned(sc: Scenario) -> dict[str, Any]:
         "default": _link(f.default),
         "links": {f"{ids[s]}->{ids[d]}": _link(lf) for (s, d), lf in sorted(f.overrides.items())},
         "outages": [
-            {"name": o.name, "start_step": o.start, "end_step": o.end, "start": o.start * sc.dt, "end": o.end * sc.dt,
-             "links": sorted(f"{ids[s]}->{ids[d]}" for s, d in o.links)}
+            {
+                "name": o.name,
+                "start_step": o.start,
+                "end_step": o.end,
+                "start": o.start * sc.dt,
+                "end": o.end * sc.dt,
+                "links": sorted(f"{ids[s]}->{ids[d]}" for s, d in o.links),
+            }
             for o in f.outages
         ],
-        "agent_faults": [{"agent": ids[a.agent], "kind": a.kind, "t": a.t, "duration": a.duration} for a in f.agent_faults],
+        "agent_faults": [
+            {"agent": ids[a.agent], "kind": a.kind, "t": a.t, "duration": a.duration} for a in f.agent_faults
+        ],
         "emergency": asdict(sc.emergency),
     }

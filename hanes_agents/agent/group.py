@@ -33,7 +33,8 @@ which every agent process has).
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,9 @@ class Group:
         self.use_critic = sc.game.gain_source == "critic"
         self.local = strategy.local or self.use_critic
         if not self.local and sc.game.type == "graphical" and G != N:
-            raise ValueError("the exact solver is a centralised reference: its strategies need every agent's current error (use hanes simulate)")
+            raise ValueError(
+                "the exact solver is a centralised reference: its strategies need every agent's current error (use hanes simulate)"
+            )
         self.zero_sum = sc.game.type == "zero_sum"
         agents = [sc.agents[i] for i in idx]
         self.roles_all = [a.role for a in sc.agents]
@@ -203,7 +206,12 @@ class Group:
         for r in np.flatnonzero((lost != self.lost).any(axis=1)):
             newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
             for j in np.flatnonzero(newly & self.is_leader):
-                self._leader_snap[(r, j)] = (int(self.held_step[r, j]), self.held[r, j].copy(), int(self.prev_step[r, j]), self.prev_held[r, j].copy())
+                self._leader_snap[(r, j)] = (
+                    int(self.held_step[r, j]),
+                    self.held[r, j].copy(),
+                    int(self.prev_step[r, j]),
+                    self.prev_held[r, j].copy(),
+                )
             for j in np.flatnonzero(back):
                 self._leader_snap.pop((r, j), None)
             self.lost[r] = lost[r]
@@ -212,14 +220,23 @@ class Group:
             self.mode[r] = after
             ids = [a.id for a in self.sc.agents]
             why = "gone" if (self.gone & newly).any() else "silent"
-            out.append({
-                "agent": ids[self.idx[r]], "t": k * self.sc.dt, "step": k, "kind": "mode",
-                "mode_before": em_mod.MODE_NAMES[before], "mode_after": em_mod.MODE_NAMES[after],
-                "lost": [ids[j] for j in np.flatnonzero(newly)], "rejoined": [ids[j] for j in np.flatnonzero(back)],
-                "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])], "s": float(self.s[r]),
-                "policy": policy, "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
-                "x": self.x[r].tolist(),
-            })
+            out.append(
+                {
+                    "agent": ids[self.idx[r]],
+                    "t": k * self.sc.dt,
+                    "step": k,
+                    "kind": "mode",
+                    "mode_before": em_mod.MODE_NAMES[before],
+                    "mode_after": em_mod.MODE_NAMES[after],
+                    "lost": [ids[j] for j in np.flatnonzero(newly)],
+                    "rejoined": [ids[j] for j in np.flatnonzero(back)],
+                    "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])],
+                    "s": float(self.s[r]),
+                    "policy": policy,
+                    "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
+                    "x": self.x[r].tolist(),
+                }
+            )
         for (r, j), (ls, lv, ps, pv) in self._leader_snap.items():
             self.held[r, j] = em_mod.extrapolate(k, ls, lv, ps, pv, self.em.leader)
         self.mode_switches.extend(out)
@@ -250,7 +267,9 @@ class Group:
             if not self.use_critic:
                 key = (int(self.idx[r]), round(s_new, 12))
                 if key not in self._gain_cache:
-                    self._gain_cache[key] = em_mod.emergency_gain(self.A[r], self.sc.agents[self.idx[r]].B, self.Q[r], self.R[r], s_new)
+                    self._gain_cache[key] = em_mod.emergency_gain(
+                        self.A[r], self.sc.agents[self.idx[r]].B, self.Q[r], self.R[r], s_new
+                    )
                 self.K[r], self.P[r] = self._gain_cache[key]
         if self.use_critic:
             self._critic_gains()
@@ -267,7 +286,9 @@ class Group:
             if ev.kind == "disturbance":
                 self.x[r] = self.x[r] + ev.dx
                 self._disturbed[r] = True
-                self.events.append({"t": t, "step": k, "kind": "disturbance", "agent": sc.agents[self.idx[r]].id, "dx": ev.dx.tolist()})
+                self.events.append(
+                    {"t": t, "step": k, "kind": "disturbance", "agent": sc.agents[self.idx[r]].id, "dx": ev.dx.tolist()}
+                )
             else:
                 forced[r] = True
         jumping = forced.copy()
@@ -279,12 +300,16 @@ class Group:
             values = None
             if self._sets_need_values:
                 values = self._value_terms(e_hat, self._views(self.x, e_hat))
-            in_C, in_D = flow_and_jump_sets(hy.constraints, self.roles, self.x, self.held, self.uses, values[0] if values else self._no_values, comp)
+            in_C, in_D = flow_and_jump_sets(
+                hy.constraints, self.roles, self.x, self.held, self.uses, values[0] if values else self._no_values, comp
+            )
             optional = in_C & in_D & (hy.priority == "jump") & ~forced
             must = ~in_C & ~forced
             if optional.any():  # the decision costs more than the sets; most steps need none
                 V_now, vPv, vPe = values or self._value_terms(e_hat, self._views(self.x, e_hat))
-                alpha, beta, gamma = jump_mod.jump_quadratic(self.s, self.w_jump, e_hat[:, comp], np.sum(e_hat**2, axis=1), vPv, vPe, V_now)
+                alpha, beta, gamma = jump_mod.jump_quadratic(
+                    self.s, self.w_jump, e_hat[:, comp], np.sum(e_hat**2, axis=1), vPv, vPe, V_now
+                )
                 J = jump_mod.jump_value(alpha, beta, gamma, self.x[:, comp], *hy.post_jump, self.sign, hy.decision)
                 wants = optional & jump_mod.decide(J, V_now, self.sign, hy.decision)
                 self.declined += optional & ~wants
@@ -298,7 +323,16 @@ class Group:
             before = self.x[r].copy()
             self.x[r, hy.component] = jump_mod.draw(sc.seed, int(self.idx[r]), k, *hy.post_jump)
             self.last_jump[r] = t
-            out.append({"agent": sc.agents[self.idx[r]].id, "t": t, "step": k, "x_before": before.tolist(), "x_after": self.x[r].tolist(), "reason": str(reason[r])})
+            out.append(
+                {
+                    "agent": sc.agents[self.idx[r]].id,
+                    "t": t,
+                    "step": k,
+                    "x_before": before.tolist(),
+                    "x_after": self.x[r].tolist(),
+                    "reason": str(reason[r]),
+                }
+            )
         self.jumps.extend(out)
         self._jumping = jumping
         return out
@@ -348,7 +382,9 @@ class Group:
         if self.use_critic:
             if k > 0:
                 active = ~(self._jumping | self._disturbed)
-                self.theta, _ = critic_mod.update(self.theta, self._e_prev, e, self._cost_prev, sc.dt, self.rates, self.rho, active)
+                self.theta, _ = critic_mod.update(
+                    self.theta, self._e_prev, e, self._cost_prev, sc.dt, self.rates, self.rho, active
+                )
             self._critic_gains()
         z = self._views(self.x, e)
         u_fb = self._feedback(e, z)

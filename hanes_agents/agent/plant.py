@@ -8,8 +8,8 @@ run is judged by: local errors from the *true* states and the leader's reference
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

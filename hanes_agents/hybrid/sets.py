@@ -18,7 +18,7 @@ to D_i and everything to C_i).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -31,7 +31,9 @@ def fires(rule: Trigger, step: int, x: np.ndarray, x_hat: np.ndarray, e: np.ndar
     return (eta + rule.theta * (rule.sigma * en**2 - eps**2) < 0) & (eps > rule.floor)
 
 
-def advance_eta(rule: Trigger, eta: np.ndarray, x: np.ndarray, x_hat: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
+def advance_eta(
+    rule: Trigger, eta: np.ndarray, x: np.ndarray, x_hat: np.ndarray, e: np.ndarray, dt: float
+) -> np.ndarray:
     """One Euler step of the dynamic rule's internal variable (after this step's broadcasts)."""
     if rule.rule != "dynamic":
         return eta

@@ -32,7 +32,7 @@ update, :func:`coupled_update`, is what one agent process runs on the bus.
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,7 +48,15 @@ from hanes_agents.nash.riccati import (
 )
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["NotConverged", "Neighbour", "Coupling", "coupled_update", "coupled_sweep", "coupled_residuals", "solve_coupled"]
+__all__ = [
+    "Coupling",
+    "Neighbour",
+    "NotConverged",
+    "coupled_residuals",
+    "coupled_sweep",
+    "coupled_update",
+    "solve_coupled",
+]
 
 Neighbour = tuple  # (w_ij, s_j, R_j, P_j, R_ij or None)
 

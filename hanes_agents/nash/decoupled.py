@@ -24,7 +24,7 @@ from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
 from hanes_agents.nash.riccati import DEFAULT_TOL, care_batch
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["solve_decoupled", "decoupled_riccati", "local_gains"]
+__all__ = ["decoupled_riccati", "local_gains", "solve_decoupled"]
 
 
 def decoupled_riccati(game: GraphicalGame, *, tol: float = DEFAULT_TOL):

@@ -34,7 +34,7 @@ from hanes_agents.nash.iteration import Monitor
 from hanes_agents.nash.riccati import DEFAULT_TOL, HURWITZ_MARGIN, NoStabilisingSolution
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["solve_exact", "nash_residuals"]
+__all__ = ["nash_residuals", "solve_exact"]
 
 
 def _cost_factors(game: GraphicalGame, i: int, K: np.ndarray, cross: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +57,9 @@ def _stable_schur(Acl: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     re = np.diag(T)
     worst = float(re.max())
     if worst >= -HURWITZ_MARGIN * max(1.0, float(np.abs(T).max())):
-        raise NoStabilisingSolution(f"exact: global closed loop at iteration {k} has an eigenvalue with real part {worst:+.6g} (not Hurwitz)")
+        raise NoStabilisingSolution(
+            f"exact: global closed loop at iteration {k} has an eigenvalue with real part {worst:+.6g} (not Hurwitz)"
+        )
     return T, U
 
 
@@ -106,7 +108,9 @@ def solve_exact(
     try:
         _stable_schur(Ab - Bcat @ K.reshape(N * m, d), 0)
     except NoStabilisingSolution as exc:
-        raise NoStabilisingSolution(f"exact: the lifted decoupled gains do not stabilise the global error system ({exc})") from None
+        raise NoStabilisingSolution(
+            f"exact: the lifted decoupled gains do not stabilise the global error system ({exc})"
+        ) from None
 
     monitor = Monitor("exact: Lyapunov iteration", tol, hint=f"try relaxation < {relaxation:g}")
     converged = False
@@ -136,11 +140,15 @@ def solve_exact(
     K, res = nash_residuals(game, P)  # the gains consistent with the final P's
     worst = int(np.argmax(res))
     if not res[worst] <= residual_tol:
-        raise NoStabilisingSolution(f"exact: agent {worst}: coupled Riccati residual {res[worst]:.3g} exceeds {residual_tol:.3g}")
+        raise NoStabilisingSolution(
+            f"exact: agent {worst}: coupled Riccati residual {res[worst]:.3g} exceeds {residual_tol:.3g}"
+        )
     Acl = Ab - Bcat @ K.reshape(N * m, d)
     ev_all = np.linalg.eigvals(Acl)
     if ev_all.real.max() >= -HURWITZ_MARGIN * max(1.0, float(np.abs(ev_all).max())):
-        raise NoStabilisingSolution(f"exact: final closed loop has eigenvalue {ev_all[np.argmax(ev_all.real)]:.6g}: not Hurwitz")
+        raise NoStabilisingSolution(
+            f"exact: final closed loop has eigenvalue {ev_all[np.argmax(ev_all.real)]:.6g}: not Hurwitz"
+        )
     if eigenvalues is False or (eigenvalues is None and d > EIGENVALUE_MAX_DIM):
         ev = np.array([], dtype=complex)
     else:

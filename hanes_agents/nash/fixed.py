@@ -21,7 +21,7 @@ from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
 from hanes_agents.nash.riccati import DEFAULT_TOL, lyap_batch
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["solve_fixed", "fixed_gains"]
+__all__ = ["fixed_gains", "solve_fixed"]
 
 
 def fixed_gains(game: GraphicalGame, consensus_gain: float, tracking_gain: float) -> np.ndarray:
@@ -45,7 +45,9 @@ def solve_fixed(
     Acl = game.A[None] - game.s[:, None, None] * np.einsum("nm,kmj->knj", game.B, K)
     C = game.Q + K.swapaxes(1, 2) @ game.R @ K
     P = lyap_batch(Acl, C, tol=tol, require_stable=True, labels=[f"agent {i}" for i in range(game.N)])
-    res = np.linalg.norm(Acl.swapaxes(1, 2) @ P + P @ Acl + C, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(C, axis=(1, 2)))
+    res = np.linalg.norm(Acl.swapaxes(1, 2) @ P + P @ Acl + C, axis=(1, 2)) / np.maximum(
+        1.0, np.linalg.norm(C, axis=(1, 2))
+    )
     ev = closed_loop_eigenvalues(game, K, local=True, compute=eigenvalues)
     return Strategy(
         solver="fixed",
@@ -56,5 +58,9 @@ def solve_fixed(
         iterations=1,
         eigenvalues=ev,
         wall_s=time.perf_counter() - t0,
-        info={"consensus_gain": consensus_gain, "tracking_gain": tracking_gain, "local_eigenvalues": np.linalg.eigvals(Acl)},
+        info={
+            "consensus_gain": consensus_gain,
+            "tracking_gain": tracking_gain,
+            "local_eigenvalues": np.linalg.eigvals(Acl),
+        },
     )

@@ -34,16 +34,16 @@ from hanes_agents.linear import local_error_matrix
 from hanes_agents.scenario import Scenario
 
 __all__ = [
+    "EIGENVALUE_MAX_DIM",
     "GraphicalGame",
     "TeamGame",
-    "graphical_game",
-    "team_game",
-    "lift",
-    "initial_error",
-    "game_of",
     "closed_loop",
     "closed_loop_eigenvalues",
-    "EIGENVALUE_MAX_DIM",
+    "game_of",
+    "graphical_game",
+    "initial_error",
+    "lift",
+    "team_game",
 ]
 
 # Strategy.eigenvalues are computed only up to this global dimension (dense O(d^3) eig).
@@ -288,7 +288,9 @@ def closed_loop(game: GraphicalGame | TeamGame, K: np.ndarray, local: bool) -> n
     return np.kron(np.eye(N), game.A) - np.kron(game.M, game.B) @ K.reshape(N * m, N * n)
 
 
-def closed_loop_eigenvalues(game: GraphicalGame | TeamGame, K: np.ndarray, local: bool, compute: bool | None = None) -> np.ndarray:
+def closed_loop_eigenvalues(
+    game: GraphicalGame | TeamGame, K: np.ndarray, local: bool, compute: bool | None = None
+) -> np.ndarray:
     """Eigenvalues of :func:`closed_loop` (sorted by real part, descending), or an empty
     array when ``compute`` is False or, with ``compute=None``, the dimension exceeds
     :data:`EIGENVALUE_MAX_DIM`."""

@@ -30,8 +30,8 @@ and ``gap < -tol`` can only be a numerical failure.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -41,7 +41,7 @@ from hanes_agents.nash.riccati import DEFAULT_TOL, NoStabilisingSolution, care, 
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.scenario import Scenario
 
-__all__ = ["nash_gaps", "side_gaps", "profile_costs"]
+__all__ = ["nash_gaps", "profile_costs", "side_gaps"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +111,15 @@ def _best_response(lq: _LQ, K: np.ndarray, members: Sequence[int], tol: float) -
 def _gap_entry(lq: _LQ, K: np.ndarray, members: Sequence[int], z0: np.ndarray, tol: float) -> dict:
     i0 = members[0]
     sg = float(lq.sign[i0])
-    out: dict = {"sign": int(sg), "cost": None, "best_response_cost": None, "abs": None, "rel": None, "trace": None, "reason": None}
+    out: dict = {
+        "sign": int(sg),
+        "cost": None,
+        "best_response_cost": None,
+        "abs": None,
+        "rel": None,
+        "trace": None,
+        "reason": None,
+    }
     try:
         Pp = _cost_matrix(lq, K, i0, tol)
     except NoStabilisingSolution as exc:
@@ -164,7 +172,9 @@ def side_gaps(obj: Scenario | TeamGame, strategy: Strategy, z0=None, *, tol: flo
     return out
 
 
-def profile_costs(obj: Scenario | GraphicalGame | TeamGame, strategy: Strategy, *, tol: float = DEFAULT_TOL) -> np.ndarray:
+def profile_costs(
+    obj: Scenario | GraphicalGame | TeamGame, strategy: Strategy, *, tol: float = DEFAULT_TOL
+) -> np.ndarray:
     """P_i^prof for every agent (N, d, d) in reported units (J_i, or the shared J for zero-sum)."""
     game = game_of(obj) if isinstance(obj, Scenario) else obj
     K = lift(game, strategy.K) if strategy.local else np.asarray(strategy.K, dtype=float)

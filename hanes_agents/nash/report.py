@@ -19,7 +19,7 @@ from hanes_agents.nash.riccati import SolverError
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
 from hanes_agents.scenario import Scenario
 
-__all__ = ["compare", "format_table", "GAP_MAX_DIM", "EXACT_MAX_DIM"]
+__all__ = ["EXACT_MAX_DIM", "GAP_MAX_DIM", "compare", "format_table"]
 
 GAP_MAX_DIM = 256  # N n above which Nash gaps (N global Lyapunov + Riccati solves) are skipped
 EXACT_MAX_DIM = 256  # N n above which the exact solver (O(N (N n)^3) per iteration) is skipped
@@ -156,7 +156,9 @@ def format_table(result: dict[str, Any]) -> str:
     ]
 
     def row(label: str, cells: list[str]) -> None:
-        lines.append(f"{label:<{w0}}" + "".join(f"{c:>{w}}"[-w:] if len(c) <= w else " " + c[: w - 2] + "…" for c in cells))
+        lines.append(
+            f"{label:<{w0}}" + "".join(f"{c:>{w}}"[-w:] if len(c) <= w else " " + c[: w - 2] + "…" for c in cells)
+        )
 
     row("", names)
     row("", ["-" * (w - 2)] * len(names))
@@ -182,7 +184,10 @@ def format_table(result: dict[str, Any]) -> str:
                 row(f"  {aid}", [_gap_cell(S[s]["gaps"][i]) if S[s]["ok"] and S[s].get("gaps") else "-" for s in names])
             if any(S[s].get("side_gaps") for s in ok):
                 for k, sg in enumerate(S[ok[0]]["side_gaps"]):
-                    row(f"  {sg['side']} (joint)", [_gap_cell(S[s]["side_gaps"][k]) if S[s]["ok"] else "-" for s in names])
+                    row(
+                        f"  {sg['side']} (joint)",
+                        [_gap_cell(S[s]["side_gaps"][k]) if S[s]["ok"] else "-" for s in names],
+                    )
             reasons = [(s, g["agent"], g["reason"]) for s in ok for g in (S[s].get("gaps") or []) if g["reason"]]
             for s, i, why in reasons:
                 lines.append(f"  note: {s}, agent {result['agents'][i]}: {why}")

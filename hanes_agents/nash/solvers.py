@@ -27,7 +27,9 @@ def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | 
     if allowed is None:
         raise ValueError(f"{scenario.name}: unknown game type {g.type!r}")
     if solver not in allowed:
-        raise ValueError(f"{scenario.name}: solver {solver!r} does not apply to a {g.type} game (use one of {', '.join(allowed)})")
+        raise ValueError(
+            f"{scenario.name}: solver {solver!r} does not apply to a {g.type} game (use one of {', '.join(allowed)})"
+        )
     if solver == "saddle":
         return solve_saddle(team_game(scenario), eigenvalues=eigenvalues)
     game = graphical_game(scenario)
@@ -38,4 +40,6 @@ def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | 
         return solve_coupled(game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=eigenvalues)
     if solver == "exact":
         return solve_exact(game, eigenvalues=eigenvalues)
-    return solve_fixed(game, consensus_gain=g.fixed.consensus_gain, tracking_gain=g.fixed.tracking_gain, eigenvalues=eigenvalues)
+    return solve_fixed(
+        game, consensus_gain=g.fixed.consensus_gain, tracking_gain=g.fixed.tracking_gain, eigenvalues=eigenvalues
+    )

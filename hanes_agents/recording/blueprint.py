@@ -30,8 +30,11 @@ def default_blueprint(agent_ids: Sequence[str], link_paths: Sequence[str] | None
         rrb.GraphView(name="Communication graph", origin="/comm"),
         rrb.TextLogView(name="Events", origin="/events"),
         rrb.TimeSeriesView(name="Modes (1 = emergency)", origin="/agents", contents=_paths(ids, "mode")),
-        rrb.TimeSeriesView(name="Link states (0 up, 1 lossy, 2 down)", origin="/links",
-                           contents=[f"{p}/state" for p in link_paths] if link_paths else "/links/**"),
+        rrb.TimeSeriesView(
+            name="Link states (0 up, 1 lossy, 2 down)",
+            origin="/links",
+            contents=[f"{p}/state" for p in link_paths] if link_paths else "/links/**",
+        ),
     )
     return rrb.Blueprint(
         rrb.Horizontal(series, side, column_shares=[3, 1]),

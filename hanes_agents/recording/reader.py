@@ -49,7 +49,7 @@ def _index_to_numpy(arr: pa.Array) -> np.ndarray:
 class _Part:
     """One temporal (or static) chunk of an entity, decoded to columns."""
 
-    __slots__ = ("indexes", "components")
+    __slots__ = ("components", "indexes")
 
     def __init__(self, batch: pa.RecordBatch) -> None:
         self.indexes: dict[str, pa.Array] = {}
@@ -122,9 +122,7 @@ class Recording:
         return sorted(p for p in self._parts if not p.startswith("/__"))
 
     # ----------------------------------------------------------------- data
-    def _temporal(
-        self, entity_path: str, component: str
-    ) -> tuple[dict[str, np.ndarray], list[pa.Array], np.ndarray]:
+    def _temporal(self, entity_path: str, component: str) -> tuple[dict[str, np.ndarray], list[pa.Array], np.ndarray]:
         parts = [p for p in self._parts.get(entity_path, []) if component in p.components and "step" in p.indexes]
         if not parts:
             raise KeyError(f"{entity_path!r} has no {component} on the 'step' timeline in {self.path}")

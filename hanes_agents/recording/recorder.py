@@ -22,9 +22,10 @@ import asyncio
 import json
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -71,8 +72,17 @@ def link_path(sc: Scenario, src: int, dst: int) -> str:
 
 
 class Recorder:
-    def __init__(self, sc: Scenario, run_id: str, out: Path, connect: Sequence[str], scenario_text: str = "", overrides: Sequence[str] = (),
-                 viewer_url: str | None = None, zenoh_config: Path | None = None):
+    def __init__(
+        self,
+        sc: Scenario,
+        run_id: str,
+        out: Path,
+        connect: Sequence[str],
+        scenario_text: str = "",
+        overrides: Sequence[str] = (),
+        viewer_url: str | None = None,
+        zenoh_config: Path | None = None,
+    ):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
         self.viewer_url = viewer_url
         self.zenoh_config = zenoh_config
@@ -99,7 +109,9 @@ class Recorder:
 
     def _count(self, publisher: str, seq: int, wall: float) -> bool:
         """Ledger entry for one message; False for a duplicate (already filed)."""
-        led = self.ledger.setdefault(publisher, {"received": 0, "missing": 0, "last": 0, "recovered": 0, "duplicates": 0})
+        led = self.ledger.setdefault(
+            publisher, {"received": 0, "missing": 0, "last": 0, "recovered": 0, "duplicates": 0}
+        )
         if seq <= led["last"]:
             led["duplicates"] += 1
             return False
@@ -154,8 +166,15 @@ class Recorder:
         elif topic == "event" and msg.kind == "scheduled":
             self.scheduled.append(msg.body)
         elif topic == "event" and msg.kind == "fault":
-            self.faults.append({"what": msg.body["kind"], "agents": msg.body["agents"], "step": msg.step, "t": msg.step * self.sc.dt,
-                                "duration": msg.body.get("duration", 0.0)})
+            self.faults.append(
+                {
+                    "what": msg.body["kind"],
+                    "agents": msg.body["agents"],
+                    "step": msg.step,
+                    "t": msg.step * self.sc.dt,
+                    "duration": msg.body.get("duration", 0.0),
+                }
+            )
         elif topic == "result":
             self.results.add(who)
             self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
@@ -183,7 +202,13 @@ class Recorder:
         for (src, dst), rows in self.drop_rows.items():
             if rows:
                 steps = np.array([r[0] for r in rows], dtype=np.int64)
-                rec.scalars(f"{link_path(self.sc, src, dst)}/dropped", steps, np.array([r[1] for r in rows]), self._jump_counter(steps), np.array([r[2] for r in rows], dtype=float))
+                rec.scalars(
+                    f"{link_path(self.sc, src, dst)}/dropped",
+                    steps,
+                    np.array([r[1] for r in rows]),
+                    self._jump_counter(steps),
+                    np.array([r[2] for r in rows], dtype=float),
+                )
         self.drop_rows = {}
         rec.flush()
 
@@ -193,18 +218,42 @@ class Recorder:
         jumps, modes = number_jumps(self.jumps, self.modes, order)
         rows = [(jp["step"], 1, jp["j"], "INFO", format_jump(jp)) for jp in jumps]
         rows += [(sw["step"], 0, sw["j"], "WARN", format_mode(sw)) for sw in modes]
-        rows += [(int(ev["step"]), 2, None, "INFO", format_event("scheduled", {"what": ev.get("kind", "event"), **ev})) for ev in self.scheduled]
+        rows += [
+            (int(ev["step"]), 2, None, "INFO", format_event("scheduled", {"what": ev.get("kind", "event"), **ev}))
+            for ev in self.scheduled
+        ]
         rows += [(f["step"], 0, None, "ERROR", format_event("fault", f)) for f in self.faults]
         ids = [a.id for a in self.sc.agents]
         for o in self.sc.faults.outages:  # link outages and partitions, as planned (the fault model is pure)
             links = sorted(f"{ids[a]}->{ids[b]}" for a, b in o.links)
-            for step, what, level in ((o.start, "outage starts", "ERROR"), (min(o.end, self.sc.steps - 1), "outage ends", "INFO")):
-                rows.append((step, 0, None, level, format_event("fault", {"what": what, "name": o.name, "step": step, "t": step * self.sc.dt, "links": links})))
+            for step, what, level in (
+                (o.start, "outage starts", "ERROR"),
+                (min(o.end, self.sc.steps - 1), "outage ends", "INFO"),
+            ):
+                rows.append(
+                    (
+                        step,
+                        0,
+                        None,
+                        level,
+                        format_event(
+                            "fault",
+                            {"what": what, "name": o.name, "step": step, "t": step * self.sc.dt, "links": links},
+                        ),
+                    )
+                )
         if not rows:
             return
         rows.sort(key=lambda r: (r[0], r[1]))
         steps = np.array([r[0] for r in rows], dtype=np.int64)
-        rec.text_events("/events", steps, steps * self.sc.dt, self._jump_counter(steps), [r[4] for r in rows], level=[r[3] for r in rows])
+        rec.text_events(
+            "/events",
+            steps,
+            steps * self.sc.dt,
+            self._jump_counter(steps),
+            [r[4] for r in rows],
+            level=[r[3] for r in rows],
+        )
 
     def _links_over_time(self, rec: RunRecording) -> None:
         """Each link's state per step -- the fault model's plan (up, lossy, down), and down while its
@@ -230,11 +279,13 @@ class Recorder:
             c = np.flatnonzero(np.diff(st) != 0) + 1
             change[c] = True
             keep = np.unique(np.concatenate([[0], c, [K - 1]]))
-            rec.scalars(f"{link_path(sc, src, dst)}/state", keep, keep * sc.dt, self._jump_counter(keep), st[keep].astype(float))
+            rec.scalars(
+                f"{link_path(sc, src, dst)}/state", keep, keep * sc.dt, self._jump_counter(keep), st[keep].astype(float)
+            )
         # the graph view: links not down, agents coloured by mode (grey normal, red emergency)
         mode = np.zeros((K, sc.N), dtype=np.int8)
         for sw in modes:
-            mode[sw["step"]:, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
+            mode[sw["step"] :, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
         change[1:] |= (np.diff(mode, axis=0) != 0).any(axis=1)
         at = np.flatnonzero(change)
         colours = [[MODE_COLOURS[m] for m in mode[k]] for k in at]
@@ -245,7 +296,10 @@ class Recorder:
         self._flush(rec)
         self._events(rec)
         self._links_over_time(rec)
-        ledger = {p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")} for p, v in sorted(self.ledger.items())}
+        ledger = {
+            p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")}
+            for p, v in sorted(self.ledger.items())
+        }
         summary = {
             "received": sum(v["received"] for v in ledger.values()),
             "missing": sum(v["missing"] for v in ledger.values()),
@@ -260,7 +314,9 @@ class Recorder:
         rec.text_events("/recorder", *last, [json.dumps(summary)])
         rec.text_events("/messages", *last, [json.dumps(self.messages, sort_keys=True)])
         for a, nash in sorted(self.nash.items()):
-            rec.text_events(f"/nash/{a}", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(nash, sort_keys=True)])
+            rec.text_events(
+                f"/nash/{a}", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(nash, sort_keys=True)]
+            )
         Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
@@ -273,14 +329,19 @@ class Recorder:
         links = [link_path(self.sc, int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
         rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url, blueprint=default_blueprint(ids, links))
         try:
-            W = (np.asarray(self.sc.graph.adjacency) > 0)
+            W = np.asarray(self.sc.graph.adjacency) > 0
             for i, j in zip(*np.nonzero(W)):  # each link's configured delay (steps) and loss, at step 0
                 f = self.sc.faults.link(int(j), int(i))
                 zero = (np.array([0]), np.array([0.0]), np.array([0]))
                 rec.scalars(f"{link_path(self.sc, int(j), int(i))}/delay", *zero, np.array([float(f.delay)]))
                 rec.scalars(f"{link_path(self.sc, int(j), int(i))}/loss", *zero, np.array([float(f.loss)]))
             # the scenario as run, so `hanes report` can recompute the metrics from this file alone
-            run = {"file": self.sc.path, "overrides": self.overrides, "text": self.scenario_text, "run_id": self.keys.run_id}
+            run = {
+                "file": self.sc.path,
+                "overrides": self.overrides,
+                "text": self.scenario_text,
+                "run_id": self.keys.run_id,
+            }
             rec.text_events("/run/scenario", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(run)])
             # Telemetry, events and results through advanced subscribers: they fetch what the
             # publishers' caches hold (everything, for a late or restarted recorder) and then
@@ -288,7 +349,9 @@ class Recorder:
             k = self.keys
             hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=max(self.sc.steps, 10_000))
             subs = [
-                zenoh.ext.declare_advanced_subscriber(session, key, inbox.handler, history=hist, subscriber_detection=True)
+                zenoh.ext.declare_advanced_subscriber(
+                    session, key, inbox.handler, history=hist, subscriber_detection=True
+                )
                 for key in (f"hanes/{k.run_id}/host/*/record", k.agents("event"), k.agents("result"))
             ]
             subs.append(session.declare_subscriber(f"hanes/{k.run_id}/control/*", inbox.handler))

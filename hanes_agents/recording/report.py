@@ -43,7 +43,7 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
         except KeyError:  # nothing of this agent reached the file (a recorder killed early)
             steps, values = np.zeros(0, dtype=np.int64), np.zeros((0, n))
         x[steps, i] = values
-        samples[a.id] = int(len(steps))
+        samples[a.id] = len(steps)
     t = np.arange(K) * sc.dt
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
     e_true = true_errors(sc, build_plant(sc), x, ref)
@@ -62,7 +62,13 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
     sent = sum(v["links_sent"] for v in per_agent.values())
     delivered = sum(v["delivered"] for v in per_agent.values())
     dropped = sum(v["dropped"] for v in per_agent.values())
-    out["messages"] = {"sent": sent, "delivered": delivered, "dropped": dropped, "in_flight": sent - delivered - dropped, "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())}}
+    out["messages"] = {
+        "sent": sent,
+        "delivered": delivered,
+        "dropped": dropped,
+        "in_flight": sent - delivered - dropped,
+        "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())},
+    }
     ledger = [json.loads(text) for _, text in _texts(rec, "/recorder")]
     out["recorder"] = {k: ledger[-1][k] for k in ("received", "missing", "recovered")} if ledger else None
     out["samples"] = samples
@@ -89,7 +95,9 @@ def _plot(rec, sc, t, x, e_true, ref, jumps, path: Path) -> None:
             except KeyError:
                 continue
             arr[steps, i] = values if name == "u" else values[:, 0]
-    res = SimResult(t, x, u, e_true, e_true, np.zeros(K, dtype=np.int64), V, ref, np.zeros((K, N), dtype=bool), None, jumps)
+    res = SimResult(
+        t, x, u, e_true, e_true, np.zeros(K, dtype=np.int64), V, ref, np.zeros((K, N), dtype=bool), None, jumps
+    )
     plots.overview(sc, res, path)
 
 
@@ -104,5 +112,7 @@ def format_report(r: dict[str, Any]) -> str:
         f"  samples per agent: {', '.join(f'{a}={s}' for a, s in r['samples'].items())}",
     ]
     if r["recorder"]:
-        lines.append(f"  recorder: received {r['recorder']['received']}, missing {r['recorder']['missing']}, recovered {r['recorder']['recovered']}")
+        lines.append(
+            f"  recorder: received {r['recorder']['received']}, missing {r['recorder']['missing']}, recovered {r['recorder']['recovered']}"
+        )
     return "\n".join(lines)

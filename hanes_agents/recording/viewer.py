@@ -58,16 +58,22 @@ def start_viewer(kind: str, log: Path, timeout: float = 15.0) -> Viewer:
         raise ValueError(f"kind must be native or web, got {kind!r}")
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "wb") as fh:
-        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
     deadline = time.monotonic() + timeout
     while not _listening(grpc_port):
         if proc.poll() is not None:
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
             hint = " (no display? try --serve for the web viewer)" if kind == "native" else ""
-            raise ViewerError(f"the Rerun {kind} viewer exited with status {proc.returncode}{hint}: {tail[0][-300:]} (log: {log})")
+            raise ViewerError(
+                f"the Rerun {kind} viewer exited with status {proc.returncode}{hint}: {tail[0][-300:]} (log: {log})"
+            )
         if time.monotonic() > deadline:
             Viewer(proc, "", None, log).stop()
-            raise ViewerError(f"the Rerun {kind} viewer did not listen on 127.0.0.1:{grpc_port} within {timeout:.0f} s (log: {log})")
+            raise ViewerError(
+                f"the Rerun {kind} viewer did not listen on 127.0.0.1:{grpc_port} within {timeout:.0f} s (log: {log})"
+            )
         time.sleep(0.1)
     grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
     web_url = f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}" if web_port else None

@@ -25,7 +25,7 @@ import rerun.blueprint as rrb
 
 from hanes_agents.recording.blueprint import default_blueprint
 
-__all__ = ["RunRecording", "write_trajectory", "format_jump", "format_mode", "format_event"]
+__all__ = ["RunRecording", "format_event", "format_jump", "format_mode", "write_trajectory"]
 
 
 def _as_1d(name: str, a: Any, dtype: Any) -> np.ndarray:
@@ -71,7 +71,9 @@ class RunRecording:
         if viewer_url is None:
             self._rec.save(self.path, default_blueprint=blueprint, write_footer=write_footer)
         else:
-            self._rec.set_sinks(rr.FileSink(self.path, write_footer=write_footer), rr.GrpcSink(viewer_url), default_blueprint=blueprint)
+            self._rec.set_sinks(
+                rr.FileSink(self.path, write_footer=write_footer), rr.GrpcSink(viewer_url), default_blueprint=blueprint
+            )
         self._closed = False
 
     # ------------------------------------------------------------------ utils
@@ -84,9 +86,7 @@ class RunRecording:
             raise RuntimeError(f"RunRecording({self.path}) is closed")
 
     @staticmethod
-    def _indexes(
-        steps: Any, sim_time_s: Any, jump: Any, wall_time_s: Any | None
-    ) -> tuple[list[rr.TimeColumn], int]:
+    def _indexes(steps: Any, sim_time_s: Any, jump: Any, wall_time_s: Any | None) -> tuple[list[rr.TimeColumn], int]:
         st = _as_1d("steps", steps, np.int64)
         k = st.shape[0]
         ts = _as_1d("sim_time_s", sim_time_s, np.float64)
@@ -207,15 +207,19 @@ class RunRecording:
         rr.send_columns(
             entity_path,
             indexes=indexes,
-            columns=rr.GraphNodes.columns(node_ids=nodes * k, labels=nodes * k, colors=[c for row in node_colors for c in row]).partition([len(nodes)] * k),
+            columns=rr.GraphNodes.columns(
+                node_ids=nodes * k, labels=nodes * k, colors=[c for row in node_colors for c in row]
+            ).partition([len(nodes)] * k),
             recording=self._rec,
         )
         flat = [(str(a), str(b)) for row in edges for a, b in row]
         rr.send_columns(
             entity_path,
             indexes=indexes,
-            columns=[*rr.GraphEdges.columns(edges=flat).partition([len(row) for row in edges]),
-                     *rr.GraphEdges.columns(graph_type=["directed"] * k)],
+            columns=[
+                *rr.GraphEdges.columns(edges=flat).partition([len(row) for row in edges]),
+                *rr.GraphEdges.columns(graph_type=["directed"] * k),
+            ],
             recording=self._rec,
         )
 
@@ -263,10 +267,29 @@ def format_jump(jump: Mapping[str, Any]) -> str:
 
 def format_mode(sw: Mapping[str, Any]) -> str:
     """One TextLog line for a mode switch (emergency mode entered or left); trailing JSON."""
-    payload = {k: sw[k] for k in ("agent", "t", "step", "j", "mode_before", "mode_after", "lost", "rejoined", "neighbours_lost", "s", "policy", "reason") if k in sw}
+    payload = {
+        k: sw[k]
+        for k in (
+            "agent",
+            "t",
+            "step",
+            "j",
+            "mode_before",
+            "mode_after",
+            "lost",
+            "rejoined",
+            "neighbours_lost",
+            "s",
+            "policy",
+            "reason",
+        )
+        if k in sw
+    }
     what = f"lost {','.join(sw['lost'])}" if sw.get("lost") else f"back {','.join(sw.get('rejoined', []))}"
-    return (f"mode agent={payload['agent']} {payload['mode_before']}->{payload['mode_after']} ({what}; {payload.get('policy', '')}) "
-            f"step={payload['step']} t={float(payload['t'])!r} | {json.dumps(payload)}")
+    return (
+        f"mode agent={payload['agent']} {payload['mode_before']}->{payload['mode_after']} ({what}; {payload.get('policy', '')}) "
+        f"step={payload['step']} t={float(payload['t'])!r} | {json.dumps(payload)}"
+    )
 
 
 def format_event(kind: str, event: Mapping[str, Any]) -> str:
@@ -325,8 +348,13 @@ def write_trajectory(
             names = [sym] if d == 1 else [f"{sym}[{c}]" for c in range(d)]
             for i, aid in enumerate(ids):
                 rec.scalars(
-                    f"/agents/{aid}/{leaf}", steps, t, jj, arr[:, i, :],
-                    wall_time_s=wall_time_s, names=[f"{aid}:{nm}" for nm in names],
+                    f"/agents/{aid}/{leaf}",
+                    steps,
+                    t,
+                    jj,
+                    arr[:, i, :],
+                    wall_time_s=wall_time_s,
+                    names=[f"{aid}:{nm}" for nm in names],
                 )
 
         jl = sorted(jumps or [], key=lambda d: (int(d["step"]), str(d["agent"])))

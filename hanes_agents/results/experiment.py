@@ -61,7 +61,11 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["messages"] = res.messages
     m["nash"] = nash
     m["controls"] = {
-        a.id: {"min": float(np.nanmin(res.u[:, i])), "max": float(np.nanmax(res.u[:, i])), "mean": float(np.nanmean(res.u[:, i]))}
+        a.id: {
+            "min": float(np.nanmin(res.u[:, i])),
+            "max": float(np.nanmax(res.u[:, i])),
+            "mean": float(np.nanmean(res.u[:, i])),
+        }
         for i, a in enumerate(sc.agents)
     }
     m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(res.t, np.nan_to_num(res.e_true), sc.game.Q_team), res.t))
@@ -81,7 +85,17 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
 
 
 def write_trajectory_npz(path: Path, res: SimResult) -> None:
-    arrays = {"t": res.t, "x": res.x, "u": res.u, "e": res.e, "e_true": res.e_true, "j": res.j, "V": res.V, "ref": res.ref, "broadcast": res.broadcast}
+    arrays = {
+        "t": res.t,
+        "x": res.x,
+        "u": res.u,
+        "e": res.e,
+        "e_true": res.e_true,
+        "j": res.j,
+        "V": res.V,
+        "ref": res.ref,
+        "broadcast": res.broadcast,
+    }
     if res.P_hat is not None:
         arrays["P_hat"] = res.P_hat
     if res.mode is not None:

@@ -13,7 +13,11 @@ def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None
     ``err``: (K, N) error norms.  None if the last sample is not below ``tol``.
     """
     # a step where some error is unknown (NaN: an agent was down) does not count as converged
-    worst = np.where(np.isnan(err).any(axis=1), np.inf, np.max(np.nan_to_num(err), axis=1)) if err.size else np.zeros(len(t))
+    worst = (
+        np.where(np.isnan(err).any(axis=1), np.inf, np.max(np.nan_to_num(err), axis=1))
+        if err.size
+        else np.zeros(len(t))
+    )
     above = np.flatnonzero(worst >= tol)
     if above.size == 0:
         return float(t[0])

@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # no display on servers and CI
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from hanes_agents.scenario import Scenario  # noqa: E402
-from hanes_agents.simulate import SimResult  # noqa: E402
+from hanes_agents.scenario import Scenario
+from hanes_agents.simulate import SimResult
 
 
 def overview(sc: Scenario, res: SimResult, path: Path) -> Path:

@@ -4,13 +4,9 @@ message fates and lost neighbours, rejoin after a restart, the router, process g
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
 
+from hanes_agents.runtime.children import RunFailed
 from hanes_agents.runtime.host import Host, Options
-from hanes_agents.runtime.launcher import (
-    EXIT_RUN_FAILED,
-    Launcher,
-    RunFailed,
-    RunOptions,
-)
+from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
 from hanes_agents.runtime.network import PeerLost
 from hanes_agents.runtime.procgroup import kill_group, signal_group
 from hanes_agents.runtime.router import run_router

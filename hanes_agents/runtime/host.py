@@ -33,9 +33,10 @@ import gc
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -43,16 +44,10 @@ import zenoh.ext
 
 from hanes_agents.agent import Group, build_plant
 from hanes_agents.nash import (
-    Coupling,
-    Monitor,
     Strategy,
-    coupled_residuals,
-    coupled_sweep,
-    decoupled_riccati,
-    graphical_game,
-    local_gains,
     solve,
 )
+from hanes_agents.runtime.distributed_nash import DistributedNash
 from hanes_agents.runtime.loops import StepLoops
 from hanes_agents.runtime.network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
 from hanes_agents.runtime.rejoin import Rejoin
@@ -91,7 +86,9 @@ class Options:
 class _Peer:
     """What this host knows about one other agent."""
 
-    buffer: list[tuple[int, np.ndarray | None]] = field(default_factory=list)  # (send step, state or None = heartbeat), not yet filed
+    buffer: list[tuple[int, np.ndarray | None]] = field(
+        default_factory=list
+    )  # (send step, state or None = heartbeat), not yet filed
     walls: list[float] = field(default_factory=list)  # real time: wall time each buffered message was sent
     max_step: int = -1  # newest send step received (a publisher's messages arrive in order)
     heard: set[str] = field(default_factory=set)
@@ -101,7 +98,7 @@ class _Peer:
     nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
 
 
-class Host(NetworkLayer, StepLoops, Rejoin):
+class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
     """Runs the agents ``ids`` of ``sc``; :meth:`run` returns when the launcher says stop."""
 
     def __init__(self, sc: Scenario, ids: Sequence[str], opts: Options):
@@ -142,7 +139,7 @@ class Host(NetworkLayer, StepLoops, Rejoin):
             for j in self.in_nb[i]:
                 if j not in self.hosted:
                     self.remote_links.setdefault(sc.agents[j].id, []).append((j, i))
-        self.since: dict[str, int | None] = {a: 0 for a in self.remote_links}  # first send step waited for
+        self.since: dict[str, int | None] = dict.fromkeys(self.remote_links, 0)  # first send step waited for
         self.dmin: dict[str, int] = {}
         self.k_now = 0
         self.late = 0  # copies that arrived after their step (from a sender that fell behind)
@@ -168,7 +165,14 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         """This process's step message: one per step for all hosted agents (``bc``: who broadcast)."""
         self.host_seq += 1
         # only the states that were broadcast travel; the others' entries are heartbeats
-        data = codec.encode("step", self.host_id, self.host_seq, step, step * self.sc.dt, {"ids": self.ids, "bc": bc.tolist(), "x": x[bc]})
+        data = codec.encode(
+            "step",
+            self.host_id,
+            self.host_seq,
+            step,
+            step * self.sc.dt,
+            {"ids": self.ids, "bc": bc.tolist(), "x": x[bc]},
+        )
         self.step_pub.put(data)
 
     @staticmethod
@@ -185,7 +189,15 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
         if self.opts.telemetry:
             self.host_seq_rec = k + 1  # one record per step: a restart's gap shows as missing steps
-            body = {"ids": self.ids, "x": grp.rec_x[k], "u": grp.rec_u[k], "e": grp.rec_e[k], "V": grp.rec_V[k], "mode": grp.rec_mode[k], "drops": self.drops}
+            body = {
+                "ids": self.ids,
+                "x": grp.rec_x[k],
+                "u": grp.rec_u[k],
+                "e": grp.rec_e[k],
+                "V": grp.rec_V[k],
+                "mode": grp.rec_mode[k],
+                "drops": self.drops,
+            }
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
         self.drops = []
 
@@ -318,47 +330,16 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         self._announcer = asyncio.ensure_future(announce())
         await self._wait(ready, "hello from every agent", self.opts.startup_timeout)
 
-    async def _nash(self) -> Strategy:
-        sc = self.sc
-        if sc.game.solver == "coupled" and sc.game.gain_source == "solver":
-            return await self._coupled()
-        return solve(sc, eigenvalues=False)
-
-    async def _coupled(self) -> Strategy:
-        sc, cfg = self.sc, self.sc.game.coupled
-        t0 = time.perf_counter()
-        game = graphical_game(sc)
-        coupling = Coupling(game)
-        rows = np.asarray(self.idx)
-        P = decoupled_riccati(game).P  # round 0: every host computes all of it, identically
-        P_ric = P.copy()
-        needed = sorted({j for i in self.idx for j in self.in_nb[i]} - self.hosted)
-        others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
-        monitor = Monitor("coupled iteration (distributed)", cfg.tol, hint=f"try a smaller game.coupled.relaxation (now {cfg.relaxation:g})")
-        for r in range(1, cfg.max_iter + 1):
-            P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
-            P_ric[rows] = P_ric_rows
-            for q, i in enumerate(self.idx):
-                self._send(sc.agents[i].id, "nash", "nash", 0, {"round": r, "P": P_new[q], "delta": float(delta[q])})
-            await self._wait(lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout)
-            P[rows] = P_new
-            for j in needed:
-                P[j] = self.peers[sc.agents[j].id].nash[r][0]
-            worst = max([float(delta.max(initial=0.0))] + [self.peers[a].nash[r][1] for a in others])
-            for a in others:  # keep memory flat over hundreds of rounds
-                self.peers[a].nash.pop(r - 1, None)
-            if monitor.record(r, worst):
-                break
-        else:
-            raise monitor.not_converged(cfg.max_iter)
-        K = local_gains(game, P)
-        res = coupled_residuals(game, P)[rows]
-        return Strategy("coupled", True, K, P, float(res.max()), r, np.array([]), time.perf_counter() - t0, {"distributed": True, "contraction": monitor.contraction})
-
     def _status(self, grp: Group, k: int) -> None:
         """Progress for the launcher: this host's step and message counts so far."""
         tot = self.link.totals()
-        self._send(self.ids[0], "status", "progress", k, {"agents": self.ids, "sent": grp.links_sent, "dropped": tot.get("dropped", 0)})
+        self._send(
+            self.ids[0],
+            "status",
+            "progress",
+            k,
+            {"agents": self.ids, "sent": grp.links_sent, "dropped": tot.get("dropped", 0)},
+        )
 
     def _results(self, grp: Group, strategy: Strategy, wall: dict[str, float]) -> None:
         link_stats = self.link.stats()
@@ -387,7 +368,12 @@ class Host(NetworkLayer, StepLoops, Rejoin):
                 "delivered": int(sum(v["delivered"] for v in mine.values())),
                 "dropped": int(sum(v["dropped"] for v in mine.values())),
                 "links": mine,
-                "nash": {"solver": strategy.solver, "residual": strategy.residual, "iterations": strategy.iterations, "distributed": bool(strategy.info.get("distributed", False))},
+                "nash": {
+                    "solver": strategy.solver,
+                    "residual": strategy.residual,
+                    "iterations": strategy.iterations,
+                    "distributed": bool(strategy.info.get("distributed", False)),
+                },
                 "wall": wall,
                 "codec": dict(self.decoder.counts),
                 "timing": self.stats.get("timing"),
@@ -408,20 +394,38 @@ class Host(NetworkLayer, StepLoops, Rejoin):
         while True:
             if not self.launcher_seen:  # agents started by hand and no `hanes run` to collect: do not wait an hour
                 try:
-                    await self._wait(lambda: self.stop_requested or self.launcher_seen, "a launcher", self.opts.startup_timeout, blocking=list)
+                    await self._wait(
+                        lambda: self.stop_requested or self.launcher_seen,
+                        "a launcher",
+                        self.opts.startup_timeout,
+                        blocking=list,
+                    )
                 except TimeoutError:
-                    print(f"hanes host {','.join(self.ids)}: no launcher (hanes run) appeared within {self.opts.startup_timeout:g} s "
-                          "to collect the result; leaving (a recorder, if one ran, has the run)", file=sys.stderr)
+                    print(
+                        f"hanes host {','.join(self.ids)}: no launcher (hanes run) appeared within {self.opts.startup_timeout:g} s "
+                        "to collect the result; leaving (a recorder, if one ran, has the run)",
+                        file=sys.stderr,
+                    )
                     return
                 if self.stop_requested:
                     return
-            await self._wait(lambda: self.stop_requested or self.launcher_gone, "stop from the launcher", self.opts.stop_timeout, blocking=list)
+            await self._wait(
+                lambda: self.stop_requested or self.launcher_gone,
+                "stop from the launcher",
+                self.opts.stop_timeout,
+                blocking=list,
+            )
             if self.stop_requested:
                 return
             try:
                 if self.opts.launcher_grace <= 0:
                     return
-                await self._wait(lambda: self.stop_requested or not self.launcher_gone, "the launcher to come back", self.opts.launcher_grace, blocking=list)
+                await self._wait(
+                    lambda: self.stop_requested or not self.launcher_gone,
+                    "the launcher to come back",
+                    self.opts.launcher_grace,
+                    blocking=list,
+                )
             except TimeoutError:
                 return  # it is gone: nobody is left to collect the result
 
@@ -436,10 +440,14 @@ class Host(NetworkLayer, StepLoops, Rejoin):
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.opts.rt_priority))
             except (PermissionError, OSError) as err:
-                print(f"hanes host {','.join(self.ids)}: cannot use SCHED_FIFO ({err}); normal priority", file=sys.stderr)
+                print(
+                    f"hanes host {','.join(self.ids)}: cannot use SCHED_FIFO ({err}); normal priority", file=sys.stderr
+                )
         self.loop = asyncio.get_running_loop()
         self.inbox = AsyncInbox(self.loop)
-        session = open_session(client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config))
+        session = open_session(
+            client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config)
+        )
         subs, tokens = [], []
         try:
             k = self.keys
@@ -454,7 +462,10 @@ class Host(NetworkLayer, StepLoops, Rejoin):
             # costs ~24 us per put here and did not shorten the round trip (measured).
             block = zenoh.CongestionControl.BLOCK
             self.pubs = {
-                a: {t: session.declare_publisher(k.agent(a, t), congestion_control=block) for t in ("hello", "nash", "status")}
+                a: {
+                    t: session.declare_publisher(k.agent(a, t), congestion_control=block)
+                    for t in ("hello", "nash", "status")
+                }
                 for a in self.ids
             }
             # What a recorder must not lose is kept in Zenoh's advanced-publisher cache, sized
@@ -463,7 +474,9 @@ class Host(NetworkLayer, StepLoops, Rejoin):
                 self.pubs[a]["event"] = self._cached(session, k.agent(a, "event"), EVENT_CACHE)
                 self.pubs[a]["result"] = self._cached(session, k.agent(a, "result"), 1)
             self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
-            self.record_pub = self._cached(session, k.host(self.host_id, "record"), self.sc.steps) if self.opts.telemetry else None
+            self.record_pub = (
+                self._cached(session, k.host(self.host_id, "record"), self.sc.steps) if self.opts.telemetry else None
+            )
             subs.append(session.declare_queryable(k.host(self.host_id, "held"), self._on_held_query))
             if self.opts.rejoin:
                 # every process's step messages: we have missed the hellos that name them

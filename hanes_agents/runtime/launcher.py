@@ -16,15 +16,16 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import zenoh
 import zenoh.ext
 
-from hanes_agents.agent import build_plant, fault_schedule, reference, true_errors
+from hanes_agents.agent import fault_schedule
 from hanes_agents.nash import solve
 from hanes_agents.results import (
     build_metrics,
@@ -32,9 +33,10 @@ from hanes_agents.results import (
     write_json,
     write_trajectory_npz,
 )
-from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.assemble import assemble
+from hanes_agents.runtime.children import Children, RunFailed, _Child, zenoh_config_for
+from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
-from hanes_agents.simulate import SimResult, jump_counter, number_jumps
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
@@ -42,10 +44,6 @@ from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter, client_config, open_session
 
 EXIT_RUN_FAILED = 1
-
-
-class RunFailed(RuntimeError):
-    """The run could not complete (the message says why)."""
 
 
 @dataclass
@@ -68,19 +66,6 @@ class RunOptions:
     spawn: str = "all"  # all | none | comma-separated ids: the agents this launcher starts
     zenoh_config: Path | None = None  # base Zenoh config for every session (TLS, access control)
     router_grace: float = 15.0  # external router: how long it may be gone before the run fails
-
-
-@dataclass
-class _Child:
-    agents: list[str]
-    proc: subprocess.Popen
-    log: Path
-    done: set[str] = field(default_factory=set)
-
-
-def groups(sc: Scenario, per_process: int) -> list[list[str]]:
-    ids = [a.id for a in sc.agents]
-    return [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
 
 
 class _Progress:
@@ -111,12 +96,6 @@ class _Progress:
             print(file=sys.stderr)
 
 
-def zenoh_config_for(path: Path | None, cn: str, run_id: str) -> Path | None:
-    """The Zenoh config of one process: ``{cn}`` and ``{run}`` in the path are replaced, so
-    ``--zenoh-config 'certs/{cn}.json5'`` gives each process its own certificate (deploy/)."""
-    return Path(str(path).replace("{cn}", cn).replace("{run}", run_id)) if path else None
-
-
 class _ExternalRouter:
     """The launcher's session as a client of routers started elsewhere (``hanes router``)."""
 
@@ -138,7 +117,7 @@ class _ExternalRouter:
         self.session.close()
 
 
-class Launcher:
+class Launcher(Children):
     def __init__(self, sc: Scenario, opts: RunOptions):
         self.sc, self.opts = sc, opts
         self.run_id = opts.run_id or new_run_id()
@@ -166,135 +145,6 @@ class Launcher:
         self.telemetry: dict[str, dict[int, tuple]] = {}  # agent -> step -> (x, u, e, V, mode), for faulted agents
         self.endpoint_for_respawn: str | None = None
 
-    # -- children -------------------------------------------------------------------------
-
-    def _spawn(self, endpoint: str) -> None:
-        mine = None if self.opts.spawn == "all" else set() if self.opts.spawn == "none" else set(self.opts.spawn.split(","))
-        for g in groups(self.sc, self.opts.agents_per_process):
-            g = [a for a in g if mine is None or a in mine]
-            if g:
-                self.children.append(self._spawn_group(endpoint, g))
-
-    def _spawn_group(self, endpoint: str, g: list[str], rejoin: int = 0) -> _Child:
-        logs = self.opts.out_dir / "logs"
-        logs.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-        cn = f"agent-{g[0]}" if len(g) == 1 else f"host-{g[0]}"  # its identity under access control (deploy/)
-        cmd += ["--run", self.run_id, *self._bus_args(cn), "--lease-ms", str(self.opts.lease_ms), "--mode", self.opts.mode]
-        cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
-        # telemetry for the recorder, and for the launcher itself when a process is to be killed
-        telemetry = self.opts.record or self.faulty
-        cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if telemetry else [])
-        cmd += ["--rejoin", str(rejoin)] if rejoin else []
-        # the embedded router dies with this launcher: then there is nothing to wait for
-        cmd += ["--launcher-grace", "0" if not self.opts.connect else repr(self.opts.router_grace)]
-        for o in self.opts.overrides:
-            cmd += ["--set", o]
-        log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
-        with open(log, "wb") as fh:
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-        return _Child(g, proc, log)
-
-    def _bus_args(self, cn: str) -> list[str]:
-        """--connect and --zenoh-config for a child whose certificate common name is ``cn``."""
-        out = [a for ep in self.endpoints for a in ("--connect", ep)]
-        cfg = zenoh_config_for(self.opts.zenoh_config, cn, self.run_id)
-        return out + (["--zenoh-config", str(cfg)] if cfg else [])
-
-    def _child_of(self, agent: str) -> _Child:
-        return next(c for c in reversed(self.children) if agent in c.agents)
-
-    def _on_fault(self, body: dict[str, Any], step: int) -> None:
-        """A process announced its scheduled fault and is stopping or killing itself now."""
-        agents, kind, duration = list(body["agents"]), body["kind"], float(body["duration"])
-        child = self._child_of(agents[0])
-        entry = {"agents": agents, "kind": kind, "step": step, "t": step * self.sc.dt, "wall": body["wall"], "duration": duration, "pid": child.proc.pid}
-        self.executed.append(entry)
-        for a in agents:
-            self.expected[a] = kind
-        if kind == "pause":
-            self.loop.call_later(duration, self._resume, child, agents, entry)
-        elif kind == "restart":
-            self.loop.call_later(duration, self._restart, child, agents, entry)
-
-    def _resume(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
-        entry["resumed_wall"] = time.time() if signal_group(child.proc.pid, signal.SIGCONT) else None
-        self.loop.call_later(self.opts.lease_ms / 1000 + 2.0, self._settle, agents)
-
-    def _restart(self, child: _Child, agents: list[str], entry: dict[str, Any]) -> None:
-        try:
-            child.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            kill_group(child.proc)
-        n = 1 + sum(1 for e in self.executed if e["kind"] == "restart" and e["agents"] == agents and e is not entry)
-        new = self._spawn_group(self.endpoint, agents, rejoin=n)
-        self.children.append(new)
-        entry["restarted_wall"] = time.time()
-        entry["new_pid"] = new.proc.pid
-        self.loop.call_later(self.opts.lease_ms / 1000 + 5.0, self._settle, agents)
-
-    def _settle(self, agents: list[str]) -> None:
-        """A paused or restarted process is back: a later loss is a failure again."""
-        for a in agents:
-            self.expected.pop(a, None)
-        self.lost = [a for a in self.lost if a not in agents]
-
-    def _spawn_recorder(self, endpoint: str) -> None:
-        logs = self.opts.out_dir / "logs"
-        logs.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "hanes_agents.cli", "record", str(self.opts.scenario_path), "--out", str(self.opts.record)]
-        cmd += ["--run", self.run_id, *self._bus_args("recorder")]
-        cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
-        for o in self.opts.overrides:
-            cmd += ["--set", o]
-        log = logs / "recorder.log"
-        with open(log, "wb") as fh:
-            self.recorder = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-
-    async def _await_recorder(self, timeout: float = 30.0) -> None:
-        """Agents start only once the recorder is subscribed (its liveliness token is up)."""
-        deadline = time.monotonic() + timeout
-        while not self.recorder_up:
-            if self.recorder.poll() is not None:
-                raise RunFailed(f"the recorder exited with status {self.recorder.returncode} (log: {self.opts.out_dir / 'logs' / 'recorder.log'})")
-            if time.monotonic() > deadline:
-                raise RunFailed(f"the recorder did not start within {timeout:.0f} s")
-            await asyncio.sleep(0.05)
-        url = Path(str(self.opts.record) + ".viewer-url")
-        if self.opts.serve and url.exists():
-            print(f"hanes run: web viewer at {url.read_text().strip()} (while the run lasts; afterwards: rerun {self.opts.record} --web-viewer --bind 127.0.0.1)", file=sys.stderr, flush=True)
-
-    def _check_children(self) -> None:
-        for c in self.children:
-            rc = c.proc.poll()
-            missing = set(c.agents) - set(self.results) - self.gone
-            if rc in (None, 0) or not missing:
-                continue
-            if any(self.expected.get(a) in ("crash", "restart") for a in missing):
-                if all(self.expected.get(a) == "crash" for a in missing):
-                    self.gone |= missing  # planned: it will not report
-                continue
-            if c is not self._child_of(next(iter(missing))):
-                continue  # an earlier life of a restarted process
-            tail = c.log.read_text(errors="replace").strip().splitlines()[-1:] if c.log.exists() else []
-            why = f"agent process for {','.join(c.agents)} exited with status {rc}" + (f": {tail[0]}" if tail else "") + f" (log: {c.log})"
-            if self.opts.on_agent_loss != "continue":
-                raise RunFailed(why)
-            self.gone |= missing
-            self.losses.append(why)
-
-    def _stop_children(self, grace: float = 5.0) -> None:
-        """Wait up to ``grace`` s for the children to exit, then kill what is left."""
-        deadline = time.monotonic() + grace
-        for c in self.children:
-            try:
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-        for c in self.children:
-            if c.proc.poll() is None:
-                kill_group(c.proc)
-
     # -- bus ------------------------------------------------------------------------------
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
@@ -311,7 +161,13 @@ class Launcher:
         elif topic == "record":
             b = msg.body
             for q, a in enumerate(b["ids"]):
-                self.telemetry.setdefault(a, {})[msg.step] = (b["x"][q], b["u"][q], b["e"][q], float(b["V"][q]), int(b.get("mode", [0] * len(b["ids"]))[q]))
+                self.telemetry.setdefault(a, {})[msg.step] = (
+                    b["x"][q],
+                    b["u"][q],
+                    b["e"][q],
+                    float(b["V"][q]),
+                    int(b.get("mode", [0] * len(b["ids"]))[q]),
+                )
         elif topic == "status":
             if msg.kind == "fault":
                 self._on_fault(msg.body, msg.step)
@@ -376,17 +232,25 @@ class Launcher:
             if self.recover_until is not None:
                 alive = alive_now(self.session, self.keys, timeout=0.5)
                 self.lost = [a for a in self.lost if a not in alive]
-                waiting = [a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected]
+                waiting = [
+                    a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected
+                ]
                 if waiting and now < self.recover_until:
                     return True
                 self.recover_until = None
             return False
         if self.router_down_since is None:
             self.router_down_since = now
-            print(f"hanes run: lost the Zenoh router at {self.endpoint}; waiting up to {self.opts.router_grace:g} s for it", file=sys.stderr, flush=True)
+            print(
+                f"hanes run: lost the Zenoh router at {self.endpoint}; waiting up to {self.opts.router_grace:g} s for it",
+                file=sys.stderr,
+                flush=True,
+            )
         if now - self.router_down_since > self.opts.router_grace:
-            raise RunFailed(f"lost the Zenoh router at {self.endpoint} for more than {self.opts.router_grace:g} s "
-                            f"(at about step {self.progress_step + 1}; the agents went on in emergency mode)")
+            raise RunFailed(
+                f"lost the Zenoh router at {self.endpoint} for more than {self.opts.router_grace:g} s "
+                f"(at about step {self.progress_step + 1}; the agents went on in emergency mode)"
+            )
         return True
 
     def _drain(self) -> None:
@@ -400,7 +264,11 @@ class Launcher:
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
         t0 = time.perf_counter()
-        router_cm = _ExternalRouter(self.opts, self.run_id) if self.opts.connect else EmbeddedRouter(lease_ms=self.opts.lease_ms)
+        router_cm = (
+            _ExternalRouter(self.opts, self.run_id)
+            if self.opts.connect
+            else EmbeddedRouter(lease_ms=self.opts.lease_ms)
+        )
         with router_cm as router:
             s = router.session
             self.session = s
@@ -408,7 +276,9 @@ class Launcher:
             # away is fetched from the agent's cache when the connection comes back
             hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
             subs = [
-                zenoh.ext.declare_advanced_subscriber(s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True),
+                zenoh.ext.declare_advanced_subscriber(
+                    s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True
+                ),
                 s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
             ]
@@ -453,66 +323,10 @@ class Launcher:
 
     # -- results --------------------------------------------------------------------------
 
-    def _assemble(self) -> SimResult:
-        sc = self.sc
-        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
-        plant = build_plant(sc)
-        x = np.full((K, N, n), np.nan)
-        u = np.full((K, N, m), np.nan)
-        e = np.full((K, N, n), np.nan)
-        V = np.full((K, N), np.nan)
-        bc = np.zeros((K, N), dtype=bool)
-        P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
-        jumps, switches, events = [], [], []
-        mode = np.zeros((K, N), dtype=np.int8)
-        declined = np.zeros(N, dtype=np.int64)
-        sent = delivered = dropped = 0
-        broadcasts = {}
-        for aid, rows in self.telemetry.items():  # faulted processes: what they sent before going down
-            i = sc.index(aid)
-            for k_, (xk, uk, ek, Vk, mk) in rows.items():
-                x[k_, i], u[k_, i], e[k_, i], V[k_, i], mode[k_, i] = xk, uk, ek, Vk, mk
-        for aid, r in self.results.items():
-            i = int(r["index"])
-            f = int(r.get("first_step", 0))  # a restarted process reports from its first step on
-            x[f:, i], u[f:, i], e[f:, i], V[f:, i], bc[f:, i] = r["x"][f:], r["u"][f:], r["e"][f:], r["V"][f:], r["broadcast"][f:]
-            if P_hat is not None and "P_hat" in r:
-                P_hat[:, i] = r["P_hat"]
-            jumps += r["jumps"]
-            switches += r.get("mode_switches", [])
-            events += r["events"]
-            if "mode" in r:
-                mode[f:, i] = r["mode"][f:]
-            declined[i] = r["declined"]
-            sent += r["links_sent"]
-            delivered += r["delivered"]
-            dropped += r["dropped"]
-            broadcasts[aid] = r["broadcasts"]
-        t = np.arange(K) * sc.dt
-        ref = np.array([reference(sc, tk, n)[0] for tk in t])
-        jumps, switches = number_jumps(jumps, switches, {a.id: i for i, a in enumerate(sc.agents)})
-        crashed = sorted(sc.index(a) for a in self.gone)  # their states end at the crash: errors of the others only
-        res = SimResult(t, x, u, e, true_errors(sc, plant, x, ref, exclude=crashed), jump_counter(jumps + switches, K), V, ref, bc, P_hat, jumps, switches, mode, events)
-        res.messages = {
-            "sent": sent, "delivered": delivered, "dropped": dropped,
-            "duplicated": sum(r.get("duplicated", 0) for r in self.results.values()),
-            "stale": sum(r.get("stale", 0) for r in self.results.values()),
-            "in_flight": sent - delivered - dropped, "broadcasts": broadcasts,
-        }
-        res.declined = declined
-        loops = [r["wall"]["loop_s"] for r in self.results.values()]
-        res.loop_s = max(loops) if loops else 0.0
-        if any(r.get("timing") for r in self.results.values()):
-            late = np.full((K, N), np.nan)
-            for r in self.results.values():
-                late[:, int(r["index"])] = r["timing"]["lateness"]
-            res.lateness = late
-        return res
-
     def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
         sc, out = self.sc, self.opts.out_dir
         out.mkdir(parents=True, exist_ok=True)
-        res = self._assemble()
+        res = assemble(self.sc, self.results, self.telemetry, self.gone)
         planned_down = self.gone & {a for a, kd in self.expected.items() if kd == "crash"}
         complete = reason is None and len(self.results) + len(planned_down - set(self.results)) == sc.N
         t0 = time.perf_counter()

@@ -52,8 +52,14 @@ class StepLoops:
         stall = em.stall if em.enabled else self.opts.step_timeout
 
         def waiting(k: int) -> list[str]:
-            return [a for a, d in self.dmin.items()
-                    if a not in self.gone and self.since[a] is not None and k - d >= self.since[a] and self.peers[a].max_step < k - d]
+            return [
+                a
+                for a, d in self.dmin.items()
+                if a not in self.gone
+                and self.since[a] is not None
+                and k - d >= self.since[a]
+                and self.peers[a].max_step < k - d
+            ]
 
         k = k0 - 1
         while k + 1 < sc.steps:
@@ -78,9 +84,13 @@ class StepLoops:
                 t3 = clock()
                 while True:
                     try:
-                        await self._wait(lambda: not waiting(k), f"step {k} from in-neighbours", stall,
-                                         lambda: len({self.peers[a].host for a in waiting(k)}),
-                                         lambda: [a for a in waiting(k) if a in self.dead])
+                        await self._wait(
+                            lambda: not waiting(k),
+                            f"step {k} from in-neighbours",
+                            stall,
+                            lambda: len({self.peers[a].host for a in waiting(k)}),
+                            lambda: [a for a in waiting(k) if a in self.dead],
+                        )
                         break
                     except (TimeoutError, PeerLost) as exc:
                         if not (em.enabled or self.opts.on_peer_loss == "continue"):
@@ -103,7 +113,11 @@ class StepLoops:
         if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
             last = sc.steps - 1
             try:
-                await self._wait(lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone), "the last step messages", stall)
+                await self._wait(
+                    lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone),
+                    "the last step messages",
+                    stall,
+                )
             except (TimeoutError, PeerLost):
                 pass
             for a in remote:
@@ -114,7 +128,13 @@ class StepLoops:
         # where the loop's time went: publishing, waiting at the barrier, everything else
         # (the control step, decoding and filing messages, the fault decisions)
         # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
-        self.stats["profile"] = {"loop_s": total, "publish_s": t_pub, "wait_s": t_wait, "compute_s": total - t_pub - t_wait, "cpu_s": time.process_time() - cpu_start}
+        self.stats["profile"] = {
+            "loop_s": total,
+            "publish_s": t_pub,
+            "wait_s": t_wait,
+            "compute_s": total - t_pub - t_wait,
+            "cpu_s": time.process_time() - cpu_start,
+        }
 
     async def _steps_realtime(self, grp: Group, k0: int = 0) -> dict[str, Any]:
         """Tick on the wall clock every ``dt * time_scale``; use whatever has arrived.

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import signal
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -55,7 +55,9 @@ class NetworkLayer:
         for sw in grp.network(k):
             self._send(sw["agent"], "event", "mode", k, sw)
 
-    def _file(self, j: int, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None) -> None:
+    def _file(
+        self, j: int, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None
+    ) -> None:
         """Decide the fate of agent j's message sent at step s on each of its links to our agents
         (j remote, or hosted here: its hosted listeners get it through memory, same fates)."""
         for i in self.listeners[j]:
@@ -82,7 +84,12 @@ class NetworkLayer:
         grp.hear(rows, srcs, k)
         st = [it for it in items if it[3] is not None]
         if st:
-            grp.deliver(np.array([it[0] for it in st]), np.array([it[1] for it in st]), np.array([it[2] for it in st]), np.array([it[3] for it in st]))
+            grp.deliver(
+                np.array([it[0] for it in st]),
+                np.array([it[1] for it in st]),
+                np.array([it[2] for it in st]),
+                np.array([it[3] for it in st]),
+            )
 
     def _mark_gone(self, agents: Sequence[str], why: str, k: int) -> None:
         for a in agents:
@@ -145,6 +152,12 @@ class NetworkLayer:
                     self.gone.discard(a)
                     self.since[a] = target - self.dmin.get(a, 0)
         grp.heard_at[:] = target
-        self.gone_log.append({"agent": ",".join(self.ids), "step": target, "why": f"resumed: coasted steps {k}..{target - 1}",
-                              "reconnect_s": time.monotonic() - t_resume})
+        self.gone_log.append(
+            {
+                "agent": ",".join(self.ids),
+                "step": target,
+                "why": f"resumed: coasted steps {k}..{target - 1}",
+                "reconnect_s": time.monotonic() - t_resume,
+            }
+        )
         return target

@@ -32,7 +32,10 @@ class Rejoin:
             for q, a in enumerate(self.ids):
                 held[a] = [int(self.k_now), grp.x[q].copy()]
             body = {"step": int(self.k_now), "held": held, "t0": self.start_at}
-            query.reply(self.keys.host(self.host_id, "held"), codec.encode("held", self.host_id, 1, self.k_now, self.k_now * self.sc.dt, body))
+            query.reply(
+                self.keys.host(self.host_id, "held"),
+                codec.encode("held", self.host_id, 1, self.k_now, self.k_now * self.sc.dt, body),
+            )
         except Exception as exc:  # never into Zenoh's thread
             print(f"hanes host: held query failed: {exc}", file=sys.stderr)
 
@@ -50,8 +53,12 @@ class Rejoin:
         t0 = None
         deadline = time.monotonic() + self.opts.startup_timeout
         while newest < 0 and time.monotonic() < deadline:
-            replies = self.session.get(f"hanes/{k.run_id}/host/*/held", target=zenoh.QueryTarget.ALL,
-                                       consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
+            replies = self.session.get(
+                f"hanes/{k.run_id}/host/*/held",
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=2.0,
+            )
             for reply in replies:
                 if reply.ok is None:
                     continue

@@ -23,7 +23,18 @@ from hanes_bus.faults import (
     Outage,
 )
 
-LINK_KEYS = ("delay", "jitter", "delay_s", "jitter_s", "jitter_dist", "loss", "burst", "duplicate", "reorder", "reorder_gap")
+LINK_KEYS = (
+    "delay",
+    "jitter",
+    "delay_s",
+    "jitter_s",
+    "jitter_dist",
+    "loss",
+    "burst",
+    "duplicate",
+    "reorder",
+    "reorder_gap",
+)
 
 
 def _burst(t: Table, default: GilbertElliott | None) -> GilbertElliott | None:
@@ -34,8 +45,12 @@ def _burst(t: Table, default: GilbertElliott | None) -> GilbertElliott | None:
     base = default or GilbertElliott(0.0, 1.0)
     p = b.get_float("p", REQUIRED if default is None else base.p, ge=0, le=1)
     r = b.get_float("r", REQUIRED if default is None else base.r, gt=0, le=1)
-    return GilbertElliott(p=p, r=r, loss_bad=b.get_float("loss_bad", base.loss_bad, ge=0, le=1),
-                          loss_good=b.get_float("loss_good", base.loss_good, ge=0, le=1))
+    return GilbertElliott(
+        p=p,
+        r=r,
+        loss_bad=b.get_float("loss_bad", base.loss_bad, ge=0, le=1),
+        loss_good=b.get_float("loss_good", base.loss_good, ge=0, le=1),
+    )
 
 
 def _steps_or_seconds(t: Table, key: str, default: float, dt: float) -> float:
@@ -57,8 +72,11 @@ def _link_fault(t: Table, default: LinkFault, dt: float) -> LinkFault:
     elif "burst" in t and "loss" not in t:
         loss = 0.0
     return LinkFault(
-        delay=_steps_or_seconds(t, "delay", default.delay, dt), jitter=_steps_or_seconds(t, "jitter", default.jitter, dt),
-        jitter_dist=t.get_str("jitter_dist", default.jitter_dist, JITTER_KINDS), loss=loss, burst=burst,
+        delay=_steps_or_seconds(t, "delay", default.delay, dt),
+        jitter=_steps_or_seconds(t, "jitter", default.jitter, dt),
+        jitter_dist=t.get_str("jitter_dist", default.jitter_dist, JITTER_KINDS),
+        loss=loss,
+        burst=burst,
         duplicate=t.get_float("duplicate", default.duplicate, ge=0, le=1),
         reorder=t.get_float("reorder", default.reorder, ge=0, le=1),
         reorder_gap=t.get_float("reorder_gap", default.reorder_gap, gt=0),
@@ -101,7 +119,7 @@ def _outage(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final:
             raise t.error("bidirectional", "only for links (a partition cuts both directions)")
         groups = t.raw("groups", REQUIRED)
         if not isinstance(groups, list) or len(groups) < 2 or not all(isinstance(g, list) and g for g in groups):
-            raise t.error("groups", "must list at least two non-empty groups of agent ids, e.g. [[\"a\", \"b\"], [\"c\"]]")
+            raise t.error("groups", 'must list at least two non-empty groups of agent ids, e.g. [["a", "b"], ["c"]]')
         side: dict[int, int] = {}
         for gq, group in enumerate(groups):
             for q, v in enumerate(group):
@@ -124,7 +142,7 @@ def _agent_fault(t: Table, ids: list[str], t_final: float) -> AgentFault:
         raise t.error("t", f"must be <= t_final = {t_final:g}, got {at:g}")
     if kind == "crash":
         if "duration" in t:
-            raise t.error("duration", "not for a crash (a crashed agent stays down; use kind = \"restart\")")
+            raise t.error("duration", 'not for a crash (a crashed agent stays down; use kind = "restart")')
         duration = 0.0
     else:
         duration = t.get_float("duration", REQUIRED, gt=0)
@@ -143,8 +161,11 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
         link.check_keys(("from", "to") + LINK_KEYS)
         src, dst = _agent_ref(link, "from", ids), _agent_ref(link, "to", ids)
         if adjacency[dst, src] <= 0:
-            raise link.error(None, f"no link '{ids[src]}' -> '{ids[dst]}' in the graph: agent '{ids[dst]}' does not "
-                                   f"hear agent '{ids[src]}' (graph.adjacency[{dst}][{src}] = 0)")
+            raise link.error(
+                None,
+                f"no link '{ids[src]}' -> '{ids[dst]}' in the graph: agent '{ids[dst]}' does not "
+                f"hear agent '{ids[src]}' (graph.adjacency[{dst}][{src}] = 0)",
+            )
         if (src, dst) in seen:
             raise link.error(None, f"duplicate link '{ids[src]}' -> '{ids[dst]}' (also {seen[src, dst]})")
         seen[src, dst] = link.path
@@ -157,11 +178,21 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
 def emergency_section(t: Table, dt: float, faults: FaultModel) -> Emergency:
     """``[emergency]``: when a neighbour counts as lost."""
     t.check_keys(("enabled", "silence", "stall", "leader"))
-    em = Emergency(enabled=t.get_bool("enabled", True), silence=t.get_float("silence", 0.5, gt=0),
-                   stall=t.get_float("stall", 1.0, gt=0), leader=t.get_str("leader", "hold", LEADER_POLICIES))
+    em = Emergency(
+        enabled=t.get_bool("enabled", True),
+        silence=t.get_float("silence", 0.5, gt=0),
+        stall=t.get_float("stall", 1.0, gt=0),
+        leader=t.get_str("leader", "hold", LEADER_POLICIES),
+    )
     links = [faults.default, *faults.overrides.values()]
-    slowest = max(lf.delay + (3 * lf.jitter if lf.jitter_dist == "normal" else lf.jitter) + (lf.reorder_gap if lf.reorder else 0) for lf in links)
+    slowest = max(
+        lf.delay + (3 * lf.jitter if lf.jitter_dist == "normal" else lf.jitter) + (lf.reorder_gap if lf.reorder else 0)
+        for lf in links
+    )
     if em.enabled and em.silence / dt <= slowest:
-        raise t.error("silence", f"must exceed the slowest link delay ({slowest:g} steps = {slowest * dt:g} s), "
-                                 f"or every delayed link would count as silent; got {em.silence:g} s")
+        raise t.error(
+            "silence",
+            f"must exceed the slowest link delay ({slowest:g} steps = {slowest * dt:g} s), "
+            f"or every delayed link would count as silent; got {em.silence:g} s",
+        )
     return em

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -56,8 +56,25 @@ from hanes_agents.scenario.table import (
     _unknown_id,
 )
 
-TOP_KEYS = ("name", "description", "dt", "t_final", "seed", "game", "defaults", "agents", "graph",
-            "cost", "reference", "hybrid", "trigger", "events", "metrics", "faults", "emergency")
+TOP_KEYS = (
+    "name",
+    "description",
+    "dt",
+    "t_final",
+    "seed",
+    "game",
+    "defaults",
+    "agents",
+    "graph",
+    "cost",
+    "reference",
+    "hybrid",
+    "trigger",
+    "events",
+    "metrics",
+    "faults",
+    "emergency",
+)
 DEFAULT_KEYS = ("A", "B", "Q", "R", "jump_weight", "role", "x0")
 AGENT_KEYS = ("id", "role", "A", "B", "x0", "Q", "R", "R_others", "jump_weight")
 ID_RE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -130,20 +147,23 @@ def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) 
     role = t.get_str("role", "follower", ROLES)
     if role not in GAME_ROLES[gtype]:
         dflt = " (the default)" if "role" not in t else ""
-        raise t.error("role", f"role '{role}'{dflt} is not allowed in a {gtype} game; "
-                              f"allowed: {', '.join(GAME_ROLES[gtype])}")
+        raise t.error(
+            "role", f"role '{role}'{dflt} is not allowed in a {gtype} game; allowed: {', '.join(GAME_ROLES[gtype])}"
+        )
     A = t.matrix("A", REQUIRED, what=" (n x n)")
     n = A.shape[0]
     if A.shape[1] != n:
         raise t.error("A", f"A must be square (n x n), got {A.shape[0]} x {A.shape[1]}")
     if first is not None and n != first.n:
-        raise t.error("A", f"has n = {n} states but {agent_path(0, first.id)} has n = {first.n}: "
-                           "all agents must share n and m")
+        raise t.error(
+            "A", f"has n = {n} states but {agent_path(0, first.id)} has n = {first.n}: all agents must share n and m"
+        )
     B = t.matrix("B", REQUIRED, rows=n, what=f" (n x m with n = {n} from A)")
     m = B.shape[1]
     if first is not None and m != first.m:
-        raise t.error("B", f"has m = {m} inputs but {agent_path(0, first.id)} has m = {first.m}: "
-                           "all agents must share n and m")
+        raise t.error(
+            "B", f"has m = {m} inputs but {agent_path(0, first.id)} has m = {first.m}: all agents must share n and m"
+        )
     x0 = t.vector("x0", np.zeros(n), n, " (n)")
     Q = _psd(t, "Q", t.matrix("Q", np.eye(n), n, n, " (n x n)"), "Q")
     R = _symmetric(t, "R", t.matrix("R", np.eye(m), m, m, " (m x m)"), "R")
@@ -167,14 +187,19 @@ def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) 
     jump_weight = t.get_float("jump_weight", 0.0, ge=0)
     modes = uncontrollable_unstable_modes(A, B)
     if modes:
-        raise t.error("B", f"(A, B) is not stabilisable: mode lambda = {_fmt_mode(modes[0])} is unstable "
-                           "(Re >= 0) and uncontrollable")
+        raise t.error(
+            "B",
+            f"(A, B) is not stabilisable: mode lambda = {_fmt_mode(modes[0])} is unstable (Re >= 0) and uncontrollable",
+        )
     if gtype == "graphical" and first is not None:
         for key, mine, theirs in (("A", A, first.A), ("B", B, first.B)):
             if not np.array_equal(mine, theirs):
-                raise t.error(key, f"{key} differs from {agent_path(0, first.id)}: the graphical game needs "
-                                   "identical dynamics for all agents (use game.type = \"zero_sum\" for "
-                                   "heterogeneous agents)")
+                raise t.error(
+                    key,
+                    f"{key} differs from {agent_path(0, first.id)}: the graphical game needs "
+                    'identical dynamics for all agents (use game.type = "zero_sum" for '
+                    "heterogeneous agents)",
+                )
     return Agent(id=aid, role=role, A=A, B=B, x0=x0, Q=Q, R=R, R_others=R_others, jump_weight=jump_weight)
 
 
@@ -207,15 +232,20 @@ def _graph(t: Table, agents: tuple[Agent, ...], gtype: str) -> Graph:
         raise t.error("adjacency", f"entries must be >= 0, got adjacency[{i}][{j}] = {adj[i, j]:g}")
     if np.diag(adj).any():
         i = int(np.flatnonzero(np.diag(adj))[0])
-        raise t.error("adjacency", f"the diagonal must be zero (no self-loops), got adjacency[{i}][{i}] = {adj[i, i]:g}")
+        raise t.error(
+            "adjacency", f"the diagonal must be zero (no self-loops), got adjacency[{i}][{i}] = {adj[i, i]:g}"
+        )
     if gtype == "zero_sum":
         if "pinning" in t:
             raise t.error("pinning", "only for the graphical game (the zero_sum game has no reference)")
         missing = np.argwhere((adj <= 0) & (complete > 0))
         if len(missing):
             i, j = missing[0]
-            raise t.error("adjacency", f"agent '{ids[i]}' does not hear agent '{ids[j]}' (adjacency[{i}][{j}] = 0): "
-                                       "the saddle-point law is full-state feedback, so every agent must hear every other")
+            raise t.error(
+                "adjacency",
+                f"agent '{ids[i]}' does not hear agent '{ids[j]}' (adjacency[{i}][{j}] = 0): "
+                "the saddle-point law is full-state feedback, so every agent must hear every other",
+            )
         return Graph(adjacency=adj, pinning=np.zeros(N))
     leaders = np.array([a.role == "leader" for a in agents])
     pin = t.vector("pinning", leaders.astype(float), N, " (N)")
@@ -223,7 +253,7 @@ def _graph(t: Table, agents: tuple[Agent, ...], gtype: str) -> Graph:
         i = int(np.flatnonzero(pin < 0)[0])
         raise t.error("pinning", f"entries must be >= 0, got pinning[{i}] = {pin[i]:g}")
     if not leaders.any() and not (pin > 0).any():
-        raise t.error("pinning", "nobody sees the reference: give an agent role = \"leader\" or a positive pinning")
+        raise t.error("pinning", 'nobody sees the reference: give an agent role = "leader" or a positive pinning')
     lost = unreachable_from_reference(adj, pin, leaders)
     if lost:
         names = ", ".join(f"'{ids[i]}'" for i in lost)
@@ -238,19 +268,26 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     if gtype == "zero_sum" and solver != "saddle":
         raise t.error("solver", f"the zero_sum game is solved by 'saddle' only, got '{solver}'")
     if gtype == "graphical" and solver == "saddle":
-        raise t.error("solver", "'saddle' solves the zero_sum game only; the graphical game takes "
-                                "'decoupled', 'coupled', 'exact' or 'fixed'")
+        raise t.error(
+            "solver",
+            "'saddle' solves the zero_sum game only; the graphical game takes "
+            "'decoupled', 'coupled', 'exact' or 'fixed'",
+        )
     gain_source = t.get_str("gain_source", "solver", GAIN_SOURCES)
     if gain_source == "critic" and gtype != "graphical":
         raise t.error("gain_source", "'critic' is only available for the graphical game")
     c = t.table("coupled")
     c.check_keys(("relaxation", "tol", "max_iter"))
-    coupled = CoupledSolver(relaxation=c.get_float("relaxation", 0.5, gt=0, le=1),
-                            tol=c.get_float("tol", CoupledSolver.tol, gt=0), max_iter=c.get_int("max_iter", 500, ge=1))
+    coupled = CoupledSolver(
+        relaxation=c.get_float("relaxation", 0.5, gt=0, le=1),
+        tol=c.get_float("tol", CoupledSolver.tol, gt=0),
+        max_iter=c.get_int("max_iter", 500, ge=1),
+    )
     f = t.table("fixed")
     f.check_keys(("consensus_gain", "tracking_gain"))
-    fixed = FixedGains(consensus_gain=f.get_float("consensus_gain", 0.8, ge=0),
-                       tracking_gain=f.get_float("tracking_gain", 1.2, ge=0))
+    fixed = FixedGains(
+        consensus_gain=f.get_float("consensus_gain", 0.8, ge=0), tracking_gain=f.get_float("tracking_gain", 1.2, ge=0)
+    )
     critic = None
     if gain_source == "critic" or "critic" in t:
         k = t.table("critic")
@@ -262,8 +299,9 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
                 raise k.error("rates", f"learning rates must be > 0, got rates[{i}] = {rates[i]:g}")
         else:
             rates = np.full(N, k.get_float("rates", 0.5, gt=0))
-        critic = Critic(rates=rates, discount=k.get_float("discount", 1.0, gt=0, le=1),
-                        initial=k.get_float("initial", 0.5, ge=0))
+        critic = Critic(
+            rates=rates, discount=k.get_float("discount", 1.0, gt=0, le=1), initial=k.get_float("initial", 0.5, ge=0)
+        )
     cost.check_keys(("team_Q",))
     if "team_Q" in cost:
         Q_team = _psd(cost, "team_Q", cost.matrix("team_Q", REQUIRED, N * n, N * n, " (N n x N n)"), "team_Q")
@@ -272,16 +310,19 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     else:
         Q_team = np.zeros((N * n, N * n))
         for i, a in enumerate(agents):
-            Q_team[i * n:(i + 1) * n, i * n:(i + 1) * n] = a.Q
-    return Game(type=gtype, solver=solver, gain_source=gain_source, Q_team=Q_team,
-                coupled=coupled, fixed=fixed, critic=critic)
+            Q_team[i * n : (i + 1) * n, i * n : (i + 1) * n] = a.Q
+    return Game(
+        type=gtype, solver=solver, gain_source=gain_source, Q_team=Q_team, coupled=coupled, fixed=fixed, critic=critic
+    )
 
 
 def _reference(top: Table, n: int, gtype: str) -> Reference:
     if gtype == "zero_sum":
         if "reference" in top:
-            raise top.error("reference", "the zero_sum game has no reference (agents regulate to the origin); "
-                                         "remove the [reference] table")
+            raise top.error(
+                "reference",
+                "the zero_sum game has no reference (agents regulate to the origin); remove the [reference] table",
+            )
         return Reference(vector=np.zeros(n), feedforward=False)
     t = top.table("reference")
     every = sorted({p for ps in REF_PARAMS.values() for p in ps})
@@ -289,8 +330,12 @@ def _reference(top: Table, n: int, gtype: str) -> Reference:
     kind = t.get_str("kind", "constant", REFERENCE_KINDS)
     _kind_params(t, kind, REF_PARAMS)
     params = {p: t.get_float(p, 0.0) for p in REF_PARAMS[kind]}
-    return Reference(kind=kind, vector=t.vector("vector", np.ones(n), n, " (n)"),
-                     feedforward=t.get_bool("feedforward", True), **params)
+    return Reference(
+        kind=kind,
+        vector=t.vector("vector", np.ones(n), n, " (n)"),
+        feedforward=t.get_bool("feedforward", True),
+        **params,
+    )
 
 
 # -- hybrid, trigger, events (faults: faults_section.py) -----------------------------------
@@ -308,13 +353,26 @@ def _constraint(t: Table, N: int) -> Constraint:
         params = {"bound": t.get_float("bound", REQUIRED, gt=0)}
     else:
         params = {"budget": t.get_float("budget", REQUIRED, gt=0), "share": t.get_float("share", 1.0 / N, gt=0, le=1)}
-    return Constraint(level=level, kind=kind, set=t.get_str("set", REQUIRED, CONSTRAINT_SETS),
-                      params=params, roles=_roles(t, "roles"))
+    return Constraint(
+        level=level, kind=kind, set=t.get_str("set", REQUIRED, CONSTRAINT_SETS), params=params, roles=_roles(t, "roles")
+    )
 
 
 def _hybrid(t: Table, n: int, N: int) -> Hybrid:
-    t.check_keys(("enabled", "roles", "component", "threshold", "band", "post_jump", "dwell",
-                  "priority", "decision", "constraints"))
+    t.check_keys(
+        (
+            "enabled",
+            "roles",
+            "component",
+            "threshold",
+            "band",
+            "post_jump",
+            "dwell",
+            "priority",
+            "decision",
+            "constraints",
+        )
+    )
     component = t.get_int("component", 0, ge=0)
     if component >= n:
         raise t.error("component", f"must lie in [0, n) = [0, {n}), got {component}")
@@ -323,25 +381,40 @@ def _hybrid(t: Table, n: int, N: int) -> Hybrid:
     lo, hi = (float(x) for x in t.vector("post_jump", [0.3, 0.5], 2, " ([lo, hi])"))
     if not lo < hi:
         raise t.error("post_jump", f"needs lo < hi, got [{lo:g}, {hi:g}]")
-    first = Constraint(level="agent", kind="threshold", set="jump", params={"mu": threshold, "band": band},
-                       roles=_roles(t, "roles"))
+    first = Constraint(
+        level="agent", kind="threshold", set="jump", params={"mu": threshold, "band": band}, roles=_roles(t, "roles")
+    )
     constraints = (first, *(_constraint(c, N) for c in t.tables("constraints")))
     for c in constraints:
         mu, b = c.params.get("mu", 0.0), c.params.get("band", 0.0)
         if c.kind == "threshold" and c.set == "jump" and lo <= mu + b and hi >= mu - b:
-            raise t.error("post_jump", f"[{lo:g}, {hi:g}] overlaps the jump set |x - mu| <= band "
-                                       f"(mu = {mu:g}, band = {b:g}): an agent could jump again at once (Zeno)")
-    return Hybrid(enabled=t.get_bool("enabled", True), component=component, post_jump=(lo, hi),
-                  dwell=t.get_float("dwell", 0.1, ge=0), priority=t.get_str("priority", "jump", PRIORITIES),
-                  decision=t.get_str("decision", "worst", DECISIONS), constraints=constraints)
+            raise t.error(
+                "post_jump",
+                f"[{lo:g}, {hi:g}] overlaps the jump set |x - mu| <= band "
+                f"(mu = {mu:g}, band = {b:g}): an agent could jump again at once (Zeno)",
+            )
+    return Hybrid(
+        enabled=t.get_bool("enabled", True),
+        component=component,
+        post_jump=(lo, hi),
+        dwell=t.get_float("dwell", 0.1, ge=0),
+        priority=t.get_str("priority", "jump", PRIORITIES),
+        decision=t.get_str("decision", "worst", DECISIONS),
+        constraints=constraints,
+    )
 
 
 def _trigger(t: Table) -> Trigger:
     t.check_keys(("rule", "period", "sigma", "floor", "lam", "theta", "eta0"))
-    return Trigger(rule=t.get_str("rule", "periodic", TRIGGER_RULES), period=t.get_int("period", 1, ge=1),
-                   sigma=t.get_float("sigma", 0.05, ge=0), floor=t.get_float("floor", 1e-3, ge=0),
-                   lam=t.get_float("lam", 1.0, gt=0), theta=t.get_float("theta", 1.0, gt=0),
-                   eta0=t.get_float("eta0", 0.01, ge=0))
+    return Trigger(
+        rule=t.get_str("rule", "periodic", TRIGGER_RULES),
+        period=t.get_int("period", 1, ge=1),
+        sigma=t.get_float("sigma", 0.05, ge=0),
+        floor=t.get_float("floor", 1e-3, ge=0),
+        lam=t.get_float("lam", 1.0, gt=0),
+        theta=t.get_float("theta", 1.0, gt=0),
+        eta0=t.get_float("eta0", 0.01, ge=0),
+    )
 
 
 def _events(top: Table, ids: list[str], n: int, t_final: float) -> tuple[Event, ...]:

@@ -8,8 +8,8 @@ the raw TOML.  Arrays are float64 numpy arrays; agent references are indices int
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import re
 import tomllib
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from hanes_agents.scenario.errors import ScenarioError, agent_path, join
 

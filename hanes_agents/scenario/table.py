@@ -9,7 +9,8 @@ written with them.
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -149,8 +150,9 @@ class Table:
             raise self.error(key, f"wrong length: expected {length}{what} entries, got {len(v)}")
         return np.array([_number(x, self.file, join(f, i)) for i, x in enumerate(v)])
 
-    def matrix(self, key: str, default: Any, rows: int | None = None, cols: int | None = None,
-               what: str = "") -> np.ndarray:
+    def matrix(
+        self, key: str, default: Any, rows: int | None = None, cols: int | None = None, what: str = ""
+    ) -> np.ndarray:
         """A nested list (one inner list per row); a bare number is a 1 x 1 matrix."""
         v = self.raw(key, default)
         if isinstance(v, np.ndarray):
@@ -161,8 +163,11 @@ class Table:
                 raise self.error(key, f"expected a matrix (array of rows), got {_describe(v)}")
             v = [[v]]
         if not v or not all(isinstance(r, list) for r in v):
-            raise self.error(key, "expected a matrix as a nonempty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]"
-                             + ("; a flat list is not a matrix (write [[a], [b]] for a column)" if v else ""))
+            raise self.error(
+                key,
+                "expected a matrix as a nonempty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]"
+                + ("; a flat list is not a matrix (write [[a], [b]] for a column)" if v else ""),
+            )
         if len({len(r) for r in v}) != 1 or not v[0]:
             raise self.error(key, f"rows must be nonempty and equally long, got lengths {[len(r) for r in v]}")
         M = np.array([[_number(x, self.file, f"{f}[{i}][{j}]") for j, x in enumerate(r)] for i, r in enumerate(v)])

@@ -71,7 +71,7 @@ def _seeds(args: argparse.Namespace, scenario_seed: int) -> list[int]:
     return [scenario_seed]
 
 
-def _raise_interrupt(signum, frame):  # noqa: ARG001
+def _raise_interrupt(signum, frame):
     raise Interrupted()
 
 
@@ -135,7 +135,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             write_json(task.dir / RUN_INFO, info)
         if task.status == "failed":
             last = next((ln for ln in reversed(res.get("stderr_tail") or []) if ln.strip()), res.get("note") or "")
-            print(("\n" if bar.tty else "") + f"sweep: run {task.name} failed (exit {res.get('returncode')}): {last}", file=sys.stderr, flush=True)
+            print(
+                ("\n" if bar.tty else "") + f"sweep: run {task.name} failed (exit {res.get('returncode')}): {last}",
+                file=sys.stderr,
+                flush=True,
+            )
         if task.status != "incomplete":
             bar.step(task.status)
 
@@ -256,16 +260,65 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scenario", type=Path, help="scenario file (TOML), e.g. scenarios/leader_follower.toml")
-    p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...", help="a grid parameter and its values (repeatable; the first is the plots' x axis, the second their lines)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="a grid parameter and its values (repeatable; the first is the plots' x axis, the second their lines)",
+    )
     seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument("--seeds", type=_positive, default=None, metavar="K", help="run seeds 0..K-1 at every grid point (default: the scenario's own seed)")
-    seeds.add_argument("--seed-list", type=_seed_list, default=None, metavar="S,S,...", help="run exactly these seeds, e.g. 3,7")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override a scenario field in every run, like `hanes run --set` (repeatable)")
-    p.add_argument("--engine", choices=("run", "simulate"), default="run", help="run (default): `hanes run` lockstep, one process per agent, as a subprocess per run; simulate: the in-process reference simulator in a worker pool (much faster, same results)")
-    p.add_argument("-j", "--jobs", type=_positive, default=None, metavar="WORKERS", help="runs at a time (default: half the CPU cores for run, since each run is several processes; all cores for simulate)")
+    seeds.add_argument(
+        "--seeds",
+        type=_positive,
+        default=None,
+        metavar="K",
+        help="run seeds 0..K-1 at every grid point (default: the scenario's own seed)",
+    )
+    seeds.add_argument(
+        "--seed-list", type=_seed_list, default=None, metavar="S,S,...", help="run exactly these seeds, e.g. 3,7"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario field in every run, like `hanes run --set` (repeatable)",
+    )
+    p.add_argument(
+        "--engine",
+        choices=("run", "simulate"),
+        default="run",
+        help="run (default): `hanes run` lockstep, one process per agent, as a subprocess per run; simulate: the in-process reference simulator in a worker pool (much faster, same results)",
+    )
+    p.add_argument(
+        "-j",
+        "--jobs",
+        type=_positive,
+        default=None,
+        metavar="WORKERS",
+        help="runs at a time (default: half the CPU cores for run, since each run is several processes; all cores for simulate)",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="sweep directory (created if missing)")
-    p.add_argument("--force", action="store_true", help="replace a different sweep's manifest in DIR (runs with unchanged parameters are still reused)")
-    p.add_argument("--agents-per-process", type=_positive, default=1, metavar="K", help="engine run: host K agents per process (default 1)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S", help="engine run: each run's `hanes run --timeout` (default: hanes run's)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a different sweep's manifest in DIR (runs with unchanged parameters are still reused)",
+    )
+    p.add_argument(
+        "--agents-per-process",
+        type=_positive,
+        default=1,
+        metavar="K",
+        help="engine run: host K agents per process (default 1)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="engine run: each run's `hanes run --timeout` (default: hanes run's)",
+    )
     p.set_defaults(func=cmd_sweep)
     return p

@@ -11,9 +11,9 @@ from __future__ import annotations
 import hashlib
 import itertools
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 #: ``--grid`` short names -> scenario override keys (anything else is taken as a key itself).
 ALIASES: dict[str, str] = {
@@ -24,7 +24,19 @@ ALIASES: dict[str, str] = {
 }
 
 #: results.csv columns after the grid parameters (so no grid parameter may take these names).
-COLUMNS = ("seed", "status", "t_conv", "e_final", "jumps", "sent", "dropped", "delivered", "broadcasts", "wall_s", "run")
+COLUMNS = (
+    "seed",
+    "status",
+    "t_conv",
+    "e_final",
+    "jumps",
+    "sent",
+    "dropped",
+    "delivered",
+    "broadcasts",
+    "wall_s",
+    "run",
+)
 _RESERVED = set(COLUMNS)
 
 
@@ -84,7 +96,9 @@ def parse_grid(items: Sequence[str], file: str) -> list[Param]:
             raise ScenarioError(file, "--grid", f"'{name}' is given twice (from --grid {item})")
         key = ALIASES.get(name, name)
         if any(p.key == key for p in params):
-            raise ScenarioError(file, "--grid", f"'{name}' sets {key}, which another --grid already sets (from --grid {item})")
+            raise ScenarioError(
+                file, "--grid", f"'{name}' sets {key}, which another --grid already sets (from --grid {item})"
+            )
         values = split_values(rest)
         if any(v == "" for v in values):
             raise ScenarioError(file, "--grid", f"empty value in '{item}'")

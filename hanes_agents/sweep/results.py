@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from hanes_agents.sweep.grid import COLUMNS, Param, Task
 from hanes_agents.sweep.resume import read_json
@@ -66,8 +67,16 @@ def summary_table(params: Sequence[Param], rows: Sequence[dict[str, Any]]) -> st
         conv = [r["t_conv"] for r in ok if r.get("t_conv") is not None]
         lines.append(
             list(point)
-            + [f"{len(ok)}/{len(rs)}", str(sum(r["status"] == "failed" for r in rs)), f"{len(conv)}/{len(ok)}", _fmt(_mean(conv), ".3f")]
-            + [_fmt(_mean([r[k] for r in ok if r.get(k) is not None]), spec) for k, spec in (("e_final", ".3g"), ("sent", ".6g"), ("dropped", ".6g"))]
+            + [
+                f"{len(ok)}/{len(rs)}",
+                str(sum(r["status"] == "failed" for r in rs)),
+                f"{len(conv)}/{len(ok)}",
+                _fmt(_mean(conv), ".3f"),
+            ]
+            + [
+                _fmt(_mean([r[k] for r in ok if r.get(k) is not None]), spec)
+                for k, spec in (("e_final", ".3g"), ("sent", ".6g"), ("dropped", ".6g"))
+            ]
         )
     widths = [max(len(str(line[i])) for line in lines) for i in range(len(head))]
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(line, widths)) for line in lines)
@@ -102,9 +111,12 @@ def _band(ax, rows, xp, xs_text, xpos, gp, g, key, colour, style, label) -> bool
     mx, lo, hi, mean = [], [], [], []
     for x, xt in zip(xpos, xs_text):
         vals = [
-            float(r[key]) for r in rows
-            if r["status"] == "ok" and r.get(key) is not None
-            and (xp is None or r[xp.name] == xt) and (gp is None or r[gp.name] == g)
+            float(r[key])
+            for r in rows
+            if r["status"] == "ok"
+            and r.get(key) is not None
+            and (xp is None or r[xp.name] == xt)
+            and (gp is None or r[gp.name] == g)
         ]
         if vals:
             m, h = _ci(vals)
@@ -133,7 +145,10 @@ def summary_plot(path: Path, params: Sequence[Param], rows: Sequence[dict[str, A
     gp = params[1] if len(params) > 1 else None
     pooled = [p.name for p in params[2:]]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    panels = ((axes[0], "t_conv", "t_conv [s] (converged runs)"), (axes[1], "sent", "messages sent (solid), delivered (dashed)"))
+    panels = (
+        (axes[0], "t_conv", "t_conv [s] (converged runs)"),
+        (axes[1], "sent", "messages sent (solid), delivered (dashed)"),
+    )
     for ax, key, ylabel in panels:
         drawn = False
         for i, g in enumerate(gp.values if gp else [None]):
@@ -142,7 +157,14 @@ def summary_plot(path: Path, params: Sequence[Param], rows: Sequence[dict[str, A
                 _band(ax, rows, xp, xs_text, xpos, gp, g, "delivered", colour, "--", None)
             drawn |= _band(ax, rows, xp, xs_text, xpos, gp, g, key, colour, "-", f"{gp.name}={g}" if gp else "mean")
         if not drawn:
-            ax.text(0.5, 0.5, "no run converged" if key == "t_conv" else "no successful run", transform=ax.transAxes, ha="center", color="0.4")
+            ax.text(
+                0.5,
+                0.5,
+                "no run converged" if key == "t_conv" else "no successful run",
+                transform=ax.transAxes,
+                ha="center",
+                color="0.4",
+            )
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         if num is None:

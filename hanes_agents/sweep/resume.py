@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from hanes_agents.sweep.grid import Param, Task
 
@@ -34,7 +35,11 @@ def read_json(path: Path) -> Any:
 
 def metrics_complete(m: Any) -> bool:
     """A finished run's metrics: ``hanes run`` marks incomplete ones ``"complete": false`` (simulate has no key)."""
-    return isinstance(m, dict) and m.get("complete", True) is True and all(k in m for k in ("t_conv", "e_final", "messages"))
+    return (
+        isinstance(m, dict)
+        and m.get("complete", True) is True
+        and all(k in m for k in ("t_conv", "e_final", "messages"))
+    )
 
 
 def is_done(task: Task) -> bool:
@@ -72,7 +77,13 @@ def check_manifest(path: Path, new: dict[str, Any], force: bool) -> str | None:
     diff = [k for k in _COMPARED if old.get(k) != new.get(k)]
     if not diff:
         return None
-    what = {"scenario_sha256": "the scenario file's contents", "overrides": "the --set items", "grid": "the grid", "seeds": "the seeds", "engine": "the engine"}
+    what = {
+        "scenario_sha256": "the scenario file's contents",
+        "overrides": "the --set items",
+        "grid": "the grid",
+        "seeds": "the seeds",
+        "engine": "the engine",
+    }
     return (
         f"holds a different sweep (changed: {', '.join(what[k] for k in diff)}); "
         "re-run with --force to replace it (runs whose own parameters are unchanged are kept), or use another --out"

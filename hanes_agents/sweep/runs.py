@@ -14,8 +14,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from hanes_agents.runtime import signal_group
 from hanes_agents.sweep.grid import Task
@@ -117,7 +118,17 @@ class RunEngine:
         self.env = _child_env()
 
     def command(self, task: Task) -> list[str]:
-        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", str(self.scenario), "--out", str(task.dir), "--no-record", "--quiet"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "hanes_agents.cli",
+            "run",
+            str(self.scenario),
+            "--out",
+            str(task.dir),
+            "--no-record",
+            "--quiet",
+        ]
         cmd += ["--agents-per-process", str(self.agents_per_process)]
         if self.timeout is not None:
             cmd += ["--timeout", repr(self.timeout)]
@@ -130,7 +141,14 @@ class RunEngine:
             return {"status": "incomplete", "returncode": None, "elapsed_s": 0.0, "note": "not started (interrupted)"}
         t0 = time.monotonic()
         with open(task.dir / "stdout.txt", "wb") as out, open(task.dir / "stderr.txt", "wb") as err:
-            proc = subprocess.Popen(self.command(task), stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True, env=self.env)
+            proc = subprocess.Popen(
+                self.command(task),
+                stdout=out,
+                stderr=err,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env=self.env,
+            )
         with self.lock:
             self.procs.add(proc)
         note = None
@@ -194,9 +212,14 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str,
         from hanes_agents.scenario import load_scenario
 
         run_reference(load_scenario(Path(scenario), overrides), out)
-    except Exception:  # noqa: BLE001 - recorded as a failed run, the sweep goes on
+    except Exception:
         (out / "stderr.txt").write_text(traceback.format_exc())
-        return {"status": "failed", "returncode": 1, "elapsed_s": time.monotonic() - t0, "stderr_tail": _tail(out / "stderr.txt")}
+        return {
+            "status": "failed",
+            "returncode": 1,
+            "elapsed_s": time.monotonic() - t0,
+            "stderr_tail": _tail(out / "stderr.txt"),
+        }
     return {"status": "ok", "returncode": 0, "elapsed_s": time.monotonic() - t0}
 
 
@@ -218,7 +241,7 @@ class SimulateEngine:
                 for f in finished:
                     try:
                         res = f.result()
-                    except Exception as exc:  # noqa: BLE001 - a worker died (e.g. killed, out of memory)
+                    except Exception as exc:
                         msg = f"worker failed: {type(exc).__name__}: {exc}"
                         (futs[f].dir / "stderr.txt").write_text(msg + "\n")
                         res = {"status": "failed", "returncode": None, "elapsed_s": None, "stderr_tail": [msg]}

@@ -6,8 +6,8 @@ emergency mode); items the vectorised path cannot verify fall back to :func:`car
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -38,8 +38,9 @@ class RiccatiBatch:
         return self.P.shape[0]
 
     def item(self, i: int) -> RiccatiSolution:
-        return RiccatiSolution(self.P[i], self.K[i], float(self.residual[i]), self.eigenvalues[i], self.iterations, self.method)
-
+        return RiccatiSolution(
+            self.P[i], self.K[i], float(self.residual[i]), self.eigenvalues[i], self.iterations, self.method
+        )
 
 
 def _eigvals_batch(X: np.ndarray) -> np.ndarray:
@@ -226,4 +227,6 @@ def care_batch(
         P[i], K[i], res[i], eigs[i] = s1.P, s1.K, s1.residual, s1.eigenvalues
     if bad.size:
         method += "+care-fallback"
-    return RiccatiBatch(P=P, K=K, residual=res, eigenvalues=eigs, iterations=sweeps, method=method, fallback=tuple(int(i) for i in bad))
+    return RiccatiBatch(
+        P=P, K=K, residual=res, eigenvalues=eigs, iterations=sweeps, method=method, fallback=tuple(int(i) for i in bad)
+    )

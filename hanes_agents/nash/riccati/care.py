@@ -50,7 +50,9 @@ def _verify(A, B, Q, R, P, *, tol, require_psd, label, method, iterations) -> Ri
     if require_psd and P.size:
         lam_min = float(np.linalg.eigvalsh(P)[0])
         if lam_min < -max(tol, 1e-12) * scale:
-            raise NoStabilisingSolution(f"{pre}Riccati solution is not positive semidefinite (min eigenvalue {lam_min:.3g})")
+            raise NoStabilisingSolution(
+                f"{pre}Riccati solution is not positive semidefinite (min eigenvalue {lam_min:.3g})"
+            )
     return RiccatiSolution(P, K, res, eigs, iterations, method)
 
 
@@ -100,7 +102,9 @@ def care(A, B, Q, R, *, tol: float = DEFAULT_TOL, require_psd: bool = True, labe
             P, iterations = _newton_refine(A, B, Q, R, 0.5 * (P + P.T), steps=8)
             method = "scipy+newton"
     try:
-        return _verify(A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method=method, iterations=iterations)
+        return _verify(
+            A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method=method, iterations=iterations
+        )
     except NoStabilisingSolution as exc:
         extra = _diagnose(A, B, Q, R)
         if extra:
@@ -120,7 +124,9 @@ def _diagnose(A, B, Q, R) -> list[str]:
         scale = max(1.0, float(np.max(np.abs(ev)))) if ev.size else 1.0
         on_axis = ev[np.abs(ev.real) <= 1e-9 * scale]
         if on_axis.size:
-            out.append("Hamiltonian has eigenvalue(s) on the imaginary axis: " + ", ".join(_fmt_eig(l) for l in on_axis[:4]))
+            out.append(
+                "Hamiltonian has eigenvalue(s) on the imaginary axis: " + ", ".join(_fmt_eig(l) for l in on_axis[:4])
+            )
     except np.linalg.LinAlgError:
         out.append("R is singular")
     return out
@@ -132,7 +138,9 @@ def _hamiltonian(A, B, Q, R) -> np.ndarray:
     return np.block([[A, -G], [-Q, -A.T]])
 
 
-def care_hamiltonian(A, B, Q, R, *, tol: float = DEFAULT_TOL, require_psd: bool = True, label: str = "") -> RiccatiSolution:
+def care_hamiltonian(
+    A, B, Q, R, *, tol: float = DEFAULT_TOL, require_psd: bool = True, label: str = ""
+) -> RiccatiSolution:
     """Stabilising CARE solution from the ordered real Schur form of the Hamiltonian.
 
     ``H = Z T Z^T`` with the n stable eigenvalues ordered first; then ``P = Z21 Z11^{-1}``.
@@ -152,7 +160,9 @@ def care_hamiltonian(A, B, Q, R, *, tol: float = DEFAULT_TOL, require_psd: bool 
         raise NoStabilisingSolution(f"{_prefix(label)}stable subspace of the Hamiltonian is not a graph (Z11 singular)")
     P = np.linalg.solve(Z11.T, Z21.T).T
     P, it = _newton_refine(A, B, Q, R, 0.5 * (P + P.T), steps=0 if care_residual(A, B, Q, R, P) <= tol * 1e-2 else 4)
-    return _verify(A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method="hamiltonian-schur", iterations=it)
+    return _verify(
+        A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method="hamiltonian-schur", iterations=it
+    )
 
 
 def stabilising_gain(A, B, *, label: str = "") -> np.ndarray:
@@ -174,10 +184,14 @@ def stabilising_gain(A, B, *, label: str = "") -> np.ndarray:
     try:
         K = B.T @ np.linalg.inv(Z)
     except np.linalg.LinAlgError as exc:
-        raise NoStabilisingSolution(f"{_prefix(label)}(A, B) is not controllable: no stabilising K0 by Bass's method") from exc
+        raise NoStabilisingSolution(
+            f"{_prefix(label)}(A, B) is not controllable: no stabilising K0 by Bass's method"
+        ) from exc
     bad = _hurwitz_violation(np.linalg.eigvals(A - B @ K))
     if bad is not None:
-        raise NoStabilisingSolution(f"{_prefix(label)}Bass's gain leaves eigenvalue {_fmt_eig(bad)}: (A, B) not controllable?")
+        raise NoStabilisingSolution(
+            f"{_prefix(label)}Bass's gain leaves eigenvalue {_fmt_eig(bad)}: (A, B) not controllable?"
+        )
     return K
 
 
@@ -205,10 +219,16 @@ def care_newton(
     """
     A, B, Q, R = _check_shapes(A, B, Q, R, label)
     pre = _prefix(label)
-    K = stabilising_gain(A, B, label=label) if K0 is None else np.asarray(K0, dtype=float).reshape(B.shape[1], A.shape[0])
+    K = (
+        stabilising_gain(A, B, label=label)
+        if K0 is None
+        else np.asarray(K0, dtype=float).reshape(B.shape[1], A.shape[0])
+    )
     bad = _hurwitz_violation(np.linalg.eigvals(A - B @ K))
     if bad is not None:
-        raise NoStabilisingSolution(f"{pre}Newton-Kleinman needs a stabilising K0; A - B K0 has eigenvalue {_fmt_eig(bad)}")
+        raise NoStabilisingSolution(
+            f"{pre}Newton-Kleinman needs a stabilising K0; A - B K0 has eigenvalue {_fmt_eig(bad)}"
+        )
     P_old = None
     for k in range(1, max_iter + 1):
         P = sla.solve_continuous_lyapunov((A - B @ K).T, -(Q + K.T @ R @ K))
@@ -222,5 +242,3 @@ def care_newton(
     else:
         raise NoStabilisingSolution(f"{pre}Newton-Kleinman did not converge in {max_iter} iterations")
     return _verify(A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method="newton-kleinman", iterations=k)
-
-

@@ -90,5 +90,3 @@ def _fmt_eig(lam: complex) -> str:
     if abs(lam.imag) <= 1e-12 * max(1.0, abs(lam)):
         return f"{lam.real:+.6g}"
     return f"{lam.real:+.6g}{lam.imag:+.6g}j"
-
-

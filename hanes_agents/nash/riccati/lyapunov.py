@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -65,7 +65,9 @@ def _lyap_kron(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (X + X.swapaxes(1, 2))
 
 
-def lyap_batch(A, Q, *, tol: float = DEFAULT_TOL, require_stable: bool = False, labels: Sequence[str] | None = None) -> np.ndarray:
+def lyap_batch(
+    A, Q, *, tol: float = DEFAULT_TOL, require_stable: bool = False, labels: Sequence[str] | None = None
+) -> np.ndarray:
     """Batched :func:`lyap` over a leading axis: ``A[k]^T X[k] + X[k] A[k] + Q[k] = 0``.
 
     Kronecker solves (vectorised) for n <= 6, a loop of :func:`lyap` above.  Every item is
@@ -77,21 +79,25 @@ def lyap_batch(A, Q, *, tol: float = DEFAULT_TOL, require_stable: bool = False, 
     k, n, _ = Q.shape
     lab = (lambda i: labels[i]) if labels is not None else (lambda i: f"item {i}")
     if n > BATCH_MAX_N or k == 0:
-        return np.array([lyap(A[i], Q[i], tol=tol, require_stable=require_stable, label=lab(i)) for i in range(k)]).reshape(k, n, n)
+        return np.array(
+            [lyap(A[i], Q[i], tol=tol, require_stable=require_stable, label=lab(i)) for i in range(k)]
+        ).reshape(k, n, n)
     Q = 0.5 * (Q + Q.swapaxes(1, 2))
     if require_stable:
         eigs = np.linalg.eigvals(A)
         for i in range(k):
             bad = _hurwitz_violation(eigs[i])
             if bad is not None:
-                raise NoStabilisingSolution(f"{_prefix(lab(i))}closed loop has eigenvalue {_fmt_eig(bad)}: the cost is infinite")
+                raise NoStabilisingSolution(
+                    f"{_prefix(lab(i))}closed loop has eigenvalue {_fmt_eig(bad)}: the cost is infinite"
+                )
     try:
         X = _lyap_kron(A, Q)
     except np.linalg.LinAlgError:
         return np.array([lyap(A[i], Q[i], tol=tol, require_stable=require_stable, label=lab(i)) for i in range(k)])
-    res = np.linalg.norm(A.swapaxes(1, 2) @ X + X @ A + Q, axis=(1, 2)) / np.maximum(1.0, np.linalg.norm(Q, axis=(1, 2)))
+    res = np.linalg.norm(A.swapaxes(1, 2) @ X + X @ A + Q, axis=(1, 2)) / np.maximum(
+        1.0, np.linalg.norm(Q, axis=(1, 2))
+    )
     for i in np.flatnonzero(~(res <= tol)):  # non-finite or inaccurate items: redo one by one (raises if hopeless)
         X[i] = lyap(A[i], Q[i], tol=tol, require_stable=require_stable, label=lab(i))
     return X
-
-

@@ -36,16 +36,21 @@ DEPLOY = ROOT / "deploy"
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
 
 pytestmark = pytest.mark.skipif(
-    shutil.which("openssl") is None, reason="openssl is not installed: deploy/make-certs.sh needs it to make the test CA and certificates"
+    shutil.which("openssl") is None,
+    reason="openssl is not installed: deploy/make-certs.sh needs it to make the test CA and certificates",
 )
 
 
 def make_certs(*args) -> subprocess.CompletedProcess:
-    return subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), *map(str, args)], capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        ["bash", str(DEPLOY / "make-certs.sh"), *map(str, args)], capture_output=True, text=True, timeout=60
+    )
 
 
 def make_configs(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(DEPLOY / "make-configs.py"), *map(str, args)], capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, str(DEPLOY / "make-configs.py"), *map(str, args)], capture_output=True, text=True, timeout=60
+    )
 
 
 @pytest.fixture(scope="module")
@@ -53,13 +58,19 @@ def pki(tmp_path_factory) -> Path:
     """certs/ (one CA: ids 1-4, host-b, and per-run identities for R1, R2), other/ (another CA),
     any/ (configs for any run), runs/ (configs scoped to runs R1 and R2)."""
     d = tmp_path_factory.mktemp("pki")
-    for args in ([d / "certs", "1", "2", "3", "4", "--client", "host-b"],
-                 [d / "certs", "--run", "R1", "1", "2"], [d / "certs", "--run", "R2", "1", "2"], [d / "other", "1"]):
+    for args in (
+        [d / "certs", "1", "2", "3", "4", "--client", "host-b"],
+        [d / "certs", "--run", "R1", "1", "2"],
+        [d / "certs", "--run", "R2", "1", "2"],
+        [d / "other", "1"],
+    ):
         out = make_certs(*args)
         assert out.returncode == 0, out.stderr
-    for args in ([d / "certs", "--agents", "1,2,3,4", "--group", "b=1,2", "--out", d / "any"],
-                 [d / "certs", "--agents", "1,2", "--run", "R1", "--run", "R2", "--out", d / "runs"],
-                 [d / "other", "--agents", "1", "--out", d / "other"]):
+    for args in (
+        [d / "certs", "--agents", "1,2,3,4", "--group", "b=1,2", "--out", d / "any"],
+        [d / "certs", "--agents", "1,2", "--run", "R1", "--run", "R2", "--out", d / "runs"],
+        [d / "other", "--agents", "1", "--out", d / "other"],
+    ):
         out = make_configs(*args)
         assert out.returncode == 0, out.stderr
     return d
@@ -100,7 +111,9 @@ class Inbox:
 
     def wait_for(self, key: str, payload: bytes | None = None, timeout: float = 5.0) -> bool:
         with self.cv:
-            return self.cv.wait_for(lambda: any(k == key and (payload is None or p == payload) for k, p in self.items), timeout)
+            return self.cv.wait_for(
+                lambda: any(k == key and (payload is None or p == payload) for k, p in self.items), timeout
+            )
 
 
 def warm_up(pub: zenoh.Session, key: str, inboxes: list[Inbox], timeout: float = 5.0) -> None:
@@ -164,8 +177,12 @@ def test_router_refuses_clients_without_a_valid_certificate(pki):
         distrust = client_config([ep], file=any_ / "agent-1.json5")
         distrust.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(pki / "other" / "ca.pem")))
         plain_tcp = client_config([ep.replace("tls/", "tcp/")])
-        for name, cfg in (("no certificate", no_cert), ("certificate of another CA", foreign),
-                          ("client distrusts the router", distrust), ("plain TCP", plain_tcp)):
+        for name, cfg in (
+            ("no certificate", no_cert),
+            ("certificate of another CA", foreign),
+            ("client distrusts the router", distrust),
+            ("plain TCP", plain_tcp),
+        ):
             assert "Unable to connect" in attempt(cfg), name  # zenoh.open raises: no session at all
         # the router still serves the good client
         good.put("hanes/R/agent/1/hello", b"after")
@@ -183,7 +200,10 @@ def test_agent_may_publish_only_its_own_keys(pki):
         at_router, elsewhere, alive = Inbox(), Inbox(), Inbox()
         subs = [r.declare_subscriber("**", at_router)]
         launcher = zenoh.open(client_config([ep], file=any_ / "launcher.json5"))
-        subs += [launcher.declare_subscriber("hanes/R/**", elsewhere), launcher.liveliness().declare_subscriber("hanes/R/alive/*", alive)]
+        subs += [
+            launcher.declare_subscriber("hanes/R/**", elsewhere),
+            launcher.liveliness().declare_subscriber("hanes/R/alive/*", alive),
+        ]
         a1 = zenoh.open(client_config([ep], file=any_ / "agent-1.json5"))
         a2 = zenoh.open(client_config([ep], file=any_ / "agent-2.json5"))
         hb = zenoh.open(client_config([ep], file=any_ / "host-b.json5"))  # hosts agents 1 and 2
@@ -193,15 +213,27 @@ def test_agent_may_publish_only_its_own_keys(pki):
             for own in ("hanes/R/agent/1/hello", "hanes/R/host/1/step"):
                 a1.put(own, b"own")
                 assert elsewhere.wait_for(own, b"own"), own
-            forbidden = ["hanes/R/agent/2/step", "hanes/R/agent/2/hello", "hanes/R/host/2/step", "hanes/R/control/stop",
-                         "hanes/R/alive/2", "hanes/R/agent/1x/hello", "other/key"]
-            assert denied_puts(a1, forbidden, "hanes/R/agent/1/nash", [at_router, elsewhere]) == dict.fromkeys(forbidden, False)
+            forbidden = [
+                "hanes/R/agent/2/step",
+                "hanes/R/agent/2/hello",
+                "hanes/R/host/2/step",
+                "hanes/R/control/stop",
+                "hanes/R/alive/2",
+                "hanes/R/agent/1x/hello",
+                "other/key",
+            ]
+            assert denied_puts(a1, forbidden, "hanes/R/agent/1/nash", [at_router, elsewhere]) == dict.fromkeys(
+                forbidden, False
+            )
             # another agent receives agent 1's messages (it subscribes to everything of the run)
             got2 = Inbox()
             subs.append(a2.declare_subscriber("hanes/R/agent/*/nash", got2))
             warm_up(a1, "hanes/R/agent/1/nash", [got2])
             # liveliness: its own token only
-            tokens = [a1.liveliness().declare_token("hanes/R/alive/2"), a1.liveliness().declare_token("hanes/R/alive/1")]
+            tokens = [
+                a1.liveliness().declare_token("hanes/R/alive/2"),
+                a1.liveliness().declare_token("hanes/R/alive/1"),
+            ]
             assert alive.wait_for("hanes/R/alive/1")
             time.sleep(0.1)
             assert "hanes/R/alive/2" not in alive.keys()
@@ -209,12 +241,22 @@ def test_agent_may_publish_only_its_own_keys(pki):
             subs.append(a1.declare_queryable("hanes/R/host/2/held", lambda q: q.reply("hanes/R/host/2/held", b"fake")))
             subs.append(a1.declare_queryable("hanes/R/host/1/held", lambda q: q.reply("hanes/R/host/1/held", b"real")))
             time.sleep(0.2)
-            replies = [(str(x.ok.key_expr), x.ok.payload.to_bytes()) for x in
-                       a2.get("hanes/R/host/*/held", target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=1.0) if x.ok]
+            replies = [
+                (str(x.ok.key_expr), x.ok.payload.to_bytes())
+                for x in a2.get(
+                    "hanes/R/host/*/held",
+                    target=zenoh.QueryTarget.ALL,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                    timeout=1.0,
+                )
+                if x.ok
+            ]
             assert replies == [("hanes/R/host/1/held", b"real")]
             # a process hosting agents 1 and 2 (CN host-b): both agents' keys, not agent 3's
             warm_up(hb, "hanes/R/host/2/step", [elsewhere])
-            assert elsewhere.wait_for("hanes/R/host/2/step") and denied_puts(hb, ["hanes/R/host/3/step"], "hanes/R/agent/1/status", [at_router]) == {"hanes/R/host/3/step": False}
+            assert elsewhere.wait_for("hanes/R/host/2/step") and denied_puts(
+                hb, ["hanes/R/host/3/step"], "hanes/R/agent/1/status", [at_router]
+            ) == {"hanes/R/host/3/step": False}
             for t in tokens:
                 t.undeclare()
         finally:
@@ -239,13 +281,17 @@ def test_recorder_can_read_everything_and_publish_nothing(pki):
         try:
             # it reads: a plain subscription, and Zenoh's advanced subscriber with history on an
             # agent's cached advanced publisher (the <key>/@adv/... keys), late and live
-            pub = zenoh.ext.declare_advanced_publisher(a1, "hanes/R/agent/1/event", cache=zenoh.ext.CacheConfig(max_samples=10), publisher_detection=True)
+            pub = zenoh.ext.declare_advanced_publisher(
+                a1, "hanes/R/agent/1/event", cache=zenoh.ext.CacheConfig(max_samples=10), publisher_detection=True
+            )
             for i in range(3):
                 pub.put(f"e{i}".encode())
             time.sleep(0.3)
             events = Inbox()
             hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=100)
-            adv = zenoh.ext.declare_advanced_subscriber(rec, "hanes/R/agent/*/event", events, history=hist, subscriber_detection=True)
+            adv = zenoh.ext.declare_advanced_subscriber(
+                rec, "hanes/R/agent/*/event", events, history=hist, subscriber_detection=True
+            )
             for i in range(3):
                 assert events.wait_for("hanes/R/agent/1/event", f"e{i}".encode()), "history through the ACL"
             pub.put(b"live")
@@ -254,10 +300,19 @@ def test_recorder_can_read_everything_and_publish_nothing(pki):
             assert alive_soon(launcher, "hanes/R/alive/*") == ["hanes/R/alive/recorder"]
             # its advanced subscriber's presence token got through (<key>/@adv/sub/<zid>/<eid>/_),
             # and the launcher's (it reads results with one)
-            results = zenoh.ext.declare_advanced_subscriber(launcher, "hanes/R/agent/*/result", lambda s: None, history=hist, subscriber_detection=True)
-            assert alive_soon(r, "hanes/R/agent/*/event/@adv/sub/**") and alive_soon(r, "hanes/R/agent/*/result/@adv/sub/**")
+            results = zenoh.ext.declare_advanced_subscriber(
+                launcher, "hanes/R/agent/*/result", lambda s: None, history=hist, subscriber_detection=True
+            )
+            assert alive_soon(r, "hanes/R/agent/*/event/@adv/sub/**") and alive_soon(
+                r, "hanes/R/agent/*/result/@adv/sub/**"
+            )
             # it publishes nothing: the router has its query (a sentinel on the same link), not its puts
-            forbidden = ["hanes/R/agent/1/hello", "hanes/R/host/1/record", "hanes/R/control/stop", "hanes/R/alive/recorder"]
+            forbidden = [
+                "hanes/R/agent/1/hello",
+                "hanes/R/host/1/record",
+                "hanes/R/control/stop",
+                "hanes/R/alive/recorder",
+            ]
             for key in forbidden:
                 rec.put(key, b"forbidden")
             replies = [x.ok.payload.to_bytes() for x in rec.get("hanes/R/host/9/held", timeout=2.0) if x.ok]
@@ -269,7 +324,9 @@ def test_recorder_can_read_everything_and_publish_nothing(pki):
             fake = rec.liveliness().declare_token("hanes/R/alive/1")
             time.sleep(0.2)
             assert [x for x in launcher.get("hanes/R/host/1/held", timeout=1.0) if x.ok] == []
-            assert [str(x.ok.key_expr) for x in launcher.liveliness().get("hanes/R/alive/*", timeout=1.0) if x.ok] == ["hanes/R/alive/recorder"]
+            assert [str(x.ok.key_expr) for x in launcher.liveliness().get("hanes/R/alive/*", timeout=1.0) if x.ok] == [
+                "hanes/R/alive/recorder"
+            ]
             for x in (fake, token, adv, results, pub):
                 x.undeclare()
         finally:
@@ -311,11 +368,21 @@ def test_run_scoped_identities_cannot_reach_another_run(pki):
     with tls_router(runs / "router.json5") as (ep, r):
         at_router = Inbox()
         subs = [r.declare_subscriber("hanes/**", at_router)]
-        s = {cn: zenoh.open(client_config([ep], file=runs / f"{cn}.json5")) for cn in ("agent-1@R1", "agent-2@R1", "agent-2@R2", "launcher@R2")}
-        spy_r2, spy_all = zenoh.open(client_config([ep], file=runs / "agent-1@R1.json5")), zenoh.open(client_config([ep], file=runs / "agent-1@R1.json5"))
+        s = {
+            cn: zenoh.open(client_config([ep], file=runs / f"{cn}.json5"))
+            for cn in ("agent-1@R1", "agent-2@R1", "agent-2@R2", "launcher@R2")
+        }
+        spy_r2, spy_all = (
+            zenoh.open(client_config([ep], file=runs / "agent-1@R1.json5")),
+            zenoh.open(client_config([ep], file=runs / "agent-1@R1.json5")),
+        )
         mine, r2_control, leak_r2, leak_all = Inbox(), Inbox(), Inbox(), Inbox()
-        subs += [s["agent-1@R1"].declare_subscriber("hanes/R1/**", mine), s["launcher@R2"].declare_subscriber("hanes/R2/**", r2_control),
-                 spy_r2.declare_subscriber("hanes/R2/**", leak_r2), spy_all.declare_subscriber("hanes/**", leak_all)]
+        subs += [
+            s["agent-1@R1"].declare_subscriber("hanes/R1/**", mine),
+            s["launcher@R2"].declare_subscriber("hanes/R2/**", r2_control),
+            spy_r2.declare_subscriber("hanes/R2/**", leak_r2),
+            spy_all.declare_subscriber("hanes/**", leak_all),
+        ]
         try:
             token = s["agent-2@R2"].liveliness().declare_token("hanes/R2/alive/2")
             warm_up(s["agent-2@R1"], "hanes/R1/agent/2/hello", [mine])  # R1 works within R1
@@ -332,7 +399,9 @@ def test_run_scoped_identities_cannot_reach_another_run(pki):
             assert [x for x in spy_r2.liveliness().get("hanes/R2/alive/*", timeout=1.0) if x.ok] == []
             # ... and cannot publish into R2, even on its own agent id's keys
             forbidden = ["hanes/R2/agent/1/hello", "hanes/R2/host/1/step", "hanes/R2/control/stop"]
-            assert denied_puts(s["agent-1@R1"], forbidden, "hanes/R1/agent/1/hello", [at_router]) == dict.fromkeys(forbidden, False)
+            assert denied_puts(s["agent-1@R1"], forbidden, "hanes/R1/agent/1/hello", [at_router]) == dict.fromkeys(
+                forbidden, False
+            )
             token.undeclare()
         finally:
             for x in subs:
@@ -356,7 +425,11 @@ def test_make_certs_is_idempotent_and_explains_itself(tmp_path):
     assert oct((d / "agent-1.key").stat().st_mode & 0o777) == "0o600"
     # the router certificate carries the requested addresses
     assert make_certs(d, "--host", "10.1.2.3", "--host", "router.lab", "1").returncode == 0
-    san = subprocess.run(["openssl", "x509", "-in", str(d / "router.pem"), "-noout", "-ext", "subjectAltName"], capture_output=True, text=True).stdout
+    san = subprocess.run(
+        ["openssl", "x509", "-in", str(d / "router.pem"), "-noout", "-ext", "subjectAltName"],
+        capture_output=True,
+        text=True,
+    ).stdout
     assert "10.1.2.3" in san and "router.lab" in san and (d / "ca.pem").read_bytes() == before["ca.pem"]
     bad = make_certs()
     assert bad.returncode == 2 and "usage: deploy/make-certs.sh OUTDIR" in bad.stderr
@@ -366,10 +439,20 @@ def test_make_certs_is_idempotent_and_explains_itself(tmp_path):
 def test_make_configs_takes_the_ids_from_a_scenario(pki, tmp_path):
     out = make_configs(pki / "certs", "--scenario", ROOT / "scenarios" / "pursuit_evasion.toml", "--out", tmp_path)
     assert out.returncode == 0, out.stderr
-    assert {p.name for p in tmp_path.iterdir()} == {f"{n}.json5" for n in ("router", "launcher", "recorder", "agent-p1", "agent-p2", "agent-e1", "agent-e2")}
+    assert {p.name for p in tmp_path.iterdir()} == {
+        f"{n}.json5" for n in ("router", "launcher", "recorder", "agent-p1", "agent-p2", "agent-e1", "agent-e2")
+    }
     assert "no certificate yet for: agent-e1, agent-e2, agent-p1, agent-p2" in out.stderr
     acl = json.loads(zenoh.Config.from_file(str(tmp_path / "router.json5")).get_json("access_control"))
-    assert {s["id"] for s in acl["subjects"]} == {"agent-p1", "agent-p2", "agent-e1", "agent-e2", "recorder", "launcher", "router"}
+    assert {s["id"] for s in acl["subjects"]} == {
+        "agent-p1",
+        "agent-p2",
+        "agent-e1",
+        "agent-e2",
+        "recorder",
+        "launcher",
+        "router",
+    }
     bad = make_configs(pki / "certs", "--agents", "1", "--group", "x=9")
     assert bad.returncode == 2 and "unknown: 9" in bad.stderr
 
@@ -383,12 +466,24 @@ def test_shipped_configs_match_the_generator():
     def norm(cfg: zenoh.Config, *keys: str) -> dict:
         return {k: json.loads(cfg.get_json(k)) for k in keys}
 
-    keys = ("mode", "listen/endpoints", "scouting/multicast/enabled", "scouting/gossip/enabled", "adminspace/enabled", "transport/link", "access_control")
+    keys = (
+        "mode",
+        "listen/endpoints",
+        "scouting/multicast/enabled",
+        "scouting/gossip/enabled",
+        "adminspace/enabled",
+        "transport/link",
+        "access_control",
+    )
     gen = mc.router_config("/etc/hanes/certs", ["tls/0.0.0.0:7447"], mc.access_control(["1", "2", "3", "4"], [], {}))
-    assert norm(zenoh.Config.from_file(str(DEPLOY / "router.json5")), *keys) == norm(zenoh.Config.from_json5(json.dumps(gen)), *keys)
+    assert norm(zenoh.Config.from_file(str(DEPLOY / "router.json5")), *keys) == norm(
+        zenoh.Config.from_json5(json.dumps(gen)), *keys
+    )
     keys = ("mode", "connect/endpoints", "scouting/multicast/enabled", "transport/link")
     gen = mc.client_config("/etc/hanes/certs", "agent-1", ["tls/127.0.0.1:7447"])
-    assert norm(zenoh.Config.from_file(str(DEPLOY / "client.json5")), *keys) == norm(zenoh.Config.from_json5(json.dumps(gen)), *keys)
+    assert norm(zenoh.Config.from_file(str(DEPLOY / "client.json5")), *keys) == norm(
+        zenoh.Config.from_json5(json.dumps(gen)), *keys
+    )
 
 
 # -- (e) a whole run over TLS and ACL ---------------------------------------------------------
@@ -413,7 +508,13 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
     run = "tls" + secrets.token_hex(3)
     sets = ["--set", "t_final=3"]
     hanes = [sys.executable, "-m", "hanes_agents.cli"]
-    sim = subprocess.run([*hanes, "simulate", str(SCENARIO), *sets, "--out", str(tmp_path / "sim")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    sim = subprocess.run(
+        [*hanes, "simulate", str(SCENARIO), *sets, "--out", str(tmp_path / "sim")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert sim.returncode == 0, sim.stderr
     procs: list[subprocess.Popen] = []
     logs = tmp_path / "logs"
@@ -421,7 +522,14 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
 
     def start(name: str, *args: str) -> subprocess.Popen:
         with open(logs / f"{name}.log", "wb") as fh:
-            p = subprocess.Popen([*hanes, *args], stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, start_new_session=True)
+            p = subprocess.Popen(
+                [*hanes, *args],
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                cwd=ROOT,
+                start_new_session=True,
+            )
         procs.append(p)
         return p
 
@@ -432,21 +540,56 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
         port = free_port()
         ep = f"tls/127.0.0.1:{port}"
         ready = tmp_path / "router.ready"
-        router = start("router", "router", "--config", str(cfg / "router.json5"), "--listen", ep, "--ready-file", str(ready))
+        router = start(
+            "router", "router", "--config", str(cfg / "router.json5"), "--listen", ep, "--ready-file", str(ready)
+        )
         deadline = time.monotonic() + 20
         while not ready.exists():
             assert router.poll() is None and time.monotonic() < deadline, log("router")
             time.sleep(0.05)
-        launcher = start("launcher", "run", str(SCENARIO), *sets, "--connect", ep, "--zenoh-config", str(cfg / "launcher.json5"),
-                         "--spawn", "none", "--run", run, "--no-record", "--out", str(tmp_path / "out"), "--quiet", "--timeout", "60")
+        launcher = start(
+            "launcher",
+            "run",
+            str(SCENARIO),
+            *sets,
+            "--connect",
+            ep,
+            "--zenoh-config",
+            str(cfg / "launcher.json5"),
+            "--spawn",
+            "none",
+            "--run",
+            run,
+            "--no-record",
+            "--out",
+            str(tmp_path / "out"),
+            "--quiet",
+            "--timeout",
+            "60",
+        )
         # agents start once the collector listens (its liveliness token), watched with the recorder identity
         with zenoh.open(client_config([ep], file=cfg / "recorder.json5")) as watcher:
             deadline = time.monotonic() + 30
             while not [x for x in watcher.liveliness().get(f"hanes/{run}/alive/launcher", timeout=0.5) if x.ok]:
                 assert launcher.poll() is None and time.monotonic() < deadline, log("launcher")
                 time.sleep(0.1)
-        hosts = [start(f"host-{i}", "host", str(SCENARIO), *sets, "--agents", i, "--run", run, "--connect", ep,
-                       "--zenoh-config", str(cfg / f"agent-{i}.json5")) for i in ("1", "2", "3", "4")]
+        hosts = [
+            start(
+                f"host-{i}",
+                "host",
+                str(SCENARIO),
+                *sets,
+                "--agents",
+                i,
+                "--run",
+                run,
+                "--connect",
+                ep,
+                "--zenoh-config",
+                str(cfg / f"agent-{i}.json5"),
+            )
+            for i in ("1", "2", "3", "4")
+        ]
         assert launcher.wait(timeout=70) == 0, log("launcher") + "".join(log(f"host-{i}") for i in "1234")
         for h in hosts:
             assert h.wait(timeout=20) == 0
@@ -468,6 +611,7 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+
     def leftovers() -> list[str]:  # the router and launcher name tmp_path, the agents the run id
         return _procs_mentioning(str(tmp_path)) + _procs_mentioning(f"--run {run} ")
 
@@ -487,24 +631,73 @@ def test_hanes_run_spawns_each_process_under_its_own_identity(pki, tmp_path):
     ep = f"tls/127.0.0.1:{port}"
     ready = tmp_path / "router.ready"
     with open(tmp_path / "router.log", "wb") as fh:
-        router = subprocess.Popen([*hanes, "router", "--config", str(cfg / "router.json5"), "--listen", ep, "--ready-file", str(ready)],
-                                  stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
+        router = subprocess.Popen(
+            [*hanes, "router", "--config", str(cfg / "router.json5"), "--listen", ep, "--ready-file", str(ready)],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            start_new_session=True,
+        )
     try:
         deadline = time.monotonic() + 20
         while not ready.exists():
             assert router.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
-        run = subprocess.run([*hanes, "run", str(SCENARIO), *sets, "--connect", ep, "--zenoh-config", str(cfg / "{cn}.json5"),
-                              "--out", str(tmp_path / "out"), "--quiet", "--timeout", "60"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        run = subprocess.run(
+            [
+                *hanes,
+                "run",
+                str(SCENARIO),
+                *sets,
+                "--connect",
+                ep,
+                "--zenoh-config",
+                str(cfg / "{cn}.json5"),
+                "--out",
+                str(tmp_path / "out"),
+                "--quiet",
+                "--timeout",
+                "60",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=ROOT,
+        )
         assert run.returncode == 0, run.stderr
         m = json.loads((tmp_path / "out" / "metrics.json").read_text())
         assert m["complete"] and m["processes"] == 4 and m["recorder"]["missing"] == 0
-        sim = subprocess.run([*hanes, "simulate", str(SCENARIO), *sets, "--out", str(tmp_path / "sim")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        sim = subprocess.run(
+            [*hanes, "simulate", str(SCENARIO), *sets, "--out", str(tmp_path / "sim")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=ROOT,
+        )
         assert sim.returncode == 0
-        assert np.array_equal(np.load(tmp_path / "out" / "trajectory.npz")["x"], np.load(tmp_path / "sim" / "trajectory.npz")["x"])
+        assert np.array_equal(
+            np.load(tmp_path / "out" / "trajectory.npz")["x"], np.load(tmp_path / "sim" / "trajectory.npz")["x"]
+        )
         # one placeholder too many is a clear error, not a hang
-        bad = subprocess.run([*hanes, "run", str(SCENARIO), *sets, "--connect", ep, "--zenoh-config", str(cfg / "{cn}-nope.json5"),
-                              "--out", str(tmp_path / "bad"), "--quiet"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+        bad = subprocess.run(
+            [
+                *hanes,
+                "run",
+                str(SCENARIO),
+                *sets,
+                "--connect",
+                ep,
+                "--zenoh-config",
+                str(cfg / "{cn}-nope.json5"),
+                "--out",
+                str(tmp_path / "bad"),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+        )
         assert bad.returncode == 1 and "launcher-nope.json5: no such Zenoh config" in bad.stderr
     finally:
         if router.poll() is None:

@@ -29,7 +29,19 @@ def test_pursuit_evasion_realtime(tmp_path):
 
 def test_leader_follower_realtime_faster_than_wall_clock(tmp_path):
     out = tmp_path / "lf"
-    run = hanes("run", "scenarios/leader_follower.toml", "--mode", "realtime", "--time-scale", "0.5", "--set", "t_final=10.0", "--out", str(out), "--quiet")
+    run = hanes(
+        "run",
+        "scenarios/leader_follower.toml",
+        "--mode",
+        "realtime",
+        "--time-scale",
+        "0.5",
+        "--set",
+        "t_final=10.0",
+        "--out",
+        str(out),
+        "--quiet",
+    )
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]  # the scheduled leader jump

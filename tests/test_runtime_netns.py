@@ -83,8 +83,13 @@ def test_run_across_namespaces_equals_simulate(lab, tmp_path):
 
     # the reference, single process, in the test's own namespace (no network), meanwhile
     sim_dir = tmp_path / "sim"
-    sim = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "simulate", SCENARIO, *SETS, "--out", str(sim_dir)], cwd=REPO,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "hanes_agents.cli", "simulate", SCENARIO, *SETS, "--out", str(sim_dir)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         # the isolation is real: a leaf has a route to its own link only
         assert lab.run_in(A, "ip", "route", "get", lab.leaf_addr(B)).returncode != 0
@@ -99,9 +104,38 @@ def test_run_across_namespaces_equals_simulate(lab, tmp_path):
         ep_c = f"tcp/{lab.hub_addr(C)}:{PORT}"
         rrd = tmp_path / "run.rrd"
         out = tmp_path / "run"
-        recorder = lab.hanes("recorder", C, "record", SCENARIO, *SETS, "--run", run, "--out", str(rrd), "--connect", ep_c, "--timeout", "120")
-        launcher = lab.hanes("launcher", C, "run", SCENARIO, *SETS, "--connect", ep_c, "--run", run, "--spawn", "none", "--out", str(out),
-                             "--no-record", "--quiet")
+        recorder = lab.hanes(
+            "recorder",
+            C,
+            "record",
+            SCENARIO,
+            *SETS,
+            "--run",
+            run,
+            "--out",
+            str(rrd),
+            "--connect",
+            ep_c,
+            "--timeout",
+            "120",
+        )
+        launcher = lab.hanes(
+            "launcher",
+            C,
+            "run",
+            SCENARIO,
+            *SETS,
+            "--connect",
+            ep_c,
+            "--run",
+            run,
+            "--spawn",
+            "none",
+            "--out",
+            str(out),
+            "--no-record",
+            "--quiet",
+        )
         # the agents do not wait for the collectors: start them once launcher and recorder
         # are subscribed (each declares its token after its subscribers)
         probe = wait_alive(lab, C, ep_c, run, ["launcher", "recorder"])
@@ -111,8 +145,20 @@ def test_run_across_namespaces_equals_simulate(lab, tmp_path):
         before = {ns: lab.counters(ns, "eth0") for ns in (A, B, C)}
         t_run = time.monotonic()
         hosts = [
-            lab.hanes(f"host-{ns[-1]}", ns, "host", SCENARIO, *SETS, "--agents", agents, "--run", run,
-                      "--connect", f"tcp/{lab.hub_addr(ns)}:{PORT}", "--telemetry")
+            lab.hanes(
+                f"host-{ns[-1]}",
+                ns,
+                "host",
+                SCENARIO,
+                *SETS,
+                "--agents",
+                agents,
+                "--run",
+                run,
+                "--connect",
+                f"tcp/{lab.hub_addr(ns)}:{PORT}",
+                "--telemetry",
+            )
             for ns, agents in ((A, "1,2"), (B, "3,4"))
         ]
         # the router's view while the run is under way: connections from every namespace
@@ -175,8 +221,12 @@ def test_run_across_namespaces_equals_simulate(lab, tmp_path):
         assert router.popen.wait(timeout=10) == 0, lab.tails()
         assert hanes_procs(run) == []
         timings["total"] = time.monotonic() - t0
-        print(f"\nnetns run {run}: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + f"; bytes (rx, tx) per leaf: {moved}"
-              f"; router connections seen: {sorted(seen)}; launcher {m['steps_per_s']:.0f} steps/s")
+        print(
+            f"\nnetns run {run}: "
+            + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
+            + f"; bytes (rx, tx) per leaf: {moved}"
+            f"; router connections seen: {sorted(seen)}; launcher {m['steps_per_s']:.0f} steps/s"
+        )
     finally:
         if sim.poll() is None:
             sim.kill()

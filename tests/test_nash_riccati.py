@@ -42,7 +42,9 @@ def rel(X, Y):
     return np.linalg.norm(X - Y) / max(1.0, np.linalg.norm(Y))
 
 
-@pytest.mark.parametrize("a,b,q,r", [(-1.0, 1.0, 1.0, 1.0), (2.0, 0.5, 3.0, 0.2), (0.0, 1.0, 1.0, 1.0), (-3.0, 2.0, 0.1, 5.0)])
+@pytest.mark.parametrize(
+    "a,b,q,r", [(-1.0, 1.0, 1.0, 1.0), (2.0, 0.5, 3.0, 0.2), (0.0, 1.0, 1.0, 1.0), (-3.0, 2.0, 0.1, 5.0)]
+)
 def test_scalar_closed_form_every_method(a, b, q, r):
     A, B, Q, R = (np.array([[v]]) for v in (a, b, q, r))
     p = scalar_lqr(a, b, q, r)

@@ -42,8 +42,12 @@ def test_partition_splits_the_graph_and_heals(tmp_path):
     assert max_diff(tmp_path / "sim", tmp_path / "run") == 0.0
     ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     mr = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {k: ms["messages"][k] for k in ("sent", "delivered", "dropped")}
-    assert [(s["agent"], s["step"], s["mode_after"]) for s in mr["mode_switches"]] == [(s["agent"], s["step"], s["mode_after"]) for s in ms["mode_switches"]]
+    assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {
+        k: ms["messages"][k] for k in ("sent", "delivered", "dropped")
+    }
+    assert [(s["agent"], s["step"], s["mode_after"]) for s in mr["mode_switches"]] == [
+        (s["agent"], s["step"], s["mode_after"]) for s in ms["mode_switches"]
+    ]
     sc = load_scenario(PARTITION)
     silence = round(sc.emergency.silence / sc.dt)
     start, end = 400, 800  # the partition: t = 4 s .. 8 s
@@ -73,8 +77,16 @@ def test_partition_splits_the_graph_and_heals(tmp_path):
     assert len(rec.graph("/comm", step=0)[1]) == 8 and len(rec.graph("/comm", step=600)[1]) == 4
     texts = [t for _, t in rec.texts("/events")]
     assert sum(t.startswith("fault what=outage") for t in texts) == 2 and sum(t.startswith("mode ") for t in texts) == 4
-    assert rec.blueprint_views() == ["Communication graph", "Controls u", "Errors e", "Events", "Link states (0 up, 1 lossy, 2 down)",
-                                     "Modes (1 = emergency)", "States x", "Value functions V"]
+    assert rec.blueprint_views() == [
+        "Communication graph",
+        "Controls u",
+        "Errors e",
+        "Events",
+        "Link states (0 up, 1 lossy, 2 down)",
+        "Modes (1 = emergency)",
+        "States x",
+        "Value functions V",
+    ]
     rep = json.loads(hanes("report", str(tmp_path / "run" / "run.rrd"), "--json").stdout)
     assert rep["mode_switch_count"] == 4 and rep["t_conv"] == mr["t_conv"]
     assert wait_no_hosts() == []

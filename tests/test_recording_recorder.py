@@ -18,7 +18,9 @@ from hanes_agents.recording import read_rrd
 def test_recorded_run_holds_every_sample(tmp_path):
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
-    run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "faults.default.loss=0.2")  # records by default
+    run = hanes(
+        "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "faults.default.loss=0.2"
+    )  # records by default
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["recorder"]["missing"] == 0 and m["recorder"]["received"] > 0
@@ -53,7 +55,9 @@ def test_recorded_run_holds_every_sample(tmp_path):
     r = json.loads(rep.stdout)
     for key in ("t_conv", "e_final", "jumps", "jump_count"):
         assert r[key] == m[key]
-    assert {k: r["messages"][k] for k in ("sent", "delivered", "dropped")} == {k: m["messages"][k] for k in ("sent", "delivered", "dropped")}
+    assert {k: r["messages"][k] for k in ("sent", "delivered", "dropped")} == {
+        k: m["messages"][k] for k in ("sent", "delivered", "dropped")
+    }
     assert r["recorder"]["missing"] == 0 and r["complete"]
 
 
@@ -69,7 +73,16 @@ def _run_and_kill_recorder(out, t_final, min_bytes):
 
     Returns (launcher process, the recorder's command line) with the launcher still running.
     """
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hanes_agents.cli",
+        "run",
+        "scenarios/leader_follower.toml",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled"]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rrd = out / "run.rrd"
@@ -124,7 +137,9 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     try:
         # long enough that the agents (whose caches the new recorder reads) outlive its start-up
         launcher, argv = _run_and_kill_recorder(out, 100, 100_000)
-        second = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # same run, same file
+        second = subprocess.Popen(
+            argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )  # same run, same file
         _, lerr = launcher.communicate(timeout=120)
         _, err = second.communicate(timeout=120)
     finally:
@@ -147,8 +162,24 @@ def test_serve_web_viewer_on_loopback_only(tmp_path):
     import urllib.request
 
     out = tmp_path / "lf"
-    p = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out), "--serve", "--quiet",
-                          "--set", "t_final=40"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hanes_agents.cli",
+            "run",
+            "scenarios/leader_follower.toml",
+            "--out",
+            str(out),
+            "--serve",
+            "--quiet",
+            "--set",
+            "t_final=40",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         url_file = out / "run.rrd.viewer-url"
         deadline = time.monotonic() + 60
@@ -166,5 +197,8 @@ def test_serve_web_viewer_on_loopback_only(tmp_path):
         _reap(p)
     assert p.returncode == 0, err
     assert read_rrd(out / "run.rrd").has_footer  # the file sink is not disturbed by the viewer sink
-    assert subprocess.run(["pgrep", "-f", f"rerun --bind 127.0.0.1 --port {grpc_port}"], capture_output=True).returncode == 1  # the viewer was stopped
+    assert (
+        subprocess.run(["pgrep", "-f", f"rerun --bind 127.0.0.1 --port {grpc_port}"], capture_output=True).returncode
+        == 1
+    )  # the viewer was stopped
     assert wait_no_hosts() == []

@@ -42,8 +42,15 @@ def _synthetic_run():
     for c, (s, agent) in enumerate(zip(JUMP_STEPS, (0, 2)), start=1):
         j[s:] = c
         jumps.append(
-            dict(agent=IDS[agent], t=float(t[s]), step=s, j=c,
-                 x_before=x[s - 1, agent].copy(), x_after=x[s, agent].copy(), reason=f"reset{c}")
+            dict(
+                agent=IDS[agent],
+                t=float(t[s]),
+                step=s,
+                j=c,
+                x_before=x[s - 1, agent].copy(),
+                x_after=x[s, agent].copy(),
+                reason=f"reset{c}",
+            )
         )
     adjacency = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=float)  # path 1 - p2 - p3
     return dict(t=t, x=x, u=u, e=e, V=V, j=j, jumps=jumps, adjacency=adjacency)
@@ -53,8 +60,19 @@ def _synthetic_run():
 def run(tmp_path_factory):
     data = _synthetic_run()
     path = tmp_path_factory.mktemp("rrd") / "run.rrd"
-    write_trajectory(path, data["t"], data["x"], data["u"], data["e"], data["V"], data["j"],
-                     data["jumps"], IDS, data["adjacency"], recording_id="run-under-test")
+    write_trajectory(
+        path,
+        data["t"],
+        data["x"],
+        data["u"],
+        data["e"],
+        data["V"],
+        data["j"],
+        data["jumps"],
+        IDS,
+        data["adjacency"],
+        recording_id="run-under-test",
+    )
     return path, data, read_rrd(path)
 
 

@@ -61,13 +61,32 @@ def partitioned(sc, parts):
     "path, overrides",
     [
         ("scenarios/leader_follower.toml", []),
-        ("scenarios/leader_follower.toml", ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"]),
+        (
+            "scenarios/leader_follower.toml",
+            ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"],
+        ),
         ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
         ("scenarios/leader_follower.toml", ["game.gain_source=critic", "t_final=5.0"]),
-        ("scenarios/leader_follower.toml", ["faults.default.jitter=2.5", "faults.default.delay=2", "faults.default.duplicate=0.3",
-                                            "faults.default.reorder=0.2", "t_final=6.0"]),
-        ("scenarios/leader_follower.toml", ["faults.default.burst.p=0.05", "faults.default.burst.r=0.3", "faults.default.jitter=1.5",
-                                            "faults.default.jitter_dist=normal", "t_final=6.0"]),
+        (
+            "scenarios/leader_follower.toml",
+            [
+                "faults.default.jitter=2.5",
+                "faults.default.delay=2",
+                "faults.default.duplicate=0.3",
+                "faults.default.reorder=0.2",
+                "t_final=6.0",
+            ],
+        ),
+        (
+            "scenarios/leader_follower.toml",
+            [
+                "faults.default.burst.p=0.05",
+                "faults.default.burst.r=0.3",
+                "faults.default.jitter=1.5",
+                "faults.default.jitter_dist=normal",
+                "t_final=6.0",
+            ],
+        ),
         ("scenarios/leader_follower_partition.toml", []),
     ],
 )

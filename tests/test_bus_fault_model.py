@@ -18,6 +18,7 @@ from hanes_bus.faults import (
     lockstep_steps,
 )
 from hanes_bus.link import LinkLayer
+from hanes_bus.seeded import uniform
 
 STEPS = np.arange(200_000)
 
@@ -121,3 +122,43 @@ def test_parameters_are_validated():
         GilbertElliott(p=0.1, r=0.0)
     with pytest.raises(ValueError):
         LinkFault(duplicate=2.0)
+
+
+def test_uniform_is_a_pure_function_of_its_keys():
+    u = uniform(3, 1, np.arange(1000), 2, 5)
+    assert np.array_equal(u, uniform(3, 1, np.arange(1000), 2, 5))
+    assert all(uniform(3, 1, k, 2, 5) == u[k] for k in (0, 17, 999))  # order and batching do not matter
+    assert u.min() >= 0.0 and u.max() < 1.0
+
+
+def test_bernoulli_loss_rate_within_binomial_tolerance():
+    n, p = 200_000, 0.3
+    rate = dropped(11, 2, 5, np.arange(n), p).mean()
+    assert abs(rate - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert not dropped(11, 2, 5, np.arange(1000), 0.0).any()
+    assert dropped(11, 2, 5, np.arange(1000), 1.0).all()
+
+
+def test_links_are_independent_streams():
+    a = dropped(1, 0, 1, np.arange(5000), 0.5)
+    b = dropped(1, 1, 0, np.arange(5000), 0.5)
+    assert 0.4 < np.mean(a == b) < 0.6  # asymmetric links are not correlated
+
+
+def test_fault_model_defaults_and_overrides():
+    fm = FaultModel(default=LinkFault(delay=2, loss=0.1), overrides={(0, 1): LinkFault(delay=5)})
+    assert fm.link(0, 1) == LinkFault(delay=5, loss=0.0)
+    assert fm.link(1, 0) == LinkFault(delay=2, loss=0.1)
+    assert not fm.is_perfect and FaultModel().is_perfect
+    with pytest.raises(ValueError):
+        LinkFault(delay=-1)
+    with pytest.raises(ValueError):
+        LinkFault(loss=1.5)
+
+
+def test_bus_does_not_import_the_control_side():
+    import subprocess
+    import sys
+
+    code = "import sys, hanes_bus.faults, hanes_bus.seeded; sys.exit(any(m.startswith('hanes_agents') for m in sys.modules))"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

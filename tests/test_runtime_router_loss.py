@@ -20,8 +20,13 @@ from hanes_bus.session import free_port
 
 
 def _router(ep: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "router", "--listen", ep],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "hanes_agents.cli", "router", "--listen", ep],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
@@ -36,9 +41,30 @@ def _run_and_kill_router(tmp_path, restart_after: float | None):
     run = second = None
     try:
         time.sleep(1.0)
-        run = subprocess.Popen([sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--set", "t_final=10",
-                                "--mode", "realtime", "--connect", ep, "--out", str(tmp_path / "run"), "--quiet", "--no-record",
-                                "--router-grace", "4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        run = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hanes_agents.cli",
+                "run",
+                "scenarios/leader_follower.toml",
+                "--set",
+                "t_final=10",
+                "--mode",
+                "realtime",
+                "--connect",
+                ep,
+                "--out",
+                str(tmp_path / "run"),
+                "--quiet",
+                "--no-record",
+                "--router-grace",
+                "4",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         time.sleep(6.0)  # handshake and gains take about 2 s; then some 4 s of the run
         _kill(router)
         t_kill = time.monotonic()

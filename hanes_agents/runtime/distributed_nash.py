@@ -1,0 +1,81 @@
+"""The Nash phase of an agent process: every process computes the gains of its own agents.
+
+Mixed into :class:`hanes_agents.runtime.host.Host`.  Solvers that need only the scenario
+run locally in every process (all get the same gains).  The ``coupled`` solver iterates
+over the bus instead: each round, every process updates the Riccati solutions of its own
+agents from its neighbours' last ones (:func:`hanes_agents.nash.coupled_sweep`) and
+publishes them, until the largest change is below the tolerance.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hanes_agents.nash import (
+    Coupling,
+    Monitor,
+    Strategy,
+    coupled_residuals,
+    coupled_sweep,
+    decoupled_riccati,
+    graphical_game,
+    local_gains,
+    solve,
+)
+
+
+class DistributedNash:
+    async def _nash(self) -> Strategy:
+        sc = self.sc
+        if sc.game.solver == "coupled" and sc.game.gain_source == "solver":
+            return await self._coupled()
+        return solve(sc, eigenvalues=False)
+
+    async def _coupled(self) -> Strategy:
+        sc, cfg = self.sc, self.sc.game.coupled
+        t0 = time.perf_counter()
+        game = graphical_game(sc)
+        coupling = Coupling(game)
+        rows = np.asarray(self.idx)
+        P = decoupled_riccati(game).P  # round 0: every host computes all of it, identically
+        P_ric = P.copy()
+        needed = sorted({j for i in self.idx for j in self.in_nb[i]} - self.hosted)
+        others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
+        monitor = Monitor(
+            "coupled iteration (distributed)",
+            cfg.tol,
+            hint=f"try a smaller game.coupled.relaxation (now {cfg.relaxation:g})",
+        )
+        for r in range(1, cfg.max_iter + 1):
+            P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
+            P_ric[rows] = P_ric_rows
+            for q, i in enumerate(self.idx):
+                self._send(sc.agents[i].id, "nash", "nash", 0, {"round": r, "P": P_new[q], "delta": float(delta[q])})
+            await self._wait(
+                lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout
+            )
+            P[rows] = P_new
+            for j in needed:
+                P[j] = self.peers[sc.agents[j].id].nash[r][0]
+            worst = max([float(delta.max(initial=0.0))] + [self.peers[a].nash[r][1] for a in others])
+            for a in others:  # keep memory flat over hundreds of rounds
+                self.peers[a].nash.pop(r - 1, None)
+            if monitor.record(r, worst):
+                break
+        else:
+            raise monitor.not_converged(cfg.max_iter)
+        K = local_gains(game, P)
+        res = coupled_residuals(game, P)[rows]
+        return Strategy(
+            "coupled",
+            True,
+            K,
+            P,
+            float(res.max()),
+            r,
+            np.array([]),
+            time.perf_counter() - t0,
+            {"distributed": True, "contraction": monitor.contraction},
+        )
