@@ -233,7 +233,7 @@ def measure(
         rec = read_rrd(out / "run.rrd")
         steps, _ = rec.scalars(f"/agents/{NEIGHBOUR}/mode")
         wall = rec.index(f"/agents/{NEIGHBOUR}/mode", "wall_time")
-        table_ = dict(zip(steps.tolist(), wall.tolist()))
+        table_ = dict(zip(steps.tolist(), wall.tolist(), strict=True))
         wall_of = table_.get
     early = [
         s["step"] for s in m["mode_switches"] if s["agent"] == NEIGHBOUR and FAULTED in s["lost"] and s["step"] < k_f
@@ -269,9 +269,8 @@ def measure(
             r.peak = float(np.nanmax(dev[k_b:]))
     elif det is not None:
         r.notes.append(f"agent {FAULTED} not back before the end")
-    if case.fault == "pause" and case.mode == "realtime":
-        if np.all(z["x"][k_f, int(FAULTED) - 1] == 0):
-            r.notes.append(f"x[{k_f}] of agent {FAULTED} is 0 (the paused tick has no row)")
+    if case.fault == "pause" and case.mode == "realtime" and np.all(z["x"][k_f, int(FAULTED) - 1] == 0):
+        r.notes.append(f"x[{k_f}] of agent {FAULTED} is 0 (the paused tick has no row)")
     if case.fault == "restart" and back is not None:
         gap = np.flatnonzero(np.isnan(z["x"][:, int(FAULTED) - 1, 0]))
         others = np.isnan(e[:, [0, 1]]).any(axis=1).sum()
@@ -300,7 +299,7 @@ def stat(vals: list, fmt: str = "{:.3f}") -> str:
 
 
 def table(rows: list[list[str]], head: list[str]) -> str:
-    w = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    w = [max(len(r[i]) for r in [*rows, head]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w)] + [line(r) for r in rows])
 

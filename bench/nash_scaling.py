@@ -93,7 +93,7 @@ def best_of(fn, repeats: int) -> tuple[float, object]:
 
 
 def slope(Ns, ts) -> float:
-    pts = [(math.log(n), math.log(t)) for n, t in zip(Ns, ts) if t is not None and t > 0]
+    pts = [(math.log(n), math.log(t)) for n, t in zip(Ns, ts, strict=True) if t is not None and t > 0]
     if len(pts) < 2:
         return float("nan")
     x, y = np.array(pts).T
@@ -104,11 +104,15 @@ def run(max_n: int, repeats: int, budget: float) -> str:
     c = CoupledSolver()
     Ns = [4 * 2**k for k in range(int(math.log2(max_n // 4)) + 1)]
     lines = [
-        f"A = {A.tolist()}, B = {B.tolist()}, Q = I, R = 1; coupled: relaxation {c.relaxation}, tol {c.tol:g}; "
-        f"best of {repeats}; exact budget {budget:g} s",
+        (
+            f"A = {A.tolist()}, B = {B.tolist()}, Q = I, R = 1; coupled: relaxation {c.relaxation}, tol {c.tol:g}; "
+            f"best of {repeats}; exact budget {budget:g} s"
+        ),
         "",
-        f"{'graph':<7} {'N':>5} {'edges':>6} | {'decoupled ms':>12} | {'coupled ms':>10} {'it':>4} {'rho':>5} {'resid':>8} | "
-        f"{'exact ms':>10} {'it':>3} {'resid':>8}",
+        (
+            f"{'graph':<7} {'N':>5} {'edges':>6} | {'decoupled ms':>12} | {'coupled ms':>10} {'it':>4} {'rho':>5} {'resid':>8} | "
+            f"{'exact ms':>10} {'it':>3} {'resid':>8}"
+        ),
         "-" * 100,
     ]
     summary = []
@@ -118,10 +122,10 @@ def run(max_n: int, repeats: int, budget: float) -> str:
         for N in Ns:
             game = make_game(build(N))
             edges = int(np.count_nonzero(game.M) - N)
-            t_d, _ = best_of(lambda: solve_decoupled(game, eigenvalues=False), repeats)
+            t_d, _ = best_of(lambda game=game: solve_decoupled(game, eigenvalues=False), repeats)
             try:
                 t_c, sc = best_of(
-                    lambda: solve_coupled(
+                    lambda game=game: solve_coupled(
                         game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=False
                     ),
                     repeats,
@@ -143,7 +147,7 @@ def run(max_n: int, repeats: int, budget: float) -> str:
                     ex = f"skip (~{predicted:.0f} s)"
                 else:
                     reps = repeats if predicted < 1.0 else 1
-                    t_e, se = best_of(lambda: solve_exact(game, eigenvalues=False), reps)
+                    t_e, se = best_of(lambda game=game: solve_exact(game, eigenvalues=False), reps)
                     te.append(t_e)
                     Ne.append(N)
                     ex = f"{t_e * 1e3:10.1f} {se.iterations:3d} {se.residual:8.1e}"
@@ -156,7 +160,7 @@ def run(max_n: int, repeats: int, budget: float) -> str:
             + (f"; exact impractical from N = {exact_stop[0]} (predicted {exact_stop[1]:.0f} s)" if exact_stop else "")
         )
         lines.append("-" * 100)
-    return "\n".join(lines + [""] + summary)
+    return "\n".join([*lines, "", *summary])
 
 
 def main(argv=None) -> int:

@@ -57,7 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hanes_agents.nash import solve  # noqa: E402
-from hanes_agents.results import metrics as metrics_mod
+from hanes_agents.results import metrics as metrics_mod  # noqa: E402
 from hanes_agents.scenario import (  # noqa: E402
     load_scenario,
     load_scenario_text,
@@ -127,7 +127,7 @@ def simulate_point(source: tuple[str, str], p: dict, keep: bool = False):
     res = simulate(sc, solve(sc) if keep else strategy_for(source, sc))
     s = metrics_mod.summarise(res.t, res.e_true, sc.tolerance)
     norms = np.linalg.norm(res.e_true.reshape(len(res.t), -1), axis=1)
-    k0 = int(math.floor((1.0 - TAIL) * len(res.t)))
+    k0 = math.floor((1.0 - TAIL) * len(res.t))
     out = {
         **p,
         "e_final": s["e_final"],
@@ -220,7 +220,7 @@ def line(r: dict, base: dict, mark: str = "") -> str:
     )
 
 
-def summary(name: str, rows: list[dict], g: dict) -> list[tuple[str, dict | None]]:
+def summary(name: str, rows: list[dict]) -> list[tuple[str, dict | None]]:
     base = rows[0]
     print(f"\n=== {name}: matched points (fewest messages among grid points meeting the criterion)")
     print(HEAD)
@@ -238,7 +238,7 @@ def summary(name: str, rows: list[dict], g: dict) -> list[tuple[str, dict | None
     if len(base["per_agent"]) <= 8:
         print("broadcasts per agent (agents " + " ".join(f"{a:>5s}" for a in base["per_agent"]) + "):")
         seen = set()
-        for key, r in [("baseline", base)] + picks:
+        for _label, r in [("baseline", base), *picks]:
             if r is not None and params(r) not in seen:
                 seen.add(params(r))
                 print(f"  {r['rule']:9s} {params(r):32s} " + " ".join(f"{v:5d}" for v in r["per_agent"].values()))
@@ -450,7 +450,7 @@ def main() -> None:
 
     picks = {}
     for name, rows in by.items():
-        picks[name] = summary(name, rows, g)
+        picks[name] = summary(name, rows)
     for name, rows in by.items():
         tradeoff(name, rows, g)
 

@@ -107,10 +107,10 @@ def access_control(agents: list[str], runs: list[str], groups: dict[str, list[st
                 f"host-{name}{sfx}", common + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")]
             )
         rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))
-        identity(f"recorder{sfx}", common + [f"recorder{sfx}-token"])
+        identity(f"recorder{sfx}", [*common, f"recorder{sfx}-token"])
         rules.append(rule(f"launcher{sfx}-write", ["put"], [f"{ns}/control/**"]))
         rules.append(rule(f"launcher{sfx}-token", ["liveliness_token"], [f"{ns}/alive/launcher"]))
-        identity(f"launcher{sfx}", common + [f"launcher{sfx}-write", f"launcher{sfx}-token"])
+        identity(f"launcher{sfx}", [*common, f"launcher{sfx}-write", f"launcher{sfx}-token"])
     # other routers (a router's certificate has CN "router"): relay everything of HANES
     rules.append(rule("router", ALL_MESSAGES, ["hanes/**", "hanes/*/*/*/*/@adv/**"], flows=("ingress", "egress")))
     identity("router", ["router"])

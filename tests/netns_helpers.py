@@ -14,6 +14,7 @@ Every process is started in its own process group and is stopped by its group id
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -165,10 +166,8 @@ class Lab:
                 _killpg(p.popen.pid, signal.SIGTERM)
         deadline = time.monotonic() + grace
         for p in self.procs:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
         for p in self.procs:
             if p.popen.poll() is None:
                 _killpg(p.popen.pid, signal.SIGKILL)
@@ -199,10 +198,8 @@ class Lab:
 
 
 def _killpg(pgid: int, sig: int) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(pgid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 # A liveliness probe, run inside a namespace: waits until every wanted token of the run is up.

@@ -39,7 +39,7 @@ def partitioned(sc, parts):
             bc = g.broadcast(k)
             for r, i in enumerate(g.idx):
                 states[int(i)] = g.x[r].copy() if bc[r] else None
-        for s_, d_ in zip(src, dst):
+        for s_, d_ in zip(src, dst, strict=True):
             fate = layer.decide(int(s_), int(d_), k, count=states[int(s_)] is not None)
             for when in fate.arrivals:
                 queue[when].append((int(s_), int(d_), k, states[int(s_)]))

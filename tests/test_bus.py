@@ -337,7 +337,7 @@ def test_async_inbox_delivers_in_order(open_client):
             await asyncio.sleep(0.002)
         caller = threading.get_ident()
         threads = set()
-        sub2 = sub_s.declare_subscriber(keys.agents("step"), lambda s: threads.add(threading.get_ident()))
+        sub2 = sub_s.declare_subscriber(keys.agents("step"), lambda _s: threads.add(threading.get_ident()))
         # Publish from another thread so the loop is free to receive meanwhile.
         t = threading.Thread(target=lambda: [pub.put(encode("step", "3", k, k, 0.0, {})) for k in range(n)])
         t.start()
@@ -442,7 +442,7 @@ def _watch(session, keys):
 def test_liveliness_of_a_killed_process(open_client, spawn_agent):
     keys = RunKeys("live")
     s = open_client()
-    sub, events, wait_event = _watch(s, keys)
+    sub, _events, wait_event = _watch(s, keys)
     p = spawn_agent("live", "7")
     assert wait_event(("7", True))
     # a liveliness query can miss a token that was declared a moment ago under load: ask again
@@ -471,7 +471,7 @@ def test_liveliness_history_undeclare_and_other_runs(open_client, spawn_agent):
 def test_liveliness_lease_of_a_stopped_process(open_client, spawn_agent):
     keys = RunKeys("live3")
     s = open_client()
-    sub, events, wait_event = _watch(s, keys)
+    sub, _events, wait_event = _watch(s, keys)
     p = spawn_agent("live3", "9", lease=300)
     assert wait_event(("9", True))
     t0 = time.monotonic()
@@ -501,7 +501,7 @@ def test_link_layer_matches_shared_fault_decisions():
         want = faults.LinkFates(seed, fm, src, dst).fates(steps)
         got = [ll.decide(src, dst, int(s)) for s in steps]
         assert [g.dropped for g in got] == want.lost.tolist()
-        for s, g in zip(steps, got):  # scalar calls agree with the vector, across block boundaries
+        for s, g in zip(steps, got, strict=True):  # scalar calls agree with the vector, across block boundaries
             if not g.dropped:
                 assert g.arrivals[0] == s + faults.lockstep_steps(want.delay[s]) and g.delays[0] == want.delay[s]
                 assert len(g.arrivals) == 1 + (not np.isnan(want.copy_delay[s]))

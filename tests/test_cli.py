@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ def test_help_lists_the_commands():
     ],
 )
 def test_bad_scenario_is_one_line_exit_2(tmp_path, edit, field):
-    text = open("scenarios/leader_follower.toml").read()
+    text = Path("scenarios/leader_follower.toml").read_text()
     assert edit[0] in text
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace(edit[0], edit[1], 1))

@@ -173,7 +173,7 @@ def test_non_stabilisable_agents_raise():
         leaders=np.array([True]),
     )
     for solver in (solve_decoupled, solve_coupled, solve_exact):
-        with pytest.raises(NoStabilisingSolution, match="agent 0.*not stabilisable"):
+        with pytest.raises(NoStabilisingSolution, match=r"agent 0.*not stabilisable"):
             solver(game)
     with pytest.raises(ValueError, match="agent 1 has s_i"):
         scalar_game([[0, 0], [0, 0]], [1, 0], [True, False])  # agent 1 hears nobody and is not pinned
@@ -466,7 +466,7 @@ def test_compare_report_leader_follower():
     sc = load_scenario("scenarios/leader_follower.toml")
     res = compare(sc)
     assert list(res["solvers"]) == ["decoupled", "coupled", "exact", "fixed"]
-    for name, entry in res["solvers"].items():
+    for entry in res["solvers"].values():
         assert entry["ok"], entry["error"]
         assert entry["wall_s"] >= 0 and len(entry["gaps"]) == 4 and len(entry["eigenvalues"]) == 4
         assert all(g["abs"] >= -1e-9 for g in entry["gaps"])

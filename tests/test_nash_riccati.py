@@ -61,7 +61,7 @@ def test_scalar_closed_form_every_method(a, b, q, r):
 def test_methods_agree_on_random_systems(n, m):
     rng = np.random.default_rng(100 + 10 * n + m)
     systems = [random_system(rng, n, m) for _ in range(5)]
-    A, B, Q, R = (np.array(x) for x in zip(*systems))
+    A, B, Q, R = (np.array(x) for x in zip(*systems, strict=True))
     batch = care_batch(A, B, Q, R)  # n = 8 exercises the loop fallback
     assert batch.P.shape == (5, n, n) and batch.K.shape == (5, m, n)
     assert np.all(batch.residual <= TOL)
@@ -119,7 +119,7 @@ def test_verification_rejects_a_non_stabilising_answer(monkeypatch):
     # scipy may silently return a wrong branch: simulate it with the anti-stabilising root.
     a, b, q, r = 1.0, 1.0, 1.0, 1.0
     p_anti = r * (a - math.sqrt(a * a + b * b * q / r)) / (b * b)
-    monkeypatch.setattr(sla, "solve_continuous_are", lambda *args, **kw: np.array([[p_anti]]))
+    monkeypatch.setattr(sla, "solve_continuous_are", lambda *_args, **_kw: np.array([[p_anti]]))
     with pytest.raises(NoStabilisingSolution, match=r"agent 0: closed loop has eigenvalue \+1\.41421"):
         care([[a]], [[b]], [[q]], [[r]], label="agent 0", require_psd=False)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -39,21 +40,21 @@ def _synthetic_run():
     V = rng.standard_normal((K, N))
     j = np.zeros(K, dtype=np.int64)
     jumps = []
-    for c, (s, agent) in enumerate(zip(JUMP_STEPS, (0, 2)), start=1):
+    for c, (s, agent) in enumerate(zip(JUMP_STEPS, (0, 2), strict=True), start=1):
         j[s:] = c
         jumps.append(
-            dict(
-                agent=IDS[agent],
-                t=float(t[s]),
-                step=s,
-                j=c,
-                x_before=x[s - 1, agent].copy(),
-                x_after=x[s, agent].copy(),
-                reason=f"reset{c}",
-            )
+            {
+                "agent": IDS[agent],
+                "t": float(t[s]),
+                "step": s,
+                "j": c,
+                "x_before": x[s - 1, agent].copy(),
+                "x_after": x[s, agent].copy(),
+                "reason": f"reset{c}",
+            }
         )
     adjacency = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=float)  # path 1 - p2 - p3
-    return dict(t=t, x=x, u=u, e=e, V=V, j=j, jumps=jumps, adjacency=adjacency)
+    return {"t": t, "x": x, "u": u, "e": e, "V": V, "j": j, "jumps": jumps, "adjacency": adjacency}
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,7 @@ def _verify(path: Path) -> subprocess.CompletedProcess:
 
 
 def test_entities_and_ids(run):
-    path, _, rec = run
+    _path, _, rec = run
     expected = {f"/agents/{a}/{leaf}" for a in IDS for leaf in ("x", "u", "e", "V")} | {"/events", "/comm"}
     assert expected <= set(rec.entities())
     assert rec.application_id == "hanes"
@@ -116,7 +117,7 @@ def test_jump_events(run):
     _, d, rec = run
     texts = rec.texts("/events")
     assert [s for s, _ in texts] == list(JUMP_STEPS)
-    for (step, text), jump in zip(texts, d["jumps"]):
+    for (step, text), jump in zip(texts, d["jumps"], strict=True):
         payload = json.loads(text.split(" | ", 1)[1])
         assert payload["step"] == step == jump["step"]
         assert payload["agent"] == jump["agent"] and payload["j"] == jump["j"]
@@ -231,10 +232,8 @@ def test_file_cut_mid_message_is_repaired(run, tmp_path):
     data = path.read_bytes()
     cut = tmp_path / "cut.rrd"
     cut.write_bytes(data[: len(data) // 2 + 7])  # almost surely inside a message
-    try:
+    with contextlib.suppress(RuntimeError):  # 0.41: "Failed to decode frame: Message payload ... exceeds file size"
         read_rrd(cut)
-    except RuntimeError:
-        pass  # 0.41: "Failed to decode frame: Message payload ... exceeds file size"
     rec = read_rrd(cut, repair=True)
     assert rec.has_footer and rec.recording_id == "run-under-test"
     present = [p for p in rec.entities() if p.startswith("/agents/")]

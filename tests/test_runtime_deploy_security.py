@@ -21,7 +21,7 @@ import subprocess
 import sys
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +142,7 @@ def denied_puts(pub: zenoh.Session, forbidden: list[str], sentinel: str, inboxes
         for ib in inboxes:
             assert ib.wait_for(sentinel, f"s{i}".encode()), f"the allowed sentinel {sentinel} did not arrive"
     time.sleep(0.1)
-    return {key: any(key in ib.keys() for ib in inboxes) for key in forbidden}
+    return {key: any(key in ib for ib in inboxes) for key in forbidden}
 
 
 # -- (a) TLS ---------------------------------------------------------------------------------
@@ -236,7 +236,7 @@ def test_agent_may_publish_only_its_own_keys(pki):
             ]
             assert alive.wait_for("hanes/R/alive/1")
             time.sleep(0.1)
-            assert "hanes/R/alive/2" not in alive.keys()
+            assert "hanes/R/alive/2" not in alive
             # queryable: only its own held key
             subs.append(a1.declare_queryable("hanes/R/host/2/held", lambda q: q.reply("hanes/R/host/2/held", b"fake")))
             subs.append(a1.declare_queryable("hanes/R/host/1/held", lambda q: q.reply("hanes/R/host/1/held", b"real")))
@@ -301,7 +301,7 @@ def test_recorder_can_read_everything_and_publish_nothing(pki):
             # its advanced subscriber's presence token got through (<key>/@adv/sub/<zid>/<eid>/_),
             # and the launcher's (it reads results with one)
             results = zenoh.ext.declare_advanced_subscriber(
-                launcher, "hanes/R/agent/*/result", lambda s: None, history=hist, subscriber_detection=True
+                launcher, "hanes/R/agent/*/result", lambda _s: None, history=hist, subscriber_detection=True
             )
             assert alive_soon(r, "hanes/R/agent/*/event/@adv/sub/**") and alive_soon(
                 r, "hanes/R/agent/*/result/@adv/sub/**"
@@ -343,7 +343,7 @@ def test_recorder_can_read_everything_and_publish_nothing(pki):
 def test_a_run_namespace_does_not_see_another_run(pki):
     """Any-run identities: the key schema keeps R1's subscriptions free of R2's traffic."""
     any_ = pki / "any"
-    with tls_router(any_ / "router.json5") as (ep, r):
+    with tls_router(any_ / "router.json5") as (ep, _r):
         a1 = zenoh.open(client_config([ep], file=any_ / "agent-1.json5"))
         a2 = zenoh.open(client_config([ep], file=any_ / "agent-2.json5"))
         r1 = Inbox()
@@ -355,7 +355,7 @@ def test_a_run_namespace_does_not_see_another_run(pki):
             a2.put("hanes/R1/agent/2/nash", b"sentinel")
             assert r1.wait_for("hanes/R1/agent/2/nash", b"sentinel")
             time.sleep(0.1)
-            assert all(k.startswith("hanes/R1/") for k in r1.keys())
+            assert all(k.startswith("hanes/R1/") for k in r1)
         finally:
             sub.undeclare()
             a1.close()
@@ -393,7 +393,7 @@ def test_run_scoped_identities_cannot_reach_another_run(pki):
             time.sleep(0.3)
             # an R1 identity subscribing to R2 gets nothing; to every run (hanes/**) is refused outright
             assert leak_r2.keys() == set() and leak_all.keys() == set()
-            assert not any(k.startswith("hanes/R2/") for k in mine.keys())
+            assert not any(k.startswith("hanes/R2/") for k in mine)
             # ... cannot see R2's liveliness tokens (R2's launcher can)
             assert alive_soon(s["launcher@R2"], "hanes/R2/alive/*") == ["hanes/R2/alive/2"]
             assert [x for x in spy_r2.liveliness().get("hanes/R2/alive/*", timeout=1.0) if x.ok] == []
@@ -601,10 +601,8 @@ def test_hanes_run_over_tls_and_acl_equals_simulate(pki, tmp_path):
     finally:
         for p in procs:
             if p.poll() is None:
-                try:
+                with suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
         for p in procs:
             try:
                 p.wait(timeout=5)

@@ -69,7 +69,7 @@ def test_partition_splits_the_graph_and_heals(tmp_path):
     # the recording holds the link states, the modes and the events at the right steps
     rec = read_rrd(tmp_path / "run" / "run.rrd")
     steps, state = rec.scalars(f"{link_path(sc, 1, 2)}/state")  # leader 2 -> agent 3
-    at = dict(zip(steps.tolist(), state[:, 0].tolist()))
+    at = dict(zip(steps.tolist(), state[:, 0].tolist(), strict=True))
     assert at[0] == 1 and at[start] == 2 and at[sw[1][0]] == 1  # lossy, down, lossy again
     s3, m3 = rec.scalars("/agents/3/mode")
     assert np.array_equal(s3, np.arange(sc.steps))

@@ -33,13 +33,13 @@ def test_delay_holds_the_value_sent_d_steps_earlier():
 
 
 def test_total_loss_leaves_followers_with_the_announced_initial_state():
-    sc, r = _run(chain(loss=1.0))
+    _sc, r = _run(chain(loss=1.0))
     assert r.messages["delivered"] == 0 and r.messages["dropped"] == r.messages["sent"] > 0
     assert np.allclose(r.e[:, 1, 0], r.x[:, 1, 0] - 2.0)  # agent 2 still holds x_1(0) = 2
 
 
 def test_bernoulli_loss_rate_and_true_vs_held_errors():
-    sc, r = _run(chain(loss=0.3, t_final=20.0))
+    _sc, r = _run(chain(loss=0.3, t_final=20.0))
     m = r.messages
     rate = m["dropped"] / m["sent"]
     assert abs(rate - 0.3) < 4 * math.sqrt(0.3 * 0.7 / m["sent"])

@@ -67,7 +67,7 @@ def lf_sweep(tmp_path_factory):
 
 
 def test_lockstep_sweep_2x2x3(lf_sweep):
-    out, res, elapsed = lf_sweep
+    out, res, _elapsed = lf_sweep
     assert res.returncode == 0, res.stderr
     assert "12 runs (4 grid points x 3 seeds): 0 done, 12 to run; engine run, 2 workers" in res.stderr
     table = rows(out)
@@ -183,9 +183,9 @@ def test_same_seed_same_results_simulate_and_run(lf_sweep, tmp_path):
     assert "engine simulate" in res.stderr
     sim, run = rows(out), rows(src)
     assert [r["run"] for r in sim] == [r["run"] for r in run]
-    lossy = [(s, r) for s, r in zip(sim, run) if s["loss"] == "0.3"]
+    lossy = [(s, r) for s, r in zip(sim, run, strict=True) if s["loss"] == "0.3"]
     assert len(lossy) == 6 and all(int(s["dropped"]) > 0 for s, _ in lossy)
-    for s, r in zip(sim, run):  # every number but the wall time, to the last digit
+    for s, r in zip(sim, run, strict=True):  # every number but the wall time, to the last digit
         assert s["status"] == r["status"] == "ok"
         assert {k: s[k] for k in NUMBERS} == {k: r[k] for k in NUMBERS}, s["run"]
     seeds = {r["dropped"] for r in sim if r["loss"] == "0.3" and r["delay"] == "0"}
@@ -231,7 +231,7 @@ def test_failed_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
 def test_sigterm_stops_every_child(tmp_path):
     out = tmp_path / "term"
     cmd = [sys.executable, "-m", "hanes_agents.cli", "sweep", SCEN, "--grid", "loss=0,0.3", "--seeds", "2", "-j", "2"]
-    cmd += _sets(BASE + ["t_final=60"]) + ["--out", str(out)]
+    cmd += [*_sets([*BASE, "t_final=60"]), "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

@@ -105,7 +105,7 @@ class Coupling:
         self.ci, self.cj, self.Rc = i[has], j[has], Rc[has]
         # cross weights on agents that are not in-neighbours are invisible to the closure
         nz = np.argwhere(np.abs(game.R_cross).reshape(N, N, -1).max(axis=2) > 0)
-        edge_set = set(zip(i.tolist(), j.tolist()))
+        edge_set = set(zip(i.tolist(), j.tolist(), strict=True))
         self.ignored = [(int(a), int(b)) for a, b in nz if a != b and (int(a), int(b)) not in edge_set]
         self.game = game
         self.n = n

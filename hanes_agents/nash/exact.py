@@ -76,7 +76,7 @@ def nash_residuals(game: GraphicalGame, P: np.ndarray) -> tuple[np.ndarray, np.n
         Qbar, Rw = game.cost_weights(i)
         C = Qbar + sum(K[j].T @ Rw[j] @ K[j] for j in range(N) if j == i or np.any(Rw[j]))
         r = Acl.T @ P[i] + P[i] @ Acl + C
-        res[i] = np.linalg.norm(r) / max(1.0, np.linalg.norm(game.Q[i]))
+        res[i] = np.linalg.norm(r) / max(1.0, float(np.linalg.norm(game.Q[i])))
     return K, res
 
 

@@ -177,6 +177,11 @@ def profile_costs(
 ) -> np.ndarray:
     """P_i^prof for every agent (N, d, d) in reported units (J_i, or the shared J for zero-sum)."""
     game = game_of(obj) if isinstance(obj, Scenario) else obj
-    K = lift(game, strategy.K) if strategy.local else np.asarray(strategy.K, dtype=float)
+    if strategy.local:
+        if not isinstance(game, GraphicalGame):
+            raise ValueError(f"{strategy.solver}: a local strategy belongs to a graphical game")
+        K = lift(game, strategy.K)
+    else:
+        K = np.asarray(strategy.K, dtype=float)
     lq = _lq(game)
     return np.stack([lq.sign[i] * _cost_matrix(lq, K, i, tol) for i in range(len(K))])

@@ -34,9 +34,7 @@ def _info(info: dict) -> dict:
     for k, v in info.items():
         if k in ("history", "residuals", "local_eigenvalues"):
             continue  # long arrays: the summary is enough here
-        if isinstance(v, np.ndarray):
-            v = v.tolist()
-        out[k] = v
+        out[k] = v.tolist() if isinstance(v, np.ndarray) else v
     return out
 
 
@@ -149,8 +147,10 @@ def format_table(result: dict[str, Any]) -> str:
     n = result["n"]
     w0, w = 16, 24
     lines = [
-        f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {result['m']} "
-        f"(scenario solver: {result['default_solver']})",
+        (
+            f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {result['m']} "
+            f"(scenario solver: {result['default_solver']})"
+        ),
         f"initial {'error e0' if result['game'] == 'graphical' else 'state z0'} = {_vec(np.array(result['initial']), 8)}",
         "",
     ]

@@ -222,7 +222,7 @@ def care_batch(
         P[redo], K[redo], res[redo], eigs[redo] = Pc, Kc, resc, eigc
         ok[redo] = okc & okv
     bad = np.flatnonzero(~ok)
-    for i in bad:  # robust path, raises with the item's label when there is no solution
+    for i in bad.tolist():  # robust path, raises with the item's label when there is no solution
         s1 = care(A[i], B[i], Q[i], R[i], tol=tol, require_psd=require_psd, label=lab(i))
         P[i], K[i], res[i], eigs[i] = s1.P, s1.K, s1.residual, s1.eigenvalues
     if bad.size:

@@ -26,7 +26,7 @@ def care_residual(A, B, Q, R, P) -> float:
     """Relative residual ``||A^T P + P A + Q - P B R^{-1} B^T P||_F / max(1, ||Q||_F)``."""
     K = np.linalg.solve(R, B.T @ P)
     res = A.T @ P + P @ A + Q - P @ B @ K
-    return float(np.linalg.norm(res) / max(1.0, np.linalg.norm(Q)))
+    return float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(Q))))
 
 
 def _verify(A, B, Q, R, P, *, tol, require_psd, label, method, iterations) -> RiccatiSolution:
@@ -97,10 +97,9 @@ def care(A, B, Q, R, *, tol: float = DEFAULT_TOL, require_psd: bool = True, labe
         why = "; ".join(_diagnose(A, B, Q, R)) or str(exc)
         raise NoStabilisingSolution(f"{_prefix(label)}no stabilising Riccati solution: {why}") from exc
     iterations = 0
-    if not (np.all(np.isfinite(P)) and care_residual(A, B, Q, R, 0.5 * (P + P.T)) <= tol * 1e-2):
-        if np.all(np.isfinite(P)):
-            P, iterations = _newton_refine(A, B, Q, R, 0.5 * (P + P.T), steps=8)
-            method = "scipy+newton"
+    if np.all(np.isfinite(P)) and not care_residual(A, B, Q, R, 0.5 * (P + P.T)) <= tol * 1e-2:
+        P, iterations = _newton_refine(A, B, Q, R, 0.5 * (P + P.T), steps=8)
+        method = "scipy+newton"
     try:
         return _verify(
             A, B, Q, R, P, tol=tol, require_psd=require_psd, label=label, method=method, iterations=iterations
@@ -150,7 +149,7 @@ def care_hamiltonian(
     A, B, Q, R = _check_shapes(A, B, Q, R, label)
     n = A.shape[0]
     H = _hamiltonian(A, B, Q, R)
-    T, Z, sdim = sla.schur(H, output="real", sort="lhp")
+    _T, Z, sdim = sla.schur(H, output="real", sort="lhp")
     if sdim != n:
         raise NoStabilisingSolution(
             f"{_prefix(label)}Hamiltonian has {sdim} stable eigenvalues, need {n} (eigenvalues on the imaginary axis)"
@@ -236,7 +235,7 @@ def care_newton(
         if not np.all(np.isfinite(P)):
             raise NoStabilisingSolution(f"{pre}Newton-Kleinman iterate {k} is not finite")
         K = np.linalg.solve(R, B.T @ P)
-        if P_old is not None and np.linalg.norm(P - P_old) <= 1e-3 * tol * max(1.0, np.linalg.norm(P)):
+        if P_old is not None and np.linalg.norm(P - P_old) <= 1e-3 * tol * max(1.0, float(np.linalg.norm(P))):
             break
         P_old = P
     else:

@@ -38,7 +38,7 @@ def lyap(A, Q, *, tol: float = DEFAULT_TOL, require_stable: bool = False, label:
     if not np.all(np.isfinite(X)):
         raise NoStabilisingSolution(f"{pre}Lyapunov solution is not finite (A has eigenvalues lam_i + lam_j = 0)")
     X = 0.5 * (X + X.T)
-    res = float(np.linalg.norm(A.T @ X + X @ A + Q) / max(1.0, np.linalg.norm(Q)))
+    res = float(np.linalg.norm(A.T @ X + X @ A + Q) / max(1.0, float(np.linalg.norm(Q))))
     if not res <= tol:
         raise NoStabilisingSolution(f"{pre}Lyapunov residual {res:.3g} exceeds tol {tol:.3g}")
     return X
@@ -98,6 +98,8 @@ def lyap_batch(
     res = np.linalg.norm(A.swapaxes(1, 2) @ X + X @ A + Q, axis=(1, 2)) / np.maximum(
         1.0, np.linalg.norm(Q, axis=(1, 2))
     )
-    for i in np.flatnonzero(~(res <= tol)):  # non-finite or inaccurate items: redo one by one (raises if hopeless)
+    for i in np.flatnonzero(
+        ~(res <= tol)
+    ).tolist():  # non-finite or inaccurate items: redo one by one (raises if hopeless)
         X[i] = lyap(A[i], Q[i], tol=tol, require_stable=require_stable, label=lab(i))
     return X
