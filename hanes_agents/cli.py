@@ -231,7 +231,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         Path(str(args.out) + ".viewer-url").write_text(where + "\n")
         print(f"hanes record: viewer at {where}", file=sys.stderr, flush=True)
     try:
-        rec = Recorder(
+        recorder = Recorder(
             sc,
             args.run,
             args.out,
@@ -241,7 +241,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             viewer_url=viewer.grpc_url if viewer else None,
             zenoh_config=args.zenoh_config,
         )
-        out = asyncio.run(rec.run(timeout=args.timeout))
+        out = asyncio.run(recorder.run(timeout=args.timeout))
         print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
         if viewer is not None and args.linger != 0:
             print(
@@ -594,7 +594,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("hanes: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # stdout closed early (e.g. `| head`): not an error of ours
-        sys.stdout = open(os.devnull, "w")
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 -- replaces stdout until exit, so it must stay open
         return 0
 
 

@@ -1,8 +1,8 @@
 """Reference simulator: the whole experiment in one process, vectorised over agents.
 
-All agents form one :class:`~hanes_agents.core.Group`; messages move through memory, with
+All agents form one :class:`~hanes_agents.agent.Group`; messages move through memory, with
 the same seeded fault decisions (:mod:`hanes_bus.faults`) the distributed runtime applies
-on the bus.  The step semantics are documented in :mod:`hanes_agents.core`.
+on the bus.  The step semantics are documented in :mod:`hanes_agents.agent.group`.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class LinkBlocks:
     """Fates of all links for one block of send steps at a time, as (L, BLOCK) arrays."""
 
     def __init__(self, sc: Scenario, src: np.ndarray, dst: np.ndarray):
-        self.links = [LinkFates(sc.seed, sc.faults, int(a), int(b)) for a, b in zip(src, dst)]
+        self.links = [LinkFates(sc.seed, sc.faults, int(a), int(b)) for a, b in zip(src, dst, strict=True)]
         self.block = -1
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -81,7 +81,8 @@ def number_jumps(
     """
     tagged = [(jp["step"], 1, order[jp["agent"]], n, jp) for n, jp in enumerate(jumps)]
     tagged += [(sw["step"], 0, order[sw["agent"]], n, sw) for n, sw in enumerate(switches)]
-    out_j, out_s = [], []
+    out_j: list[dict[str, Any]] = []
+    out_s: list[dict[str, Any]] = []
     for q, (*_, rec) in enumerate(sorted(tagged, key=lambda r: r[:4])):
         (out_s if rec.get("kind") == "mode" else out_j).append({**rec, "j": q + 1})
     return out_j, out_s

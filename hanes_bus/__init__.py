@@ -36,7 +36,33 @@ _EXPORTS = {
     "router_config": "session",
 }
 
-__all__ = sorted(_EXPORTS)
+# A literal list, so that linters and ``from hanes_bus import *`` see the names; it must
+# name exactly the lazy exports above.
+__all__ = [
+    "SCHEMA_VERSION",
+    "AsyncInbox",
+    "CodecError",
+    "Decoder",
+    "Delivery",
+    "EmbeddedRouter",
+    "LinkLayer",
+    "Message",
+    "RunKeys",
+    "alive_now",
+    "client_config",
+    "config_from_file",
+    "declare_alive",
+    "decode",
+    "encode",
+    "free_port",
+    "new_run_id",
+    "open_session",
+    "peer_config",
+    "router_config",
+    "validate_id",
+    "watch_alive",
+]
+assert sorted(__all__) == sorted(_EXPORTS), "__all__ and _EXPORTS disagree"
 
 
 def __getattr__(name: str) -> Any:

@@ -132,19 +132,22 @@ def _has_nan(obj: Any) -> bool:
     # before anything else, and let the lists of them go without a generator per item.
     t = type(obj)
     if t is float:
-        return obj != obj
+        return math.isnan(obj)
     if t in _LEAVES:
         return False
     if t is dict:
         for v in obj.values():  # keys are strings or ints in our messages; a NaN key would be an odd sender
             if type(v) not in _LEAVES and _has_nan(v):
                 return True
-        return any(type(k) is float and k != k for k in obj)
+        return any(type(k) is float and math.isnan(k) for k in obj)
     if t is list:
+        # A plain loop, not ``any(...)``: a generator costs a frame switch per float item.
         for v in obj:
             if type(v) not in _LEAVES and _has_nan(v):
-                return True
-        return False
+                break
+        else:
+            return False
+        return True
     if t is np.ndarray:
         return obj.dtype.kind in "fc" and bool(np.isnan(obj).any())
     return False

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 
@@ -211,7 +212,11 @@ def dropped(seed: int, src, dst, step, loss) -> np.ndarray | bool:
     return bool(out) if out.ndim == 0 else out
 
 
-def lockstep_steps(delay) -> np.ndarray | int:
+@overload
+def lockstep_steps(delay: float) -> int: ...
+@overload
+def lockstep_steps(delay: np.ndarray) -> np.ndarray | int: ...
+def lockstep_steps(delay: float | np.ndarray) -> np.ndarray | int:
     """A real delay in steps rounded to whole steps (>= 0), as lockstep delivers it."""
     out = np.rint(np.maximum(np.asarray(delay, dtype=float), 0.0)).astype(np.int64)
     return int(out) if out.ndim == 0 else out
@@ -283,10 +288,10 @@ class Fates:
         # Python's round() is round-half-even like np.rint: the same steps as lockstep_steps,
         # without numpy's per-call overhead on scalars
         d = float(self.delay[q])
-        out = [s + (int(round(d)) if d > 0 else 0)]
+        out = [s + (round(d) if d > 0 else 0)]
         c = float(self.copy_delay[q])
         if not math.isnan(c):
-            out.append(s + (int(round(c)) if c > 0 else 0))
+            out.append(s + (round(c) if c > 0 else 0))
         return out
 
 
@@ -304,7 +309,8 @@ class LinkFates:
         steps = np.asarray(steps, dtype=np.int64)
         f = self.fault
         if self.chain is not None:
-            p = np.where(self.chain.bad(steps), f.burst.loss_bad, f.burst.loss_good)
+            ge = self.chain.ge  # f.burst, which made the chain
+            p = np.where(self.chain.bad(steps), ge.loss_bad, ge.loss_good)
         else:
             p = np.full(steps.shape, float(f.loss))
         return np.where(self.model.down(self.src, self.dst, steps) if down is None else down, 1.0, p)

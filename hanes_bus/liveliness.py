@@ -7,6 +7,7 @@ process dies (the socket closes) and after the *agent's* lease
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Callable
 
@@ -15,6 +16,14 @@ import zenoh
 from .keys import RunKeys
 
 log = logging.getLogger(__name__)
+
+
+def _alive_id(keys: RunKeys, key: str) -> str:
+    """The agent id of a key under ``alive/``; ``ValueError`` for any other key."""
+    _, agent_id, _ = keys.parse(key)
+    if agent_id is None:  # a control key: never matched by ``alive_all()``
+        raise ValueError(f"key {key!r} names no agent")
+    return agent_id
 
 
 def declare_alive(session: zenoh.Session, keys: RunKeys, agent_id: str) -> zenoh.LivelinessToken:
@@ -33,8 +42,7 @@ def watch_alive(
 
     def _callback(sample: zenoh.Sample) -> None:
         try:
-            _, agent_id, _ = keys.parse(str(sample.key_expr))
-            on_change(agent_id, sample.kind == zenoh.SampleKind.PUT)
+            on_change(_alive_id(keys, str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
         except Exception:  # an exception must not escape into Zenoh's thread
             log.exception("liveliness callback failed for %s", sample.key_expr)
 
@@ -46,8 +54,6 @@ def alive_now(session: zenoh.Session, keys: RunKeys, timeout: float = 1.0) -> se
     alive: set[str] = set()
     for reply in session.liveliness().get(keys.alive_all(), timeout=timeout):
         if reply.ok is not None:
-            try:
-                alive.add(keys.parse(str(reply.ok.key_expr))[1])
-            except ValueError:
-                pass
+            with contextlib.suppress(ValueError):
+                alive.add(_alive_id(keys, str(reply.ok.key_expr)))
     return alive

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -16,9 +17,19 @@ def hanes(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     )
 
 
+def ours(pid: int) -> bool:
+    """Whether process ``pid`` was started by this test session (it carries our HANES_TEST_SESSION)."""
+    marker = f"HANES_TEST_SESSION={os.environ['HANES_TEST_SESSION']}".encode()
+    try:
+        return marker in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:  # gone meanwhile, or not ours to read
+        return False
+
+
 def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:
+    """``pgrep -af tag`` lines of the HANES processes this test session started and that still run."""
     out = subprocess.run(["pgrep", "-af", tag], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if "pgrep" not in line]
+    return [line for line in out.splitlines() if "pgrep" not in line and ours(int(line.split()[0]))]
 
 
 def wait_no_hosts(timeout: float = 10.0) -> list[str]:

@@ -424,6 +424,14 @@ def spawn_agent(router):
             p.stdout.close()
 
 
+def _eventually(cond, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+    return False
+
+
 def _watch(session, keys):
     events, cond = [], threading.Condition()
 
@@ -445,8 +453,11 @@ def test_liveliness_of_a_killed_process(open_client, spawn_agent):
     sub, _events, wait_event = _watch(s, keys)
     p = spawn_agent("live", "7")
     assert wait_event(("7", True))
-    # a liveliness query can miss a token that was declared a moment ago under load: ask again
-    assert any(alive_now(s, keys) == {"7"} for _ in range(5))
+    # A query is a snapshot bounded by its timeout: on a loaded machine the router's reply
+    # can come after it and be dropped (seen: five 1 s queries in a row on a busy CI box).
+    # The runtime only ever polls it (launcher, network layer), so what must hold is that
+    # the token is reported within a bounded time, not by the first query.
+    assert _eventually(lambda: alive_now(s, keys, timeout=2.0) == {"7"}, seconds=15.0)
     t0 = time.monotonic()
     p.send_signal(signal.SIGKILL)
     assert wait_event(("7", False), timeout=2.0)

@@ -185,3 +185,24 @@ def test_interrupted_launcher_stops_every_child(tmp_path, sig):
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False and "interrupted" in m["reason"]
     assert wait_no_hosts() == []
+
+
+def test_leftover_check_counts_only_this_sessions_processes():
+    """An experiment beside the suite (no HANES_TEST_SESSION of ours) is not a leftover of a test."""
+    code = "import time; time.sleep(30)"
+    fake = [sys.executable, "-c", code, "hanes_agents.cli", "host", "--agents", "leftover-probe"]
+    env = {k: v for k, v in os.environ.items() if k != "HANES_TEST_SESSION"}
+    theirs = subprocess.Popen(fake, env=env)
+    mine = subprocess.Popen([*fake[:-1], "leftover-probe-mine"])
+    try:
+        deadline = time.monotonic() + 10
+        seen: list[str] = []
+        while time.monotonic() < deadline and not any("leftover-probe-mine" in h for h in seen):
+            seen = hosts_running()
+            time.sleep(0.05)
+        assert any("leftover-probe-mine" in h for h in seen)
+        assert not any(h.endswith("leftover-probe") for h in seen)
+    finally:
+        for p in (theirs, mine):
+            p.kill()
+            p.wait()

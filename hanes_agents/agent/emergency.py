@@ -1,6 +1,6 @@
 """Emergency mode: the local gain for a shrunken neighbourhood and the lost leader's estimate.
 
-Pure functions; :class:`hanes_agents.core.Group` decides when an agent switches mode
+Pure functions; :class:`hanes_agents.agent.Group` decides when an agent switches mode
 (the network layer of triggering, docs/formulation.md §7) and applies these.
 
 When agent i loses followers among its in-neighbours it drops them: its local error

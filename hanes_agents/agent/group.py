@@ -13,7 +13,7 @@ Step k (t_k = k dt), for every agent i of the group:
                      arrived for ``emergency.silence``) are lost; a change is a mode
                      switch (normal <-> emergency, a jump of the hybrid automaton) that
                      drops lost followers and recomputes the local gain
-                     (:mod:`hanes_agents.emergency`);
+                     (:mod:`hanes_agents.agent.emergency`);
 1. ``jump(k)``       scheduled disturbances are added to x_i; then, with its own x_i and
                      the neighbour values held at the end of step k-1, the agent checks
                      C_i / D_i and the jump decision (or a scheduled jump); a jump resets
@@ -53,9 +53,9 @@ class Group:
     def __init__(self, sc: Scenario, strategy: Strategy, idx: Sequence[int], plant: Plant | None = None):
         self.sc, self.strategy = sc, strategy
         self.plant = plant = build_plant(sc) if plant is None else plant
-        self.idx = idx = np.asarray(sorted(idx), dtype=np.int64)
+        self.idx = hosted = np.asarray(sorted(idx), dtype=np.int64)
         N, n, m, K = sc.N, sc.n, sc.m, sc.steps
-        G = len(idx)
+        G = len(hosted)
         self.G, self.N, self.n = G, N, n
         self.rows = np.arange(G)
         self.use_critic = sc.game.gain_source == "critic"
@@ -65,7 +65,7 @@ class Group:
                 "the exact solver is a centralised reference: its strategies need every agent's current error (use hanes simulate)"
             )
         self.zero_sum = sc.game.type == "zero_sum"
-        agents = [sc.agents[i] for i in idx]
+        agents = [sc.agents[i] for i in hosted]
         self.roles_all = [a.role for a in sc.agents]
         self.roles = [a.role for a in agents]
         self.sign = np.array([a.sign for a in agents])
@@ -73,31 +73,34 @@ class Group:
         self.Q = np.array([a.Q for a in agents])
         self.R = np.array([a.R for a in agents])
         self.A = np.array([a.A for a in agents])
-        self.Phi, self.Gam, self.Bpinv = plant.Phi[idx], plant.Gam[idx], plant.Bpinv[idx]
-        self.s, self.g = plant.s[idx].copy(), plant.g[idx].copy()
-        self.nbr, self.nbr_w, self.uses = plant.nbr[idx], plant.nbr_w[idx].copy(), plant.uses[idx]
+        self.Phi, self.Gam, self.Bpinv = plant.Phi[hosted], plant.Gam[hosted], plant.Bpinv[hosted]
+        self.s, self.g = plant.s[hosted].copy(), plant.g[hosted].copy()
+        self.nbr, self.nbr_w, self.uses = plant.nbr[hosted], plant.nbr_w[hosted].copy(), plant.uses[hosted]
         self.pinned = self.g > 0
-        self.out_degree = plant.out_degree()[idx]
-        self.K, self.P = strategy.K[idx].copy(), strategy.P[idx].copy()
+        self.out_degree = plant.out_degree()[hosted]
+        self.K, self.P = strategy.K[hosted].copy(), strategy.P[hosted].copy()
         c = sc.hybrid.component
         if not self.local:
             # How agent i's jump of x_i[c] by delta moves the stacked vector z: z + delta v_i.
             self.v = np.zeros((G, N * n))
-            for r, i in enumerate(idx):
+            M = plant.M
+            for r, i in enumerate(hosted):
                 if self.zero_sum:
                     self.v[r, i * n + c] = 1.0
                 else:
-                    self.v[r, c::n] = plant.M[:, i]
+                    assert M is not None  # built for every graphical game
+                    self.v[r, c::n] = M[:, i]
         if self.use_critic:
             cr = sc.game.critic
+            assert cr is not None  # the loader builds it for gain_source = "critic"
             self.theta = critic_mod.theta_from_P(np.tile(cr.initial * np.eye(n), (G, 1, 1)))
             self.rho = -math.log(cr.discount)
-            self.rates = np.asarray(cr.rates, dtype=float)[idx]
+            self.rates = np.asarray(cr.rates, dtype=float)[hosted]
             self.Rinv_BT = np.array([np.linalg.solve(a.R, a.B.T) for a in agents])
             self._critic_gains()
 
         x0_all = np.array([a.x0 for a in sc.agents], dtype=float)
-        self.x = x0_all[idx].copy()
+        self.x = x0_all[hosted].copy()
         self.held = np.tile(x0_all[None], (G, 1, 1))  # held[r, j]: what hosted agent r holds of agent j
         self.held_step = np.full((G, N), -1, dtype=np.int64)
         self.x_hat = self.x.copy()
@@ -110,10 +113,10 @@ class Group:
         self.jumps: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self._sched: dict[int, list] = {}
-        where = {int(i): r for r, i in enumerate(idx)}
+        where = {int(i): r for r, i in enumerate(hosted)}
         for ev in sc.events:
             if ev.agent in where:
-                self._sched.setdefault(int(round(ev.t / sc.dt)), []).append((where[ev.agent], ev))
+                self._sched.setdefault(round(ev.t / sc.dt), []).append((where[ev.agent], ev))
 
         self.rec_x = np.zeros((K, G, n))
         self.rec_u = np.zeros((K, G, m))
@@ -124,7 +127,7 @@ class Group:
 
         # network layer (emergency mode)
         self.em = sc.emergency
-        self.silence_steps = int(round(self.em.silence / sc.dt))
+        self.silence_steps = round(self.em.silence / sc.dt)
         self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
         self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone
         self.lost = np.zeros((G, N), dtype=bool)
@@ -203,16 +206,16 @@ class Group:
             return []
         lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
         out = []
-        for r in np.flatnonzero((lost != self.lost).any(axis=1)):
+        for r in map(int, np.flatnonzero((lost != self.lost).any(axis=1))):
             newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
-            for j in np.flatnonzero(newly & self.is_leader):
+            for j in map(int, np.flatnonzero(newly & self.is_leader)):
                 self._leader_snap[(r, j)] = (
                     int(self.held_step[r, j]),
                     self.held[r, j].copy(),
                     int(self.prev_step[r, j]),
                     self.prev_held[r, j].copy(),
                 )
-            for j in np.flatnonzero(back):
+            for j in map(int, np.flatnonzero(back)):
                 self._leader_snap.pop((r, j), None)
             self.lost[r] = lost[r]
             policy = self._reconfigure(r)
@@ -393,6 +396,7 @@ class Group:
             u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
             u = u_fb + np.where(self.pinned[:, None], u_ff, 0.0)
         if self.use_critic:
+            assert self.rec_P_hat is not None  # allocated with the critic
             self.rec_P_hat[k] = self.P
             self._e_prev = e
             self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)

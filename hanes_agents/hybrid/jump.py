@@ -49,7 +49,10 @@ def jump_quadratic(s, w, e_c, e_sq, vPv, vPe, V):
 
 def jump_value(alpha, beta, gamma, v, lo, hi, sign, decision: str) -> np.ndarray:
     """J over the post-jump interval: worst case (per ``sign``) or mean. ``v`` = current x[c]."""
-    q = lambda d: (alpha * d + beta) * d + gamma  # noqa: E731
+
+    def q(d):
+        return (alpha * d + beta) * d + gamma
+
     d_lo, d_hi = lo - v, hi - v
     if decision == "mean":
         mean = 0.5 * (d_lo + d_hi)

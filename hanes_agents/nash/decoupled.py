@@ -11,7 +11,7 @@ paper's extra 1/2 is inconsistent with its own V.)  The local closed loop is
 ``A - s_i B K_i = A - s_i^2 B R_i^{-1} B^T P_i``, Hurwitz by construction.
 
 Scalar closed form (a, b, q, r, s):  ``p = r (a + sqrt(a^2 + s^2 b^2 q / r)) / (s^2 b^2)``.
-All N equations are solved at once with :func:`hanes_agents.riccati.care_batch`.
+All N equations are solved at once with :func:`hanes_agents.nash.riccati.care_batch`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Graphical game (cooperative, on local errors; Vamvoudakis, Lewis & Hudas 2012)
 --------------------------------------------------------------------------------
 N agents with the same ``x_i' = A x_i + B u_i`` (A: n x n, B: n x m) on a graph with
-local error matrix ``M = L~ + G`` (:func:`hanes_agents.graph.local_error_matrix`):
+local error matrix ``M = L~ + G`` (:func:`hanes_agents.linear.local_error_matrix`):
 ``s_i = M[i, i] = d_i + g_i``, ``w_ij = -M[i, j]`` (j != i).  Agent i's local error
 ``e_i = sum_j a_ij (x_i - x_j) + g_i (x_i - x_0)`` obeys (the reference obeys x_0' = A x_0)
 

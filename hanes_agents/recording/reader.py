@@ -54,7 +54,7 @@ class _Part:
     def __init__(self, batch: pa.RecordBatch) -> None:
         self.indexes: dict[str, pa.Array] = {}
         self.components: dict[str, pa.Array] = {}
-        for field, col in zip(batch.schema, batch.columns):
+        for field, col in zip(batch.schema, batch.columns, strict=True):
             kind = _meta(field, "rerun:kind")
             if kind == "index":
                 self.indexes[_meta(field, "rerun:index_name") or field.name] = col
@@ -111,7 +111,7 @@ class Recording:
                 continue
             for chunk in reader.stream(store=store):
                 batch = chunk.to_record_batch()
-                for field, col in zip(batch.schema, batch.columns):
+                for field, col in zip(batch.schema, batch.columns, strict=True):
                     if field.name == "ViewBlueprint:display_name":
                         for v in col.to_pylist():
                             names.update(str(x) for x in (v if isinstance(v, list) else [v]) if x is not None)
@@ -164,7 +164,7 @@ class Recording:
         for col in cols:
             for row in col.to_pylist():
                 flat.append("\n".join(row or []))
-        return [(int(s), flat[i]) for s, i in zip(idx["step"], order)]
+        return [(int(s), flat[i]) for s, i in zip(idx["step"], order, strict=True)]
 
     def graph(self, entity_path: str, step: int | None = None) -> tuple[list[str], list[tuple[str, str]]]:
         """(node ids, edges) of a graph entity: its static graph, or -- when it changes over
@@ -183,7 +183,7 @@ class Recording:
                     else:
                         edges = [(e["first"], e["second"]) for e in (values[-1] or [])]
                 elif "step" in p.indexes:
-                    rows[comp] += list(zip(_index_to_numpy(p.indexes["step"]).tolist(), values))
+                    rows[comp] += list(zip(_index_to_numpy(p.indexes["step"]).tolist(), values, strict=True))
         for comp, found in rows.items():
             if not found or (comp == _NODES and nodes) or (comp == _EDGES and edges):
                 continue

@@ -132,7 +132,7 @@ class Recorder:
         if kind == "control":
             self.stop = self.stop or topic == "stop"
             return
-        if kind not in ("agent", "host"):
+        if kind not in ("agent", "host") or who is None:  # agent and host keys always name one
             return
         msg = self.decoder.try_decode(data)
         if msg is None:
@@ -261,7 +261,7 @@ class Recorder:
         sc, K = self.sc, self.sc.steps
         ids = [a.id for a in sc.agents]
         W = np.asarray(sc.graph.adjacency) > 0
-        links = [(int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
+        links = [(int(j), int(i)) for i, j in zip(*np.nonzero(W), strict=True) if i != j]
         plan = {(src, dst): link_state(LinkFates(sc.seed, sc.faults, src, dst), np.arange(K)) for src, dst in links}
         state = {lk: st.copy() for lk, st in plan.items()}
         modes = sorted(self.modes, key=lambda sw: sw["step"])
@@ -326,11 +326,11 @@ class Recorder:
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
         W = np.asarray(self.sc.graph.adjacency) > 0
-        links = [link_path(self.sc, int(j), int(i)) for i, j in zip(*np.nonzero(W)) if i != j]
+        links = [link_path(self.sc, int(j), int(i)) for i, j in zip(*np.nonzero(W), strict=True) if i != j]
         rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url, blueprint=default_blueprint(ids, links))
         try:
             W = np.asarray(self.sc.graph.adjacency) > 0
-            for i, j in zip(*np.nonzero(W)):  # each link's configured delay (steps) and loss, at step 0
+            for i, j in zip(*np.nonzero(W), strict=True):  # each link's configured delay (steps) and loss, at step 0
                 f = self.sc.faults.link(int(j), int(i))
                 zero = (np.array([0]), np.array([0.0]), np.array([0]))
                 rec.scalars(f"{link_path(self.sc, int(j), int(i))}/delay", *zero, np.array([float(f.delay)]))
@@ -348,7 +348,7 @@ class Recorder:
             # follow live; control through a plain one.
             k = self.keys
             hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=max(self.sc.steps, 10_000))
-            subs = [
+            subs: list[zenoh.ext.AdvancedSubscriber[None] | zenoh.Subscriber[None]] = [
                 zenoh.ext.declare_advanced_subscriber(
                     session, key, inbox.handler, history=hist, subscriber_detection=True
                 )

@@ -376,6 +376,6 @@ def write_trajectory(
             if adj.shape != (n_agents, n_agents):
                 raise ValueError(f"adjacency must be ({n_agents}, {n_agents}), got {adj.shape}")
             # adjacency[i, j] > 0 means agent i receives from j: edge j -> i.
-            edges = [(ids[jx], ids[ix]) for ix, jx in zip(*np.nonzero(adj > 0)) if ix != jx]
+            edges = [(ids[jx], ids[ix]) for ix, jx in zip(*np.nonzero(adj > 0), strict=True) if ix != jx]
         rec.static_graph("/comm", ids, edges)
     return Path(path)

@@ -27,6 +27,8 @@ from hanes_agents.simulate import SimResult, simulate
 
 def critic_reference(sc: Scenario) -> np.ndarray:
     """Discounted decoupled Riccati solutions the critic should approach, (N, n, n)."""
+    if sc.game.critic is None:
+        raise ValueError(f"scenario {sc.name!r} has no critic")
     rho = -math.log(sc.game.critic.discount)
     M = local_error_matrix(sc.graph.adjacency, sc.graph.pinning, sc.leaders)
     out = []
@@ -56,7 +58,9 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["mode_switches"] = res.mode_switches
     m["mode_switch_count"] = len(res.mode_switches)
     m["faults"] = fault_schedule.planned(sc)
-    m["declined_jumps"] = {a.id: int(res.declined[i]) for i, a in enumerate(sc.agents)}
+    declined = res.declined
+    assert declined is not None  # simulate() and the runtime's assembly always set it
+    m["declined_jumps"] = {a.id: int(declined[i]) for i, a in enumerate(sc.agents)}
     m["events"] = res.events
     m["messages"] = res.messages
     m["nash"] = nash
@@ -68,7 +72,7 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
         }
         for i, a in enumerate(sc.agents)
     }
-    m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(res.t, np.nan_to_num(res.e_true), sc.game.Q_team), res.t))
+    m["team_cost"] = float(np.trapezoid(metrics_mod.team_cost(np.nan_to_num(res.e_true), sc.game.Q_team), res.t))
     if res.P_hat is not None:
         P_ref = critic_reference(sc)
         P_fin = res.P_hat[-1]
@@ -85,7 +89,8 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
 
 
 def write_trajectory_npz(path: Path, res: SimResult) -> None:
-    arrays = {
+    # Any, not np.ndarray: numpy's stub checks ``**arrays`` against savez's ``allow_pickle: bool`` too
+    arrays: dict[str, Any] = {
         "t": res.t,
         "x": res.x,
         "u": res.u,

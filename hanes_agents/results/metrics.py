@@ -25,7 +25,7 @@ def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None
     return None if last == len(t) - 1 else float(t[last + 1])
 
 
-def team_cost(t: np.ndarray, e: np.ndarray, Q_team: np.ndarray | None) -> np.ndarray:
+def team_cost(e: np.ndarray, Q_team: np.ndarray | None) -> np.ndarray:
     """Instantaneous team cost e^T Q_team e over the stacked errors: (K,)."""
     z = e.reshape(e.shape[0], -1)
     if Q_team is None:
@@ -41,7 +41,7 @@ def summarise(t: np.ndarray, e_true: np.ndarray, tol: float) -> dict[str, Any]:
     out = {
         "t_conv": convergence_time(t, norms_a, tol),
         "e_final": float(np.linalg.norm(e_true[-1][alive])),
-        "e_final_per_agent": [float(v) if a else None for v, a in zip(norms[-1], alive)],
+        "e_final_per_agent": [float(v) if a else None for v, a in zip(norms[-1], alive, strict=True)],
         "e_max_final": float(norms_a[-1].max()) if norms_a.size else 0.0,
         "tolerance": tol,
     }

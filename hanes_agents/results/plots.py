@@ -59,6 +59,8 @@ def overview(sc: Scenario, res: SimResult, path: Path) -> Path:
 
 def critic(sc: Scenario, res: SimResult, P_ref: np.ndarray, path: Path) -> Path:
     """Critic estimates P_hat_i(t) (diagonal entries) against the Riccati solution."""
+    if res.P_hat is None:
+        raise ValueError("the run has no critic estimates (P_hat)")
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, a in enumerate(sc.agents):
         line = ax.plot(res.t, res.P_hat[:, i, 0, 0], label=f"P_hat {a.id}")[0]

@@ -8,6 +8,7 @@ restarted one, and telling an exit that was planned from one that fails the run.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import signal
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.state import LauncherState
 from hanes_agents.scenario import Scenario
 
 
@@ -43,8 +45,8 @@ def zenoh_config_for(path: Path | None, cn: str, run_id: str) -> Path | None:
     return Path(str(path).replace("{cn}", cn).replace("{run}", run_id)) if path else None
 
 
-class Children:
-    def _spawn(self, endpoint: str) -> None:
+class Children(LauncherState):
+    def _spawn(self) -> None:
         mine = (
             None
             if self.opts.spawn == "all"
@@ -52,12 +54,12 @@ class Children:
             if self.opts.spawn == "none"
             else set(self.opts.spawn.split(","))
         )
-        for g in groups(self.sc, self.opts.agents_per_process):
-            g = [a for a in g if mine is None or a in mine]
+        for group in groups(self.sc, self.opts.agents_per_process):
+            g = [a for a in group if mine is None or a in mine]
             if g:
-                self.children.append(self._spawn_group(endpoint, g))
+                self.children.append(self._spawn_group(g))
 
-    def _spawn_group(self, endpoint: str, g: list[str], rejoin: int = 0) -> _Child:
+    def _spawn_group(self, g: list[str], rejoin: int = 0) -> _Child:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
@@ -127,7 +129,7 @@ class Children:
         except subprocess.TimeoutExpired:
             kill_group(child.proc)
         n = 1 + sum(1 for e in self.executed if e["kind"] == "restart" and e["agents"] == agents and e is not entry)
-        new = self._spawn_group(self.endpoint, agents, rejoin=n)
+        new = self._spawn_group(agents, rejoin=n)
         self.children.append(new)
         entry["restarted_wall"] = time.time()
         entry["new_pid"] = new.proc.pid
@@ -139,7 +141,7 @@ class Children:
             self.expected.pop(a, None)
         self.lost = [a for a in self.lost if a not in agents]
 
-    def _spawn_recorder(self, endpoint: str) -> None:
+    def _spawn_recorder(self) -> None:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [
@@ -163,11 +165,13 @@ class Children:
 
     async def _await_recorder(self, timeout: float = 30.0) -> None:
         """Agents start only once the recorder is subscribed (its liveliness token is up)."""
+        recorder = self.recorder
+        assert recorder is not None  # _spawn_recorder ran first
         deadline = time.monotonic() + timeout
         while not self.recorder_up:
-            if self.recorder.poll() is not None:
+            if recorder.poll() is not None:
                 raise RunFailed(
-                    f"the recorder exited with status {self.recorder.returncode} (log: {self.opts.out_dir / 'logs' / 'recorder.log'})"
+                    f"the recorder exited with status {recorder.returncode} (log: {self.opts.out_dir / 'logs' / 'recorder.log'})"
                 )
             if time.monotonic() > deadline:
                 raise RunFailed(f"the recorder did not start within {timeout:.0f} s")
@@ -207,10 +211,8 @@ class Children:
         """Wait up to ``grace`` s for the children to exit, then kill what is left."""
         deadline = time.monotonic() + grace
         for c in self.children:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
         for c in self.children:
             if c.proc.poll() is None:
                 kill_group(c.proc)

@@ -24,9 +24,10 @@ from hanes_agents.nash import (
     local_gains,
     solve,
 )
+from hanes_agents.runtime.state import HostState
 
 
-class DistributedNash:
+class DistributedNash(HostState):
     async def _nash(self) -> Strategy:
         sc = self.sc
         if sc.game.solver == "coupled" and sc.game.gain_source == "solver":
@@ -48,14 +49,19 @@ class DistributedNash:
             cfg.tol,
             hint=f"try a smaller game.coupled.relaxation (now {cfg.relaxation:g})",
         )
+
+        async def await_round(r: int) -> None:
+            """Until every other process's P of round r is here."""
+            await self._wait(
+                lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout
+            )
+
         for r in range(1, cfg.max_iter + 1):
             P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
             P_ric[rows] = P_ric_rows
             for q, i in enumerate(self.idx):
                 self._send(sc.agents[i].id, "nash", "nash", 0, {"round": r, "P": P_new[q], "delta": float(delta[q])})
-            await self._wait(
-                lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout
-            )
+            await await_round(r)
             P[rows] = P_new
             for j in needed:
                 P[j] = self.peers[sc.agents[j].id].nash[r][0]

@@ -1,7 +1,7 @@
 """An agent process: one or more agents of a scenario on one Zenoh session, in lockstep.
 
 Each hosted agent has its own publishers and liveliness token; the hosted agents'
-arithmetic is one vectorised :class:`~hanes_agents.core.Group` (the same code as the
+arithmetic is one vectorised :class:`~hanes_agents.agent.Group` (the same code as the
 reference simulator, so the trajectory is the same bit for bit).
 
 Phases of a run:
@@ -21,9 +21,9 @@ Phases of a run:
 4. **result**: each agent publishes its trajectory and counters for the launcher, then
    waits for the launcher's ``stop``.
 
-The step loops are in :mod:`hanes_agents.host_loops`, the network layer (message fates,
-lost neighbours, process faults) in :mod:`hanes_agents.host_network`, and the rejoin of a
-restarted process in :mod:`hanes_agents.host_rejoin`.
+The step loops are in :mod:`hanes_agents.runtime.loops`, the network layer (message fates,
+lost neighbours, process faults) in :mod:`hanes_agents.runtime.network`, and the rejoin of a
+restarted process in :mod:`hanes_agents.runtime.rejoin`.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import gc
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,45 +113,45 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.out_nb = {i: [int(j) for j in np.flatnonzero(uses[:, i])] for i in self.idx}
         remote = {j for i in self.idx for j in self.in_nb[i] + self.out_nb[i]} - self.hosted
         self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}
-        self.peers: dict[str, _Peer] = {sc.agents[j].id: _Peer() for j in range(sc.N) if j not in self.hosted}
+        self.peers = {sc.agents[j].id: _Peer() for j in range(sc.N) if j not in self.hosted}
         self.host_id = self.ids[0]  # names this process's batched step messages
         self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
-        self.host_subs: dict[str, Any] = {}
+        self.host_subs = {}
         self.decoder = codec.Decoder()
         self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
-        self.drops: list[list[int]] = []  # (src, dst) of the messages dropped in this step
+        self.drops = []  # (src, dst) of the messages dropped in this step
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.launcher_gone = False
         self.launcher_seen = False  # a launcher's token was seen: someone collects the result
-        self.start_at: float | None = None
-        self.dead: set[str] = set()  # remote agents whose liveliness token is gone
-        self.gone: set[str] = set()  # remote agents not waited for (dead, or the barrier stalled on them)
-        self.gone_log: list[dict[str, Any]] = []
+        self.start_at = None
+        self.dead = set()  # remote agents whose liveliness token is gone
+        self.gone = set()  # remote agents not waited for (dead, or the barrier stalled on them)
+        self.gone_log = []
         self.id_index = {a.id: i for i, a in enumerate(sc.agents)}
         self.row_of = {i: q for q, i in enumerate(self.idx)}
         self.listeners = {j: [i for i in self.idx if j in self.in_nb[i]] for j in range(sc.N)}
-        self.remote_links: dict[str, list[tuple[int, int]]] = {}
+        self.remote_links = {}
         for i in self.idx:
             for j in self.in_nb[i]:
                 if j not in self.hosted:
                     self.remote_links.setdefault(sc.agents[j].id, []).append((j, i))
-        self.since: dict[str, int | None] = dict.fromkeys(self.remote_links, 0)  # first send step waited for
-        self.dmin: dict[str, int] = {}
+        self.since = dict.fromkeys(self.remote_links, 0)  # first send step waited for
+        self.dmin = {}
         self.k_now = 0
         self.late = 0  # copies that arrived after their step (from a sender that fell behind)
         self.period = sc.dt * opts.time_scale
         # a restarted process's messages come from a new publisher: "<id>~r<n>" in ledgers
         self.life = f"~r{opts.rejoin}" if opts.rejoin else ""
         # scheduled process faults of the hosted agents, by step (executed by this process on itself)
-        self.faults_at = {int(round(f.t / sc.dt)): f for f in sc.faults.agent_faults if f.agent in self.hosted}
-        self.grp: Group | None = None
+        self.faults_at = {round(f.t / sc.dt): f for f in sc.faults.agent_faults if f.agent in self.hosted}
+        self.grp = None
         self.first_step = 0
         self.frozen = False  # this process was stopped: catch up before the next step
-        self.stats: dict[str, Any] = {}
+        self.stats = {}
 
     # -- bus ------------------------------------------------------------------------------
 
@@ -176,7 +176,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.step_pub.put(data)
 
     @staticmethod
-    def _cached(session: zenoh.Session, key: str, samples: int):
+    def _cached(session: zenoh.Session, key: str, samples: int) -> zenoh.ext.AdvancedPublisher:
         return zenoh.ext.declare_advanced_publisher(
             session,
             key,
@@ -188,6 +188,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
     def _telemetry(self, grp: Group, k: int) -> None:
         """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
         if self.opts.telemetry:
+            assert self.record_pub is not None  # declared in run() whenever telemetry is on
             self.host_seq_rec = k + 1  # one record per step: a restart's gap shows as missing steps
             body = {
                 "ids": self.ids,
@@ -227,10 +228,10 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             return
         peer = self.peers[agent_id]
         if topic == "nash":
-            peer.nash[int(msg.body["round"])] = (msg.body.get("P"), float(msg.body["delta"]))
+            peer.nash[int(msg.body["round"])] = (msg.body["P"], float(msg.body["delta"]))
         elif topic == "hello":
             host = msg.body.get("host")
-            if not peer.hello and agent_id in self.remote_in and host not in self.host_subs:
+            if not peer.hello and agent_id in self.remote_in and host is not None and host not in self.host_subs:
                 # subscribe before we say we heard it: only then may it start stepping
                 self.host_subs[host] = self.session.declare_subscriber(self.keys.host(host), self.inbox.handler)
             peer.hello = True
@@ -265,7 +266,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
     def _drain(self) -> None:
         self.inbox.drain(self._absorb)
 
-    async def _wait(self, ready, what: str, timeout: float, missing=None, blocking=None) -> None:
+    async def _wait(
+        self,
+        ready: Callable[[], bool],
+        what: str,
+        timeout: float,
+        missing: Callable[[], int] | None = None,
+        blocking: Callable[[], Iterable[str]] | None = None,
+    ) -> None:
         """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise.
 
         ``missing()``, if given, counts the messages still needed, so the inbox wakes this
@@ -448,7 +456,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         session = open_session(
             client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config)
         )
-        subs, tokens = [], []
+        subs: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
+        tokens: list[zenoh.LivelinessToken] = []
         try:
             k = self.keys
             self.session = session
@@ -461,7 +470,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             # block instead of dropping when Zenoh's queue is full.  No ``express``: it
             # costs ~24 us per put here and did not shorten the round trip (measured).
             block = zenoh.CongestionControl.BLOCK
-            self.pubs = {
+            self.pubs: dict[str, dict[str, zenoh.Publisher | zenoh.ext.AdvancedPublisher]] = {
                 a: {
                     t: session.declare_publisher(k.agent(a, t), congestion_control=block)
                     for t in ("hello", "nash", "status")

@@ -34,7 +34,7 @@ from hanes_agents.results import (
     write_trajectory_npz,
 )
 from hanes_agents.runtime.assemble import assemble
-from hanes_agents.runtime.children import Children, RunFailed, _Child, zenoh_config_for
+from hanes_agents.runtime.children import Children, RunFailed, zenoh_config_for
 from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
@@ -122,26 +122,26 @@ class Launcher(Children):
         self.sc, self.opts = sc, opts
         self.run_id = opts.run_id or new_run_id()
         self.keys = RunKeys(self.run_id)
-        self.results: dict[str, dict[str, Any]] = {}
-        self.children: list[_Child] = []
-        self.lost: list[str] = []
+        self.results = {}
+        self.children = []
+        self.lost = []
         self.progress_step = -1
         self.counts: dict[str, tuple[int, int]] = {}  # per host: (sent, dropped) so far
-        self.gone: set[str] = set()  # agents lost for good (continue mode)
-        self.losses: list[str] = []
+        self.gone = set()  # agents lost for good (continue mode)
+        self.losses = []
         self.ready: set[str] = set()
         self.started = False
         self.decoder = codec.Decoder()
-        self.endpoint: str | None = None
-        self.endpoints: list[str] = []
+        self.endpoint = None
+        self.endpoints = []
         self.router_down_since: float | None = None
         self.recover_until: float | None = None
         self.router_outages: list[dict[str, float]] = []
-        self.recorder: subprocess.Popen | None = None
+        self.recorder = None
         self.recorder_up = False
         self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
-        self.executed: list[dict[str, Any]] = []  # the process faults as carried out
-        self.expected: dict[str, str] = {}  # agent -> kind of a fault under way (its loss is planned)
+        self.executed = []  # the process faults as carried out
+        self.expected = {}  # agent -> kind of a fault under way (its loss is planned)
         self.telemetry: dict[str, dict[int, tuple]] = {}  # agent -> step -> (x, u, e, V, mode), for faulted agents
         self.endpoint_for_respawn: str | None = None
 
@@ -153,6 +153,8 @@ class Launcher(Children):
             _, agent_id, topic = self.keys.parse(key)
         except ValueError:
             return
+        if agent_id is None:
+            return  # a control key: none is subscribed to here
         msg = self.decoder.try_decode(data)
         if msg is None:
             return
@@ -259,7 +261,9 @@ class Launcher(Children):
     async def _run(self) -> dict[str, Any]:
         self.loop = asyncio.get_running_loop()
         # SIGTERM (e.g. from a job scheduler) ends the run like Ctrl-C: children stopped, partial results
-        self.loop.add_signal_handler(signal.SIGTERM, asyncio.current_task().cancel)
+        task = asyncio.current_task()
+        assert task is not None  # asyncio.run runs this coroutine as a task
+        self.loop.add_signal_handler(signal.SIGTERM, task.cancel)
         self.inbox = AsyncInbox(self.loop)
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
@@ -271,11 +275,12 @@ class Launcher(Children):
         )
         with router_cm as router:
             s = router.session
+            assert s is not None  # the router's session is open once entered
             self.session = s
             # results through an advanced subscriber: a result published while the router was
             # away is fetched from the agent's cache when the connection comes back
             hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
-            subs = [
+            subs: list[zenoh.ext.AdvancedSubscriber[None] | zenoh.Subscriber[None]] = [
                 zenoh.ext.declare_advanced_subscriber(
                     s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True
                 ),
@@ -292,9 +297,9 @@ class Launcher(Children):
                 self.endpoint = router.endpoint
                 self.endpoints = list(self.opts.connect) or [router.endpoint]
                 if self.opts.record:
-                    self._spawn_recorder(router.endpoint)
+                    self._spawn_recorder()
                     await self._await_recorder()
-                self._spawn(router.endpoint)
+                self._spawn()
                 await self._collect(bar)
                 if self.losses:
                     reason = "; ".join(self.losses) + "; the others continued"
@@ -330,7 +335,9 @@ class Launcher(Children):
         planned_down = self.gone & {a for a, kd in self.expected.items() if kd == "crash"}
         complete = reason is None and len(self.results) + len(planned_down - set(self.results)) == sc.N
         t0 = time.perf_counter()
-        nash = nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
+        nash: dict[str, Any] = (
+            nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
+        )
         agents_nash = {a: r["nash"] for a, r in self.results.items()}
         if agents_nash:
             nash["residual"] = max(v["residual"] for v in agents_nash.values())
@@ -370,7 +377,7 @@ class Launcher(Children):
                 "lateness_p99_s": max(t["lateness_p99_s"] for t in timing),
                 "lateness_max_s": max(t["lateness_max_s"] for t in timing),
             }
-        m["missing_agents"] = sorted(set(a.id for a in sc.agents) - set(self.results))
+        m["missing_agents"] = sorted({a.id for a in sc.agents} - set(self.results))
         m["processes"] = len(self.children)
         m["router"] = self.endpoint
         m["router_outages"] = self.router_outages

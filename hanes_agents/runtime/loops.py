@@ -1,13 +1,14 @@
 """The step loops of an agent process: lockstep (a conservative barrier) and real time.
 
-Mixed into :class:`hanes_agents.host.Host`; both run the phases of
-:class:`hanes_agents.core.Group` and move the messages with the network layer
-(:mod:`hanes_agents.host_network`).
+Mixed into :class:`hanes_agents.runtime.host.Host`; both run the phases of
+:class:`hanes_agents.agent.Group` and move the messages with the network layer
+(:mod:`hanes_agents.runtime.network`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections import defaultdict
 from typing import Any
@@ -16,12 +17,13 @@ import numpy as np
 
 from hanes_agents.agent import Group
 from hanes_agents.runtime.network import PeerLost
+from hanes_agents.runtime.state import HostState
 
 PROGRESS_PERIOD_S = 0.2
 COAST_S = 0.2  # real time: a tick this late (and >= 3 periods) is coasted: the process was paused
 
 
-class StepLoops:
+class StepLoops(HostState):
     def _jump(self, grp: Group, k: int) -> None:
         """Phase 1, and its events: the jumps and the scheduled disturbances applied at step k."""
         n_ev = len(grp.events)
@@ -44,7 +46,7 @@ class StepLoops:
         remote = self.remote_links
         self.dmin = {a: self.dmin_of(a) for a in remote}
         local = [q for q, j in enumerate(idx) if self.listeners[j]]  # hosted senders with hosted listeners
-        arrivals: dict[int, list] = defaultdict(list)
+        arrivals: dict[int | None, list] = defaultdict(list)
         last_progress = 0.0
         clock = time.perf_counter
         t_pub = t_wait = 0.0
@@ -56,10 +58,20 @@ class StepLoops:
                 a
                 for a, d in self.dmin.items()
                 if a not in self.gone
-                and self.since[a] is not None
-                and k - d >= self.since[a]
+                and (since := self.since[a]) is not None
+                and k - d >= since
                 and self.peers[a].max_step < k - d
             ]
+
+        async def barrier(k: int) -> None:
+            """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""
+            await self._wait(
+                lambda: not waiting(k),
+                f"step {k} from in-neighbours",
+                stall,
+                lambda: len({self.peers[a].host for a in waiting(k)}),
+                lambda: [a for a in waiting(k) if a in self.dead],
+            )
 
         k = k0 - 1
         while k + 1 < sc.steps:
@@ -84,13 +96,7 @@ class StepLoops:
                 t3 = clock()
                 while True:
                     try:
-                        await self._wait(
-                            lambda: not waiting(k),
-                            f"step {k} from in-neighbours",
-                            stall,
-                            lambda: len({self.peers[a].host for a in waiting(k)}),
-                            lambda: [a for a in waiting(k) if a in self.dead],
-                        )
+                        await barrier(k)
                         break
                     except (TimeoutError, PeerLost) as exc:
                         if not (em.enabled or self.opts.on_peer_loss == "continue"):
@@ -112,14 +118,12 @@ class StepLoops:
                 await asyncio.sleep(0)  # let the hello announcer finish its round
         if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
             last = sc.steps - 1
-            try:
+            with contextlib.suppress(TimeoutError, PeerLost):
                 await self._wait(
                     lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone),
                     "the last step messages",
                     stall,
                 )
-            except (TimeoutError, PeerLost):
-                pass
             for a in remote:
                 for s_, x in self.peers[a].buffer:
                     self._file(self.id_index[a], s_, x, arrivals, sc.steps)
@@ -154,6 +158,7 @@ class StepLoops:
             self._send(self.ids[0], "status", "ready", 0, {"agents": self.ids})
             await self._wait(lambda: self.start_at is not None, "start from the launcher", self.opts.startup_timeout)
         t0 = self.start_at
+        assert t0 is not None  # set by the launcher's start (awaited above) or, for a restart, by _resync
         pending: list[tuple[float, int, int, int, np.ndarray | None]] = []  # (release, row, src, send step, x)
         late = np.zeros(sc.steps)
         coast = np.zeros(sc.steps, dtype=bool)
@@ -192,7 +197,7 @@ class StepLoops:
                 self._file(idx[q], k, grp.x[q].copy() if bc[q] else None, got, k, wall=start)
             self._drain()
             for a, peer in self.peers.items():
-                for (s_, x), w in zip(peer.buffer, peer.walls):
+                for (s_, x), w in zip(peer.buffer, peer.walls, strict=True):  # appended and cleared together
                     self._file(self.id_index[a], s_, x, got, k, wall=w)
                 peer.buffer.clear()
                 peer.walls.clear()

@@ -1,6 +1,6 @@
 """The network layer of an agent process: message fates, lost neighbours, process faults.
 
-Mixed into :class:`hanes_agents.host.Host`.  Decides each received message's fate with
+Mixed into :class:`hanes_agents.runtime.host.Host`.  Decides each received message's fate with
 the shared fault model, lands the copies due at a step, keeps the set of neighbours that
 are gone (liveliness, a stalled barrier) for :meth:`Group.network`, carries out this
 process's scheduled faults on itself, and catches up after it was stopped.
@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hanes_agents.agent import Group
+from hanes_agents.runtime.state import HostState
 from hanes_bus.liveliness import alive_now
 
 RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
@@ -27,7 +28,7 @@ class PeerLost(RuntimeError):
     """A neighbour this host waits for disappeared (liveliness) or went silent."""
 
 
-class NetworkLayer:
+class NetworkLayer(HostState):
     def _fault(self, k: int) -> None:
         """A scheduled process fault at step k: announce it, then SIGKILL or SIGSTOP ourselves.
 
@@ -56,7 +57,7 @@ class NetworkLayer:
             self._send(sw["agent"], "event", "mode", k, sw)
 
     def _file(
-        self, j: int, s: int, x: np.ndarray | None, arrivals: dict[int, list], k: int, wall: float | None = None
+        self, j: int, s: int, x: np.ndarray | None, arrivals: dict[int | None, list], k: int, wall: float | None = None
     ) -> None:
         """Decide the fate of agent j's message sent at step s on each of its links to our agents
         (j remote, or hosted here: its hosted listeners get it through memory, same fates)."""
@@ -66,7 +67,7 @@ class NetworkLayer:
                 if x is not None:
                     self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
                 continue
-            for when, delay in zip(d.arrivals, d.delays):
+            for when, delay in zip(d.arrivals, d.delays, strict=True):  # one arrival and one delay per copy
                 if wall is None:  # lockstep: at a step (a copy that is already late lands now)
                     if when < k:
                         self.late += 1

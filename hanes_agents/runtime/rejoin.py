@@ -1,6 +1,6 @@
 """Restart of an agent process: the ``held`` queryable and the rejoin of a run under way.
 
-Mixed into :class:`hanes_agents.host.Host`.  Every process answers queries on
+Mixed into :class:`hanes_agents.runtime.host.Host`.  Every process answers queries on
 ``host/<id>/held`` with its step and what it holds of every agent; a restarted process
 asks them all and starts from the freshest state anyone holds of its agents.
 """
@@ -15,10 +15,11 @@ import numpy as np
 import zenoh
 
 from hanes_agents.agent import Group
+from hanes_agents.runtime.state import HostState
 from hanes_bus import codec
 
 
-class Rejoin:
+class Rejoin(HostState):
     def _on_held_query(self, query: zenoh.Query) -> None:  # Zenoh thread
         """Reply with this process's step and what it holds of every agent (its own included)."""
         grp = self.grp
@@ -79,7 +80,7 @@ class Rejoin:
             if t0 is None:
                 raise TimeoutError("the running processes did not report the run's start time")
             self.start_at = t0
-            k0 = min(int(math.ceil((time.time() - t0) / self.period)) + 2, sc.steps - 1)
+            k0 = min(math.ceil((time.time() - t0) / self.period) + 2, sc.steps - 1)
         for q, a in enumerate(self.ids):
             if a in best:
                 grp.x[q] = best[a][1]

@@ -90,13 +90,13 @@ def _window(t: Table, dt: float, t_final: float) -> tuple[int, int]:
         raise t.error("end", f"must be > start = {start:g}, got {end:g}")
     if start > t_final:
         raise t.error("start", f"must be <= t_final = {t_final:g}, got {start:g}")
-    return int(round(start / dt)), int(round(end / dt))
+    return round(start / dt), round(end / dt)
 
 
 def _outage(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final: float) -> Outage:
     t.check_keys(("name", "start", "end", "links", "bidirectional", "groups"))
     start, end = _window(t, dt, t_final)
-    graph_links = {(int(j), int(i)) for i, j in zip(*np.nonzero(adjacency > 0)) if i != j}
+    graph_links = {(int(j), int(i)) for i, j in zip(*np.nonzero(adjacency > 0), strict=True) if i != j}
     links: set[tuple[int, int]] = set()
     if ("links" in t) == ("groups" in t):
         raise t.error(None, "give exactly one of links (a list of [from, to] pairs) or groups (a partition)")
@@ -158,7 +158,7 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
     overrides: dict[tuple[int, int], LinkFault] = {}
     seen: dict[tuple[int, int], str] = {}
     for link in t.tables("links"):
-        link.check_keys(("from", "to") + LINK_KEYS)
+        link.check_keys(("from", "to", *LINK_KEYS))
         src, dst = _agent_ref(link, "from", ids), _agent_ref(link, "to", ids)
         if adjacency[dst, src] <= 0:
             raise link.error(

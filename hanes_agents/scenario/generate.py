@@ -12,7 +12,7 @@ def random_graph_scenario(N: int = 16, seed: int = 3, t_final: float = 4.0) -> s
     for i in range(1, N):
         adj[i, rng.integers(0, i)] = 1.0  # a tree rooted at the leader
     for _ in range(N):
-        i, j = rng.integers(1, N), rng.integers(0, N)
+        i, j = int(rng.integers(1, N)), int(rng.integers(0, N))
         if i != j:
             adj[i, j] = round(float(rng.uniform(0.2, 1.0)), 3)
     rows = ",\n  ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in adj)

@@ -211,7 +211,7 @@ def _agents(top: Table, gtype: str) -> tuple[Agent, ...]:
         raise top.error("agents", "required: at least one [[agents]] table")
     ids = _agent_ids(entries)
     agents: list[Agent] = []
-    for i, (e, aid) in enumerate(zip(entries, ids)):
+    for i, (e, aid) in enumerate(zip(entries, ids, strict=True)):
         t = Table(e.data, agent_path(i, aid), top.file)
         t.check_keys(AGENT_KEYS)
         # Merge [defaults] under the agent; inherited keys keep their defaults.KEY path.

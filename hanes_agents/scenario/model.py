@@ -263,7 +263,7 @@ class Scenario:
     @property
     def steps(self) -> int:
         """Number of samples K (t = 0, dt, ..., t_final)."""
-        return int(round(self.t_final / self.dt)) + 1
+        return round(self.t_final / self.dt) + 1
 
     def index(self, agent_id: str) -> int:
         for i, a in enumerate(self.agents):

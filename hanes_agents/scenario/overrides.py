@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from hanes_agents.scenario.errors import ScenarioError, agent_path, join
@@ -37,7 +37,7 @@ def _kind(value: Any) -> str:
     return "an array" if isinstance(value, list) else f"a {type(value).__name__}"
 
 
-def _failer(file: str, path: str, rest: list[str], item: str):
+def _failer(file: str, path: str, rest: list[str], item: str) -> Callable[[str], ScenarioError]:
     """Error factory for a segment that cannot be followed; the field is the full key."""
     field = join(path, ".".join(rest)) if path else ".".join(rest)
     return lambda reason: ScenarioError(file, field, f"{reason} (from --set {item})")
@@ -101,8 +101,8 @@ def _plain(field: str) -> str:
 def blame(err: ScenarioError, applied: list[tuple[str, str]]) -> ScenarioError:
     """``err`` with a ``(from --set ...)`` note when it concerns an overridden field."""
     f = _plain(err.field)
-    for path, item in reversed(applied):
-        path = _plain(path)
+    for field, item in reversed(applied):
+        path = _plain(field)
         if f == path or f.startswith((path + ".", path + "[")):
             return err.with_note(f"(from --set {item})")
     return err

@@ -29,7 +29,8 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import Any, NoReturn
 
 from hanes_agents.sweep.grid import ALIASES, Task, parse_grid, run_name, validate
 from hanes_agents.sweep.results import (
@@ -71,7 +72,7 @@ def _seeds(args: argparse.Namespace, scenario_seed: int) -> list[int]:
     return [scenario_seed]
 
 
-def _raise_interrupt(signum, frame):
+def _raise_interrupt(_signum: int, _frame: FrameType | None) -> NoReturn:  # a signal handler's signature
     raise Interrupted()
 
 
@@ -96,7 +97,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     tasks = []
     for point in itertools.product(*(p.values for p in params)):
         for seed in seeds:
-            ov = list(args.overrides) + [f"{p.key}={v}" for p, v in zip(params, point)] + [f"seed={seed}"]
+            ov = list(args.overrides) + [f"{p.key}={v}" for p, v in zip(params, point, strict=True)] + [f"seed={seed}"]
             name = run_name(params, point, seed)
             tasks.append(Task(name, point, seed, ov, out / "runs" / name, run_fingerprint(sha, ov, args.engine)))
     todo = []
@@ -124,7 +125,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         task.status = res["status"]
         info = {
             "name": task.name,
-            "params": {p.name: v for p, v in zip(params, task.point)},
+            "params": {p.name: v for p, v in zip(params, task.point, strict=True)},
             "seed": task.seed,
             "engine": args.engine,
             "overrides": task.overrides,

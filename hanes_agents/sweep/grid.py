@@ -60,7 +60,10 @@ class Task:
 
 def split_values(text: str) -> list[str]:
     """``0,0.1,[1.0, 2.0],"a,b"`` -> the comma-separated items, commas inside [] {} or quotes kept."""
-    out, cur, depth, quote = [], [], 0, None
+    out: list[str] = []
+    cur: list[str] = []
+    depth = 0
+    quote: str | None = None
     for ch in text:
         if quote:
             quote = None if ch == quote else quote
@@ -115,7 +118,7 @@ def _safe(text: str) -> str:
 
 def run_name(params: Sequence[Param], point: Sequence[str], seed: int) -> str:
     """``loss=0.1,delay=5,seed=3``; sanitised for file names (plus a short hash when that changed it)."""
-    raw = ",".join([f"{p.name}={v}" for p, v in zip(params, point)] + [f"seed={seed}"])
+    raw = ",".join([f"{p.name}={v}" for p, v in zip(params, point, strict=True)] + [f"seed={seed}"])
     safe = _safe(raw)
     if safe != raw or len(safe) > 150:
         safe = safe[:150] + "~" + hashlib.sha1(raw.encode()).hexdigest()[:8]
@@ -127,7 +130,7 @@ def _grid_error(err, params: Sequence[Param], point: Sequence[str]):
     from hanes_agents.scenario import ScenarioError, suggest
 
     reason = err.reason
-    for p, v in zip(params, point):
+    for p, v in zip(params, point, strict=True):
         note = f"(from --set {p.key}={v})"
         if reason.endswith(note):
             reason = reason[: -len(note)] + f"(from --grid {p.name}={v})"
@@ -144,7 +147,7 @@ def validate(scenario: Path, base: Sequence[str], params: Sequence[Param], seed:
     seed_item = [] if seed is None else [f"seed={seed}"]
     sc = load_scenario(scenario, list(base) + seed_item)
     for point in itertools.product(*(p.values for p in params)):
-        items = [f"{p.key}={v}" for p, v in zip(params, point)]
+        items = [f"{p.key}={v}" for p, v in zip(params, point, strict=True)]
         try:
             load_scenario(scenario, list(base) + items + seed_item)
         except ScenarioError as err:

@@ -17,7 +17,7 @@ from hanes_agents.sweep.resume import read_json
 
 
 def result_row(params: Sequence[Param], task: Task) -> dict[str, Any]:
-    row: dict[str, Any] = {p.name: v for p, v in zip(params, task.point)}
+    row: dict[str, Any] = {p.name: v for p, v in zip(params, task.point, strict=True)}
     row.update(seed=task.seed, status=task.status, run=task.name)
     m = read_json(task.dir / "metrics.json") if task.status == "ok" else None
     if isinstance(m, dict):
@@ -79,7 +79,7 @@ def summary_table(params: Sequence[Param], rows: Sequence[dict[str, Any]]) -> st
             ]
         )
     widths = [max(len(str(line[i])) for line in lines) for i in range(len(head))]
-    return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(line, widths)) for line in lines)
+    return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(line, widths, strict=True)) for line in lines)
 
 
 # -- the summary plot -------------------------------------------------------------------------
@@ -109,7 +109,7 @@ def _numeric(texts: Sequence[str]) -> list[float] | None:
 def _band(ax, rows, xp, xs_text, xpos, gp, g, key, colour, style, label) -> bool:
     """Mean of ``key`` over the ok runs at each x (and group value ``g``), with its 95 % interval."""
     mx, lo, hi, mean = [], [], [], []
-    for x, xt in zip(xpos, xs_text):
+    for x, xt in zip(xpos, xs_text, strict=True):
         vals = [
             float(r[key])
             for r in rows
@@ -120,7 +120,10 @@ def _band(ax, rows, xp, xs_text, xpos, gp, g, key, colour, style, label) -> bool
         ]
         if vals:
             m, h = _ci(vals)
-            mx.append(x), mean.append(m), lo.append(m - h), hi.append(m + h)
+            mx.append(x)
+            mean.append(m)
+            lo.append(m - h)
+            hi.append(m + h)
     if mx:
         ax.plot(mx, mean, marker="o", linestyle=style, color=colour, label=label)
         ax.fill_between(mx, lo, hi, color=colour, alpha=0.2, linewidth=0)

@@ -8,6 +8,7 @@ finish and, on :class:`Interrupted`, stop everything they started before re-rais
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -92,10 +93,8 @@ def stop_processes(procs: Sequence[subprocess.Popen], grace: float = KILL_GRACE)
         for pid in pids:
             if _is_hanes(pid):
                 signal_group(pid, signal.SIGKILL)  # agents lead their own process groups
-                try:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
                     os.kill(pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
 
 
 def _child_env() -> dict[str, str]:
@@ -164,13 +163,13 @@ class RunEngine:
         finally:
             with self.lock:
                 self.procs.discard(proc)
-        out = {"returncode": rc, "elapsed_s": time.monotonic() - t0, "note": note}
+        res: dict[str, Any] = {"returncode": rc, "elapsed_s": time.monotonic() - t0, "note": note}
         if rc == 0 and metrics_complete(read_json(task.dir / "metrics.json")):
-            out["status"] = "ok"
+            res["status"] = "ok"
         else:
-            out["status"] = "incomplete" if self.stopping.is_set() else "failed"
-            out["stderr_tail"] = _tail(task.dir / "stderr.txt")
-        return out
+            res["status"] = "incomplete" if self.stopping.is_set() else "failed"
+            res["stderr_tail"] = _tail(task.dir / "stderr.txt")
+        return res
 
     def execute(self, tasks: Sequence[Task], done) -> None:
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
