@@ -25,13 +25,28 @@ LAUNCHER_ID = "launcher"
 RECORDER_ID = "recorder"
 TOPICS = ("hello", "nash", "step", "record", "event", "status", "result", "held")
 
-_ID = re.compile(r"[A-Za-z0-9_-]+")
+ID_MAX_LEN = 64  # ids end up in file names (logs/host-<id>.log) and command lines
+_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
+
+
+def id_problem(s: object) -> str | None:
+    """Why ``s`` is not a valid id, or ``None``: 1 to 64 of ``[A-Za-z0-9_-]``, not starting with '-'."""
+    if not isinstance(s, str) or not s:
+        return "must be a non-empty string"
+    if len(s) > ID_MAX_LEN:
+        return f"is {len(s)} characters long (at most {ID_MAX_LEN})"
+    if s.startswith("-"):
+        return "must not start with '-' (it would read as a command-line option)"
+    if not _ID.fullmatch(s):
+        return "may hold only letters, digits, '_' and '-'"
+    return None
 
 
 def validate_id(s: str, what: str = "id") -> str:
-    """Return ``s`` if it is a single key-safe chunk, else raise ``ValueError``."""
-    if not isinstance(s, str) or not _ID.fullmatch(s):
-        raise ValueError(f"{what} must be a non-empty string of letters, digits, '_' or '-', got {s!r}")
+    """Return ``s`` if it is a single key-safe chunk (see :func:`id_problem`), else raise ``ValueError``."""
+    why = id_problem(s)
+    if why is not None:
+        raise ValueError(f"{what} {s!r} {why}")
     return s
 
 

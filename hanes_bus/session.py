@@ -14,6 +14,8 @@ from pathlib import Path
 
 import zenoh
 
+from .auth import Credentials, require_credentials
+
 # Zenoh sends keep-alives lease / KEEP_ALIVE apart; 4 is its own default ratio.
 KEEP_ALIVE = 4
 
@@ -65,18 +67,32 @@ def _endpoints(eps: Sequence[str], what: str) -> list[str]:
 
 
 def router_config(
-    listen: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None, connect: Sequence[str] = ()
+    listen: Sequence[str],
+    lease_ms: int | None = None,
+    file: str | Path | None = None,
+    connect: Sequence[str] = (),
+    users: Path | None = None,
 ) -> zenoh.Config:
-    """Router listening exactly on ``listen`` (and connecting to other routers at ``connect``)."""
-    return _base("router", connect, listen, lease_ms, file)
+    """Router listening exactly on ``listen`` (and connecting to other routers at ``connect``).
+
+    With ``users`` (a ``user:password`` dictionary file) it accepts only sessions that
+    present one of those credentials.
+    """
+    c = _base("router", connect, listen, lease_ms, file)
+    return require_credentials(c, users) if users is not None else c
 
 
-def client_config(connect: Sequence[str], lease_ms: int | None = None, file: str | Path | None = None) -> zenoh.Config:
-    """Client connecting to the routers at ``connect``; it never listens."""
+def client_config(
+    connect: Sequence[str],
+    lease_ms: int | None = None,
+    file: str | Path | None = None,
+    auth: Credentials | None = None,
+) -> zenoh.Config:
+    """Client connecting to the routers at ``connect``; it never listens; ``auth``: credentials to present."""
     c = _base("client", connect, (), lease_ms, file)
     if file:  # a client never listens, whatever the shared file says
         c.insert_json5("listen/endpoints", "[]")
-    return c
+    return auth.apply(c) if auth is not None else c
 
 
 def peer_config(connect: Sequence[str], listen: Sequence[str] = (), lease_ms: int | None = None) -> zenoh.Config:
@@ -119,10 +135,13 @@ class EmbeddedRouter:
             s = open_session(client_config([r.endpoint]))
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int | None = None, lease_ms: int | None = None) -> None:
+    def __init__(
+        self, host: str = "127.0.0.1", port: int | None = None, lease_ms: int | None = None, users: Path | None = None
+    ) -> None:
         self.host = host
         self.port = port
         self.lease_ms = lease_ms
+        self.users = users  # a user:password dictionary: only sessions with those credentials get in
         self.session: zenoh.Session | None = None
 
     @property
@@ -133,13 +152,13 @@ class EmbeddedRouter:
 
     def open(self) -> EmbeddedRouter:
         if self.port is not None:
-            self.session = zenoh.open(router_config([self.endpoint], self.lease_ms))
+            self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users))
             return self
         # free_port() races with any other process binding ports: retry on a fresh one.
         for attempt in range(5):
             self.port = free_port(self.host)
             try:
-                self.session = zenoh.open(router_config([self.endpoint], self.lease_ms))
+                self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users))
                 return self
             except zenoh.ZError:
                 self.port = None

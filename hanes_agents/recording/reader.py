@@ -203,6 +203,33 @@ class Recording:
         )
 
 
+RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd file rerun-sdk 0.41 writes
+
+
+class NotARecording(ValueError):
+    """The path is not a Rerun recording (missing, not a regular file, empty, or other bytes)."""
+
+
+def check_rrd_file(path: str | Path) -> Path:
+    """``path`` if it names a regular file that starts like an .rrd, else :class:`NotARecording`.
+
+    Checked before anything reads or rewrites the file, so that a directory or a FIFO
+    does not hang the reader and ``--repair`` never overwrites what is not a recording.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise NotARecording(f"{p}: no such file")
+    if not p.is_file():
+        raise NotARecording(f"{p}: not a regular file")
+    with p.open("rb") as fh:
+        head = fh.read(len(RRD_MAGIC))
+    if not head:
+        raise NotARecording(f"{p}: empty file, not a recording")
+    if head != RRD_MAGIC:
+        raise NotARecording(f"{p}: not a Rerun recording (it does not start with {RRD_MAGIC!r})")
+    return p
+
+
 def read_rrd(path: str | Path, *, repair: bool = False) -> Recording:
     """Read an .rrd file into a :class:`Recording` (fully decoded in memory).
 
@@ -210,7 +237,9 @@ def read_rrd(path: str | Path, *, repair: bool = False) -> Recording:
     (``Recording.has_footer`` is then False). A file cut inside a message makes
     Rerun's reader raise; with ``repair=True`` it is then rewritten by
     :func:`repair_rrd` into a temporary file, which is read and deleted.
+    A path that is no recording at all raises :class:`NotARecording`.
     """
+    check_rrd_file(path)
     try:
         return Recording(path)
     except Exception:
@@ -246,8 +275,9 @@ def repair_rrd(src: str | Path, dst: str | Path, *, timeout: float = 120.0) -> P
     """Rewrite a (possibly truncated, footer-less) .rrd into ``dst`` with a footer.
 
     Runs ``rerun rrd merge --continue-on-error SRC -o DST``; a partial last
-    message of a killed writer is skipped.
+    message of a killed writer is skipped.  ``src`` must be a recording (:func:`check_rrd_file`).
     """
+    check_rrd_file(src)
     dst = Path(dst)
     cmd = [*rerun_cli(), "rrd", "merge", "--continue-on-error", str(src), "-o", str(dst)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=os.environ.copy())

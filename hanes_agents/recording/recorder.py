@@ -42,6 +42,7 @@ from hanes_agents.recording.writer import (
 from hanes_agents.scenario import Scenario
 from hanes_agents.simulate import number_jumps
 from hanes_bus import codec
+from hanes_bus.auth import load_credentials
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.faults import LinkFates, link_state
 from hanes_bus.keys import RECORDER_ID, RunKeys
@@ -82,10 +83,12 @@ class Recorder:
         overrides: Sequence[str] = (),
         viewer_url: str | None = None,
         zenoh_config: Path | None = None,
+        auth_file: Path | None = None,
     ):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
         self.viewer_url = viewer_url
         self.zenoh_config = zenoh_config
+        self.auth_file = auth_file  # credentials for a run's embedded router (hanes_bus.auth)
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
@@ -322,7 +325,8 @@ class Recorder:
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         inbox = AsyncInbox(loop)
-        session = open_session(client_config(self.connect, file=self.zenoh_config))
+        auth = load_credentials(self.auth_file) if self.auth_file is not None else None
+        session = open_session(client_config(self.connect, file=self.zenoh_config, auth=auth))
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
         W = np.asarray(self.sc.graph.adjacency) > 0

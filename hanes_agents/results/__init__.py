@@ -7,6 +7,7 @@ May import: everything up to :mod:`hanes_agents.simulate`.
 from hanes_agents.results import metrics
 from hanes_agents.results.experiment import (
     build_metrics,
+    clear_outputs,
     critic_reference,
     jsonable,
     nash_summary,
@@ -17,6 +18,7 @@ from hanes_agents.results.experiment import (
 
 __all__ = [
     "build_metrics",
+    "clear_outputs",
     "critic_reference",
     "jsonable",
     "metrics",

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -107,11 +110,72 @@ def write_trajectory_npz(path: Path, res: SimResult) -> None:
         arrays["mode"] = res.mode
     if res.lateness is not None:
         arrays["lateness"] = res.lateness
-    np.savez(path, **arrays)
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        np.savez(fh, **arrays)
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary name beside ``path`` to write to; renamed onto ``path`` only if the writing succeeds.
+
+    A full disk or a crash leaves the previous file (or none), never a truncated one.
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# What a run writes into its --out directory (and so may replace there).
+RUN_OUTPUTS = ("trajectory.npz", "metrics.json", "overview.png", "critic.png", "run.rrd", "logs")
+
+
+def clear_outputs(out_dir: Path, record: Path | None = None) -> list[str]:
+    """Remove an earlier run's outputs from ``out_dir`` (only the names a run writes); their names.
+
+    A new run in the same directory must not leave an old recording or old logs beside its
+    new results.  Other files in the directory are left alone.
+    """
+    import shutil
+
+    names = [*RUN_OUTPUTS]
+    if record is not None:
+        names.append(str(record))
+    gone = []
+    for name in names:
+        p = out_dir / name
+        for q in (p, Path(f"{p}.ledger.json"), Path(f"{p}.viewer-url"), Path(f"{p}.viewer.log")):
+            if q.is_dir() and not q.is_symlink():
+                shutil.rmtree(q)
+                gone.append(q.name)
+            elif q.exists() or q.is_symlink():
+                q.unlink()
+                gone.append(q.name)
+    return gone
+
+
+def strict_json(o: Any) -> Any:
+    """``o`` with every non-finite float replaced by ``None`` (JSON has no NaN or Infinity)."""
+    if isinstance(o, float | np.floating):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: strict_json(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [strict_json(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return strict_json(o.tolist())
+    if isinstance(o, np.integer | np.bool_):
+        return o.item()
+    return o
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, default=jsonable) + "\n")
+    """Strict JSON (non-finite numbers become null), written atomically."""
+    text = json.dumps(strict_json(data), indent=2, default=jsonable, allow_nan=False) + "\n"
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def jsonable(o: Any) -> Any:

@@ -10,6 +10,7 @@ matplotlib.use("Agg")  # no display on servers and CI
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hanes_agents.results.experiment import atomic_path
 from hanes_agents.scenario import Scenario
 from hanes_agents.simulate import SimResult
 
@@ -52,7 +53,8 @@ def overview(sc: Scenario, res: SimResult, path: Path) -> Path:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"{sc.name}  (seed {sc.seed})")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:  # no 0-byte PNG on a full disk
+        fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
     return path
 
@@ -69,6 +71,7 @@ def critic(sc: Scenario, res: SimResult, P_ref: np.ndarray, path: Path) -> Path:
     ax.set_title("critic P_hat_i[0,0] (dashed: discounted Riccati solution)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:  # no 0-byte PNG on a full disk
+        fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
     return path

@@ -93,7 +93,9 @@ class Children(LauncherState):
         """--connect and --zenoh-config for a child whose certificate common name is ``cn``."""
         out = [a for ep in self.endpoints for a in ("--connect", ep)]
         cfg = zenoh_config_for(self.opts.zenoh_config, cn, self.run_id)
-        return out + (["--zenoh-config", str(cfg)] if cfg else [])
+        out += ["--zenoh-config", str(cfg)] if cfg else []
+        # the embedded router's credentials: a path to a private file, never the secret itself
+        return out + (["--auth-file", str(self.auth_file)] if self.auth_file is not None else [])
 
     def _child_of(self, agent: str) -> _Child:
         return next(c for c in reversed(self.children) if agent in c.agents)

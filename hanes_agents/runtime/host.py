@@ -53,6 +53,7 @@ from hanes_agents.runtime.network import FROZEN_S, REJOIN_SLACK, NetworkLayer, P
 from hanes_agents.runtime.rejoin import Rejoin
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
+from hanes_bus.auth import load_credentials
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import LAUNCHER_ID, RunKeys
 from hanes_bus.link import LinkLayer
@@ -80,6 +81,7 @@ class Options:
     rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way
     zenoh_config: Path | None = None  # base Zenoh config file (TLS, access control)
     launcher_grace: float = 15.0  # after the result: how long the launcher's token may be gone (router away)
+    auth_file: Path | None = None  # credentials for a run's embedded router (hanes_bus.auth)
 
 
 @dataclass
@@ -453,8 +455,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 )
         self.loop = asyncio.get_running_loop()
         self.inbox = AsyncInbox(self.loop)
+        auth = load_credentials(self.opts.auth_file) if self.opts.auth_file is not None else None
         session = open_session(
-            client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config)
+            client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config, auth=auth)
         )
         subs: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
         tokens: list[zenoh.LivelinessToken] = []

@@ -11,7 +11,9 @@ status says why.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -38,6 +40,7 @@ from hanes_agents.runtime.children import Children, RunFailed, zenoh_config_for
 from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
+from hanes_bus.auth import CREDENTIALS, DICTIONARY, new_credentials
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
@@ -134,6 +137,8 @@ class Launcher(Children):
         self.decoder = codec.Decoder()
         self.endpoint = None
         self.endpoints = []
+        self.auth_dir: Path | None = None
+        self.auth_file: Path | None = None
         self.router_down_since: float | None = None
         self.recover_until: float | None = None
         self.router_outages: list[dict[str, float]] = []
@@ -268,12 +273,16 @@ class Launcher(Children):
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
         t0 = time.perf_counter()
-        router_cm = (
-            _ExternalRouter(self.opts, self.run_id)
-            if self.opts.connect
-            else EmbeddedRouter(lease_ms=self.opts.lease_ms)
-        )
-        with router_cm as router:
+        if self.opts.connect:
+            router_cm: _ExternalRouter | EmbeddedRouter = _ExternalRouter(self.opts, self.run_id)
+        else:
+            # the embedded router admits only this run's processes: fresh credentials, in a private file
+            _, self.auth_dir = new_credentials(self.run_id)
+            self.auth_file = self.auth_dir / CREDENTIALS
+            router_cm = EmbeddedRouter(lease_ms=self.opts.lease_ms, users=self.auth_dir / DICTIONARY)
+        with contextlib.ExitStack() as cleanup, router_cm as router:
+            if self.auth_dir is not None:
+                cleanup.callback(shutil.rmtree, self.auth_dir, True)
             s = router.session
             assert s is not None  # the router's session is open once entered
             self.session = s

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import subprocess
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -144,6 +145,7 @@ class LauncherState:
     loop: asyncio.AbstractEventLoop
     endpoint: str | None
     endpoints: list[str]
+    auth_file: Path | None  # the embedded router's credentials for the children (None: external router)
     children: list[_Child]
     recorder: subprocess.Popen[bytes] | None
     recorder_up: bool

@@ -1,6 +1,7 @@
 """Scenario files: TOML in, a validated :class:`Scenario` out (or one-line :class:`ScenarioError`).
 
-May import: :mod:`hanes_agents.linear`, :mod:`hanes_bus.faults` (the fault model's types).
+May import: :mod:`hanes_agents.linear`, :mod:`hanes_bus.faults` (the fault model's types) and
+:mod:`hanes_bus.keys` (what an id may be).
 """
 
 from hanes_agents.scenario.errors import ScenarioError, suggest

@@ -7,7 +7,7 @@ and the reason.  See ``docs/scenario-format.md`` for the format.
 
 from __future__ import annotations
 
-import re
+import stat
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,6 +55,7 @@ from hanes_agents.scenario.table import (
     _describe,
     _unknown_id,
 )
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, id_problem
 
 TOP_KEYS = (
     "name",
@@ -77,7 +78,6 @@ TOP_KEYS = (
 )
 DEFAULT_KEYS = ("A", "B", "Q", "R", "jump_weight", "role", "x0")
 AGENT_KEYS = ("id", "role", "A", "B", "x0", "Q", "R", "R_others", "jump_weight")
-ID_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 GAME_ROLES = {"graphical": ("leader", "follower"), "zero_sum": ("pursuer", "evader")}
 REF_PARAMS = {
     "constant": ("value",),
@@ -134,8 +134,11 @@ def _agent_ids(entries: list[Table]) -> list[str]:
         if isinstance(v, bool) or not isinstance(v, (str, int)):
             raise e.error("id", f"expected a string (or integer), got {_describe(v)}")
         s = str(v)
-        if not ID_RE.match(s):
-            raise e.error("id", f"'{s}' must match {ID_RE.pattern} (letters, digits, '_' and '-')")
+        why = id_problem(s)
+        if why is not None:
+            raise e.error("id", f"{s!r} {why}")
+        if s in (LAUNCHER_ID, RECORDER_ID):
+            raise e.error("id", f"'{s}' is reserved for the {s}'s own liveliness token")
         if s in ids:
             raise e.error("id", f"duplicate id '{s}' (also agents[{ids.index(s)}])")
         ids.append(s)
@@ -406,11 +409,16 @@ def _hybrid(t: Table, n: int, N: int) -> Hybrid:
 
 def _trigger(t: Table) -> Trigger:
     t.check_keys(("rule", "period", "sigma", "floor", "lam", "theta", "eta0"))
+    rule = t.get_str("rule", "periodic", TRIGGER_RULES)
+    floor = t.get_float("floor", 1e-3, ge=0)
+    if rule == "static" and floor == 0:
+        # sigma |e_i| -> 0 as the agent converges: without a floor it broadcasts at every step (Zeno-like)
+        raise t.error("floor", "must be > 0 with the static rule (its threshold sigma |e_i| vanishes at consensus)")
     return Trigger(
-        rule=t.get_str("rule", "periodic", TRIGGER_RULES),
+        rule=rule,
         period=t.get_int("period", 1, ge=1),
         sigma=t.get_float("sigma", 0.05, ge=0),
-        floor=t.get_float("floor", 1e-3, ge=0),
+        floor=floor,
         lam=t.get_float("lam", 1.0, gt=0),
         theta=t.get_float("theta", 1.0, gt=0),
         eta0=t.get_float("eta0", 0.01, ge=0),
@@ -437,6 +445,30 @@ def _events(top: Table, ids: list[str], n: int, t_final: float) -> tuple[Event, 
     return tuple(events)
 
 
+# -- size -----------------------------------------------------------------------------------
+SEED_MAX = 2**63 - 1  # seeds are mixed as 64-bit integers (hanes_bus.seeded)
+MAX_RECORD_BYTES = 2 << 30  # what a run may hold in per-step records, in one process
+
+
+def record_bytes(steps: int, agents: Sequence[Agent], critic: bool) -> int:
+    """Bytes of the per-step records of a run (x, e, e_true, ref, u, V, flags; P_hat with the critic)."""
+    per_step = sum(4 * a.n + a.m + 4 + (a.n * a.n if critic else 0) for a in agents)
+    return 8 * steps * per_step
+
+
+def _check_size(top: Table, dt: float, t_final: float, agents: Sequence[Agent], game_t: Table) -> None:
+    """Refuse up front what would exhaust the memory later (10^9 steps, dt = 1e-300 ...)."""
+    steps = t_final / dt + 1
+    critic = game_t.raw("gain_source", "solver") == "critic"
+    need = record_bytes(int(min(steps, 1e18)), agents, critic)
+    if need > MAX_RECORD_BYTES:
+        raise top.error(
+            "t_final",
+            f"t_final / dt = {steps:.3g} steps x {len(agents)} agents needs ~{need / 2**30:.3g} GiB of per-step "
+            f"records (at most {MAX_RECORD_BYTES / 2**30:g} GiB): raise dt or shorten t_final",
+        )
+
+
 # -- entry points ---------------------------------------------------------------------------
 def _build(raw: dict, file: str) -> Scenario:
     top = Table(raw, "", file)
@@ -449,6 +481,7 @@ def _build(raw: dict, file: str) -> Scenario:
     game_t.check_keys(("type", "solver", "gain_source", "coupled", "fixed", "critic"))
     gtype = game_t.get_str("type", "graphical", GAME_TYPES)
     agents = _agents(top, gtype)
+    _check_size(top, dt, t_final, agents, game_t)
     ids = [a.id for a in agents]
     graph = _graph(top.table("graph"), agents, gtype)
     metrics = top.table("metrics")
@@ -459,7 +492,7 @@ def _build(raw: dict, file: str) -> Scenario:
         path=file,
         dt=dt,
         t_final=t_final,
-        seed=top.get_int("seed", 0, ge=0),
+        seed=top.get_int("seed", 0, ge=0, le=SEED_MAX),
         agents=agents,
         graph=graph,
         reference=_reference(top, agents[0].n, gtype),
@@ -489,11 +522,24 @@ def load_scenario_text(text: str, file: str = "<string>", overrides: Sequence[st
         raise blame(err, applied) from None
 
 
+MAX_FILE_BYTES = 1 << 20
+
+
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read, parse and validate the scenario file at ``path``, after applying ``--set`` overrides."""
     file = str(path)
+    p = Path(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # a FIFO would block for ever, /dev/zero fill the memory
+            raise ScenarioError(file, "", "not a regular file (a scenario is a TOML file)")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ScenarioError(
+                file, "", f"{st.st_size} bytes: larger than a scenario can be ({MAX_FILE_BYTES} at most)"
+            )
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(file, "", "no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(file, "", f"cannot read: {exc}") from None
     return load_scenario_text(text, file, overrides)

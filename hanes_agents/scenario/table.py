@@ -177,13 +177,26 @@ class Table:
         return M
 
 
+# The magnitudes a scenario number may have (0 aside); see _number.
+MIN_MAGNITUDE = 1e-30
+MAX_MAGNITUDE = 1e30
+
+
 def _number(v: Any, file: str, field: str) -> float:
     # bool is an int subclass in Python; TOML users never mean true == 1.
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ScenarioError(file, field, f"expected a number, got {_describe(v)}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range
+        raise ScenarioError(file, field, f"must be finite, got an integer of {len(str(abs(v)))} digits") from None
     if not math.isfinite(x):
         raise ScenarioError(file, field, f"must be finite, got {v}")
+    if x != 0.0 and not MIN_MAGNITUDE <= abs(x) <= MAX_MAGNITUDE:
+        # products of a few such numbers over- or underflow float64 in the solvers
+        raise ScenarioError(
+            file, field, f"{x:g} is outside [{MIN_MAGNITUDE:g}, {MAX_MAGNITUDE:g}] in magnitude: rescale the units"
+        )
     return x
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, NoReturn
 
-from hanes_agents.sweep.grid import ALIASES, Task, parse_grid, run_name, validate
+from hanes_agents.sweep.grid import Task, parse_grid, run_name, validate
 from hanes_agents.sweep.results import (
     result_row,
     summary_plot,
@@ -191,26 +191,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 # -- argparse ---------------------------------------------------------------------------------
 
 
-def _seed_list(text: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got '{text}'") from None
-    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"expected distinct integers >= 0, got '{text}'")
-    return seeds
-
-
-def _positive(text: str) -> int:
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {k}")
-    return k
-
-
 DESCRIPTION = """\
 Run one scenario over a grid of parameter values x seeds (a fault-injection campaign).
 
@@ -248,78 +228,3 @@ example:
   hanes sweep scenarios/leader_follower.toml --grid trigger=periodic,static,dynamic \\
       --grid faults.default.loss=0,0.2 --seed-list 3,7 --engine simulate --out runs/trig
 """
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register ``hanes sweep`` on the ``hanes`` subparsers."""
-    aliases = "\n".join(f"  {k:<8} -> {v}" for k, v in ALIASES.items())
-    p = subparsers.add_parser(
-        "sweep",
-        help="run a scenario over a grid of overrides x seeds (fault-injection campaign); results.csv, summary.png",
-        description=DESCRIPTION % {"aliases": aliases},
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("scenario", type=Path, help="scenario file (TOML), e.g. scenarios/leader_follower.toml")
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="NAME=V1,V2,...",
-        help="a grid parameter and its values (repeatable; the first is the plots' x axis, the second their lines)",
-    )
-    seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument(
-        "--seeds",
-        type=_positive,
-        default=None,
-        metavar="K",
-        help="run seeds 0..K-1 at every grid point (default: the scenario's own seed)",
-    )
-    seeds.add_argument(
-        "--seed-list", type=_seed_list, default=None, metavar="S,S,...", help="run exactly these seeds, e.g. 3,7"
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario field in every run, like `hanes run --set` (repeatable)",
-    )
-    p.add_argument(
-        "--engine",
-        choices=("run", "simulate"),
-        default="run",
-        help="run (default): `hanes run` lockstep, one process per agent, as a subprocess per run; simulate: the in-process reference simulator in a worker pool (much faster, same results)",
-    )
-    p.add_argument(
-        "-j",
-        "--jobs",
-        type=_positive,
-        default=None,
-        metavar="WORKERS",
-        help="runs at a time (default: half the CPU cores for run, since each run is several processes; all cores for simulate)",
-    )
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="sweep directory (created if missing)")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="replace a different sweep's manifest in DIR (runs with unchanged parameters are still reused)",
-    )
-    p.add_argument(
-        "--agents-per-process",
-        type=_positive,
-        default=1,
-        metavar="K",
-        help="engine run: host K agents per process (default 1)",
-    )
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=None,
-        metavar="S",
-        help="engine run: each run's `hanes run --timeout` (default: hanes run's)",
-    )
-    p.set_defaults(func=cmd_sweep)
-    return p

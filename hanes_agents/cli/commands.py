@@ -1,0 +1,298 @@
+"""What each ``hanes`` subcommand does, once its arguments have been parsed and checked."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from hanes_agents.cli.argtypes import EXIT_USAGE, fail
+
+EXIT_NO_SOLUTION = 3
+
+
+def _load(args: argparse.Namespace):
+    from hanes_agents.scenario import load_scenario
+
+    overrides = list(args.overrides)
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    return load_scenario(args.scenario, overrides)
+
+
+def _zenoh_config_problem(path: Path | None) -> str | None:
+    """Why the Zenoh config file at ``path`` cannot be used, or ``None`` (no file, or a per-process template)."""
+    if path is None or "{cn}" in str(path) or "{run}" in str(path):
+        return None
+    from hanes_bus.session import ConfigError, config_from_file
+
+    try:
+        config_from_file(path)
+    except ConfigError as err:
+        return " ".join(str(err).split())
+    return None
+
+
+def _replacing(cmd: str, out: Path, gone: list[str]) -> None:
+    if gone:
+        print(f"hanes {cmd}: replacing an earlier run's {', '.join(sorted(set(gone)))} in {out}", file=sys.stderr)
+
+
+def _summary(what: str, m: dict) -> str:
+    """One line of a run's headline figures from its metrics."""
+    t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
+    msgs = m["messages"]
+    return (
+        f"{what}: {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
+        f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
+        f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
+    )
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    sc = _load(args)
+    roles = ", ".join(f"{a.id}:{a.role}" for a in sc.agents)
+    print(
+        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, {sc.steps} steps of {sc.dt} s, seed {sc.seed}"
+    )
+    return 0
+
+
+def cmd_nash(args: argparse.Namespace) -> int:
+    from hanes_agents.nash import compare, format_table
+
+    sc = _load(args)
+    result = compare(sc)
+    if args.json:
+        from hanes_agents.results import jsonable
+
+        print(json.dumps(result, indent=2, default=jsonable))
+    else:
+        print(format_table(result))
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from hanes_agents.results import clear_outputs, run_reference
+
+    sc = _load(args)
+    _replacing("simulate", args.out, clear_outputs(args.out))
+    m = run_reference(sc, args.out, plot=args.plot)
+    print(_summary(sc.name, m))
+    print(
+        f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}"
+        + (f", {args.out / 'overview.png'}" if args.plot else "")
+    )
+    return 0
+
+
+def cmd_host(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from hanes_agents.runtime import Host, Options, PeerLost
+
+    sc = _load(args)
+    ids = [a for a in args.agents.split(",") if a]
+    known = [x.id for x in sc.agents]
+    if not ids:
+        return fail("hanes", f"{sc.path}: --agents names no agent (ids: {', '.join(known)})")
+    for a in ids:
+        if a not in known:
+            return fail("hanes", f"{sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(known)})")
+    if len(set(ids)) != len(ids):
+        return fail("hanes", f"--agents names an agent twice: {args.agents!r}")
+    if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
+        return fail("hanes", why)
+    opts = Options(
+        connect=args.connect,
+        run_id=args.run,
+        lease_ms=args.lease_ms,
+        on_peer_loss=args.on_peer_loss,
+        mode=args.mode,
+        time_scale=args.time_scale,
+        rt_priority=args.rt_priority,
+        telemetry=args.telemetry,
+        rejoin=args.rejoin,
+        zenoh_config=args.zenoh_config,
+        launcher_grace=args.launcher_grace,
+        auth_file=args.auth_file,
+    )
+    try:
+        if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
+            import cProfile
+
+            out = Path(os.environ["HANES_PROFILE_DIR"]) / f"host-{ids[0]}.prof"
+            cProfile.runctx("asyncio.run(Host(sc, ids, opts).run())", globals(), locals(), str(out))
+        else:
+            asyncio.run(Host(sc, ids, opts).run())
+    except (PeerLost, TimeoutError) as err:
+        print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
+
+    sc = _load(args)
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    opts = RunOptions(
+        args.scenario,
+        overrides,
+        args.out,
+        mode=args.mode,
+        agents_per_process=args.agents_per_process,
+        timeout=args.timeout,
+        lease_ms=args.lease_ms,
+        progress=not args.quiet,
+        time_scale=args.time_scale,
+        on_agent_loss=args.on_agent_loss,
+        rt_priority=args.rt_priority,
+        record=None if args.no_record else (args.record or args.out / "run.rrd"),
+        serve=args.serve,
+        connect=args.router_connect or [],
+        run_id=args.run_id,
+        spawn=args.spawn,
+        zenoh_config=args.zenoh_config,
+        router_grace=args.router_grace,
+    )
+    ids = [a.id for a in sc.agents]
+    if args.spawn not in ("all", "none"):
+        wanted = [a for a in args.spawn.split(",") if a]
+        unknown = [a for a in wanted if a not in ids]
+        if not wanted:
+            return fail("hanes", f"--spawn names no agent (all, none, or ids of {', '.join(ids)})")
+        if unknown:
+            return fail("hanes", f"{sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {', '.join(ids)})")
+    if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
+        return fail("hanes", why)
+    if args.spawn != "all" and not args.router_connect:
+        print(
+            "hanes: error: run: --spawn needs --connect (agents started elsewhere must reach the router)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    if args.serve and args.no_record:
+        print("hanes: error: run: --serve needs the recorder (drop --no-record)", file=sys.stderr)
+        return EXIT_USAGE
+    from hanes_agents.results import clear_outputs
+
+    if opts.spawn != "none" or not opts.connect:
+        _replacing("run", args.out, clear_outputs(args.out, opts.record))
+    try:
+        m = Launcher(sc, opts).run()
+    except RunFailed as err:  # before the run could start (e.g. no router at --connect)
+        print(f"hanes run: {err}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    if not m["complete"]:
+        print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    print(_summary(f"{sc.name}: {m['processes']} processes", m))
+    print(
+        f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}"
+        + (f", {opts.record}" if opts.record else "")
+    )
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from hanes_agents.recording import Recorder
+
+    if args.repair:
+        from hanes_agents.recording import NotARecording, check_rrd_file, read_rrd, repair_rrd
+
+        src = args.repair
+        try:
+            check_rrd_file(src)  # never rewrite what is not a recording
+        except NotARecording as err:
+            return fail("hanes", str(err))
+        tmp = src.with_name(src.name + ".repairing")
+        try:
+            repair_rrd(src, tmp)
+        except RuntimeError as err:
+            tmp.unlink(missing_ok=True)
+            return fail("hanes", f"{src}: could not repair: {str(err).splitlines()[-1] if str(err) else err}")
+        tmp.replace(src)  # only now, and atomically, is the original replaced
+        rec = read_rrd(src)
+        print(
+            f"hanes record: repaired {src} ({len(rec.entities())} entities, footer {'present' if rec.has_footer else 'missing'})",
+            file=sys.stderr,
+        )
+        return 0
+    if args.scenario is None or args.out is None or args.run is None:
+        print("hanes: error: record: SCENARIO, --out and --run are required (or --repair FILE.rrd)", file=sys.stderr)
+        return EXIT_USAGE
+    sc = _load(args)
+    if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
+        return fail("hanes", why)
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    viewer = None
+    if args.viewer or args.serve:
+        from hanes_agents.recording import ViewerError, start_viewer
+
+        try:
+            viewer = start_viewer("web" if args.serve else "native", Path(str(args.out) + ".viewer.log"))
+        except ViewerError as err:
+            print(f"hanes record: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        where = viewer.web_url or viewer.grpc_url
+        Path(str(args.out) + ".viewer-url").write_text(where + "\n")
+        print(f"hanes record: viewer at {where}", file=sys.stderr, flush=True)
+    try:
+        recorder = Recorder(
+            sc,
+            args.run,
+            args.out,
+            args.connect,
+            scenario_text=args.scenario.read_text(),
+            overrides=overrides,
+            viewer_url=viewer.grpc_url if viewer else None,
+            zenoh_config=args.zenoh_config,
+            auth_file=args.auth_file,
+        )
+        out = asyncio.run(recorder.run(timeout=args.timeout))
+        print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
+        if viewer is not None and args.linger != 0:
+            print(
+                f"hanes record: still serving {viewer.web_url or viewer.grpc_url}; Ctrl-C to stop",
+                file=sys.stderr,
+                flush=True,
+            )
+            viewer.proc.wait(timeout=None if args.linger < 0 else args.linger)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if viewer is not None:
+            viewer.stop()
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from hanes_agents.runtime import run_router
+
+    if (why := _zenoh_config_problem(args.config)) is not None:
+        return fail("hanes", why)
+    return run_router(args.listen, args.connect, args.config, args.lease_ms, args.ready_file)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from hanes_agents.recording import NotARecording, format_report, report
+
+    try:
+        r = report(args.recording, plot=args.plot)
+    except NotARecording as err:
+        return fail("hanes", str(err))
+    except RuntimeError as err:  # rerun's reader on a damaged file
+        return fail("hanes", f"{args.recording}: cannot read the recording: {err}")
+    if args.json:
+        from hanes_agents.results import jsonable
+
+        print(json.dumps(r, indent=2, default=jsonable))
+    else:
+        print(format_report(r))
+    return 0

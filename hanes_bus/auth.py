@@ -1,0 +1,87 @@
+"""Per-run credentials for the embedded router (Zenoh's user/password authentication).
+
+``hanes run`` makes a fresh user and password for each run and hands them to the
+processes it starts through a file that only the user can read (mode 0600, in a
+directory of mode 0700), never on a command line.  The router accepts only sessions
+that present them, so another local process cannot join a run to spoof states, forge
+results or request restarts.
+
+Zenoh reads the router's side from a dictionary file of ``user:password`` lines
+(``transport/auth/usrpwd/dictionary_file``) and the client's from
+``transport/auth/usrpwd/{user,password}``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import stat
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+CREDENTIALS = "credentials.json"
+DICTIONARY = "users.txt"
+
+
+class AuthError(ValueError):
+    """A credentials file that must not or cannot be used (the message says why)."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    user: str
+    password: str
+
+    def apply(self, config: zenoh.Config) -> zenoh.Config:
+        """Make ``config`` (a client's) present these credentials."""
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
+        return config
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+
+
+def new_credentials(run_id: str) -> tuple[Credentials, Path]:
+    """Fresh credentials for one run, written into a new private directory; (credentials, directory).
+
+    The directory holds ``credentials.json`` (for the clients) and ``users.txt`` (for the
+    router); the caller removes it when the run is over.
+    """
+    cred = Credentials(user=f"hanes-{run_id}", password=secrets.token_urlsafe(24))
+    d = Path(tempfile.mkdtemp(prefix="hanes-auth-"))  # mode 0700
+    _write_private(d / CREDENTIALS, json.dumps({"user": cred.user, "password": cred.password}) + "\n")
+    _write_private(d / DICTIONARY, f"{cred.user}:{cred.password}\n")
+    return cred, d
+
+
+def load_credentials(path: str | Path) -> Credentials:
+    """Read a credentials file written by :func:`new_credentials`; refuse one others could read."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise AuthError(f"{p}: not a regular file")
+        if st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise AuthError(f"{p}: credentials must belong to this user and be readable by nobody else (mode 0600)")
+        data = json.loads(p.read_text())
+    except OSError as exc:
+        raise AuthError(f"{p}: cannot read the credentials: {exc.strerror or exc}") from None
+    except json.JSONDecodeError:
+        raise AuthError(f"{p}: not a credentials file") from None
+    if not (isinstance(data, dict) and isinstance(data.get("user"), str) and isinstance(data.get("password"), str)):
+        raise AuthError(f"{p}: not a credentials file")
+    return Credentials(data["user"], data["password"])
+
+
+def require_credentials(config: zenoh.Config, dictionary: Path) -> zenoh.Config:
+    """Make ``config`` (a router's) accept only the users listed in ``dictionary``."""
+    config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+    return config

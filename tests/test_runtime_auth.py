@@ -1,0 +1,89 @@
+"""The default runtime is authenticated: only the processes of a run can join its embedded router."""
+
+from __future__ import annotations
+
+import json
+import re
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from runtime_helpers import hosts_running, wait_no_hosts
+
+from hanes_bus.auth import AuthError, Credentials, load_credentials, new_credentials
+from hanes_bus.session import EmbeddedRouter, client_config, open_session
+
+
+def test_embedded_router_admits_only_its_credentials():
+    cred, d = new_credentials("auth-unit")
+    try:
+        assert stat.S_IMODE(d.stat().st_mode) == 0o700
+        for f in d.iterdir():
+            assert stat.S_IMODE(f.stat().st_mode) == 0o600
+        assert load_credentials(d / "credentials.json") == cred
+        with EmbeddedRouter(users=d / "users.txt") as r:
+            s = open_session(client_config([r.endpoint], auth=cred))
+            assert s.info.routers_zid()
+            s.close()
+            for bad in (None, Credentials(cred.user, "guess"), Credentials("hanes-other", cred.password)):
+                with pytest.raises(zenoh.ZError):
+                    open_session(client_config([r.endpoint], auth=bad))
+    finally:
+        for f in d.iterdir():
+            f.unlink()
+        d.rmdir()
+
+
+def test_credentials_readable_by_others_are_refused(tmp_path):
+    p = tmp_path / "credentials.json"
+    p.write_text(json.dumps({"user": "u", "password": "p"}))
+    p.chmod(0o644)
+    with pytest.raises(AuthError, match="0600"):
+        load_credentials(p)
+    p.chmod(0o600)
+    assert load_credentials(p) == Credentials("u", "p")
+    p.write_text("[]")
+    with pytest.raises(AuthError, match="not a credentials file"):
+        load_credentials(p)
+
+
+def test_a_process_without_the_run_credentials_cannot_join(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
+    cmd += ["--quiet", "--no-record", "--set", "t_final=12", "--set", "game.solver=decoupled"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        endpoint, lines = None, []
+        deadline = time.monotonic() + 60
+        while endpoint is None and time.monotonic() < deadline:
+            lines = hosts_running()
+            for line in lines:
+                m = re.search(r"--connect (tcp/127\.0\.0\.1:\d+)", line)
+                if m and "t_final=12" in line:
+                    endpoint = m.group(1)
+            time.sleep(0.1)
+        assert endpoint is not None, "the agents never started"
+        auth = [re.search(r"--auth-file (\S+)", ln) for ln in lines if "t_final=12" in ln]
+        assert auth and all(auth), "every agent process gets the credentials file"
+        first = auth[0]
+        assert first is not None
+        cred_file = Path(first.group(1))
+        secret = load_credentials(cred_file).password
+        assert not any(secret in ln for ln in lines), "the password is on no command line"
+        # an attacker on the same machine: no credentials, or guessed ones, get no session
+        for bad in (None, Credentials(load_credentials(cred_file).user, "guess")):
+            with pytest.raises(zenoh.ZError):
+                open_session(client_config([endpoint], auth=bad))
+        _, err = launcher.communicate(timeout=120)
+        assert launcher.returncode == 0, err
+        assert not cred_file.parent.exists(), "the credentials are removed with the run"
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert json.loads((out / "metrics.json").read_text())["complete"]
+    assert wait_no_hosts() == []
