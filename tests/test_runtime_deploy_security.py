@@ -109,6 +109,13 @@ class Inbox:
         with self.cv:
             return {k for k, _ in self.items}
 
+    # ``key in inbox`` and ``for key in inbox``: the keys seen so far, like a dict's
+    def __contains__(self, key: object) -> bool:
+        return key in self.keys()
+
+    def __iter__(self):
+        return iter(self.keys())
+
     def wait_for(self, key: str, payload: bytes | None = None, timeout: float = 5.0) -> bool:
         with self.cv:
             return self.cv.wait_for(

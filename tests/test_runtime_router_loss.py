@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -35,44 +36,35 @@ def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
         p.wait()
 
 
+def _stepping(stderr: str) -> bool:
+    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
+
+
 def _run_and_kill_router(tmp_path, restart_after: float | None):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = _router(ep)
     run = second = None
+    err_path = tmp_path / "run.stderr"
     try:
         time.sleep(1.0)
-        run = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "hanes_agents.cli",
-                "run",
-                "scenarios/leader_follower.toml",
-                "--set",
-                "t_final=10",
-                "--mode",
-                "realtime",
-                "--connect",
-                ep,
-                "--out",
-                str(tmp_path / "run"),
-                "--quiet",
-                "--no-record",
-                "--router-grace",
-                "4",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        time.sleep(6.0)  # handshake and gains take about 2 s; then some 4 s of the run
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--set", "t_final=10"]
+        cmd += ["--mode", "realtime", "--connect", ep, "--out", str(tmp_path / "run"), "--no-record"]
+        cmd += ["--router-grace", "4"]
+        with open(err_path, "w") as err_file:
+            run = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+        # the router goes once the agents are stepping (start-up and the Nash rounds take
+        # seconds, more on a loaded machine: no fixed sleep), a second into the run
+        deadline = time.monotonic() + 60
+        while not _stepping(err_path.read_text()) and time.monotonic() < deadline and run.poll() is None:
+            time.sleep(0.1)
+        assert _stepping(err_path.read_text()), err_path.read_text()
         _kill(router)
         t_kill = time.monotonic()
         if restart_after is not None:
             time.sleep(restart_after)
             second = _router(ep)  # the same endpoint
-        _, err = run.communicate(timeout=120)
-        return run.returncode, err, time.monotonic() - t_kill
+        run.wait(timeout=120)
+        return run.returncode, err_path.read_text(), time.monotonic() - t_kill
     finally:
         _kill(run)
         _kill(router)
