@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +24,7 @@ import numpy as np
 
 SCHEMA_VERSION = 1
 ARRAY_EXT = 1
-REASONS = ("malformed", "version", "nan")
+REASONS = ("malformed", "version", "nan", "invalid")
 
 _HEADER_LEN = 8
 
@@ -154,17 +155,37 @@ def _has_nan(obj: Any) -> bool:
 
 
 class Decoder:
-    """Decodes without raising: rejected messages are counted by reason in ``counts``."""
+    """Decodes without raising: rejected messages are counted by reason in ``counts``.
+
+    ``try_decode(data, check)`` also runs the receiver's ``check`` on a decoded message
+    (its schema and identity rules); a message it refuses counts as ``"invalid"``, and
+    per sender and kind in ``invalid``, with the last reason in ``last_invalid``.
+    """
+
+    MAX_SOURCES = 256  # distinct (sender, kind) pairs counted; the rest are lumped together
 
     def __init__(self) -> None:
         self.counts: dict[str, int] = dict.fromkeys(REASONS, 0)
         self.ok = 0
+        self.invalid: dict[str, int] = {}
+        self.last_invalid = ""
 
-    def try_decode(self, data: bytes) -> Message | None:
+    def try_decode(self, data: bytes, check: Callable[[Message], str | None] | None = None) -> Message | None:
         try:
             msg = decode(data)
         except CodecError as e:
             self.counts[e.reason] += 1
             return None
+        if check is not None:
+            why = check(msg)
+            if why is not None:
+                self.counts["invalid"] += 1
+                # a sender is untrusted text here: bounded in length and in the number of entries kept
+                src = f"{msg.sender[:64]}/{msg.kind[:32]}"
+                if src not in self.invalid and len(self.invalid) >= self.MAX_SOURCES:
+                    src = "(others)"
+                self.invalid[src] = self.invalid.get(src, 0) + 1
+                self.last_invalid = f"{src}: {why}"[:300]
+                return None
         self.ok += 1
         return msg

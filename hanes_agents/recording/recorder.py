@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 import time
+import traceback
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,6 +41,7 @@ from hanes_agents.recording.writer import (
     format_jump,
     format_mode,
 )
+from hanes_agents.runtime import RunSchema
 from hanes_agents.scenario import Scenario
 from hanes_agents.simulate import number_jumps
 from hanes_bus import codec
@@ -96,6 +99,9 @@ class Recorder:
         self.drop_rows: dict[tuple[int, int], list[tuple[int, float, int]]] = {}  # not yet written
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
+        self.schema = RunSchema(sc)
+        self.handler_errors = 0
+        self.owner_of: dict[str, str] = {}  # agent -> the process that first recorded it
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
         self.jumps: list[dict[str, Any]] = []
         self.modes: list[dict[str, Any]] = []  # mode switches (emergency mode entered / left)
@@ -127,19 +133,36 @@ class Recorder:
         return True
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
+        """One received sample (never raises: a fault is counted and logged)."""
+        try:
+            self._absorb_checked(item)
+        except Exception:
+            self.handler_errors += 1
+            if self.handler_errors <= 3:
+                traceback.print_exc(file=sys.stderr)
+
+    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
         key, data = item
         try:
             kind, who, topic = self.keys.parse(key)
         except ValueError:
             return
         if kind == "control":
-            self.stop = self.stop or topic == "stop"
+            stop = self.decoder.try_decode(data, self.schema.checker(kind, who, topic))
+            self.stop = self.stop or (stop is not None and topic == "stop")
             return
         if kind not in ("agent", "host") or who is None:  # agent and host keys always name one
             return
-        msg = self.decoder.try_decode(data)
+        msg = self.decoder.try_decode(data, self.schema.checker(kind, who, topic))
         if msg is None:
             return
+        if kind == "host" and topic == "record":
+            # a process speaks for the agents it claimed first (a restart claims the same again)
+            why = RunSchema.owns(list(msg.body["ids"]), who, self.owner_of, first_claim=True)
+            if why is not None:
+                self.decoder.counts["invalid"] += 1
+                self.decoder.last_invalid = why
+                return
         # publishers number their messages per sender id; host batches have their own counter
         if not self._count(f"{kind}/{msg.sender}/{topic}", msg.seq, msg.wall):
             return
@@ -312,6 +335,8 @@ class Recorder:
             "max_backlog": self.max_backlog,
             "wall_s": time.monotonic() - self.t_start,
             "codec": dict(self.decoder.counts),
+            "rejected": {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid},
+            "handler_errors": self.handler_errors,
         }
         last = (np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]))
         rec.text_events("/recorder", *last, [json.dumps(summary)])

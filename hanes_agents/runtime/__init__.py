@@ -7,6 +7,7 @@ May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 from hanes_agents.runtime.children import RunFailed
 from hanes_agents.runtime.host import Host, Options
 from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
+from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.network import PeerLost
 from hanes_agents.runtime.procgroup import kill_group, signal_group
 from hanes_agents.runtime.router import run_router
@@ -19,6 +20,7 @@ __all__ = [
     "PeerLost",
     "RunFailed",
     "RunOptions",
+    "RunSchema",
     "kill_group",
     "run_router",
     "signal_group",

@@ -33,6 +33,7 @@ import gc
 import os
 import sys
 import time
+import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,7 @@ from hanes_agents.nash import (
 )
 from hanes_agents.runtime.distributed_nash import DistributedNash
 from hanes_agents.runtime.loops import StepLoops
+from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
 from hanes_agents.runtime.rejoin import Rejoin
 from hanes_agents.scenario import Scenario
@@ -120,12 +122,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
         self.host_subs = {}
         self.decoder = codec.Decoder()
+        self.schema = RunSchema(sc)
+        self.owner_of: dict[str, str] = dict.fromkeys(self.ids, self.ids[0])  # agent -> its process (host id)
         self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
         self.drops = []  # (src, dst) of the messages dropped in this step
-        self.counts = {"foreign": 0}  # samples outside the key schema
+        self.counts = {"foreign": 0, "handler_errors": 0}  # samples outside the key schema; handler faults
         self.stop_requested = False
         self.launcher_gone = False
         self.launcher_seen = False  # a launcher's token was seen: someone collects the result
@@ -205,7 +209,15 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.drops = []
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
-        """File one received sample into the peer tables (never raises)."""
+        """File one received sample into the peer tables (never raises: a fault is counted and logged)."""
+        try:
+            self._absorb_checked(item)
+        except Exception:
+            self.counts["handler_errors"] += 1
+            if self.counts["handler_errors"] <= 3:
+                traceback.print_exc(file=sys.stderr)
+
+    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
         key, data = item
         try:
             kind, agent_id, topic = self.keys.parse(key)
@@ -213,17 +225,25 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             self.counts["foreign"] += 1
             return
         if kind == "control":
-            if topic == "stop":
+            msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
+            if msg is not None and topic == "stop":
                 self.stop_requested = True
-            elif topic == "start":
-                msg = self.decoder.try_decode(data)
-                if msg is not None:
-                    self.start_at = float(msg.body["t0"])
+            elif msg is not None and topic == "start":
+                self.start_at = float(msg.body["t0"])
             return
-        msg = self.decoder.try_decode(data)
+        msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
         if msg is None:
             return
         if kind == "host":
+            for a, p in self.peers.items():
+                if p.host is not None:
+                    self.owner_of[a] = p.host
+            # a restarted process missed the hellos: a process then owns the agents it speaks for first
+            why = RunSchema.owns(msg.body["ids"], str(agent_id), self.owner_of, first_claim=bool(self.opts.rejoin))
+            if why is not None:
+                self.decoder.counts["invalid"] += 1
+                self.decoder.last_invalid = why
+                return
             self._absorb_batch(msg)
             return
         if agent_id not in self.peers:
@@ -385,7 +405,12 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                     "distributed": bool(strategy.info.get("distributed", False)),
                 },
                 "wall": wall,
-                "codec": dict(self.decoder.counts),
+                "codec": {
+                    **self.decoder.counts,
+                    **self.counts,
+                    "rejected": dict(self.decoder.invalid),
+                    "last_rejected": self.decoder.last_invalid,
+                },
                 "timing": self.stats.get("timing"),
                 "profile": self.stats.get("profile"),
                 "states": int(grp.broadcasts[q]),

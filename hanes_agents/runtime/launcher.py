@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import time
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ from hanes_agents.results import (
 )
 from hanes_agents.runtime.assemble import assemble
 from hanes_agents.runtime.children import Children, RunFailed, zenoh_config_for
+from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
@@ -138,6 +140,8 @@ class Launcher(Children):
         self.endpoint = None
         self.endpoints = []
         self.auth_dir: Path | None = None
+        self.schema = RunSchema(sc)
+        self.handler_errors = 0
         self.auth_file: Path | None = None
         self.router_down_since: float | None = None
         self.recover_until: float | None = None
@@ -153,15 +157,28 @@ class Launcher(Children):
     # -- bus ------------------------------------------------------------------------------
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
+        """One received sample (never raises: a fault is counted and logged)."""
+        try:
+            self._absorb_checked(item)
+        except Exception:
+            self.handler_errors += 1
+            if self.handler_errors <= 3:
+                traceback.print_exc(file=sys.stderr)
+
+    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
         key, data = item
         try:
-            _, agent_id, topic = self.keys.parse(key)
+            kind, agent_id, topic = self.keys.parse(key)
         except ValueError:
             return
         if agent_id is None:
             return  # a control key: none is subscribed to here
-        msg = self.decoder.try_decode(data)
+        msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
         if msg is None:
+            return
+        if (why := self._speaks_for(kind, agent_id, topic, msg)) is not None:
+            self.decoder.counts["invalid"] += 1
+            self.decoder.last_invalid = why
             return
         if topic == "result":
             self.results[agent_id] = msg.body
@@ -183,6 +200,29 @@ class Launcher(Children):
             else:
                 self.progress_step = max(self.progress_step, msg.step)
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
+
+    def _speaks_for(self, kind: str, agent_id: str, topic: str | None, msg: codec.Message) -> str | None:
+        """Whether the publisher of this message may speak for the agents it names.
+
+        A process this launcher started speaks for the agents it was started with; a result
+        is its own agent's.  (Processes started elsewhere are checked by their key alone:
+        the launcher cannot signal them anyway.)
+        """
+        if topic == "result":
+            if msg.body["index"] != self.sc.index(agent_id):
+                return f"identity: agent {agent_id!r} reports the result of index {msg.body['index']}"
+            return None
+        if kind == "host" and topic == "record":
+            named = list(msg.body["ids"])
+        elif topic == "status":
+            named = list(msg.body["agents"])
+        else:
+            return None
+        mine = next((c.agents for c in reversed(self.children) if agent_id in c.agents), None)
+        stray = [a for a in named if mine is not None and a not in mine]
+        if stray:
+            return f"identity: {kind}/{agent_id} speaks for {', '.join(stray)}, not of its process"
+        return None
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if agent_id == RECORDER_ID:
@@ -318,7 +358,7 @@ class Launcher(Children):
                 reason = "interrupted (signal)"
             finally:
                 bar.close()
-                stop_pub.put(b"")
+                stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, self.sc.steps, 0.0, {}))
                 if reason is not None:
                     for c in self.children:
                         if c.proc.poll() is None:
@@ -390,7 +430,9 @@ class Launcher(Children):
         m["processes"] = len(self.children)
         m["router"] = self.endpoint
         m["router_outages"] = self.router_outages
-        m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode
+        m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode or refused
+        m["launcher_rejected"] = {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid}
+        m["launcher_handler_errors"] = self.handler_errors
         if self.opts.record:
             ledger = Path(str(self.opts.record) + ".ledger.json")
             m["record"] = str(self.opts.record)

@@ -63,7 +63,11 @@ class Rejoin(HostState):
             for reply in replies:
                 if reply.ok is None:
                     continue
-                msg = self.decoder.try_decode(reply.ok.payload.to_bytes())
+                try:  # the replier's process is named by its key (host/<id>/held)
+                    _, owner, _ = k.parse(str(reply.ok.key_expr))
+                except ValueError:
+                    continue
+                msg = self.decoder.try_decode(reply.ok.payload.to_bytes(), self.schema.checker("host", owner, "held"))
                 if msg is None or msg.sender in self.ids:
                     continue
                 newest = max(newest, int(msg.body["step"]))

@@ -33,6 +33,7 @@ if TYPE_CHECKING:  # these modules import this one (through their mixins): annot
     from hanes_agents.runtime.children import _Child
     from hanes_agents.runtime.host import Options, _Peer
     from hanes_agents.runtime.launcher import RunOptions
+    from hanes_agents.runtime.messages import RunSchema
 
 
 class HostState:
@@ -61,6 +62,7 @@ class HostState:
     faults_at: dict[int, AgentFault]
     link: LinkLayer
     decoder: codec.Decoder
+    schema: RunSchema
     drops: list[list[int]]
     late: int
     period: float

@@ -1,0 +1,194 @@
+"""The run's message schema, and who may say what: every message is checked before a handler sees it.
+
+:class:`RunSchema` knows the scenario (ids, n, m, steps) and checks, for a message
+received on a key:
+
+* **identity**: the sender named in the envelope is the one the key belongs to (an
+  agent on ``agent/<id>/...``, possibly a restarted life ``<id>~r<k>``; the process
+  ``<host>`` on ``host/<host>/...``).  Which agents a process may speak for is known
+  from the handshake (each agent's hello names its process) and checked by the
+  receiver (:meth:`RunSchema.owns`);
+* **the step**: within the run (0 .. steps), so one forged far-future step cannot make
+  every real message look old;
+* **the body**: the fields each handler reads, with their types, array shapes and
+  ranges, finite (a NaN or an infinity never reaches the control law).
+
+A message that fails is dropped and counted per reason by the decoder; nothing that
+arrives on the bus raises out of a handler.  docs/bus.md lists the schema.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from hanes_agents.scenario import Scenario
+from hanes_bus.codec import Message
+from hanes_bus.keys import LAUNCHER_ID
+from hanes_bus.schema import Check, array, boolean, fields, integer, list_of, number, one_of
+
+AGENT_LIFE = "~r"  # a restarted process's agents send as "<id>~r<k>"
+
+
+def _dicts(max_len: int) -> Check:
+    return list_of(lambda v: None if type(v) is dict else "not a map", max_len)
+
+
+class RunSchema:
+    """The checks for one run's messages (built once from the scenario)."""
+
+    def __init__(self, sc: Scenario, max_rounds: int | None = None):
+        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+        self.ids = [a.id for a in sc.agents]
+        self.steps = K
+        # a publisher numbers its messages from 1; none sends more than a few per step
+        self.max_seq = 16 * K + 100_000
+        aid = one_of(set(self.ids), "agent id")
+        ids = list_of(aid, N)
+        count = integer(0)
+        rounds = max_rounds if max_rounds is not None else max(1, sc.game.coupled.max_iter)
+        series = {  # per step of the run
+            "x": array((K, n)),
+            "u": array((K, m)),
+            "e": array((K, n), finite=False),  # NaN while a needed neighbour is unknown
+            "V": array((K,), finite=False),
+            "broadcast": array((K,), "b"),
+        }
+        self._bodies: dict[tuple[str, str, str], Check] = {
+            ("control", "start", "start"): fields({"t0": number()}),
+            ("control", "stop", "stop"): fields({}),
+            ("agent", "hello", "hello"): fields({"host": aid, "heard": ids, "ready": boolean}),
+            ("agent", "nash", "nash"): fields({"round": integer(1, rounds), "P": array((n, n)), "delta": number(0)}),
+            ("host", "step", "step"): self._step_body(ids, n, N),
+            ("agent", "status", "ready"): fields({"agents": ids}),
+            ("agent", "status", "progress"): fields({"agents": ids, "sent": count, "dropped": count}),
+            ("agent", "status", "fault"): fields(
+                {"agents": ids, "kind": one_of({"crash", "pause", "restart"}, "fault"), "duration": number(0)},
+                {"wall": number(), "t": number(0)},
+            ),
+            ("agent", "event", "fault"): fields(
+                {"agents": ids, "kind": one_of({"crash", "pause", "restart"}, "fault")}, {"duration": number(0)}
+            ),
+            ("agent", "event", "jump"): fields({"step": integer(0, K), "agent": aid}),
+            ("agent", "event", "mode"): fields({"step": integer(0, K), "agent": aid}),
+            ("agent", "event", "scheduled"): fields({"agent": aid}),
+            ("agent", "result", "result"): fields(
+                {
+                    "index": integer(0, N - 1),
+                    "first_step": integer(0, K),
+                    **series,
+                    "jumps": _dicts(K * N + 1),
+                    "events": _dicts(K * N + 1),
+                    "declined": count,
+                    "broadcasts": count,
+                    "links_sent": count,
+                    "delivered": count,
+                    "dropped": count,
+                    "nash": fields({"residual": number(0), "iterations": count, "distributed": boolean}),
+                    "wall": fields({"hello_s": number(0), "nash_s": number(0), "loop_s": number(0)}),
+                },
+                {
+                    "mode": array((K,), "iu"),
+                    "mode_switches": _dicts(K * N + 1),
+                    "P_hat": array((K, n, n), finite=False),
+                },
+            ),
+            ("host", "record", "record"): self._record_body(ids, n, m),
+            ("host", "held", "held"): fields(
+                {"step": integer(0, K), "held": self._held(set(self.ids), n)},
+                {"t0": lambda v: None if v is None else number()(v)},
+            ),
+        }
+
+    @staticmethod
+    def _step_body(ids: Check, n: int, N: int) -> Check:
+        shape = fields({"ids": ids, "bc": list_of(boolean, N), "x": array((None, n))})
+
+        def check(body: object) -> str | None:
+            if (why := shape(body)) is not None:
+                return why
+            assert isinstance(body, dict)
+            if len(body["bc"]) != len(body["ids"]):
+                return "bc and ids differ in length"
+            if body["x"].shape[0] != sum(body["bc"]):
+                return "x holds a row per broadcast agent"
+            return None
+
+        return check
+
+    @staticmethod
+    def _held(ids: set[str], n: int) -> Check:
+        """``{id: [step, state]}``: what a process holds of each agent (step -1: nothing yet)."""
+        state = array((n,))
+        step = integer(-1)
+
+        def check(v: object) -> str | None:
+            if type(v) is not dict or not set(v) <= ids:
+                return "not a map of agent ids"
+            for item in v.values():
+                if type(item) is not list or len(item) != 2:
+                    return "not [step, state]"
+                if (why := step(item[0]) or state(item[1])) is not None:
+                    return why
+            return None
+
+        return check
+
+    @staticmethod
+    def _record_body(ids: Check, n: int, m: int) -> Check:
+        shape = fields(
+            {
+                "ids": ids,
+                "x": array((None, n)),
+                "u": array((None, m)),
+                "e": array((None, n), finite=False),
+                "V": array((None,), finite=False),
+            },
+            {"mode": array((None,), "iu"), "drops": list_of(list_of(integer(0), 3), 100_000)},
+        )
+
+        def check(body: object) -> str | None:
+            if (why := shape(body)) is not None:
+                return why
+            assert isinstance(body, dict)
+            q = len(body["ids"])
+            if any(body[k].shape[0] != q for k in ("x", "u", "e", "V")):
+                return "a row per agent in ids"
+            return None
+
+        return check
+
+    def check(self, kind: str, owner: str | None, topic: str | None, msg: Message) -> str | None:
+        """Why ``msg``, received on a key of ``kind``/``owner``/``topic``, must be dropped; ``None`` if fine."""
+        if kind == "control" and msg.sender != LAUNCHER_ID:
+            return f"identity: {msg.sender!r} is not the launcher"
+        if kind == "agent" and msg.sender.split(AGENT_LIFE, 1)[0] != owner:
+            return f"identity: {msg.sender!r} on agent {owner!r}'s key"
+        if kind == "host" and msg.sender != owner:
+            return f"identity: {msg.sender!r} on process {owner!r}'s key"
+        if not 0 <= msg.step <= self.steps:
+            return f"step {msg.step} outside the run (0..{self.steps})"
+        if not 0 < msg.seq <= self.max_seq:
+            return f"sequence number {msg.seq} outside 1..{self.max_seq}"
+        body = self._bodies.get((kind, topic or "", msg.kind))
+        if body is None:
+            return f"no {msg.kind!r} message on {kind}/{topic}"
+        return body(msg.body)
+
+    def checker(self, kind: str, owner: str | None, topic: str | None) -> Callable[[Message], str | None]:
+        return lambda msg: self.check(kind, owner, topic, msg)
+
+    @staticmethod
+    def owns(claimed: list[str], host: str, owner_of: dict[str, str], *, first_claim: bool = False) -> str | None:
+        """Why process ``host`` may not speak for every agent in ``claimed``; ``None`` if it may.
+
+        ``owner_of`` maps agents to their process, from the hellos.  An agent not in it is
+        refused, unless ``first_claim`` (a recorder or a restarted process, which missed the
+        hellos): then the first process to speak for it is its owner from then on.
+        """
+        for a in claimed:
+            owner = owner_of.get(a)
+            if owner is None and first_claim:
+                owner = owner_of[a] = host
+            if owner != host:
+                return f"identity: process {host!r} speaks for agent {a!r} of process {owner!r}"
+        return None
