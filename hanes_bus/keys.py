@@ -46,7 +46,7 @@ def validate_id(s: str, what: str = "id") -> str:
     """Return ``s`` if it is a single key-safe chunk (see :func:`id_problem`), else raise ``ValueError``."""
     why = id_problem(s)
     if why is not None:
-        raise ValueError(f"{what} {s!r} {why}")
+        raise ValueError(f"{what} {s!r} {why} (1 to {ID_MAX_LEN} letters, digits, '_' or '-', not starting with '-')")
     return s
 
 

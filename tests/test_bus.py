@@ -143,8 +143,22 @@ def test_codec_rejects_and_counts_bad_messages():
                 decode(p)
             assert err.value.reason == reason, (reason, p)
             assert dec.try_decode(p) is None
-    assert dec.counts == {k: len(v) for k, v in cases.items()}
+    assert dec.counts == {**{k: len(v) for k, v in cases.items()}, "invalid": 0}
     assert dec.try_decode(good).body["x"].tolist() == [1.0, 1.0] and dec.ok == 1
+
+
+def test_decoder_runs_the_receivers_check_and_counts_refusals_by_source():
+    dec = Decoder()
+    good = encode("step", "a1", 1, 0, 0.0, {"x": np.ones(2)})
+    assert dec.try_decode(good, lambda _m: None) is not None
+    assert dec.try_decode(good, lambda _m: "x: shape (2,), expected (3,)") is None
+    assert dec.counts["invalid"] == 1 and dec.ok == 1
+    assert dec.invalid == {"a1/step": 1} and dec.last_invalid == "a1/step: x: shape (2,), expected (3,)"
+    # senders are untrusted text: bounded in number of entries and in length
+    for i in range(Decoder.MAX_SOURCES + 10):
+        dec.try_decode(encode("k" * 100, f"s{i}" + "z" * 100, 1, 0, 0.0, {}), lambda _m: "no")
+    assert len(dec.invalid) == Decoder.MAX_SOURCES + 1 and "(others)" in dec.invalid
+    assert max(len(k) for k in dec.invalid) <= 64 + 1 + 32
 
 
 # ---------------------------------------------------------------- keys

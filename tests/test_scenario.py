@@ -288,7 +288,10 @@ CASES = {
         "own input weight",
     ),
     "duplicate id": (edit(BASE, 'id = "f2"', 'id = "f1"'), "agents[2].id", "duplicate id 'f1'"),
-    "bad id": (edit(BASE, 'id = "f2"', 'id = "f 2"'), "agents[2].id", "must match"),
+    "bad id": (edit(BASE, 'id = "f2"', 'id = "f 2"'), "agents[2].id", "may hold only letters, digits"),
+    "id with a newline": (edit(BASE, 'id = "f2"', 'id = "f2\\n"'), "agents[2].id", "may hold only letters, digits"),
+    "id starting with -": (edit(BASE, 'id = "f2"', 'id = "-f2"'), "agents[2].id", "must not start with '-'"),
+    "reserved id": (edit(BASE, 'id = "f2"', 'id = "recorder"'), "agents[2].id", "reserved"),
     "bool for number": (edit(BASE, "dt = 0.1", "dt = true"), "dt", "expected a number, got boolean true"),
     "bool in matrix": (
         edit(BASE, "B = [[0.0], [1.0]]", "B = [[0.0], [true]]"),
@@ -355,7 +358,7 @@ def test_missing_file(tmp_path):
     missing = tmp_path / "nope.toml"
     with pytest.raises(ScenarioError) as info:
         load_scenario(missing)
-    assert str(info.value).startswith(f"{missing}: cannot read: ") and info.value.field == ""
+    assert str(info.value) == f"{missing}: no such file" and info.value.field == ""
 
 
 # -- --set overrides ------------------------------------------------------------------------

@@ -3,6 +3,9 @@
 User mistakes (a bad scenario file or override) print one line and exit with status 2;
 a game without a stabilising solution exits with status 3.  Anything else is a bug and
 keeps its traceback.
+
+``parser`` (options and help), ``argtypes`` (checking option types, one-line errors),
+``commands`` (what each subcommand does).  May import: every room.
 """
 
 from __future__ import annotations

@@ -310,9 +310,13 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             if ready():
                 return
             now = time.monotonic()
-            if now - last > FROZEN_S:  # we were stopped (SIGSTOP): that time was not spent waiting
+            if now - last > FROZEN_S:  # we were stopped (SIGSTOP) or starved: that time was not spent waiting
                 deadline += now - last
-                self.frozen = True
+                # Real time: the plant went on meanwhile, so catch up by coasting.  Lockstep: a
+                # scheduled pause announces itself (NetworkLayer._fault); a gap alone may be a
+                # starved process on a loaded machine, and coasting then would change the run.
+                if self.opts.mode == "realtime":
+                    self.frozen = True
             last = now
             stuck = sorted(blocking() if blocking else self.dead)
             if stuck and self.opts.on_peer_loss == "stop":
