@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import sys
+import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -47,6 +49,7 @@ class AsyncInbox:
         self.received = 0  # samples seen by the callback
         self.errors = 0  # samples lost in the callback (e.g. loop closed)
         self.overflow = 0  # oldest items dropped because the inbox was full
+        self.handler_errors = 0  # items whose handler raised (counted by drain)
 
     @property
     def handler(self) -> zenoh.handlers.Callback:
@@ -118,10 +121,21 @@ class AsyncInbox:
             raise asyncio.QueueEmpty from None
 
     def drain(self, consume: Callable[[Item], None]) -> int:
-        """Hand every waiting item to ``consume``, in order; returns how many."""
+        """Hand every waiting item to ``consume``, in order; returns how many.
+
+        An exception from ``consume`` is counted in ``handler_errors`` (the first few
+        tracebacks go to stderr) and the next item follows: whatever arrives on the bus,
+        one message cannot end the loop that reads them.
+        """
         n = 0
         while self._items:
-            consume(self._items.popleft())
+            item = self._items.popleft()
+            try:
+                consume(item)
+            except Exception:
+                self.handler_errors += 1
+                if self.handler_errors <= 3:
+                    traceback.print_exc(file=sys.stderr)
             n += 1
         return n
 

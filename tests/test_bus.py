@@ -562,3 +562,23 @@ def test_link_layer_matches_shared_fault_decisions():
     assert [again.decide(0, 1, int(s)).dropped for s in steps[::-1]] == faults.dropped(
         seed, 0, 1, steps[::-1], 0.3
     ).tolist()
+
+
+def test_drain_survives_a_handler_that_raises(capsys):
+    async def main():
+        inbox = AsyncInbox(asyncio.get_running_loop())
+        for i in range(5):
+            inbox._items.append(("k", bytes([i])))  # as the Zenoh callback files them
+        seen = []
+
+        def consume(item):
+            if item[1] == b"\x02":
+                raise KeyError("t0")  # e.g. a body without the field a handler reads
+            seen.append(item[1])
+
+        assert inbox.drain(consume) == 5
+        return seen, inbox.handler_errors
+
+    seen, errors = asyncio.run(main())
+    assert seen == [b"\x00", b"\x01", b"\x03", b"\x04"] and errors == 1
+    assert "KeyError: 't0'" in capsys.readouterr().err

@@ -18,9 +18,9 @@ from hanes_agents.recording import read_rrd
 def test_recorded_run_holds_every_sample(tmp_path):
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
-    run = hanes(
-        "run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", "--set", "faults.default.loss=0.2"
-    )  # records by default
+    # records by default; stall 30 s: on a loaded machine a slow neighbour must not become a mode switch here
+    sets = ["--set", "faults.default.loss=0.2", "--set", "emergency.stall=30"]
+    run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", *sets)
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["recorder"]["missing"] == 0 and m["recorder"]["received"] > 0

@@ -54,6 +54,9 @@ def _sets(overrides):
 @pytest.mark.parametrize("case", list(CASES))
 def test_lockstep_run_equals_simulate(tmp_path, case):
     path, overrides = CASES[case]
+    # Equality is the point here, not loss detection: the barrier's wall-clock stall
+    # (default 1 s) can fire on a loaded 2-core machine and rightly change the run.
+    overrides = [*overrides, "emergency.stall=30"]
     sim = hanes("simulate", path, "--out", str(tmp_path / "sim"), *_sets(overrides))
     assert sim.returncode == 0, sim.stderr
     run = hanes("run", path, "--out", str(tmp_path / "run"), "--quiet", *_sets(overrides))

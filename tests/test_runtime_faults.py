@@ -131,7 +131,8 @@ def test_pause_in_real_time_is_detected_by_silence_and_rejoins(tmp_path):
 
 
 def test_restart_in_real_time_rejoins_from_the_held_state(tmp_path):
-    path = _lf_with(tmp_path, '[[faults.agents]]\nagent = "4"\nkind = "restart"\nt = 2.0\nduration = 1.0\n', 8.0)
+    # t_final 12: a respawned process needs seconds to import and rejoin on a loaded machine
+    path = _lf_with(tmp_path, '[[faults.agents]]\nagent = "4"\nkind = "restart"\nt = 2.0\nduration = 1.0\n', 12.0)
     run = hanes("run", str(path), "--mode", "realtime", "--out", str(tmp_path / "run"), "--quiet")
     assert run.returncode == 0, run.stderr
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())

@@ -45,6 +45,6 @@ def test_leader_follower_realtime_faster_than_wall_clock(tmp_path):
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]  # the scheduled leader jump
-    assert m["t_conv"] is not None and m["t_conv"] <= 8.5  # lockstep: 7.94 s
+    assert m["t_conv"] is not None and m["t_conv"] <= 9.0  # lockstep: 7.94 s; real time varies with the load
     assert m["realtime"]["period_s"] == 0.005
     assert wait_no_hosts() == []

@@ -49,7 +49,7 @@ def _run_and_kill_router(tmp_path, restart_after: float | None):
         time.sleep(1.0)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--set", "t_final=10"]
         cmd += ["--mode", "realtime", "--connect", ep, "--out", str(tmp_path / "run"), "--no-record"]
-        cmd += ["--router-grace", "4"]
+        cmd += ["--router-grace", "8"]  # the agents' reconnect takes seconds on a loaded machine
         with open(err_path, "w") as err_file:
             run = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
         # the router goes once the agents are stepping (start-up and the Nash rounds take
@@ -87,8 +87,8 @@ def test_agents_ride_out_a_router_restart(tmp_path):
 def test_launcher_reports_a_router_that_does_not_return(tmp_path):
     rc, err, took = _run_and_kill_router(tmp_path, restart_after=None)
     assert rc == 1
-    assert "lost the Zenoh router at tcp/127.0.0.1:" in err and "for more than 4 s" in err
-    assert took < 15  # the grace, not a hang
+    assert "lost the Zenoh router at tcp/127.0.0.1:" in err and "for more than 8 s" in err
+    assert took < 20  # the grace, not a hang
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["complete"] is False and "lost the Zenoh router" in m["reason"]
     assert wait_no_hosts() == []

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
 import time
-import traceback
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -100,7 +98,7 @@ class Recorder:
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
-        self.handler_errors = 0
+        self.handler_errors = 0  # from the inbox, when the recording is finished
         self.owner_of: dict[str, str] = {}  # agent -> the process that first recorded it
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
         self.jumps: list[dict[str, Any]] = []
@@ -133,15 +131,7 @@ class Recorder:
         return True
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
-        """One received sample (never raises: a fault is counted and logged)."""
-        try:
-            self._absorb_checked(item)
-        except Exception:
-            self.handler_errors += 1
-            if self.handler_errors <= 3:
-                traceback.print_exc(file=sys.stderr)
-
-    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
+        """File one received sample (a handler error is counted by the inbox)."""
         key, data = item
         try:
             kind, who, topic = self.keys.parse(key)
@@ -403,6 +393,7 @@ class Recorder:
                     if now > grace_until:
                         break
             inbox.drain(self._absorb)
+            self.handler_errors = inbox.handler_errors
             self._finish(rec)
             token.undeclare()
             for sub in subs:

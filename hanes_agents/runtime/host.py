@@ -33,7 +33,6 @@ import gc
 import os
 import sys
 import time
-import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,7 +128,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.host_seq = 0
         self.host_seq_rec = 0
         self.drops = []  # (src, dst) of the messages dropped in this step
-        self.counts = {"foreign": 0, "handler_errors": 0}  # samples outside the key schema; handler faults
+        self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.launcher_gone = False
         self.launcher_seen = False  # a launcher's token was seen: someone collects the result
@@ -209,15 +208,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.drops = []
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
-        """File one received sample into the peer tables (never raises: a fault is counted and logged)."""
-        try:
-            self._absorb_checked(item)
-        except Exception:
-            self.counts["handler_errors"] += 1
-            if self.counts["handler_errors"] <= 3:
-                traceback.print_exc(file=sys.stderr)
-
-    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
+        """File one received sample (a handler error is counted by the inbox)."""
         key, data = item
         try:
             kind, agent_id, topic = self.keys.parse(key)
@@ -412,6 +403,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 "codec": {
                     **self.decoder.counts,
                     **self.counts,
+                    "handler_errors": self.inbox.handler_errors,
                     "rejected": dict(self.decoder.invalid),
                     "last_rejected": self.decoder.last_invalid,
                 },

@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,7 +140,6 @@ class Launcher(Children):
         self.endpoints = []
         self.auth_dir: Path | None = None
         self.schema = RunSchema(sc)
-        self.handler_errors = 0
         self.auth_file: Path | None = None
         self.router_down_since: float | None = None
         self.recover_until: float | None = None
@@ -157,15 +155,7 @@ class Launcher(Children):
     # -- bus ------------------------------------------------------------------------------
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
-        """One received sample (never raises: a fault is counted and logged)."""
-        try:
-            self._absorb_checked(item)
-        except Exception:
-            self.handler_errors += 1
-            if self.handler_errors <= 3:
-                traceback.print_exc(file=sys.stderr)
-
-    def _absorb_checked(self, item: tuple[str, bytes]) -> None:
+        """File one received sample (a handler error is counted by the inbox)."""
         key, data = item
         try:
             kind, agent_id, topic = self.keys.parse(key)
@@ -432,7 +422,7 @@ class Launcher(Children):
         m["router_outages"] = self.router_outages
         m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode or refused
         m["launcher_rejected"] = {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid}
-        m["launcher_handler_errors"] = self.handler_errors
+        m["launcher_handler_errors"] = self.inbox.handler_errors
         if self.opts.record:
             ledger = Path(str(self.opts.record) + ".ledger.json")
             m["record"] = str(self.opts.record)
