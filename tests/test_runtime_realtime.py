@@ -49,6 +49,8 @@ def test_leader_follower_realtime_faster_than_wall_clock(tmp_path):
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]  # the scheduled leader jump
-    assert m["t_conv"] is not None and m["t_conv"] <= 9.0  # lockstep: 7.94 s; real time varies with the load
-    assert m["realtime"]["period_s"] == 0.005
+    assert m["complete"] and m["realtime"]["period_s"] == 0.005
+    # ticks on the wall clock at half speed: 10 s of the experiment take at least 5 s.  How
+    # well it tracks when a loaded machine misses deadlines (t_conv) is bench/runtime.py's figure.
+    assert m["loop_s"] >= 0.95 * 0.5 * 10.0
     assert wait_no_hosts() == []
