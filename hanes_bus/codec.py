@@ -179,13 +179,17 @@ class Decoder:
         if check is not None:
             why = check(msg)
             if why is not None:
-                self.counts["invalid"] += 1
-                # a sender is untrusted text here: bounded in length and in the number of entries kept
-                src = f"{msg.sender[:64]}/{msg.kind[:32]}"
-                if src not in self.invalid and len(self.invalid) >= self.MAX_SOURCES:
-                    src = "(others)"
-                self.invalid[src] = self.invalid.get(src, 0) + 1
-                self.last_invalid = f"{src}: {why}"[:300]
+                self.refuse(msg, why)
                 return None
         self.ok += 1
         return msg
+
+    def refuse(self, msg: Message, why: str) -> None:
+        """Count ``msg`` as refused (``invalid``), also when a receiver refuses it after decoding."""
+        self.counts["invalid"] += 1
+        # a sender is untrusted text here: bounded in length and in the number of entries kept
+        src = f"{msg.sender[:64]}/{msg.kind[:32]}"
+        if src not in self.invalid and len(self.invalid) >= self.MAX_SOURCES:
+            src = "(others)"
+        self.invalid[src] = self.invalid.get(src, 0) + 1
+        self.last_invalid = f"{src}: {why}"[:300]

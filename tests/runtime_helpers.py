@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -30,6 +31,11 @@ def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:
     """``pgrep -af tag`` lines of the HANES processes this test session started and that still run."""
     out = subprocess.run(["pgrep", "-af", tag], capture_output=True, text=True).stdout
     return [line for line in out.splitlines() if "pgrep" not in line and ours(int(line.split()[0]))]
+
+
+def stepping(stderr: str) -> bool:
+    """Whether ``hanes run``'s progress lines (its stderr) show the agents past their first step."""
+    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
 
 
 def wait_no_hosts(timeout: float = 10.0) -> list[str]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -20,6 +19,7 @@ from runtime_helpers import (
     hosts_running,
     max_diff,
     random_graph_scenario,
+    stepping,
     wait_no_hosts,
 )
 
@@ -87,10 +87,6 @@ def test_random_16_agent_graph_hosted(tmp_path):
     assert wait_no_hosts() == []
 
 
-def _stepping(stderr: str) -> bool:
-    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
-
-
 def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
     """Start a run, SIGKILL agent 3's process once it is stepping; (returncode, stderr, seconds to exit)."""
     # decoupled gains: no distributed Nash rounds.  The launcher's progress line at 10 % says
@@ -103,13 +99,13 @@ def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
     try:
         victim = None
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (victim is None or not _stepping(err_path.read_text())):
+        while time.monotonic() < deadline and (victim is None or not stepping(err_path.read_text())):
             for line in hosts_running():
                 if "--agents 3" in line and f"t_final={t_final}" in line:
                     victim = int(line.split()[0])
             time.sleep(0.2)
         assert victim is not None, "agent 3 never started"
-        assert _stepping(err_path.read_text()), "the agents never started stepping"
+        assert stepping(err_path.read_text()), "the agents never started stepping"
         t_kill = time.monotonic()
         os.kill(victim, sig)
         launcher.wait(timeout=120)

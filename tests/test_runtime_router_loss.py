@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
 import time
 
-from runtime_helpers import wait_no_hosts
+from runtime_helpers import stepping, wait_no_hosts
 
 from hanes_bus.session import free_port
 
@@ -36,10 +35,6 @@ def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
         p.wait()
 
 
-def _stepping(stderr: str) -> bool:
-    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
-
-
 def _run_and_kill_router(tmp_path, restart_after: float | None):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = _router(ep)
@@ -55,9 +50,9 @@ def _run_and_kill_router(tmp_path, restart_after: float | None):
         # the router goes once the agents are stepping (start-up and the Nash rounds take
         # seconds, more on a loaded machine: no fixed sleep), a second into the run
         deadline = time.monotonic() + 60
-        while not _stepping(err_path.read_text()) and time.monotonic() < deadline and run.poll() is None:
+        while not stepping(err_path.read_text()) and time.monotonic() < deadline and run.poll() is None:
             time.sleep(0.1)
-        assert _stepping(err_path.read_text()), err_path.read_text()
+        assert stepping(err_path.read_text()), err_path.read_text()
         _kill(router)
         t_kill = time.monotonic()
         if restart_after is not None:

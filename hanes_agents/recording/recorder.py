@@ -150,8 +150,7 @@ class Recorder:
             # a process speaks for the agents it claimed first (a restart claims the same again)
             why = RunSchema.owns(list(msg.body["ids"]), who, self.owner_of, first_claim=True)
             if why is not None:
-                self.decoder.counts["invalid"] += 1
-                self.decoder.last_invalid = why
+                self.decoder.refuse(msg, why)
                 return
         # publishers number their messages per sender id; host batches have their own counter
         if not self._count(f"{kind}/{msg.sender}/{topic}", msg.seq, msg.wall):

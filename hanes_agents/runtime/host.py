@@ -226,14 +226,10 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         if msg is None:
             return
         if kind == "host":
-            for a, p in self.peers.items():
-                if p.host is not None:
-                    self.owner_of[a] = p.host
             # a restarted process missed the hellos: a process then owns the agents it speaks for first
             why = RunSchema.owns(msg.body["ids"], str(agent_id), self.owner_of, first_claim=bool(self.opts.rejoin))
             if why is not None:
-                self.decoder.counts["invalid"] += 1
-                self.decoder.last_invalid = why
+                self.decoder.refuse(msg, why)
                 return
             self._absorb_batch(msg)
             return
@@ -248,6 +244,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 # subscribe before we say we heard it: only then may it start stepping
                 self.host_subs[host] = self.session.declare_subscriber(self.keys.host(host), self.inbox.handler)
             peer.hello = True
+            if host is not None:
+                self.owner_of[agent_id] = host  # the process that speaks for this agent from now on
             peer.host = host
             peer.heard = set(msg.body.get("heard", ()))
             peer.ready = bool(msg.body.get("ready", False))

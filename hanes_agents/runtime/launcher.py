@@ -167,8 +167,7 @@ class Launcher(Children):
         if msg is None:
             return
         if (why := self._speaks_for(kind, agent_id, topic, msg)) is not None:
-            self.decoder.counts["invalid"] += 1
-            self.decoder.last_invalid = why
+            self.decoder.refuse(msg, why)
             return
         if topic == "result":
             self.results[agent_id] = msg.body
