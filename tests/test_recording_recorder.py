@@ -120,13 +120,20 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     assert fix.returncode == 0, fix.stderr
     rec = read_rrd(rrd)
     assert rec.has_footer
-    # the leader has no in-neighbours and runs ahead, so its telemetry is the first on disk
-    steps, values = rec.scalars("/agents/2/x")
+    # each agent's telemetry on disk is a prefix of the run, value for value; the leader (no in-neighbours)
+    # may run ahead to the end, the followers cannot all have finished when the recorder was killed
     z = np.load(out / "trajectory.npz")
-    assert 0 < len(steps) < z["t"].shape[0]  # what was flushed before the kill, and no more
-    assert np.array_equal(values[:, 0], z["x"][steps, 1, 0])  # exactly the run's values
+    K = z["t"].shape[0]
     r = json.loads(hanes("report", str(rrd), "--json").stdout)
-    assert r["complete"] is False and r["samples"]["2"] == len(steps)
+    assert r["complete"] is False
+    total = 0
+    for i, a in enumerate(["1", "2", "3", "4"]):
+        steps, values = rec.scalars(f"/agents/{a}/x")
+        assert np.array_equal(steps, np.arange(len(steps)))
+        assert np.array_equal(values[:, 0], z["x"][steps, i, 0])  # exactly the run's values
+        assert r["samples"][a] == len(steps)
+        total += len(steps)
+    assert 0 < total < 4 * K  # what was flushed before the kill, and no more
     assert wait_no_hosts() == []
 
 
