@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import Group, Plant, build_plant, reference, true_errors
+from hanes_agents.agent import Group, Plant, build_plant, nonfinite_reason, reference, true_errors
 from hanes_agents.nash import Strategy
 from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, lockstep_steps
@@ -43,6 +43,19 @@ class SimResult:
     declined: np.ndarray | None = None  # (N,) jump decisions that chose to flow
     loop_s: float = 0.0
     lateness: np.ndarray | None = None  # (K, N) real-time runs: tick start - deadline, s
+    stopped: str | None = None  # why the run ended before its last step (None: it did not)
+    last_step: int | None = None  # the last step every agent completed (None: all of them)
+
+    def keep_to(self, last: int) -> None:
+        """Rows after ``last`` hold no data (the run ended early): NaN, not broadcast, normal mode."""
+        k = last + 1
+        for a in (self.x, self.u, self.e, self.e_true, self.V, self.P_hat, self.lateness):
+            if a is not None:
+                a[k:] = np.nan
+        self.broadcast[k:] = False
+        if self.mode is not None:
+            self.mode[k:] = 0
+        self.last_step = last
 
 
 def links(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +113,8 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
     Every step each link carries a message -- the sender's state if it broadcast, a
     heartbeat otherwise -- whose fate (lost, delay, duplicate) comes from
     :class:`hanes_bus.faults.LinkFates`; copies wait in a queue until their arrival step.
+    A control or state that is not finite stops the run at its step (``stopped``,
+    ``last_step``), as it stops an agent process.
     """
     N, n, K = sc.N, sc.n, sc.steps
     plant = build_plant(sc)
@@ -109,32 +124,42 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
     queue: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
     delivered = dropped_n = duplicated = 0
 
+    stop_at = None
     t0 = time.perf_counter()
-    for k in range(K):
-        grp.network(k)
-        grp.jump(k)
-        bc = grp.broadcast(k)
-        if src.size:
-            lost, arrive, copy = blocks.at(k)
-            state = bc[src]
-            dropped_n += int((lost & state).sum())
-            delivered += int((~lost & state & (arrive < K)).sum())
-            duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
-            for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
-                for a in np.unique(when[ok]):
-                    sel = np.flatnonzero(ok & (when == a))
-                    queue[int(a)].append((sel, np.full(sel.size, k), state[sel], grp.x[src[sel]].copy()))
-        for sel, sent, is_state, vals in queue.pop(k, ()):
-            grp.hear(dst[sel], src[sel], k)
-            if is_state.any():
-                grp.deliver(dst[sel][is_state], src[sel][is_state], sent[is_state], vals[is_state])
-        grp.control(k)
+    # an overflow is not an error to warn about but a stop (below), the same as in an agent process
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(K):
+            grp.network(k)
+            grp.jump(k)
+            bc = grp.broadcast(k)
+            if src.size:
+                lost, arrive, copy = blocks.at(k)
+                state = bc[src]
+                dropped_n += int((lost & state).sum())
+                delivered += int((~lost & state & (arrive < K)).sum())
+                duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
+                for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
+                    for a in np.unique(when[ok]):
+                        sel = np.flatnonzero(ok & (when == a))
+                        queue[int(a)].append((sel, np.full(sel.size, k), state[sel], grp.x[src[sel]].copy()))
+            for sel, sent, is_state, vals in queue.pop(k, ()):
+                grp.hear(dst[sel], src[sel], k)
+                if is_state.any():
+                    grp.deliver(dst[sel][is_state], src[sel][is_state], sent[is_state], vals[is_state])
+            grp.control(k)
+            if bad := grp.nonfinite(k):
+                stop_at = (k, [sc.agents[i].id for i in bad])
+                break
     loop_s = time.perf_counter() - t0
+    if stop_at is not None:  # the rows from the stop on hold no data (infinities, and zeros never written)
+        for a in (grp.rec_x, grp.rec_u, grp.rec_e, grp.rec_V, grp.rec_P_hat):
+            if a is not None:
+                a[stop_at[0] :] = np.nan
 
     t = np.arange(K) * sc.dt
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
     jumps, switches = number_jumps(grp.jumps, grp.mode_switches, {a.id: i for i, a in enumerate(sc.agents)})
-    return SimResult(
+    res = SimResult(
         t=t,
         x=grp.rec_x,
         u=grp.rec_u,
@@ -161,3 +186,8 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
         declined=grp.declined,
         loop_s=loop_s,
     )
+    if stop_at is not None:
+        k, who = stop_at
+        res.keep_to(k - 1)
+        res.stopped = nonfinite_reason(who, k, sc.dt)
+    return res

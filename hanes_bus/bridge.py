@@ -22,6 +22,19 @@ import zenoh
 Item = tuple[str, bytes]  # (key expression, payload)
 
 
+def hand_over(loop: asyncio.AbstractEventLoop, fn: Callable[..., Any], *args: Any) -> bool:
+    """Run ``fn(*args)`` on ``loop`` from a Zenoh thread; False once the loop is closed.
+
+    Zenoh may still deliver (a token vanishing as the sessions close) after ``asyncio.run``
+    closed the loop: that late callback has nobody to tell, and is not an error.
+    """
+    try:
+        loop.call_soon_threadsafe(fn, *args)
+        return True
+    except RuntimeError:  # "Event loop is closed"
+        return False
+
+
 def _release(fut: asyncio.Future) -> None:
     if not fut.done():
         fut.set_result(None)

@@ -37,7 +37,7 @@ def watch_alive(
     """Call ``on_change(agent_id, alive)`` on every token appearing or vanishing.
 
     With ``history`` the tokens already alive are reported first.  ``on_change`` runs
-    on a Zenoh thread: hand over to asyncio with ``loop.call_soon_threadsafe``.
+    on a Zenoh thread: hand over to asyncio with :func:`hanes_bus.bridge.hand_over`.
     """
 
     def _callback(sample: zenoh.Sample) -> None:

@@ -41,6 +41,15 @@ def number(lo: float | None = None) -> Check:
     return check
 
 
+def text(max_len: int) -> Check:
+    def check(v: Any) -> str | None:
+        if type(v) is not str:
+            return "not a string"
+        return f"{len(v)} characters (at most {max_len})" if len(v) > max_len else None
+
+    return check
+
+
 def boolean(v: Any) -> str | None:
     return None if type(v) is bool else "not a boolean"
 

@@ -10,7 +10,7 @@ import sys
 import time
 
 import numpy as np
-from runtime_helpers import hanes, hosts_running, wait_no_hosts
+from runtime_helpers import hanes, hosts_running, stepping, wait_no_hosts
 
 from hanes_agents.recording import read_rrd
 
@@ -68,7 +68,7 @@ def test_no_record(tmp_path):
     assert not (out / "run.rrd").exists() and "recorder" not in json.loads((out / "metrics.json").read_text())
 
 
-def _run_and_kill_recorder(out, t_final, min_bytes):
+def _run_and_kill_recorder(out, t_final, min_bytes, *extra):
     """Start a recorded run, SIGKILL its recorder once FILE.rrd has ``min_bytes``.
 
     Returns (launcher process, the recorder's command line) with the launcher still running.
@@ -83,7 +83,7 @@ def _run_and_kill_recorder(out, t_final, min_bytes):
         str(out),
         "--quiet",
     ]
-    cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled"]
+    cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled", *extra]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rrd = out / "run.rrd"
     victim, argv, deadline = None, None, time.monotonic() + 60
@@ -111,11 +111,14 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     rrd = out / "run.rrd"
     launcher = None
     try:
-        launcher, _ = _run_and_kill_recorder(out, 60, 200_000)
-        launcher.communicate(timeout=120)
+        launcher, _ = _run_and_kill_recorder(out, 60, 200_000, "--recorder-restarts", "0")
+        _, err = launcher.communicate(timeout=120)
     finally:
         _reap(launcher)
     assert launcher.returncode == 0  # the run itself is not harmed by losing its recorder
+    assert "the recorder exited with status -9" in err and "not started again" in err
+    deaths = json.loads((out / "metrics.json").read_text())["recorder_deaths"]
+    assert [(d["status"], d["restarted"]) for d in deaths] == [(-9, False)]
     fix = hanes("record", "--repair", str(rrd))
     assert fix.returncode == 0, fix.stderr
     rec = read_rrd(rrd)
@@ -138,29 +141,59 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
 
 
 def test_restarted_recorder_recovers_every_sample(tmp_path):
-    """kill -9 the recorder mid-run, start a new one: it gets the history from the publishers' caches."""
+    """kill -9 the recorder mid-run: the launcher starts a new one, which gets the history from the
+    publishers' caches, and the recording ends complete."""
     out = tmp_path / "lf"
-    launcher = second = None
+    launcher = None
     try:
         # long enough that the agents (whose caches the new recorder reads) outlive its start-up
-        launcher, argv = _run_and_kill_recorder(out, 100, 100_000)
-        second = subprocess.Popen(
-            argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-        )  # same run, same file
-        _, lerr = launcher.communicate(timeout=120)
-        _, err = second.communicate(timeout=120)
+        launcher, _ = _run_and_kill_recorder(out, 100, 100_000)
+        _, err = launcher.communicate(timeout=180)
     finally:
-        _reap(launcher, second)
-    assert launcher.returncode == 0, lerr
-    assert second.returncode == 0, err
+        _reap(launcher)
+    assert launcher.returncode == 0, err
+    assert "the recorder exited with status -9" in err and "starting it again" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert [(d["status"], d["restarted"]) for d in m["recorder_deaths"]] == [(-9, True)]
     z = np.load(out / "trajectory.npz")
     rec = read_rrd(out / "run.rrd")
+    assert rec.has_footer
     for i, a in enumerate(["1", "2", "3", "4"]):
         steps, values = rec.scalars(f"/agents/{a}/x")
         assert np.array_equal(steps, np.arange(z["t"].shape[0])) and np.array_equal(values[:, 0], z["x"][:, i, 0])
     ledger = json.loads((out / "run.rrd.ledger.json").read_text())
     assert ledger["missing"] == 0 and ledger["recovered"] > 0  # part of it came from the caches
+    assert ledger["ended"] == "results" and ledger["results"] == 4
+    assert (out / "logs" / "recorder-restart1.log").exists()
     assert wait_no_hosts() == []
+
+
+def test_a_killed_launcher_takes_its_children_with_it(tmp_path):
+    """SIGKILL the launcher: its agents and recorder get the parent-death signal and leave at once,
+    the recorder after writing its footer."""
+    out = tmp_path / "lf"
+    launcher = None
+    try:
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
+        err_path = tmp_path / "run.stderr"
+        with open(err_path, "w") as err_file:
+            launcher = subprocess.Popen([*cmd, "--set", "t_final=100"], stdout=subprocess.DEVNULL, stderr=err_file)
+        deadline = time.monotonic() + 60
+        while not stepping(err_path.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # some telemetry recorded
+        assert len([h for h in hosts_running() if "cli host" in h or "cli record" in h]) == 5
+        launcher.kill()
+        launcher.wait()
+        t_kill = time.monotonic()
+        assert wait_no_hosts(timeout=10) == []
+        took = time.monotonic() - t_kill
+    finally:
+        _reap(launcher)
+    assert took < 5  # not the hour of the recorder's own timeout
+    rec = read_rrd(out / "run.rrd")
+    assert rec.has_footer and len(rec.scalars("/agents/2/x")[0]) > 0
+    assert json.loads((out / "run.rrd.ledger.json").read_text())["ended"] == "sigterm"
 
 
 def test_serve_web_viewer_on_loopback_only(tmp_path):

@@ -7,7 +7,17 @@
 """
 
 from hanes_agents.agent import critic, emergency, fault_schedule
-from hanes_agents.agent.group import Group
+from hanes_agents.agent.group import Group, nonfinite_reason
 from hanes_agents.agent.plant import Plant, build_plant, reference, true_errors
 
-__all__ = ["Group", "Plant", "build_plant", "critic", "emergency", "fault_schedule", "reference", "true_errors"]
+__all__ = [
+    "Group",
+    "Plant",
+    "build_plant",
+    "critic",
+    "emergency",
+    "fault_schedule",
+    "nonfinite_reason",
+    "reference",
+    "true_errors",
+]

@@ -377,6 +377,16 @@ class Group:
         self.rec_mode[k] = self.mode
         self.x = np.einsum("inm,im->in", self.Phi, self.x) + np.einsum("inm,im->in", self.Gam, u)
 
+    def nonfinite(self, k: int) -> list[int]:
+        """Rows (of this group) whose control at step k, or state after it, is not finite.
+
+        A diverging loop or an overflow ends there: both engines stop the run at step k and
+        keep steps 0 .. k-1 (:func:`nonfinite_reason`); a NaN would otherwise spread to the
+        neighbours and make every later figure meaningless.
+        """
+        ok = np.isfinite(self.rec_u[k]).all(axis=1) & np.isfinite(self.x).all(axis=1)
+        return [] if ok.all() else np.flatnonzero(~ok).tolist()
+
     def control(self, k: int) -> None:
         """Phase 4: errors, critic, control, record, flow."""
         sc = self.sc
@@ -406,3 +416,12 @@ class Group:
         x_now = self.x
         self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
+
+
+def nonfinite_reason(agents: Sequence[str], k: int, dt: float) -> str:
+    """The one-line reason a run stops on a non-finite value (the same in both engines)."""
+    who = ("agents " if len(agents) > 1 else "agent ") + ", ".join(agents)
+    return (
+        f"{who}: control or state not finite at step {k} (t = {k * dt:g} s), a diverging loop or an "
+        f"overflow; stopped there, steps 0..{k - 1} are kept"
+    )

@@ -81,6 +81,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     sc = _load(args)
     _replacing("simulate", args.out, clear_outputs(args.out))
     m = run_reference(sc, args.out, plot=args.plot)
+    if not m["complete"]:
+        print(f"hanes simulate: stopped: {m['reason']}", file=sys.stderr)
+        print(
+            f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'} (complete to step {m['complete_to_step']})"
+        )
+        return 1
     print(_summary(sc.name, m))
     print(
         f"wrote {args.out / 'trajectory.npz'}, {args.out / 'metrics.json'}"
@@ -92,8 +98,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_host(args: argparse.Namespace) -> int:
     import asyncio
 
-    from hanes_agents.runtime import Host, Options, PeerLost
+    from hanes_agents.runtime import Host, Options, PeerLost, tie_to_parent
 
+    tie_to_parent()
     sc = _load(args)
     ids = [a for a in args.agents.split(",") if a]
     known = [x.id for x in sc.agents]
@@ -127,7 +134,10 @@ def cmd_host(args: argparse.Namespace) -> int:
             out = Path(os.environ["HANES_PROFILE_DIR"]) / f"host-{ids[0]}.prof"
             cProfile.runctx("asyncio.run(Host(sc, ids, opts).run())", globals(), locals(), str(out))
         else:
-            asyncio.run(Host(sc, ids, opts).run())
+            stopped = asyncio.run(Host(sc, ids, opts).run())
+            if stopped is not None:
+                print(f"hanes host {','.join(ids)}: stopped: {stopped}", file=sys.stderr)
+                return 1
     except (PeerLost, TimeoutError) as err:
         print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
         return 1
@@ -158,6 +168,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         spawn=args.spawn,
         zenoh_config=args.zenoh_config,
         router_grace=args.router_grace,
+        recorder_restarts=args.recorder_restarts,
     )
     ids = [a.id for a in sc.agents]
     if args.spawn not in ("all", "none"):
@@ -188,7 +199,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"hanes run: {err}", file=sys.stderr)
         return EXIT_RUN_FAILED
     if not m["complete"]:
-        print(f"hanes run: incomplete: {m['reason']}; partial results in {args.out}", file=sys.stderr)
+        last = m["complete_to_step"]
+        kept = f"steps 0..{last} of every agent" if last >= 0 else "no step of every agent"
+        print(f"hanes run: incomplete: {m['reason']}; partial results ({kept}) in {args.out}", file=sys.stderr)
         return EXIT_RUN_FAILED
     print(_summary(f"{sc.name}: {m['processes']} processes", m))
     print(
@@ -227,6 +240,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     if args.scenario is None or args.out is None or args.run is None:
         print("hanes: error: record: SCENARIO, --out and --run are required (or --repair FILE.rrd)", file=sys.stderr)
         return EXIT_USAGE
+    from hanes_agents.runtime import tie_to_parent
+
+    tie_to_parent()  # started by `hanes run`: SIGTERM (and a footer) when the launcher dies
     sc = _load(args)
     if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
         return fail("hanes", why)

@@ -201,6 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)",
     )
     p.add_argument(
+        "--recorder-restarts",
+        type=argtypes.nonneg_int,
+        default=3,
+        metavar="N",
+        help="a recorder that dies mid-run is started again, up to N times (default 3); the new one "
+        "fetches what it missed from the agents' caches",
+    )
+    p.add_argument(
         "--serve",
         action="store_true",
         help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address",

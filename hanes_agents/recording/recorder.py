@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import time
 from collections import defaultdict
 from collections.abc import Sequence
@@ -109,6 +110,7 @@ class Recorder:
         self.results: set[str] = set()
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
+        self.ended = "timeout"  # why the recording ended: results (every agent's), stop, sigterm, timeout
         self.samples = 0
         self.max_backlog = 0
         self.t_start = time.monotonic()
@@ -320,6 +322,8 @@ class Recorder:
             "missing": sum(v["missing"] for v in ledger.values()),
             "recovered": sum(v["recovered"] for v in ledger.values()),
             "samples": self.samples,
+            "results": len(self.results),  # agents whose final result was recorded
+            "ended": self.ended,
             "publishers": ledger,
             "max_backlog": self.max_backlog,
             "wall_s": time.monotonic() - self.t_start,
@@ -339,6 +343,14 @@ class Recorder:
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         inbox = AsyncInbox(loop)
+        # SIGTERM (the launcher ending the run, or dying): finish the file with what arrived
+        terminated = asyncio.Event()
+
+        def on_sigterm() -> None:
+            terminated.set()
+            inbox.wake()
+
+        loop.add_signal_handler(signal.SIGTERM, on_sigterm)
         auth = load_credentials(self.auth_file) if self.auth_file is not None else None
         session = open_session(client_config(self.connect, file=self.zenoh_config, auth=auth))
         ids = [a.id for a in self.sc.agents]
@@ -386,10 +398,15 @@ class Recorder:
                     self._flush(rec)
                     last_flush = now
                 if len(self.results) == len(ids):
+                    self.ended = "results"
                     break  # every agent's result follows its last telemetry on the same link
+                if terminated.is_set():
+                    self.ended = "sigterm"
+                    break
                 if self.stop:
                     grace_until = grace_until or now + 1.0
                     if now > grace_until:
+                        self.ended = "stop"
                         break
             inbox.drain(self._absorb)
             self.handler_errors = inbox.handler_errors

@@ -88,6 +88,22 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["loop_s"] = res.loop_s
     m["wall_s"] = res.loop_s + nash.get("solve_s", 0.0)
     m["steps_per_s"] = sc.steps / res.loop_s if res.loop_s > 0 else None
+    m["complete"], m["reason"], m["complete_to_step"] = True, None, sc.steps - 1
+    return m
+
+
+def partial_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str = "simulate") -> dict[str, Any]:
+    """What a run that ended early can truthfully say: its records so far, why it ended, and
+    ``complete_to_step``, the last step every agent completed (-1: none).  No convergence
+    figures: they would describe a run that did not happen."""
+    last = -1 if res.last_step is None else res.last_step
+    m: dict[str, Any] = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": mode, "nash": nash}
+    m["jumps"], m["mode_switches"], m["events"] = res.jumps, res.mode_switches, res.events
+    m["messages"] = res.messages
+    m["steps"] = sc.steps
+    m["complete"], m["reason"], m["complete_to_step"] = False, res.stopped, last
+    m["t_complete"] = round(last * sc.dt, 12) if last >= 0 else None
+    m["loop_s"] = res.loop_s
     return m
 
 
@@ -193,10 +209,11 @@ def run_reference(sc: Scenario, out_dir: Path, plot: bool = False) -> dict[str, 
     strategy = solve(sc)
     solve_s = time.perf_counter() - t0
     res = simulate(sc, strategy)
-    m = build_metrics(sc, res, nash_summary(sc, strategy, solve_s))
+    nash = nash_summary(sc, strategy, solve_s)
+    m = build_metrics(sc, res, nash) if res.stopped is None else partial_metrics(sc, res, nash)
     write_trajectory_npz(out_dir / "trajectory.npz", res)
     write_json(out_dir / "metrics.json", m)
-    if plot:
+    if plot and res.stopped is None:
         from hanes_agents.results import plots
 
         plots.overview(sc, res, out_dir / "overview.png")

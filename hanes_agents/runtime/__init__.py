@@ -9,7 +9,7 @@ from hanes_agents.runtime.host import Host, Options
 from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
 from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.network import PeerLost
-from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
 from hanes_agents.runtime.router import run_router
 
 __all__ = [
@@ -21,7 +21,9 @@ __all__ = [
     "RunFailed",
     "RunOptions",
     "RunSchema",
+    "child_env",
     "kill_group",
     "run_router",
     "signal_group",
+    "tie_to_parent",
 ]

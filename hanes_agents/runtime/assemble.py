@@ -1,8 +1,8 @@
 """The run's trajectory, put together from what every agent process reported.
 
 The launcher receives each process's results (states, controls, errors, values, jumps,
-message counts) and, for processes that were killed on schedule, their telemetry up to
-the fault; :func:`assemble` lays them into the same :class:`SimResult` that
+message counts) and, along the way, its rows in batches (the only data of a process that
+did not finish); :func:`assemble` lays them into the same :class:`SimResult` that
 ``hanes simulate`` returns, so both are written and judged by the same code.
 """
 
@@ -13,32 +13,25 @@ from typing import Any
 import numpy as np
 
 from hanes_agents.agent import build_plant, reference, true_errors
+from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.scenario import Scenario
 from hanes_agents.simulate import SimResult, jump_counter, number_jumps
 
 
-def assemble(
-    sc: Scenario, results: dict[str, dict[str, Any]], telemetry: dict[str, dict[int, tuple]], gone: set[str]
-) -> SimResult:
-    """One :class:`SimResult` from the agents' ``results``, ``telemetry`` of faulted ones, and
-    the agents ``gone`` for good (their errors are left out of the others')."""
-    N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+def assemble(sc: Scenario, results: dict[str, dict[str, Any]], rows: Checkpoints, gone: set[str]) -> SimResult:
+    """One :class:`SimResult` from the agents' ``results``, the ``rows`` they sent on the way
+    (all there is of an agent without a result), and the agents ``gone`` for good (their
+    errors are left out of the others')."""
+    N, K = sc.N, sc.steps
+    n = sc.n
     plant = build_plant(sc)
-    x = np.full((K, N, n), np.nan)
-    u = np.full((K, N, m), np.nan)
-    e = np.full((K, N, n), np.nan)
-    V = np.full((K, N), np.nan)
-    bc = np.zeros((K, N), dtype=bool)
+    x, u, e, V = rows.x.copy(), rows.u.copy(), rows.e.copy(), rows.V.copy()
+    bc, mode = rows.bc.copy(), rows.mode.copy()
     P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
     jumps, switches, events = [], [], []
-    mode = np.zeros((K, N), dtype=np.int8)
     declined = np.zeros(N, dtype=np.int64)
     sent = delivered = dropped = 0
     broadcasts = {}
-    for aid, rows in telemetry.items():  # faulted processes: what they sent before going down
-        i = sc.index(aid)
-        for k_, (xk, uk, ek, Vk, mk) in rows.items():
-            x[k_, i], u[k_, i], e[k_, i], V[k_, i], mode[k_, i] = xk, uk, ek, Vk, mk
     for aid, r in results.items():
         i = int(r["index"])
         f = int(r.get("first_step", 0))  # a restarted process reports from its first step on

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group
 from hanes_agents.runtime.state import LauncherState
 from hanes_agents.scenario import Scenario
 
@@ -74,9 +74,7 @@ class Children(LauncherState):
             self.opts.mode,
         ]
         cmd += ["--time-scale", repr(self.opts.time_scale), "--on-peer-loss", self.opts.on_agent_loss]
-        # telemetry for the recorder, and for the launcher itself when a process is to be killed
-        telemetry = self.opts.record or self.faulty
-        cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if telemetry else [])
+        cmd += ["--rt-priority", str(self.opts.rt_priority)] + (["--telemetry"] if self.opts.record else [])
         cmd += ["--rejoin", str(rejoin)] if rejoin else []
         # the embedded router dies with this launcher: then there is nothing to wait for
         cmd += ["--launcher-grace", "0" if not self.opts.connect else repr(self.opts.router_grace)]
@@ -85,7 +83,12 @@ class Children(LauncherState):
         log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
         with open(log, "wb") as fh:
             proc = subprocess.Popen(
-                cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+                cmd,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env=child_env(),  # it ends with this launcher, even a killed one
             )
         return _Child(g, proc, log)
 
@@ -143,7 +146,34 @@ class Children(LauncherState):
             self.expected.pop(a, None)
         self.lost = [a for a in self.lost if a not in agents]
 
-    def _spawn_recorder(self) -> None:
+    def _check_recorder(self) -> None:
+        """A recorder that died mid-run is started again; the new one fetches from the agents'
+        caches what the first had (``Recorder``), so the recording still ends complete or its
+        ledger says what is missing.  ``recorder_deaths`` in metrics lists each death."""
+        rec = self.recorder
+        if rec is None or rec.poll() is None or rec.returncode == 0:
+            return  # running, or finished (every result recorded, or told to stop)
+        if self.recorder_lives and self.recorder_lives[-1]["pid"] == rec.pid:
+            return  # already handled: out of restarts
+        restart = len(self.recorder_lives) < self.opts.recorder_restarts
+        entry = {"pid": rec.pid, "status": rec.returncode, "step": self.progress_step + 1, "wall": time.time()}
+        entry["restarted"] = restart
+        self.recorder_lives.append(entry)
+        print(
+            f"hanes run: the recorder exited with status {rec.returncode} at about step {entry['step']}; "
+            + (
+                "starting it again"
+                if restart
+                else f"not started again (--recorder-restarts {self.opts.recorder_restarts})"
+            ),
+            file=sys.stderr,
+            flush=True,
+        )
+        if restart:
+            self.recorder_up = False
+            self._spawn_recorder(life=len(self.recorder_lives))
+
+    def _spawn_recorder(self, life: int = 0) -> None:
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [
@@ -159,10 +189,15 @@ class Children(LauncherState):
         cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
         for o in self.opts.overrides:
             cmd += ["--set", o]
-        log = logs / "recorder.log"
+        log = logs / ("recorder.log" if not life else f"recorder-restart{life}.log")
         with open(log, "wb") as fh:
             self.recorder = subprocess.Popen(
-                cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+                cmd,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env=child_env(),
             )
 
     async def _await_recorder(self, timeout: float = 30.0) -> None:

@@ -21,6 +21,13 @@ Phases of a run:
 4. **result**: each agent publishes its trajectory and counters for the launcher, then
    waits for the launcher's ``stop``.
 
+On the way the process sends its completed rows in batches (``host/<id>/rows``, about once
+a second, and before anything ends it early), so a run that fails keeps its data
+(:mod:`hanes_agents.runtime.checkpoints`).  A control or state that is not finite stops
+the process at that step, as it stops ``hanes simulate``: it says so to the launcher
+(status ``stopped``), which halts every process at that step (control ``halt``), so all
+agents' data ends where the simulation's does.  SIGTERM ends it after a last batch.
+
 The step loops are in :mod:`hanes_agents.runtime.loops`, the network layer (message fates,
 lost neighbours, process faults) in :mod:`hanes_agents.runtime.network`, and the rejoin of a
 restarted process in :mod:`hanes_agents.runtime.rejoin`.
@@ -31,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -42,7 +50,7 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
-from hanes_agents.agent import Group, build_plant
+from hanes_agents.agent import Group, build_plant, nonfinite_reason
 from hanes_agents.nash import (
     Strategy,
     solve,
@@ -55,7 +63,7 @@ from hanes_agents.runtime.rejoin import Rejoin
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
-from hanes_bus.bridge import AsyncInbox
+from hanes_bus.bridge import AsyncInbox, hand_over
 from hanes_bus.keys import LAUNCHER_ID, RunKeys
 from hanes_bus.link import LinkLayer
 from hanes_bus.liveliness import declare_alive, watch_alive
@@ -64,6 +72,19 @@ from hanes_bus.session import client_config, open_session
 HELLO_PERIOD_S = 0.05
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
+CHECKPOINT_S = 1.0  # how often the completed rows go to the launcher
+
+
+class Halted(RuntimeError):
+    """The launcher halted the run at a step (another process stopped there); we completed it."""
+
+
+class NonFinite(RuntimeError):
+    """A hosted agent's control or state left the finite numbers at ``step``."""
+
+    def __init__(self, agents: list[str], step: int, dt: float):
+        super().__init__(nonfinite_reason(agents, step, dt))
+        self.agents, self.step = agents, step
 
 
 @dataclass
@@ -127,6 +148,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
         self.host_seq_rec = 0
+        self.host_seq_rows = 0
         self.drops = []  # (src, dst) of the messages dropped in this step
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
@@ -157,6 +179,10 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.first_step = 0
         self.frozen = False  # this process was stopped: catch up before the next step
         self.stats = {}
+        self.done_to = -1  # the last step completed
+        self.halt_at: int | None = None  # the launcher halts the run: complete this step, then stop
+        self.rows_from = 0  # the first completed row not yet sent to the launcher
+        self.rows_sent_at = time.monotonic()
 
     # -- bus ------------------------------------------------------------------------------
 
@@ -207,6 +233,42 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
         self.drops = []
 
+    def _step_done(self, grp: Group, k: int) -> None:
+        """Step k is computed (or coasted): check it is finite, record it, maybe send a batch of rows."""
+        if bad := grp.nonfinite(k):
+            raise NonFinite([self.ids[q] for q in bad], k, self.sc.dt)
+        self.done_to = k
+        self._telemetry(grp, k)
+        if self.halt_at is not None and k >= self.halt_at:
+            raise Halted(
+                f"halted by the launcher after step {k} (another agent stopped the run at step {self.halt_at})"
+            )
+        if time.monotonic() - self.rows_sent_at > CHECKPOINT_S:
+            self._checkpoint(grp)
+
+    def _checkpoint(self, grp: Group, final: bool = False) -> None:
+        """Send the rows completed since the last batch (``final``: the process is stopping)."""
+        s0, s1 = self.rows_from, self.done_to + 1
+        self.rows_sent_at = time.monotonic()
+        if s1 <= s0 and not final:
+            return
+        s1 = max(s1, s0)
+        body = {
+            "ids": self.ids,
+            "first": min(s0, self.sc.steps - 1),
+            "final": final,
+            "x": grp.rec_x[s0:s1],
+            "u": grp.rec_u[s0:s1],
+            "e": grp.rec_e[s0:s1],
+            "V": grp.rec_V[s0:s1],
+            "mode": grp.rec_mode[s0:s1],
+            "bc": grp.rec_bc[s0:s1],
+        }
+        self.host_seq_rows += 1
+        data = codec.encode("rows", self.host_id, self.host_seq_rows, max(0, s1 - 1), (s1 - 1) * self.sc.dt, body)
+        self.rows_pub.put(data)
+        self.rows_from = s1
+
     def _absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample (a handler error is counted by the inbox)."""
         key, data = item
@@ -221,6 +283,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 self.stop_requested = True
             elif msg is not None and topic == "start":
                 self.start_at = float(msg.body["t0"])
+            elif msg is not None and topic == "halt":
+                self.halt_at = int(msg.body["step"])
+                self.inbox.wake()  # a barrier waiting for a stopped process gives up now
             return
         msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
         if msg is None:
@@ -307,6 +372,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 if self.opts.mode == "realtime":
                     self.frozen = True
             last = now
+            if self.halt_at is not None and self.k_now > self.halt_at and self.done_to < self.sc.steps - 1:
+                raise Halted(f"halted by the launcher at step {self.k_now} while waiting for {what}")
             stuck = sorted(blocking() if blocking else self.dead)
             if stuck and self.opts.on_peer_loss == "stop":
                 raise PeerLost(f"{', '.join(stuck)} disappeared while waiting for {what}")
@@ -316,7 +383,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             await self.inbox.wait(min(left, 0.5), max(1, missing()) if missing else 1)
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
-        self.loop.call_soon_threadsafe(self._alive_changed, agent_id, alive)
+        hand_over(self.loop, self._alive_changed, agent_id, alive)
 
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
         if agent_id == LAUNCHER_ID:
@@ -460,7 +527,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
 
     # -- main -----------------------------------------------------------------------------
 
-    async def run(self) -> None:
+    async def run(self) -> str | None:
+        """The whole life of the process; returns why it stopped early (``None``: it did not)."""
         # Zenoh's threads need the GIL for every callback; the default 5 ms switch interval
         # would let the step loop keep it for that long while a message waits.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -473,6 +541,11 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                     f"hanes host {','.join(self.ids)}: cannot use SCHED_FIFO ({err}); normal priority", file=sys.stderr
                 )
         self.loop = asyncio.get_running_loop()
+        # SIGTERM (the launcher ending the run early): leave through the finally below, which
+        # sends the launcher our last completed rows
+        task = asyncio.current_task()
+        assert task is not None  # asyncio.run runs this coroutine as a task
+        self.loop.add_signal_handler(signal.SIGTERM, task.cancel)
         self.inbox = AsyncInbox(self.loop)
         auth = load_credentials(self.opts.auth_file) if self.opts.auth_file is not None else None
         session = open_session(
@@ -487,6 +560,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.handler))
             subs.append(session.declare_subscriber(k.control("stop"), self.inbox.handler))
             subs.append(session.declare_subscriber(k.control("start"), self.inbox.handler))
+            subs.append(session.declare_subscriber(k.control("halt"), self.inbox.handler))
             subs.append(watch_alive(session, k, self._on_alive))
             # Lockstep cannot lose a message (a lost tick stalls the barrier), so publishers
             # block instead of dropping when Zenoh's queue is full.  No ``express``: it
@@ -505,6 +579,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 self.pubs[a]["event"] = self._cached(session, k.agent(a, "event"), EVENT_CACHE)
                 self.pubs[a]["result"] = self._cached(session, k.agent(a, "result"), 1)
             self.step_pub = session.declare_publisher(k.host(self.host_id), congestion_control=block)
+            self.rows_pub = session.declare_publisher(k.host(self.host_id, "rows"), congestion_control=block)
             self.record_pub = (
                 self._cached(session, k.host(self.host_id, "record"), self.sc.steps) if self.opts.telemetry else None
             )
@@ -527,18 +602,37 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 t2 = time.perf_counter()
                 grp = Group(self.sc, strategy, self.idx, self.plant)
             self.grp = grp
+            self.rows_from, self.done_to = k0, k0 - 1
             # Everything allocated so far (numpy, scipy, the scenario) lives for the whole run:
             # keep the cyclic garbage collector from walking it again in the step loop.
             gc.collect()
             gc.freeze()
-            if self.opts.mode == "realtime":
-                self.stats["timing"] = await self._steps_realtime(grp, k0)
-            else:
-                await self._steps(grp, k0)
+            try:
+                # an overflow is not a warning but a stop (NonFinite), as in `hanes simulate`
+                with np.errstate(over="ignore", invalid="ignore"):
+                    if self.opts.mode == "realtime":
+                        self.stats["timing"] = await self._steps_realtime(grp, k0)
+                    else:
+                        await self._steps(grp, k0)
+            except NonFinite as exc:
+                self._checkpoint(grp, final=True)  # before the status: the launcher has the rows when it stops us
+                self._send(self.ids[0], "status", "stopped", exc.step, {"agents": exc.agents, "reason": str(exc)})
+                self.halt_at = None
+                await self._await_stop()
+                return str(exc)
+            except Halted as exc:
+                self._checkpoint(grp, final=True)
+                self.halt_at = None  # done: now only wait for stop
+                await self._await_stop()
+                return str(exc)
             t3 = time.perf_counter()
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
             await self._await_stop()
+        except asyncio.CancelledError:
+            return f"stopped by SIGTERM after step {self.done_to}"
         finally:
+            if self.grp is not None and self.done_to < self.sc.steps - 1:
+                self._checkpoint(self.grp, final=True)  # ending early, whatever the cause: keep our rows
             ann = getattr(self, "_announcer", None)
             if ann is not None:
                 ann.cancel()
@@ -547,3 +641,4 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             for s in subs + list(self.host_subs.values()):
                 s.undeclare()
             session.close()
+        return None

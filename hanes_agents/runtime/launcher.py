@@ -27,22 +27,24 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
-from hanes_agents.agent import fault_schedule
+from hanes_agents.agent import fault_schedule, nonfinite_reason
 from hanes_agents.nash import solve
 from hanes_agents.results import (
     build_metrics,
     nash_summary,
+    partial_metrics,
     write_json,
     write_trajectory_npz,
 )
 from hanes_agents.runtime.assemble import assemble
+from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.runtime.children import Children, RunFailed, zenoh_config_for
 from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import CREDENTIALS, DICTIONARY, new_credentials
-from hanes_bus.bridge import AsyncInbox
+from hanes_bus.bridge import AsyncInbox, hand_over
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter, client_config, open_session
@@ -70,6 +72,7 @@ class RunOptions:
     spawn: str = "all"  # all | none | comma-separated ids: the agents this launcher starts
     zenoh_config: Path | None = None  # base Zenoh config for every session (TLS, access control)
     router_grace: float = 15.0  # external router: how long it may be gone before the run fails
+    recorder_restarts: int = 3  # a recorder that dies mid-run is started again, this many times at most
 
 
 class _Progress:
@@ -146,10 +149,13 @@ class Launcher(Children):
         self.router_outages: list[dict[str, float]] = []
         self.recorder = None
         self.recorder_up = False
+        self.recorder_lives: list[dict[str, Any]] = []  # the recorder's deaths mid-run, and what was done
         self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
         self.executed = []  # the process faults as carried out
         self.expected = {}  # agent -> kind of a fault under way (its loss is planned)
-        self.telemetry: dict[str, dict[int, tuple]] = {}  # agent -> step -> (x, u, e, V, mode), for faulted agents
+        self.rows = Checkpoints(sc)  # every agent's rows so far, for a run that ends early
+        self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
+        self.halt_deadline: float | None = None  # every process was told to halt; wait for their rows until then
         self.endpoint_for_respawn: str | None = None
 
     # -- bus ------------------------------------------------------------------------------
@@ -171,21 +177,15 @@ class Launcher(Children):
             return
         if topic == "result":
             self.results[agent_id] = msg.body
-        elif topic == "record":
-            b = msg.body
-            for q, a in enumerate(b["ids"]):
-                self.telemetry.setdefault(a, {})[msg.step] = (
-                    b["x"][q],
-                    b["u"][q],
-                    b["e"][q],
-                    float(b["V"][q]),
-                    int(b.get("mode", [0] * len(b["ids"]))[q]),
-                )
+        elif topic == "rows":
+            self.rows.file(msg.body)
         elif topic == "status":
             if msg.kind == "fault":
                 self._on_fault(msg.body, msg.step)
             elif msg.kind == "ready":
                 self.ready.update(msg.body["agents"])
+            elif msg.kind == "stopped":
+                self.stops.append((msg.step, list(msg.body["agents"])))
             else:
                 self.progress_step = max(self.progress_step, msg.step)
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
@@ -201,7 +201,7 @@ class Launcher(Children):
             if msg.body["index"] != self.sc.index(agent_id):
                 return f"identity: agent {agent_id!r} reports the result of index {msg.body['index']}"
             return None
-        if kind == "host" and topic == "record":
+        if kind == "host" and topic == "rows":
             named = list(msg.body["ids"])
         elif topic == "status":
             named = list(msg.body["agents"])
@@ -219,7 +219,7 @@ class Launcher(Children):
         elif agent_id == LAUNCHER_ID:
             pass
         elif not alive:
-            self.loop.call_soon_threadsafe(self.lost.append, agent_id)
+            hand_over(self.loop, self.lost.append, agent_id)
 
     async def _collect(self, bar: _Progress) -> None:
         N = self.sc.N
@@ -234,11 +234,14 @@ class Launcher(Children):
                 self.started = True
             sent = sum(c[0] for c in self.counts.values())
             bar.show(max(self.progress_step, 0), len(self.results), N, sent, sum(c[1] for c in self.counts.values()))
+            if self.stops and self._halted():
+                raise RunFailed(self._stop_reason())
             self._check_children()
+            self._check_recorder()
             if self.opts.connect and self._router_down():
                 continue  # every token vanishes with the router: not the agents' fault
             for a in [a for a in self.lost if self.expected.get(a) == "crash"]:
-                self.gone.add(a)  # planned crash: its data up to the crash came as telemetry
+                self.gone.add(a)  # planned crash: its rows up to the crash came before it
             gone = [a for a in self.lost if a not in self.results and a not in self.gone and a not in self.expected]
             if gone:
                 await asyncio.sleep(0.2)  # its result may still be in flight
@@ -292,6 +295,32 @@ class Launcher(Children):
     def _drain(self) -> None:
         self.inbox.drain(self._absorb)
 
+    def _halted(self, timeout: float = 10.0) -> bool:
+        """A process stopped at step k (non-finite): halt every process at k, then wait (at most
+        ``timeout`` s) for their last rows, so the data of all agents ends where a simulation's does."""
+        if self.halt_deadline is None:
+            k = min(s for s, _ in self.stops)
+            self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, k, k * self.sc.dt, {"step": k}))
+            self.halt_deadline = time.monotonic() + timeout
+        waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
+        return not waiting or time.monotonic() > self.halt_deadline
+
+    def _stop_reason(self) -> str:
+        """The earliest non-finite stop, with every agent that stopped at that step (as simulate says it)."""
+        k = min(s for s, _ in self.stops)
+        who = {a for s, agents in self.stops if s == k for a in agents}
+        return nonfinite_reason(sorted(who, key=self.sc.index), k, self.sc.dt)
+
+    async def _await_last_rows(self, timeout: float) -> None:
+        """After a halt: until every unfinished agent's last batch of rows is here (or ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self._drain()
+            waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
+            if not waiting or time.monotonic() > deadline:
+                return
+            await self.inbox.wait(0.1)
+
     async def _run(self) -> dict[str, Any]:
         self.loop = asyncio.get_running_loop()
         # SIGTERM (e.g. from a job scheduler) ends the run like Ctrl-C: children stopped, partial results
@@ -325,12 +354,12 @@ class Launcher(Children):
                 s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
             ]
-            if self.faulty:
-                subs.append(s.declare_subscriber(f"hanes/{self.run_id}/host/*/record", self.inbox.handler))
+            subs.append(s.declare_subscriber(f"hanes/{self.run_id}/host/*/rows", self.inbox.handler))
             stop_pub = s.declare_publisher(self.keys.control("stop"))
             # agents that finished wait for stop, or leave when this token vanishes (launcher killed)
             token = declare_alive(s, self.keys, LAUNCHER_ID)
             self.start_pub = s.declare_publisher(self.keys.control("start"))
+            self.halt_pub = s.declare_publisher(self.keys.control("halt"))
             try:
                 self.endpoint = router.endpoint
                 self.endpoints = list(self.opts.connect) or [router.endpoint]
@@ -347,13 +376,26 @@ class Launcher(Children):
                 reason = "interrupted (signal)"
             finally:
                 bar.close()
+                if reason is not None:
+                    # Halt every process where it stands and take its last rows *before* anyone
+                    # leaves: a process that saw another's token vanish would step on in
+                    # emergency mode, and those rows would not be the run's.
+                    if self.halt_deadline is None:
+                        self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, 0, 0.0, {"step": 0}))
+                    await self._await_last_rows(3.0)
+                    if self.stops:  # the others may have stopped at the same step meanwhile
+                        reason = self._stop_reason()
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, self.sc.steps, 0.0, {}))
                 if reason is not None:
                     for c in self.children:
                         if c.proc.poll() is None:
                             signal_group(c.proc.pid, signal.SIGTERM)
                 self._stop_children()
+                if reason is not None:
+                    self._drain()  # the last rows of processes that did not halt (SIGTERM sends them)
                 if self.recorder is not None:
+                    if reason is not None:  # no results will come: finish the file with what arrived
+                        signal_group(self.recorder.pid, signal.SIGTERM)
                     try:  # it finishes once it has every result (or 1 s after stop)
                         self.recorder.wait(timeout=30)
                     except subprocess.TimeoutExpired:
@@ -369,9 +411,14 @@ class Launcher(Children):
     def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
         sc, out = self.sc, self.opts.out_dir
         out.mkdir(parents=True, exist_ok=True)
-        res = assemble(self.sc, self.results, self.telemetry, self.gone)
+        res = assemble(self.sc, self.results, self.rows, self.gone)
         planned_down = self.gone & {a for a, kd in self.expected.items() if kd == "crash"}
         complete = reason is None and len(self.results) + len(planned_down - set(self.results)) == sc.N
+        expected_data = {a.id for a in sc.agents} - planned_down
+        if not complete:  # the data is what every agent completed, as in a simulation that stopped
+            res.keep_to(self.rows.complete_to(expected_data, set(self.results)))
+            res.stopped = reason
+        done_to = {a.id: sc.steps - 1 if a.id in self.results else self.rows.upto.get(a.id, -1) for a in sc.agents}
         t0 = time.perf_counter()
         nash: dict[str, Any] = (
             nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
@@ -383,13 +430,14 @@ class Launcher(Children):
             nash["distributed"] = all(v["distributed"] for v in agents_nash.values())
             nash["solve_s"] = max(r["wall"]["nash_s"] for r in self.results.values())
         nash["gap_s"] = time.perf_counter() - t0
-        if complete:
-            m = build_metrics(sc, res, nash, mode=self.opts.mode)
-        else:
-            m = {"scenario": sc.name, "scenario_file": sc.path, "seed": sc.seed, "mode": self.opts.mode, "nash": nash}
-            m["jumps"], m["messages"] = res.jumps, res.messages
+        m = (
+            build_metrics(sc, res, nash, mode=self.opts.mode)
+            if complete
+            else partial_metrics(sc, res, nash, self.opts.mode)
+        )
         m["faults"] = {**fault_schedule.planned(sc), "executed": self.executed}
         m["crashed_agents"] = sorted(self.gone & self.faulty)
+        m["agent_steps"] = done_to  # the last step each agent completed, as far as the launcher knows
         m["complete"] = complete
         m["reason"] = reason
         m["run_id"] = self.run_id
@@ -426,6 +474,7 @@ class Launcher(Children):
             ledger = Path(str(self.opts.record) + ".ledger.json")
             m["record"] = str(self.opts.record)
             m["recorder"] = json.loads(ledger.read_text()) if ledger.exists() else None
+            m["recorder_deaths"] = self.recorder_lives
         write_trajectory_npz(out / "trajectory.npz", res)
         write_json(out / "metrics.json", m)
         return m

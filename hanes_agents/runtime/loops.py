@@ -110,7 +110,7 @@ class StepLoops(HostState):
                     peer.buffer.clear()
             self._land(grp, arrivals.pop(k, []), k)
             grp.control(k)
-            self._telemetry(grp, k)
+            self._step_done(grp, k)
             now = time.monotonic()
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
@@ -176,7 +176,7 @@ class StepLoops(HostState):
                 grp.coast(k)
                 grp.heard_at[:] = k  # we were the ones stopped: our neighbours were not silent
                 coasted += 1
-                self._telemetry(grp, k)
+                self._step_done(grp, k)
                 continue
             start = time.time()
             late[k] = start - deadline
@@ -186,7 +186,7 @@ class StepLoops(HostState):
                 coast[k] = True
                 grp.coast(k)
                 grp.heard_at[:] = k
-                self._telemetry(grp, k)
+                self._step_done(grp, k)
                 continue
             self._network(grp, k)
             self._jump(grp, k)
@@ -207,7 +207,7 @@ class StepLoops(HostState):
             pending = [p for p in pending if p[0] > now]
             self._land(grp, [p[1:] for p in due], k)
             grp.control(k)
-            self._telemetry(grp, k)
+            self._step_done(grp, k)
             if time.time() > deadline + period:
                 missed += 1
             if start - last_status > PROGRESS_PERIOD_S:

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from hanes_agents.scenario import Scenario
 from hanes_bus.codec import Message
 from hanes_bus.keys import LAUNCHER_ID
-from hanes_bus.schema import Check, array, boolean, fields, integer, list_of, number, one_of
+from hanes_bus.schema import Check, array, boolean, fields, integer, list_of, number, one_of, text
 
 AGENT_LIFE = "~r"  # a restarted process's agents send as "<id>~r<k>"
 
@@ -56,10 +56,12 @@ class RunSchema:
         self._bodies: dict[tuple[str, str, str], Check] = {
             ("control", "start", "start"): fields({"t0": number()}),
             ("control", "stop", "stop"): fields({}),
+            ("control", "halt", "halt"): fields({"step": integer(0, K)}),
             ("agent", "hello", "hello"): fields({"host": aid, "heard": ids, "ready": boolean}),
             ("agent", "nash", "nash"): fields({"round": integer(1, rounds), "P": array((n, n)), "delta": number(0)}),
             ("host", "step", "step"): self._step_body(ids, n, N),
             ("agent", "status", "ready"): fields({"agents": ids}),
+            ("agent", "status", "stopped"): fields({"agents": ids, "reason": text(1000)}),
             ("agent", "status", "progress"): fields({"agents": ids, "sent": count, "dropped": count}),
             ("agent", "status", "fault"): fields(
                 {"agents": ids, "kind": one_of({"crash", "pause", "restart"}, "fault"), "duration": number(0)},
@@ -93,6 +95,7 @@ class RunSchema:
                 },
             ),
             ("host", "record", "record"): self._record_body(ids, n, m),
+            ("host", "rows", "rows"): self._rows_body(ids, n, m, K),
             ("host", "held", "held"): fields(
                 {"step": integer(0, K), "held": self._held(set(self.ids), n)},
                 {"t0": lambda v: None if v is None else number()(v)},
@@ -153,6 +156,36 @@ class RunSchema:
             q = len(body["ids"])
             if any(body[k].shape[0] != q for k in ("x", "u", "e", "V")):
                 return "a row per agent in ids"
+            return None
+
+        return check
+
+    @staticmethod
+    def _rows_body(ids: Check, n: int, m: int, K: int) -> Check:
+        """A batch of rows ``first ..`` (r rows) for the q agents in ``ids``: arrays (r, q, ...)."""
+        shape = fields(
+            {
+                "ids": ids,
+                "first": integer(0, K - 1),
+                "final": boolean,
+                "x": array((None, None, n)),
+                "u": array((None, None, m)),
+                "e": array((None, None, n), finite=False),
+                "V": array((None, None), finite=False),
+                "mode": array((None, None), "iu"),
+                "bc": array((None, None), "b"),
+            }
+        )
+
+        def check(body: object) -> str | None:
+            if (why := shape(body)) is not None:
+                return why
+            assert isinstance(body, dict)
+            r, q = body["x"].shape[:2]
+            if any(body[k].shape[:2] != (r, q) for k in ("u", "e", "V", "mode", "bc")) or q != len(body["ids"]):
+                return "rows differ in length, or not a column per agent in ids"
+            if body["first"] + r > K:
+                return f"rows {body['first']}..{body['first'] + r - 1} beyond the run's {K} steps"
             return None
 
         return check

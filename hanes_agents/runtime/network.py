@@ -37,6 +37,8 @@ class NetworkLayer(HostState):
         f = self.faults_at.pop(k, None)
         if f is None:
             return
+        if self.grp is not None:
+            self._checkpoint(self.grp)  # the launcher keeps our rows up to here, whatever follows
         body = {"agents": self.ids, "kind": f.kind, "t": f.t, "duration": f.duration, "wall": time.time()}
         self._send(self.ids[0], "status", "fault", k, body)  # for the launcher, which resumes or restarts us
         self._send(self.ids[0], "event", "fault", k, body)  # for the recording (cached)
@@ -145,7 +147,7 @@ class NetworkLayer(HostState):
         target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
         for s_ in range(k, target):
             grp.coast(s_)
-            self._telemetry(grp, s_)
+            self._step_done(grp, s_)
         for a, peer in self.peers.items():
             if a in self.remote_links:
                 peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - self.dmin.get(a, 0)]

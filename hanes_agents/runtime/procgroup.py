@@ -1,10 +1,37 @@
-"""Signals to child process groups: every child HANES starts leads a session of its own."""
+"""Child processes' lifetimes: signals to their groups (every child HANES starts leads a
+session of its own), and the tie that ends a child when its launcher dies, however it dies."""
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
+import sys
+
+PARENT_ENV = "HANES_PARENT_PID"  # set by the launcher for the children it starts
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def child_env() -> dict[str, str]:
+    """The environment for a child that must not outlive this process (see :func:`tie_to_parent`)."""
+    return {**os.environ, PARENT_ENV: str(os.getpid())}
+
+
+def tie_to_parent() -> None:
+    """A child started with :func:`child_env` gets SIGTERM when its launcher dies, even by SIGKILL.
+
+    Linux's parent-death signal: without it a killed launcher leaves its agents stepping and
+    its recorder holding a file without footer until their own timeouts, an hour later.
+    SIGTERM, not SIGKILL, so the child still leaves cleanly (the recorder writes its footer).
+    """
+    parent = os.environ.get(PARENT_ENV)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    os.environ.pop(PARENT_ENV)  # not for the grandchildren (a recorder's viewer)
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != int(parent):  # it died before the prctl: nobody will send the signal
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def signal_group(pid: int, sig: int) -> bool:

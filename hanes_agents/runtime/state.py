@@ -85,7 +85,10 @@ class HostState:
     def _send_batch(self, step: int, bc: np.ndarray, x: np.ndarray) -> None:
         raise NotImplementedError
 
-    def _telemetry(self, grp: Group, k: int) -> None:
+    def _step_done(self, grp: Group, k: int) -> None:
+        raise NotImplementedError
+
+    def _checkpoint(self, grp: Group, final: bool = False) -> None:
         raise NotImplementedError
 
     def _status(self, grp: Group, k: int) -> None:
@@ -151,6 +154,8 @@ class LauncherState:
     children: list[_Child]
     recorder: subprocess.Popen[bytes] | None
     recorder_up: bool
+    recorder_lives: list[dict[str, Any]]
+    progress_step: int
     results: dict[str, dict[str, Any]]
     faulty: set[str]
     executed: list[dict[str, Any]]

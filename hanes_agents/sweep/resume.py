@@ -34,7 +34,7 @@ def read_json(path: Path) -> Any:
 
 
 def metrics_complete(m: Any) -> bool:
-    """A finished run's metrics: ``hanes run`` marks incomplete ones ``"complete": false`` (simulate has no key)."""
+    """A finished run's metrics: both engines mark a run that ended early ``"complete": false``."""
     return (
         isinstance(m, dict)
         and m.get("complete", True) is True

@@ -210,7 +210,7 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str,
         from hanes_agents.results import run_reference
         from hanes_agents.scenario import load_scenario
 
-        run_reference(load_scenario(Path(scenario), overrides), out)
+        m = run_reference(load_scenario(Path(scenario), overrides), out)
     except Exception:
         (out / "stderr.txt").write_text(traceback.format_exc())
         return {
@@ -218,6 +218,14 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str,
             "returncode": 1,
             "elapsed_s": time.monotonic() - t0,
             "stderr_tail": _tail(out / "stderr.txt"),
+        }
+    if not m["complete"]:  # stopped early (a non-finite value): its data so far is in out_dir
+        (out / "stderr.txt").write_text(f"hanes simulate: stopped: {m['reason']}\n")
+        return {
+            "status": "incomplete",
+            "returncode": 1,
+            "elapsed_s": time.monotonic() - t0,
+            "stderr_tail": [m["reason"]],
         }
     return {"status": "ok", "returncode": 0, "elapsed_s": time.monotonic() - t0}
 
