@@ -1,10 +1,11 @@
-"""Per-run credentials for the embedded router (Zenoh's user/password authentication).
+"""Per-run, per-process credentials for the embedded router (Zenoh's user/password authentication).
 
-``hanes run`` makes a fresh user and password for each run and hands them to the
-processes it starts through a file that only the user can read (mode 0600, in a
-directory of mode 0700), never on a command line.  The router accepts only sessions
-that present them, so another local process cannot join a run to spoof states, forge
-results or request restarts.
+``hanes run`` makes a fresh password for each process of each run (user names are the
+identities of :mod:`hanes_bus.acl`: ``agent-<id>``, ``host-<id>``, ``recorder``) and hands
+each process its own through a file that only the user can read (mode 0600, in a directory
+of mode 0700), never on a command line.  The router accepts only sessions that present one
+of them, so another local process cannot join a run; and its access control lets each
+identity speak only on its own keys, so a process of the run cannot speak for another.
 
 Zenoh reads the router's side from a dictionary file of ``user:password`` lines
 (``transport/auth/usrpwd/dictionary_file``) and the client's from
@@ -18,12 +19,12 @@ import os
 import secrets
 import stat
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
-CREDENTIALS = "credentials.json"
 DICTIONARY = "users.txt"
 
 
@@ -49,17 +50,25 @@ def _write_private(path: Path, text: str) -> None:
         fh.write(text)
 
 
-def new_credentials(run_id: str) -> tuple[Credentials, Path]:
-    """Fresh credentials for one run, written into a new private directory; (credentials, directory).
+def new_credentials(run_id: str, identities: Sequence[str]) -> Path:
+    """Fresh credentials for each identity of one run, in a new private directory (returned).
 
-    The directory holds ``credentials.json`` (for the clients) and ``users.txt`` (for the
-    router); the caller removes it when the run is over.
+    The directory holds ``<identity>.json`` per identity (for that process; see
+    :func:`credentials_file`) and ``users.txt`` (for the router); the caller removes it
+    when the run is over.
     """
-    cred = Credentials(user=f"hanes-{run_id}", password=secrets.token_urlsafe(24))
-    d = Path(tempfile.mkdtemp(prefix="hanes-auth-"))  # mode 0700
-    _write_private(d / CREDENTIALS, json.dumps({"user": cred.user, "password": cred.password}) + "\n")
-    _write_private(d / DICTIONARY, f"{cred.user}:{cred.password}\n")
-    return cred, d
+    d = Path(tempfile.mkdtemp(prefix=f"hanes-auth-{run_id[:16]}-"))  # mode 0700
+    lines = []
+    for who in identities:
+        cred = Credentials(user=who, password=secrets.token_urlsafe(24))
+        _write_private(credentials_file(d, who), json.dumps({"user": cred.user, "password": cred.password}) + "\n")
+        lines.append(f"{cred.user}:{cred.password}\n")
+    _write_private(d / DICTIONARY, "".join(lines))
+    return d
+
+
+def credentials_file(directory: Path, identity: str) -> Path:
+    return directory / f"{identity}.json"
 
 
 def load_credentials(path: str | Path) -> Credentials:

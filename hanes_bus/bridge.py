@@ -50,11 +50,18 @@ class AsyncInbox:
         key, payload = await inbox.get()
 
     With ``maxsize > 0`` a full inbox drops its *oldest* item (newest wins, as at a
-    control receiver) and counts it in ``overflow``.
+    control receiver) and counts it in ``overflow``.  With ``accept``, a sample it refuses
+    is counted in ``refused`` and never queued.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop | None = None, maxsize: int = 0) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop | None = None,
+        maxsize: int = 0,
+        accept: Callable[[bytes], bool] | None = None,
+    ) -> None:
         self._loop = loop if loop is not None else asyncio.get_running_loop()
+        self._accept = accept  # a cheap test run in the callback (e.g. codec.plausible)
         self._items: collections.deque[Item] = collections.deque()
         self._maxsize = maxsize
         self._waiter: asyncio.Future | None = None
@@ -62,6 +69,7 @@ class AsyncInbox:
         self.received = 0  # samples seen by the callback
         self.errors = 0  # samples lost in the callback (e.g. loop closed)
         self.overflow = 0  # oldest items dropped because the inbox was full
+        self.refused = 0  # samples ``accept`` refused (never queued)
         self.handler_errors = 0  # items whose handler raised (counted by drain)
 
     @property
@@ -82,8 +90,12 @@ class AsyncInbox:
                 self.errors += 1
                 return
             # Copy now: the sample belongs to Zenoh and must not outlive the callback.
-            self._items.append((str(sample.key_expr), sample.payload.to_bytes()))
+            payload = sample.payload.to_bytes()
             self.received += 1
+            if self._accept is not None and not self._accept(payload):
+                self.refused += 1
+                return
+            self._items.append((str(sample.key_expr), payload))
             if self._maxsize and len(self._items) > self._maxsize:
                 self._items.popleft()
                 self.overflow += 1

@@ -86,6 +86,15 @@ def _ext_hook(code: int, data: bytes) -> Any:
     return np.frombuffer(raw, dtype=dt).reshape(shape).copy()
 
 
+def plausible(data: bytes) -> bool:
+    """Whether ``data`` can be a message at all (a msgpack array of the envelope's 8 fields).
+
+    One byte, checked on Zenoh's thread before a sample is queued: garbage never waits in
+    line with the real messages, so a flood of it cannot delay a heartbeat.
+    """
+    return data[:1] == b"\x98"
+
+
 def encode(kind: str, sender: str, seq: int, step: int, t: float, body: dict, wall: float | None = None) -> bytes:
     """Pack one message; ``wall`` defaults to ``time.time()``."""
     if not isinstance(body, dict):

@@ -72,13 +72,17 @@ def router_config(
     file: str | Path | None = None,
     connect: Sequence[str] = (),
     users: Path | None = None,
+    acl: dict | None = None,
 ) -> zenoh.Config:
     """Router listening exactly on ``listen`` (and connecting to other routers at ``connect``).
 
     With ``users`` (a ``user:password`` dictionary file) it accepts only sessions that
-    present one of those credentials.
+    present one of those credentials; with ``acl`` (:func:`hanes_bus.acl.access_control`)
+    it lets each of them do only what that allows.
     """
     c = _base("router", connect, listen, lease_ms, file)
+    if acl is not None:
+        c.insert_json5("access_control", json.dumps(acl))
     return require_credentials(c, users) if users is not None else c
 
 
@@ -136,12 +140,18 @@ class EmbeddedRouter:
     """
 
     def __init__(
-        self, host: str = "127.0.0.1", port: int | None = None, lease_ms: int | None = None, users: Path | None = None
+        self,
+        host: str = "127.0.0.1",
+        port: int | None = None,
+        lease_ms: int | None = None,
+        users: Path | None = None,
+        acl: dict | None = None,
     ) -> None:
         self.host = host
         self.port = port
         self.lease_ms = lease_ms
         self.users = users  # a user:password dictionary: only sessions with those credentials get in
+        self.acl = acl  # and then each may do only what this access control allows
         self.session: zenoh.Session | None = None
 
     @property
@@ -152,13 +162,13 @@ class EmbeddedRouter:
 
     def open(self) -> EmbeddedRouter:
         if self.port is not None:
-            self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users))
+            self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users, acl=self.acl))
             return self
         # free_port() races with any other process binding ports: retry on a fresh one.
         for attempt in range(5):
             self.port = free_port(self.host)
             try:
-                self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users))
+                self.session = zenoh.open(router_config([self.endpoint], self.lease_ms, users=self.users, acl=self.acl))
                 return self
             except zenoh.ZError:
                 self.port = None

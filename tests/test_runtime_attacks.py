@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from runtime_helpers import hanes, hosts_running, max_diff, wait_no_hosts
 
 from hanes_bus.auth import load_credentials
@@ -101,4 +102,52 @@ def test_a_run_survives_its_insiders_bad_messages(tmp_path):
     ledger = json.loads(Path(str(out / "run.rrd") + ".ledger.json").read_text())
     assert ledger["missing"] == 0 and ledger["handler_errors"] == 0 and ledger["codec"]["invalid"] > 0
     assert "999999999" not in json.dumps(ledger["publishers"])
+    assert wait_no_hosts() == []
+
+
+def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
+    """100 k garbage samples on keys every process hears, from inside the run, while it steps: they
+    are dropped before they queue behind the real messages, so no barrier stalls into emergency
+    mode and the run equals the simulation.  (Stall 3 s, not the default 1 s: this 2-core machine,
+    loaded by the other processes, must not make the test fail without any garbage.)"""
+    sets = ["--set", "t_final=200", "--set", "game.solver=decoupled", "--set", "emergency.stall=3"]
+    sim, out = tmp_path / "sim", tmp_path / "run"
+    assert hanes("simulate", "scenarios/leader_follower.toml", "--out", str(sim), *sets).returncode == 0
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
+    err_path = tmp_path / "run.stderr"
+    with open(err_path, "w") as err_file:
+        launcher = subprocess.Popen([*cmd, *sets, "--no-record"], stdout=subprocess.DEVNULL, stderr=err_file)
+    try:
+        line, deadline = None, time.monotonic() + 60
+        while (line is None or "hanes run: step" not in err_path.read_text()) and time.monotonic() < deadline:
+            line = next((h for h in hosts_running() if "--auth-file" in h and "t_final=200" in h), None)
+            time.sleep(0.05)
+        assert line is not None, "the agents never started"
+        run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
+        endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
+        cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]
+        s = open_session(client_config([endpoint], auth=cred))
+        try:
+            k = RunKeys(run_id)
+            # keys every process subscribes to, and the leader's step messages
+            block = zenoh.CongestionControl.BLOCK  # every sample leaves (the default drops on a full queue)
+            keys = (k.host("2"), k.control("stop"), k.agent("3", "hello"))
+            pubs = [s.declare_publisher(key, congestion_control=block) for key in keys]
+            junk = bytes(range(256)) * 2
+            for i in range(100_000):
+                pubs[i % 3].put(junk[i % 256 : i % 256 + 200])
+        finally:
+            s.close()
+        launcher.wait(timeout=120)
+        err = err_path.read_text()
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mode_switch_count"] == 0, m["mode_switches"]
+    assert max_diff(sim, out) == 0.0
+    garbage = sum(r["codec"]["garbage"] for r in m["agents"].values())
+    assert garbage > 50_000, garbage  # counted where it was dropped (agents 1, 3 and 4 hear the leader)
     assert wait_no_hosts() == []

@@ -14,22 +14,24 @@ import pytest
 import zenoh
 from runtime_helpers import hosts_running, wait_no_hosts
 
-from hanes_bus.auth import AuthError, Credentials, load_credentials, new_credentials
+from hanes_bus.auth import AuthError, Credentials, credentials_file, load_credentials, new_credentials
 from hanes_bus.session import EmbeddedRouter, client_config, open_session
 
 
 def test_embedded_router_admits_only_its_credentials():
-    cred, d = new_credentials("auth-unit")
+    d = new_credentials("auth-unit", ["agent-1", "recorder"])
     try:
         assert stat.S_IMODE(d.stat().st_mode) == 0o700
         for f in d.iterdir():
             assert stat.S_IMODE(f.stat().st_mode) == 0o600
-        assert load_credentials(d / "credentials.json") == cred
+        cred, other = load_credentials(credentials_file(d, "agent-1")), load_credentials(credentials_file(d, "recorder"))
+        assert cred.user == "agent-1" and other.user == "recorder" and cred.password != other.password
         with EmbeddedRouter(users=d / "users.txt") as r:
-            s = open_session(client_config([r.endpoint], auth=cred))
-            assert s.info.routers_zid()
-            s.close()
-            for bad in (None, Credentials(cred.user, "guess"), Credentials("hanes-other", cred.password)):
+            for good in (cred, other):
+                s = open_session(client_config([r.endpoint], auth=good))
+                assert s.info.routers_zid()
+                s.close()
+            for bad in (None, Credentials(cred.user, "guess"), Credentials(cred.user, other.password)):
                 with pytest.raises(zenoh.ZError):
                     open_session(client_config([r.endpoint], auth=bad))
     finally:

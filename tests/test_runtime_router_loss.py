@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 from runtime_helpers import stepping, wait_no_hosts
 
 from hanes_bus.session import free_port
@@ -35,18 +36,19 @@ def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
         p.wait()
 
 
-def _run_and_kill_router(tmp_path, restart_after: float | None):
+def _run_and_kill_router(tmp_path, restart_after: float | None, *extra: str):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = _router(ep)
     run = second = None
     err_path = tmp_path / "run.stderr"
     try:
         time.sleep(1.0)
-        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--set", "t_final=10"]
-        cmd += ["--mode", "realtime", "--connect", ep, "--out", str(tmp_path / "run"), "--no-record"]
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml"]
+        cmd += [*(extra or ("--set", "t_final=10", "--mode", "realtime", "--no-record"))]
+        cmd += ["--connect", ep, "--out", str(tmp_path / "run")]
         cmd += ["--router-grace", "8"]  # the agents' reconnect takes seconds on a loaded machine
-        with open(err_path, "w") as err_file:
-            run = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+        with open(err_path, "w") as err_file, open(tmp_path / "run.stdout", "w") as out_file:
+            run = subprocess.Popen(cmd, stdout=out_file, stderr=err_file, text=True)
         # the router goes once the agents are stepping (start-up and the Nash rounds take
         # seconds, more on a loaded machine: no fixed sleep), a second into the run
         deadline = time.monotonic() + 60
@@ -86,4 +88,32 @@ def test_launcher_reports_a_router_that_does_not_return(tmp_path):
     assert took < 20  # the grace, not a hang
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["complete"] is False and "lost the Zenoh router" in m["reason"]
+    assert wait_no_hosts() == []
+
+
+LOCKSTEP = ("--set", "t_final=60", "--set", "game.solver=decoupled")  # records by default
+
+
+def test_lockstep_run_through_a_router_outage_says_it_was_degraded(tmp_path):
+    """The leader (no in-neighbours) runs on while the router is away and may finish; its
+    followers then never hear it again.  The run completes, but must not look undisturbed."""
+    rc, err, _ = _run_and_kill_router(tmp_path, 2.0, *LOCKSTEP)
+    assert rc == 0, err
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["complete"] and len(m["router_outages"]) == 1
+    assert any("router was away" in d for d in m["degraded"])
+    mode = np.load(tmp_path / "run" / "trajectory.npz")["mode"]
+    stuck = [a for i, a in enumerate(["1", "2", "3", "4"]) if mode[-1, i]]
+    if stuck:  # those that end in emergency mode are named
+        assert any(f"{', '.join(stuck)} end the run in emergency mode" in d for d in m["degraded"]), m["degraded"]
+    assert "degraded: the Zenoh router was away" in (tmp_path / "run.stdout").read_text()
+    assert wait_no_hosts() == []
+
+
+def test_a_lockstep_run_fails_within_the_grace_when_the_router_stays_away(tmp_path):
+    rc, err, took = _run_and_kill_router(tmp_path, None, *LOCKSTEP)
+    assert rc == 1 and "for more than 8 s" in err
+    assert took < 8 + 8  # the grace, then the children and the recorder stopped: not 45 s
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["complete"] is False and m["recorder"]["ended"] == "sigterm"
     assert wait_no_hosts() == []

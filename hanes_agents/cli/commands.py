@@ -45,11 +45,12 @@ def _summary(what: str, m: dict) -> str:
     """One line of a run's headline figures from its metrics."""
     t_conv = "never" if m["t_conv"] is None else f"{m['t_conv']:.2f} s"
     msgs = m["messages"]
-    return (
+    line = (
         f"{what}: {m['steps']} steps in {m['loop_s']:.3f} s ({m['steps_per_s']:.0f} steps/s); "
         f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
         f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
     )
+    return line + "".join(f"\ndegraded: {why}" for why in m.get("degraded", []))
 
 
 def cmd_validate(args: argparse.Namespace) -> int:

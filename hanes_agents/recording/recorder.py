@@ -100,6 +100,7 @@ class Recorder:
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
         self.handler_errors = 0  # from the inbox, when the recording is finished
+        self.garbage = 0  # samples that were not even a message (from the inbox, at the end)
         self.owner_of: dict[str, str] = {}  # agent -> the process that first recorded it
         self.rows: dict[str, _Rows] = defaultdict(_Rows)
         self.jumps: list[dict[str, Any]] = []
@@ -327,7 +328,7 @@ class Recorder:
             "publishers": ledger,
             "max_backlog": self.max_backlog,
             "wall_s": time.monotonic() - self.t_start,
-            "codec": dict(self.decoder.counts),
+            "codec": {**self.decoder.counts, "garbage": self.garbage},
             "rejected": {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid},
             "handler_errors": self.handler_errors,
         }
@@ -342,7 +343,7 @@ class Recorder:
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
-        inbox = AsyncInbox(loop)
+        inbox = AsyncInbox(loop, accept=codec.plausible)  # garbage is counted, never queued
         # SIGTERM (the launcher ending the run, or dying): finish the file with what arrived
         terminated = asyncio.Event()
 
@@ -410,6 +411,7 @@ class Recorder:
                         break
             inbox.drain(self._absorb)
             self.handler_errors = inbox.handler_errors
+            self.garbage = inbox.refused
             self._finish(rec)
             token.undeclare()
             for sub in subs:

@@ -89,7 +89,25 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["wall_s"] = res.loop_s + nash.get("solve_s", 0.0)
     m["steps_per_s"] = sc.steps / res.loop_s if res.loop_s > 0 else None
     m["complete"], m["reason"], m["complete_to_step"] = True, None, sc.steps - 1
+    m["degraded"] = degraded(sc, res)
     return m
+
+
+def degraded(sc: Scenario, res: SimResult) -> list[str]:
+    """Why a complete run is not the run its scenario describes, as far as its data shows.
+
+    Today: agents that end the run in emergency mode (a lost neighbour never came back, e.g.
+    a crash, or every message lost to a router outage).  The runtime adds what only it sees
+    (router outages, agents lost, a recorder that died); an empty list is an undisturbed run.
+    """
+    if res.mode is None:
+        return []
+    last = np.flatnonzero(res.mode[-1] != 0)
+    if not last.size:
+        return []
+    who = ", ".join(sc.agents[i].id for i in last)
+    since = [int(np.flatnonzero(res.mode[:, i] == 0)[-1]) + 1 if (res.mode[:, i] == 0).any() else 0 for i in last]
+    return [f"agent{'s' if last.size > 1 else ''} {who} end the run in emergency mode (since step {min(since)})"]
 
 
 def partial_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str = "simulate") -> dict[str, Any]:

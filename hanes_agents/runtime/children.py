@@ -20,6 +20,7 @@ from typing import Any
 from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group
 from hanes_agents.runtime.state import LauncherState
 from hanes_agents.scenario import Scenario
+from hanes_bus.auth import credentials_file
 
 
 class RunFailed(RuntimeError):
@@ -37,6 +38,11 @@ class _Child:
 def groups(sc: Scenario, per_process: int) -> list[list[str]]:
     ids = [a.id for a in sc.agents]
     return [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
+
+
+def identity(group: list[str]) -> str:
+    """A process's identity under access control (:mod:`hanes_bus.acl`)."""
+    return f"agent-{group[0]}" if len(group) == 1 else f"host-{group[0]}"
 
 
 def zenoh_config_for(path: Path | None, cn: str, run_id: str) -> Path | None:
@@ -63,7 +69,7 @@ class Children(LauncherState):
         logs = self.opts.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(self.opts.scenario_path), "--agents", ",".join(g)]
-        cn = f"agent-{g[0]}" if len(g) == 1 else f"host-{g[0]}"  # its identity under access control (deploy/)
+        cn = identity(g)
         cmd += [
             "--run",
             self.run_id,
@@ -97,8 +103,12 @@ class Children(LauncherState):
         out = [a for ep in self.endpoints for a in ("--connect", ep)]
         cfg = zenoh_config_for(self.opts.zenoh_config, cn, self.run_id)
         out += ["--zenoh-config", str(cfg)] if cfg else []
-        # the embedded router's credentials: a path to a private file, never the secret itself
-        return out + (["--auth-file", str(self.auth_file)] if self.auth_file is not None else [])
+        # the embedded router's credentials: a path to the process's own private file, never the secret itself
+        return out + (["--auth-file", str(credentials_file(self.auth_dir, cn))] if self.auth_dir is not None else [])
+
+    def identities(self) -> list[str]:
+        """The identity (user name, certificate CN) of each agent process, as :mod:`hanes_bus.acl` names them."""
+        return [identity(g) for g in groups(self.sc, self.opts.agents_per_process)]
 
     def _child_of(self, agent: str) -> _Child:
         return next(c for c in reversed(self.children) if agent in c.agents)

@@ -468,6 +468,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 "codec": {
                     **self.decoder.counts,
                     **self.counts,
+                    "garbage": self.inbox.refused,
                     "handler_errors": self.inbox.handler_errors,
                     "rejected": dict(self.decoder.invalid),
                     "last_rejected": self.decoder.last_invalid,
@@ -546,7 +547,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         task = asyncio.current_task()
         assert task is not None  # asyncio.run runs this coroutine as a task
         self.loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        self.inbox = AsyncInbox(self.loop)
+        self.inbox = AsyncInbox(self.loop, accept=codec.plausible)  # garbage is counted, never queued
         auth = load_credentials(self.opts.auth_file) if self.opts.auth_file is not None else None
         session = open_session(
             client_config(list(self.opts.connect), lease_ms=self.opts.lease_ms, file=self.opts.zenoh_config, auth=auth)

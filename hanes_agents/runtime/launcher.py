@@ -38,12 +38,13 @@ from hanes_agents.results import (
 )
 from hanes_agents.runtime.assemble import assemble
 from hanes_agents.runtime.checkpoints import Checkpoints
-from hanes_agents.runtime.children import Children, RunFailed, zenoh_config_for
+from hanes_agents.runtime.children import Children, RunFailed, groups, zenoh_config_for
 from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.procgroup import signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
-from hanes_bus.auth import CREDENTIALS, DICTIONARY, new_credentials
+from hanes_bus.acl import access_control
+from hanes_bus.auth import DICTIONARY, new_credentials
 from hanes_bus.bridge import AsyncInbox, hand_over
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
@@ -143,7 +144,6 @@ class Launcher(Children):
         self.endpoints = []
         self.auth_dir: Path | None = None
         self.schema = RunSchema(sc)
-        self.auth_file: Path | None = None
         self.router_down_since: float | None = None
         self.recover_until: float | None = None
         self.router_outages: list[dict[str, float]] = []
@@ -327,7 +327,7 @@ class Launcher(Children):
         task = asyncio.current_task()
         assert task is not None  # asyncio.run runs this coroutine as a task
         self.loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        self.inbox = AsyncInbox(self.loop)
+        self.inbox = AsyncInbox(self.loop, accept=codec.plausible)  # garbage is counted, never queued
         bar = _Progress(self.sc.steps, self.opts.progress)
         reason = None
         t0 = time.perf_counter()
@@ -335,9 +335,12 @@ class Launcher(Children):
             router_cm: _ExternalRouter | EmbeddedRouter = _ExternalRouter(self.opts, self.run_id)
         else:
             # the embedded router admits only this run's processes: fresh credentials, in a private file
-            _, self.auth_dir = new_credentials(self.run_id)
-            self.auth_file = self.auth_dir / CREDENTIALS
-            router_cm = EmbeddedRouter(lease_ms=self.opts.lease_ms, users=self.auth_dir / DICTIONARY)
+            # the embedded router admits only this run's processes, each under its own name and
+            # with its own password (a private file each), and lets each speak only on its keys
+            names = {cn: g for g in groups(self.sc, self.opts.agents_per_process) if len(g) > 1 for cn in [g[0]]}
+            self.auth_dir = new_credentials(self.run_id, [*self.identities(), RECORDER_ID])
+            acl = access_control([a.id for a in self.sc.agents], [], names, by="usernames")
+            router_cm = EmbeddedRouter(lease_ms=self.opts.lease_ms, users=self.auth_dir / DICTIONARY, acl=acl)
         with contextlib.ExitStack() as cleanup, router_cm as router:
             if self.auth_dir is not None:
                 cleanup.callback(shutil.rmtree, self.auth_dir, True)
@@ -408,6 +411,20 @@ class Launcher(Children):
 
     # -- results --------------------------------------------------------------------------
 
+    def _degraded(self) -> list[str]:
+        """Disturbances of a run that finished: the router away, agents lost, the recorder dead."""
+        out = [
+            f"the Zenoh router was away for {o['down_s']:.1f} s; every message meanwhile was lost"
+            for o in self.router_outages
+        ]
+        out += self.losses  # --on-agent-loss continue
+        for d in self.recorder_lives:
+            out.append(
+                f"the recorder died (status {d['status']}) at about step {d['step']}"
+                + ("; a new one fetched the history" if d["restarted"] else "; the recording ends there")
+            )
+        return out
+
     def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
         sc, out = self.sc, self.opts.out_dir
         out.mkdir(parents=True, exist_ok=True)
@@ -467,7 +484,10 @@ class Launcher(Children):
         m["processes"] = len(self.children)
         m["router"] = self.endpoint
         m["router_outages"] = self.router_outages
-        m["launcher_codec"] = dict(self.decoder.counts)  # messages the launcher could not decode or refused
+        if complete:  # what only the runtime sees, beside what the data shows (build_metrics)
+            m["degraded"] = self._degraded() + m["degraded"]
+        # messages the launcher could not decode or refused (garbage: not even an envelope)
+        m["launcher_codec"] = {**self.decoder.counts, "garbage": self.inbox.refused}
         m["launcher_rejected"] = {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid}
         m["launcher_handler_errors"] = self.inbox.handler_errors
         if self.opts.record:

@@ -68,7 +68,9 @@ class StepLoops(HostState):
             await self._wait(
                 lambda: not waiting(k),
                 f"step {k} from in-neighbours",
-                stall,
+                # the first step also waits for the neighbours' start-up (a local Nash solve
+                # takes a different time in each process): that is not a stall
+                stall if k > k0 else max(stall, self.opts.startup_timeout),
                 lambda: len({self.peers[a].host for a in waiting(k)}),
                 lambda: [a for a in waiting(k) if a in self.dead],
             )

@@ -150,7 +150,7 @@ class LauncherState:
     loop: asyncio.AbstractEventLoop
     endpoint: str | None
     endpoints: list[str]
-    auth_file: Path | None  # the embedded router's credentials for the children (None: external router)
+    auth_dir: Path | None  # the embedded router's credentials for the children (None: external router)
     children: list[_Child]
     recorder: subprocess.Popen[bytes] | None
     recorder_up: bool

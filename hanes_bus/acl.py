@@ -1,0 +1,104 @@
+"""The access-control list of a HANES router: who may put, serve and announce what.
+
+One identity per process (``agent-<id>``, ``host-<name>`` for a process hosting several
+agents, ``recorder``, ``launcher``) and what the router lets it do, for a run or any run
+(``S``: a run id, or ``*``):
+
+====================  =========================================================================
+``agent-<id>``        put/reply on ``hanes/S/agent/<id>/**`` and ``hanes/S/host/<id>/**``;
+                      queryable ``hanes/S/host/<id>/held``; token ``hanes/S/alive/<id>``;
+                      its advanced publishers' ``<key>/@adv/pub/**`` tokens and cache queryables
+``host-<NAME>``       the union of its agents' rights
+``recorder``          token ``hanes/S/alive/recorder``; nothing to put, reply or serve
+``launcher``          put on ``hanes/S/control/**``; token ``hanes/S/alive/launcher``
+every identity        subscribe, query, liveliness-subscribe and -query on ``hanes/S/**`` and
+                      ``hanes/S/*/*/*/@adv/**``; its advanced subscribers' tokens
+                      ``<key>/@adv/sub/**``; receive (egress) everything there
+``router``            everything on ``hanes/**`` (router-to-router links)
+====================  =========================================================================
+
+An identity is told by its certificate's Common Name (``deploy/``: mutual TLS) or by its
+user name (the embedded router of ``hanes run``: per-process passwords, :mod:`hanes_bus.auth`).
+Everything else is denied, so a process cannot speak on another's keys at all: the router
+drops it before any receiver spends time on it.
+"""
+
+from __future__ import annotations
+
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
+READ = ["declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber"]
+
+
+def scoped(s: str) -> dict[str, list[str]]:
+    """The key expressions of one scope ``s`` (a run id or ``*``)."""
+    ns = f"hanes/{s}"
+    # '@adv' is a verbatim chunk: no wildcard matches it, so the advanced pub/sub keys
+    # (<key>/@adv/pub/<zid>/<eid>/..., <key>/@adv/sub/...) are listed on their own; every
+    # HANES key is kind/id/topic under the run, hence the three '*'.
+    return {"ns": [f"{ns}/**", f"{ns}/*/*/*/@adv/**"]}
+
+
+def agent_rules(s: str, sfx: str, a: str) -> list[dict]:
+    ns = f"hanes/{s}"
+    own = [f"{ns}/agent/{a}/**", f"{ns}/host/{a}/**"]
+    adv = [f"{ns}/agent/{a}/*/@adv/pub/**", f"{ns}/host/{a}/*/@adv/pub/**"]
+    return [
+        rule(f"agent-{a}{sfx}-write", ["put", "reply"], own),
+        rule(f"agent-{a}{sfx}-serve", ["declare_queryable"], [f"{ns}/host/{a}/held", *adv]),
+        rule(f"agent-{a}{sfx}-token", ["liveliness_token"], [f"{ns}/alive/{a}", *adv]),
+    ]
+
+
+def rule(rid: str, messages: list[str], keys: list[str], flows: tuple[str, ...] = ("ingress",)) -> dict:
+    return {"id": rid, "messages": messages, "flows": list(flows), "permission": "allow", "key_exprs": keys}
+
+
+def access_control(
+    agents: list[str], runs: list[str], groups: dict[str, list[str]], by: str = "cert_common_names"
+) -> dict:
+    """Zenoh's ``access_control`` section; ``by``: how identities are told (``cert_common_names``
+    or ``usernames``), ``groups``: host name -> the agents of that process."""
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
+
+    def identity(cn: str, rule_ids: list[str]) -> None:
+        subjects.append({"id": cn, by: [cn]})
+        policies.append({"id": cn, "rules": rule_ids, "subjects": [cn]})
+
+    for s in runs or ["*"]:
+        sfx = f"@{s}" if runs else ""
+        ns = f"hanes/{s}"
+        keys = scoped(s)["ns"]
+        rules.append(rule(f"read{sfx}", READ, keys))
+        rules.append(rule(f"deliver{sfx}", ALL_MESSAGES, keys, flows=("egress",)))
+        # an advanced subscriber (recorder; launcher for results) announces itself with a token
+        rules.append(rule(f"subscriber-token{sfx}", ["liveliness_token"], [f"{ns}/*/*/*/@adv/sub/**"]))
+        common = [f"read{sfx}", f"deliver{sfx}", f"subscriber-token{sfx}"]
+        for a in agents:
+            rules += agent_rules(s, sfx, a)
+        for a in agents:
+            identity(f"agent-{a}{sfx}", common + [f"agent-{a}{sfx}-{w}" for w in ("write", "serve", "token")])
+        for name, ids in groups.items():
+            identity(
+                f"host-{name}{sfx}", common + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")]
+            )
+        rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))
+        identity(f"recorder{sfx}", [*common, f"recorder{sfx}-token"])
+        rules.append(rule(f"launcher{sfx}-write", ["put"], [f"{ns}/control/**"]))
+        rules.append(rule(f"launcher{sfx}-token", ["liveliness_token"], [f"{ns}/alive/launcher"]))
+        identity(f"launcher{sfx}", [*common, f"launcher{sfx}-write", f"launcher{sfx}-token"])
+    # other routers (a router's certificate has CN "router"): relay everything of HANES
+    rules.append(rule("router", ALL_MESSAGES, ["hanes/**", "hanes/*/*/*/*/@adv/**"], flows=("ingress", "egress")))
+    identity("router", ["router"])
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
