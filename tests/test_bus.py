@@ -438,14 +438,6 @@ def spawn_agent(router):
             p.stdout.close()
 
 
-def _eventually(cond, seconds: float) -> bool:
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-    return False
-
-
 def _watch(session, keys):
     events, cond = [], threading.Condition()
 
@@ -463,21 +455,59 @@ def _watch(session, keys):
 
 def test_liveliness_of_a_killed_process(open_client, spawn_agent):
     keys = RunKeys("live")
-    s = open_client()
+    s, bystander = open_client(), open_client()  # s watches, the bystander only asks
     sub, _events, wait_event = _watch(s, keys)
     p = spawn_agent("live", "7")
     assert wait_event(("7", True))
-    # A query is a snapshot bounded by its timeout: on a loaded machine the router's reply
-    # can come after it and be dropped (seen: five 1 s queries in a row on a busy CI box).
-    # The runtime only ever polls it (launcher, network layer), so what must hold is that
-    # the token is reported within a bounded time, not by the first query.
-    assert _eventually(lambda: alive_now(s, keys, timeout=2.0) == {"7"}, seconds=15.0)
+    # One query each, no retry.  The router registers a token before it tells any watcher; on
+    # the watching s, Zenoh may close the query before its own copy of the token arrives,
+    # and alive_now has it from the watcher (test_alive_now_on_a_watching_session).
+    assert alive_now(s, keys) == {"7"} and alive_now(bystander, keys) == {"7"}
     t0 = time.monotonic()
     p.send_signal(signal.SIGKILL)
     assert wait_event(("7", False), timeout=2.0)
     assert time.monotonic() - t0 < 2.0
-    assert alive_now(s, keys) == set()
+    assert alive_now(s, keys) == set() and alive_now(bystander, keys) == set()
     sub.undeclare()
+
+
+def test_alive_now_on_a_watching_session(router):
+    """A client's first query just after its watcher saw the tokens: the query alone misses them.
+
+    Zenoh 1.10 drops the router's copy of a token the session already watches and the
+    session's own copy can arrive after the router's final reply closed the query (all
+    tokens at once, in 2 % to 20 % of the rounds here, by load); alive_now adds what the
+    watcher holds.
+    """
+    keys, ids = RunKeys("live4"), {str(i) for i in range(10)}
+    for _ in range(60):
+        s, agents = (open_session(client_config([router.endpoint])) for _ in range(2))
+        try:
+            sub, _events, wait_event = _watch(s, keys)
+            _tokens = [declare_alive(agents, keys, a) for a in sorted(ids)]  # held: a dropped token ends
+            assert all(wait_event((a, True)) for a in ids)
+            assert alive_now(s, keys) == ids
+            sub.undeclare()
+        finally:
+            s.close()
+            agents.close()
+
+
+def test_alive_now_forgets_an_undeclared_watcher(open_client):
+    keys = RunKeys("live5")
+    s, agents, bystander = open_client(), open_client(), open_client()
+    sub, _events, wait_event = _watch(s, keys)
+    _token = declare_alive(agents, keys, "a")
+    assert wait_event(("a", True))
+    sub.undeclare()  # s hears nothing more: what its watcher saw last must not stay alive
+    other, _other_events, other_event = _watch(bystander, keys)
+    assert other_event(("a", True))  # the bystander's watcher is in place before the token goes
+    agents.close()
+    assert other_event(("a", False))
+    # Zenoh drops the watcher's callback moments after undeclare() returns, and s may hear of
+    # the token's end after the bystander: a bounded wait, where a lingering watcher fails
+    assert wait_for(lambda: alive_now(s, keys) == set())
+    other.undeclare()
 
 
 def test_liveliness_history_undeclare_and_other_runs(open_client, spawn_agent):
