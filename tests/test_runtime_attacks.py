@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-from runtime_helpers import hanes, hosts_running, max_diff, wait_no_hosts
+from runtime_helpers import hanes, hosts_running, max_diff, stepping, wait_no_hosts
 
 from hanes_bus.auth import load_credentials
 from hanes_bus.codec import encode
@@ -27,33 +27,35 @@ SETS = ["--set", "t_final=8", "--set", "game.solver=decoupled"]
 
 
 def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
+    """What agent 4's process could send: on its own keys (the router passes them, the receivers
+    must refuse them) and on others' keys (the router refuses them)."""
     x = np.array([[9.0]])
     return [
-        (k.control("start"), encode("start", "launcher", 1, 0, 0.0, {})),  # no t0
-        (k.control("stop"), encode("stop", "2", 1, 0, 0.0, {})),  # a stop that is not the launcher's
-        (k.control("stop"), b"\x00garbage"),
-        (k.host("2"), encode("step", "2", 5, 5, 0.05, {})),  # no fields
-        (k.host("2"), encode("step", "2", 6, 6, 0.06, {"ids": ["2"], "bc": [True], "x": np.zeros((1, 3))})),
-        (k.host("2"), encode("step", "2", 7, 7, 0.07, {"ids": ["2"], "bc": [True, True], "x": x})),  # bc vs ids
-        (k.host("2"), encode("step", "2", 8, 8, 0.08, {"ids": ["2"], "bc": [True], "x": np.array([[np.inf]])})),
-        (k.host("2"), encode("step", "2", 9, 10**8, 1e6, {"ids": ["2"], "bc": [True], "x": x})),  # far future
+        (k.control("start"), encode("start", "launcher", 1, 0, 0.0, {})),  # not its key: the router refuses
+        (k.control("stop"), encode("stop", "4", 1, 0, 0.0, {})),
+        (k.host("2"), encode("step", "2", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x})),  # the leader's key
+        (k.agent("2", "result"), encode("result", "2", 1, 801, 8.0, {"index": 1})),
+        (k.host("4"), b"\x00garbage"),
+        (k.host("4"), encode("step", "4", 5, 5, 0.05, {})),  # no fields
+        (k.host("4"), encode("step", "4", 6, 6, 0.06, {"ids": ["4"], "bc": [True], "x": np.zeros((1, 3))})),
+        (k.host("4"), encode("step", "4", 7, 7, 0.07, {"ids": ["4"], "bc": [True, True], "x": x})),  # bc vs ids
+        (k.host("4"), encode("step", "4", 8, 8, 0.08, {"ids": ["4"], "bc": [True], "x": np.array([[np.inf]])})),
+        (k.host("4"), encode("step", "4", 9, 10**8, 1e6, {"ids": ["4"], "bc": [True], "x": x})),  # far future
         (k.host("4"), encode("step", "4", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x})),  # 4 speaks for 2
         (k.host("4"), encode("step", "2", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x})),  # 2 on 4's key
-        (k.agent("1", "status"), encode("ready", "1", 3, 0, 0.0, {})),
+        (k.agent("4", "status"), encode("ready", "4", 3, 0, 0.0, {})),
         (
             k.agent("4", "status"),
             encode("fault", "4", 4, 200, 2.0, {"agents": ["3"], "kind": "restart", "duration": 1.0}),
         ),
-        (
-            k.agent("3", "status"),
-            encode("fault", "4", 4, 200, 2.0, {"agents": ["3"], "kind": "crash", "duration": 0.0}),
-        ),
-        (k.agent("1", "result"), encode("result", "2", 1, 801, 8.0, {"index": 0})),
-        (k.agent("2", "result"), encode("result", "2", 1, 801, 8.0, {"index": 0, "x": np.full((801, 1), 7.0)})),
-        (k.agent("2", "nash"), encode("nash", "2", 1, 0, 0.0, {"round": 1, "P": np.zeros((2, 2)), "delta": 0.0})),
-        (k.agent("2", "hello"), encode("hello", "2", 1, 0, 0.0, {"host": "no-such-agent", "heard": [], "ready": True})),
-        (k.host("2", "record"), encode("record", "2", 999_999_999, 5, 0.05, {"ids": ["2"]})),  # ledger poison
-        (k.agent("2", "event"), encode("jump", "2", 10**9, 5, 0.05, {"step": 5, "agent": "2"})),
+        (k.agent("4", "status"), encode("stopped", "4", 5, 200, 2.0, {"agents": ["2"], "reason": "forged"})),
+        (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 1})),  # agent 2's index
+        (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 3, "x": np.full((801, 1), 7.0)})),
+        (k.agent("4", "nash"), encode("nash", "4", 1, 0, 0.0, {"round": 1, "P": np.zeros((2, 2)), "delta": 0.0})),
+        (k.agent("4", "hello"), encode("hello", "4", 1, 0, 0.0, {"host": "no-such-agent", "heard": [], "ready": True})),
+        (k.host("4", "record"), encode("record", "4", 999_999_999, 5, 0.05, {"ids": ["4"]})),  # ledger poison
+        (k.host("4", "rows"), encode("rows", "4", 1, 5, 0.05, {"ids": ["2"], "first": 0})),
+        (k.agent("4", "event"), encode("jump", "4", 10**9, 5, 0.05, {"step": 5, "agent": "4"})),
     ]
 
 
@@ -68,7 +70,7 @@ def test_a_run_survives_its_insiders_bad_messages(tmp_path):
     try:
         line, deadline = None, time.monotonic() + 60
         while (line is None or "hanes run: step" not in err_path.read_text()) and time.monotonic() < deadline:
-            line = next((h for h in hosts_running() if "--auth-file" in h and "t_final=8" in h), None)
+            line = next((h for h in hosts_running() if "--agents 4 " in h and "t_final=8" in h), None)
             time.sleep(0.05)
         assert line is not None, "the agents never started"
         run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
@@ -102,15 +104,23 @@ def test_a_run_survives_its_insiders_bad_messages(tmp_path):
     ledger = json.loads(Path(str(out / "run.rrd") + ".ledger.json").read_text())
     assert ledger["missing"] == 0 and ledger["handler_errors"] == 0 and ledger["codec"]["invalid"] > 0
     assert "999999999" not in json.dumps(ledger["publishers"])
+    # what it sent on other processes' keys never arrived: every refusal names agent 4's process
+    sources = [src for r in m["agents"].values() for src in r["codec"]["rejected"]]
+    sources += list(m["launcher_rejected"]["by_source"])
+    assert sources and all(src.split("/")[0] in ("4", "2") for src in sources), sources
+    assert not any(src.startswith("launcher/") or src.endswith("/stop") for src in sources), sources
     assert wait_no_hosts() == []
 
 
 def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
-    """100 k garbage samples on keys every process hears, from inside the run, while it steps: they
-    are dropped before they queue behind the real messages, so no barrier stalls into emergency
-    mode and the run equals the simulation.  (Stall 3 s, not the default 1 s: this 2-core machine,
-    loaded by the other processes, must not make the test fail without any garbage.)"""
-    sets = ["--set", "t_final=200", "--set", "game.solver=decoupled", "--set", "emergency.stall=3"]
+    """100 k garbage samples from agent 4's process (its credentials) on the leader's step key and
+    the control key while the run steps: the router refuses them (agent 4 may speak only on its
+    own keys), so nobody spends time on them, no barrier stalls into emergency mode and the run
+    equals the simulation.  Garbage on agent 4's own step key reaches its listener, agent 3, which
+    counts it and drops it before it queues.  (A flood of a process's *own* key still costs its
+    listeners a Zenoh callback per sample (docs/bus.md): with these 2 560 on this loaded 2-core
+    machine, agent 3 was seen waiting more than 3 s for agent 4, so the stall here is 10 s.)"""
+    sets = ["--set", "t_final=200", "--set", "game.solver=decoupled", "--set", "emergency.stall=10"]
     sim, out = tmp_path / "sim", tmp_path / "run"
     assert hanes("simulate", "scenarios/leader_follower.toml", "--out", str(sim), *sets).returncode == 0
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
@@ -118,24 +128,27 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
     with open(err_path, "w") as err_file:
         launcher = subprocess.Popen([*cmd, *sets, "--no-record"], stdout=subprocess.DEVNULL, stderr=err_file)
     try:
-        line, deadline = None, time.monotonic() + 60
-        while (line is None or "hanes run: step" not in err_path.read_text()) and time.monotonic() < deadline:
-            line = next((h for h in hosts_running() if "--auth-file" in h and "t_final=200" in h), None)
+        deadline = time.monotonic() + 60
+        while not stepping(err_path.read_text()) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.05)
-        assert line is not None, "the agents never started"
+        assert stepping(err_path.read_text()), err_path.read_text()
+        line = next(h for h in hosts_running() if "--agents 4 " in h and "t_final=200" in h)
         run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
         endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
         cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]
+        assert cred.user == "agent-4"
         s = open_session(client_config([endpoint], auth=cred))
         try:
             k = RunKeys(run_id)
-            # keys every process subscribes to, and the leader's step messages
             block = zenoh.CongestionControl.BLOCK  # every sample leaves (the default drops on a full queue)
-            keys = (k.host("2"), k.control("stop"), k.agent("3", "hello"))
-            pubs = [s.declare_publisher(key, congestion_control=block) for key in keys]
+            foreign = [s.declare_publisher(key, congestion_control=block) for key in (k.host("2"), k.control("stop"))]
+            own = s.declare_publisher(k.host("4"), congestion_control=block)
             junk = bytes(range(256)) * 2
             for i in range(100_000):
-                pubs[i % 3].put(junk[i % 256 : i % 256 + 200])
+                foreign[i % 2].put(junk[i % 256 : i % 256 + 200])
+            for i in range(2_560):
+                own.put(junk[i % 256 : i % 256 + 200])
+            time.sleep(1.0)  # sent, before the session closes
         finally:
             s.close()
         launcher.wait(timeout=120)
@@ -148,6 +161,8 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["mode_switch_count"] == 0, m["mode_switches"]
     assert max_diff(sim, out) == 0.0
-    garbage = sum(r["codec"]["garbage"] for r in m["agents"].values())
-    assert garbage > 50_000, garbage  # counted where it was dropped (agents 1, 3 and 4 hear the leader)
+    dropped = {a: r["codec"]["garbage"] + r["codec"]["malformed"] for a, r in m["agents"].items()}
+    # none of the 100 k reached anyone; agent 3 alone hears agent 4's own key, and got those 2 560
+    assert dropped == {"1": 0, "2": 0, "3": 2_560, "4": 0}, dropped
+    assert m["agents"]["3"]["codec"]["malformed"] == 10  # the 1 in 256 that start like a message
     assert wait_no_hosts() == []

@@ -24,7 +24,10 @@ def test_embedded_router_admits_only_its_credentials():
         assert stat.S_IMODE(d.stat().st_mode) == 0o700
         for f in d.iterdir():
             assert stat.S_IMODE(f.stat().st_mode) == 0o600
-        cred, other = load_credentials(credentials_file(d, "agent-1")), load_credentials(credentials_file(d, "recorder"))
+        cred, other = (
+            load_credentials(credentials_file(d, "agent-1")),
+            load_credentials(credentials_file(d, "recorder")),
+        )
         assert cred.user == "agent-1" and other.user == "recorder" and cred.password != other.password
         with EmbeddedRouter(users=d / "users.txt") as r:
             for good in (cred, other):
@@ -89,3 +92,37 @@ def test_a_process_without_the_run_credentials_cannot_join(tmp_path):
             launcher.wait()
     assert json.loads((out / "metrics.json").read_text())["complete"]
     assert wait_no_hosts() == []
+
+
+def test_each_process_speaks_only_on_its_own_keys():
+    """The embedded router's access control (hanes_bus.acl, by user name): agent 4's credentials
+    put on agent 4's keys, but not on the leader's, nor on the launcher's control keys."""
+    from hanes_bus.acl import access_control
+    from hanes_bus.keys import RunKeys
+
+    d = new_credentials("acl-unit", ["agent-1", "agent-4"])
+    k = RunKeys("acl-unit")
+    got: list[str] = []
+    try:
+        acl = access_control(["1", "2", "4"], [], {}, by="usernames")
+        with EmbeddedRouter(users=d / "users.txt", acl=acl) as r:
+            listener = open_session(client_config([r.endpoint], auth=load_credentials(credentials_file(d, "agent-1"))))
+            attacker = open_session(client_config([r.endpoint], auth=load_credentials(credentials_file(d, "agent-4"))))
+            try:
+                sub = listener.declare_subscriber(f"hanes/{k.run_id}/**", lambda smp: got.append(str(smp.key_expr)))
+                time.sleep(0.5)  # the subscription reaches the router
+                for key in (k.host("2"), k.control("stop"), k.agent("2", "result"), k.host("4"), k.agent("4", "event")):
+                    attacker.put(key, b"x")
+                deadline = time.monotonic() + 5
+                while len(got) < 2 and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                time.sleep(0.5)  # anything that was let through has arrived by now
+                sub.undeclare()
+            finally:
+                attacker.close()
+                listener.close()
+    finally:
+        for f in d.iterdir():
+            f.unlink()
+        d.rmdir()
+    assert sorted(got) == sorted([k.host("4"), k.agent("4", "event")])
