@@ -395,6 +395,20 @@ def test_async_inbox_overflow_and_closed_loop(open_client):
     assert wait_for(lambda: inbox.errors == 1)  # counted, not raised into Zenoh
 
 
+def test_hand_over_to_a_closed_loop_is_not_an_error():
+    """A Zenoh callback that comes after ``asyncio.run`` returned (a token vanishing as the
+    sessions close) once printed "RuntimeError: Event loop is closed" in agent logs."""
+    from hanes_bus.bridge import hand_over
+
+    loop = asyncio.new_event_loop()
+    got = []
+    assert hand_over(loop, got.append, 1)
+    loop.run_until_complete(asyncio.sleep(0))
+    loop.close()
+    assert hand_over(loop, got.append, 2) is False  # nobody to tell: no exception
+    assert got == [1]
+
+
 # ---------------------------------------------------------------- liveliness
 
 CHILD = """

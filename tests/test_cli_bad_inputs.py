@@ -150,6 +150,8 @@ def _argument_cases(tmp: Path) -> dict[str, list[str]]:
         c[f"run --router-grace {v}"] = [*run, "--connect", "tcp/127.0.0.1:1", "--router-grace", v]
         c[f"host --launcher-grace {v}"] = [*host, "--launcher-grace", v]
         c[f"record --linger {v}"] = [*rec, "--serve", "--linger", v]
+    for v in ("-1", "x", "1.5"):
+        c[f"run --recorder-restarts {v}"] = [*run, "--recorder-restarts", v]
     c["run --spawn unknown agent"] = [*run, "--spawn", "99"]
     c["run --spawn empty"] = [*run, "--spawn", ","]
     c["run --zenoh-config missing"] = [*run, "--zenoh-config", str(tmp / "none.json5")]
