@@ -34,7 +34,7 @@ def _same_rows(run_dir, sim_dir, last: int) -> None:
 
 def test_a_non_finite_value_stops_both_engines_at_the_same_step(tmp_path):
     # with the coupled gains the sampled loop is unstable at dt = 0.5: agents 3 and 4 overflow at step 895
-    diverge = ["--set", "dt=0.5", "--set", "t_final=2000", "--set", "emergency.stall=30"]
+    diverge = ["--set", "dt=0.5", "--set", "t_final=600", "--set", "emergency.stall=30"]
     sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), *diverge)
     run = hanes("run", SCENARIO, "--out", str(tmp_path / "run"), "--quiet", "--no-record", *diverge)
     assert sim.returncode == 1 and run.returncode == 1, run.stderr
@@ -53,9 +53,9 @@ def test_a_non_finite_value_stops_both_engines_at_the_same_step(tmp_path):
 def _interrupt(tmp_path, how: str):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCENARIO, "--out", str(out), "--no-record"]
-    cmd += ["--set", "t_final=100", *QUIET]
+    cmd += ["--set", "t_final=60", *QUIET]
     if how == "timeout":
-        cmd += ["--timeout", "12"]
+        cmd += ["--timeout", "10"]
     if how == "kill-agent":
         cmd += ["--on-agent-loss", "stop"]
     err_path = tmp_path / "run.stderr"
@@ -88,9 +88,9 @@ def test_a_run_ended_early_keeps_every_completed_step(tmp_path, how):
     assert m["complete"] is False and why in m["reason"]
     last = m["complete_to_step"]
     # the slowest agent's last batch of rows; the leader (no in-neighbours) runs far ahead
-    assert 0 < last == min(m["agent_steps"].values()) < max(m["agent_steps"].values()) <= 10_000, m["agent_steps"]
+    assert 0 < last == min(m["agent_steps"].values()) < max(m["agent_steps"].values()) <= 6_000, m["agent_steps"]
     assert f"steps 0..{last} of every agent" in err
-    sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), "--set", "t_final=100", *QUIET)
+    sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), "--set", "t_final=60", *QUIET)
     assert sim.returncode == 0, sim.stderr
     same_to = last
     if how == "kill-agent":  # from where its neighbours noticed the loss (emergency mode), it is another run

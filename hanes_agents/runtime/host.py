@@ -616,8 +616,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                     else:
                         await self._steps(grp, k0)
             except NonFinite as exc:
-                self._checkpoint(grp, final=True)  # before the status: the launcher has the rows when it stops us
+                # the status first: the launcher waits for every process's last rows, and then has every status
                 self._send(self.ids[0], "status", "stopped", exc.step, {"agents": exc.agents, "reason": str(exc)})
+                self._checkpoint(grp, final=True)
                 self.halt_at = None
                 await self._await_stop()
                 return str(exc)
