@@ -91,7 +91,7 @@ def test_launcher_reports_a_router_that_does_not_return(tmp_path):
     assert wait_no_hosts() == []
 
 
-LOCKSTEP = ("--set", "t_final=60", "--set", "game.solver=decoupled")  # records by default
+LOCKSTEP = ("--set", "t_final=30", "--set", "game.solver=decoupled")  # records by default
 
 
 def test_lockstep_run_through_a_router_outage_says_it_was_degraded(tmp_path):
