@@ -144,10 +144,10 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
             foreign = [s.declare_publisher(key, congestion_control=block) for key in (k.host("2"), k.control("stop"))]
             own = s.declare_publisher(k.host("4"), congestion_control=block)
             junk = bytes(range(256)) * 2
+            for i in range(2_560):  # first: agent 3 must still be stepping when these arrive
+                own.put(junk[i % 256 : i % 256 + 200])
             for i in range(100_000):
                 foreign[i % 2].put(junk[i % 256 : i % 256 + 200])
-            for i in range(2_560):
-                own.put(junk[i % 256 : i % 256 + 200])
             time.sleep(1.0)  # sent, before the session closes
         finally:
             s.close()

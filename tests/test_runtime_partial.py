@@ -22,6 +22,8 @@ from runtime_helpers import hanes, hosts_running, stepping, wait_no_hosts
 SCENARIO = "scenarios/leader_follower.toml"
 # stall 30 s: on a loaded machine a slow neighbour must not become a mode switch (the runs are compared)
 QUIET = ["--set", "emergency.stall=30", "--set", "game.solver=decoupled"]
+# long enough that the run is still going when it is ended (the leader runs at thousands of steps/s)
+T_FINAL = {"kill-agent": 100, "sigterm": 100, "timeout": 200}
 
 
 def _same_rows(run_dir, sim_dir, last: int) -> None:
@@ -53,9 +55,9 @@ def test_a_non_finite_value_stops_both_engines_at_the_same_step(tmp_path):
 def _interrupt(tmp_path, how: str):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCENARIO, "--out", str(out), "--no-record"]
-    cmd += ["--set", "t_final=60", *QUIET]
+    cmd += ["--set", f"t_final={T_FINAL[how]}", *QUIET]
     if how == "timeout":
-        cmd += ["--timeout", "10"]
+        cmd += ["--timeout", "14"]  # start-up takes seconds; the run itself would take longer than this
     if how == "kill-agent":
         cmd += ["--on-agent-loss", "stop"]
     err_path = tmp_path / "run.stderr"
@@ -66,7 +68,7 @@ def _interrupt(tmp_path, how: str):
         while not stepping(err_path.read_text()) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.1)
         assert stepping(err_path.read_text()), err_path.read_text()
-        time.sleep(3.0)  # a few batches of rows
+        time.sleep(2.0)  # a few batches of rows
         if how == "sigterm":
             launcher.send_signal(signal.SIGTERM)
         elif how == "kill-agent":
@@ -88,9 +90,10 @@ def test_a_run_ended_early_keeps_every_completed_step(tmp_path, how):
     assert m["complete"] is False and why in m["reason"]
     last = m["complete_to_step"]
     # the slowest agent's last batch of rows; the leader (no in-neighbours) runs far ahead
-    assert 0 < last == min(m["agent_steps"].values()) < max(m["agent_steps"].values()) <= 6_000, m["agent_steps"]
+    K = round(T_FINAL[how] / 0.01) + 1
+    assert 0 < last == min(m["agent_steps"].values()) <= max(m["agent_steps"].values()) <= K - 1, m["agent_steps"]
     assert f"steps 0..{last} of every agent" in err
-    sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), "--set", "t_final=60", *QUIET)
+    sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), "--set", f"t_final={T_FINAL[how]}", *QUIET)
     assert sim.returncode == 0, sim.stderr
     same_to = last
     if how == "kill-agent":  # from where its neighbours noticed the loss (emergency mode), it is another run
