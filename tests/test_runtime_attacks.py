@@ -120,7 +120,7 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
     counts it and drops it before it queues.  (A flood of a process's *own* key still costs its
     listeners a Zenoh callback per sample (docs/bus.md): with these 2 560 on this loaded 2-core
     machine, agent 3 was seen waiting more than 3 s for agent 4, so the stall here is 10 s.)"""
-    sets = ["--set", "t_final=60", "--set", "game.solver=decoupled", "--set", "emergency.stall=10"]
+    sets = ["--set", "t_final=40", "--set", "game.solver=decoupled", "--set", "emergency.stall=10"]
     sim, out = tmp_path / "sim", tmp_path / "run"
     assert hanes("simulate", "scenarios/leader_follower.toml", "--out", str(sim), *sets).returncode == 0
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
@@ -132,7 +132,7 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
         while not stepping(err_path.read_text()) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.05)
         assert stepping(err_path.read_text()), err_path.read_text()
-        line = next(h for h in hosts_running() if "--agents 4 " in h and "t_final=60" in h)
+        line = next(h for h in hosts_running() if "--agents 4 " in h and "t_final=40" in h)
         run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
         endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
         cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]

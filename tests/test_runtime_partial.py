@@ -93,7 +93,17 @@ def test_a_run_ended_early_keeps_every_completed_step(tmp_path, how):
     K = round(T_FINAL[how] / 0.01) + 1
     assert 0 < last == min(m["agent_steps"].values()) <= max(m["agent_steps"].values()) <= K - 1, m["agent_steps"]
     assert f"steps 0..{last} of every agent" in err
-    sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), "--set", f"t_final={T_FINAL[how]}", *QUIET)
+    # the simulation only as far as the run got (its first steps do not depend on t_final), and at
+    # least past the scenario's scheduled event at 2.5 s
+    sim = hanes(
+        "simulate",
+        SCENARIO,
+        "--out",
+        str(tmp_path / "sim"),
+        "--set",
+        f"t_final={max(3.0, (last + 1) / 100):.2f}",
+        *QUIET,
+    )
     assert sim.returncode == 0, sim.stderr
     same_to = last
     if how == "kill-agent":  # from where its neighbours noticed the loss (emergency mode), it is another run

@@ -303,7 +303,12 @@ class Launcher(Children):
             self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, k, k * self.sc.dt, {"step": k}))
             self.halt_deadline = time.monotonic() + timeout
         waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
+        waiting -= set(self.lost) | self._exited()
         return not waiting or time.monotonic() > self.halt_deadline
+
+    def _exited(self) -> set[str]:
+        """Agents whose (latest) process has exited."""
+        return {a for c in self.children if c.proc.poll() is not None for a in c.agents if self._child_of(a) is c}
 
     def _stop_reason(self) -> str:
         """The earliest non-finite stop, with every agent that stopped at that step (as simulate says it)."""
@@ -317,6 +322,7 @@ class Launcher(Children):
         while True:
             self._drain()
             waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
+            waiting -= set(self.lost) | self._exited()  # a dead process sends nothing more
             if not waiting or time.monotonic() > deadline:
                 return
             await self.inbox.wait(0.1)
