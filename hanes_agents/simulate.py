@@ -151,10 +151,6 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
                 stop_at = (k, [sc.agents[i].id for i in bad])
                 break
     loop_s = time.perf_counter() - t0
-    if stop_at is not None:  # the rows from the stop on hold no data (infinities, and zeros never written)
-        for a in (grp.rec_x, grp.rec_u, grp.rec_e, grp.rec_V, grp.rec_P_hat):
-            if a is not None:
-                a[stop_at[0] :] = np.nan
 
     t = np.arange(K) * sc.dt
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
@@ -186,7 +182,7 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
         declined=grp.declined,
         loop_s=loop_s,
     )
-    if stop_at is not None:
+    if stop_at is not None:  # the rows from the stop on hold no data (infinities, and zeros never written)
         k, who = stop_at
         res.keep_to(k - 1)
         res.stopped = nonfinite_reason(who, k, sc.dt)

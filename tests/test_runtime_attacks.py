@@ -59,6 +59,16 @@ def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
     ]
 
 
+def _join_as(line: str) -> tuple[RunKeys, zenoh.Session]:
+    """A session of the run under the identity of the agent process whose command line is ``line``
+    (its run id, router and credentials file), as an attacker inside that process would have it."""
+    run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
+    endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
+    cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]
+    assert cred.user == "agent-4"
+    return RunKeys(run_id), open_session(client_config([endpoint], auth=cred))
+
+
 def test_a_run_survives_its_insiders_bad_messages(tmp_path):
     sim, out = tmp_path / "sim", tmp_path / "run"
     assert hanes("simulate", "scenarios/leader_follower.toml", "--out", str(sim), *SETS).returncode == 0
@@ -73,12 +83,9 @@ def test_a_run_survives_its_insiders_bad_messages(tmp_path):
             line = next((h for h in hosts_running() if "--agents 4 " in h and "t_final=8" in h), None)
             time.sleep(0.05)
         assert line is not None, "the agents never started"
-        run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
-        endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
-        cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]
-        s = open_session(client_config([endpoint], auth=cred))
+        k, s = _join_as(line)
         try:
-            attacks = _attacks(RunKeys(run_id))
+            attacks = _attacks(k)
             t_end = time.monotonic() + 30  # from the first step to the end of the run
             while time.monotonic() < t_end and launcher.poll() is None:
                 for key, payload in attacks:
@@ -132,14 +139,8 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
         while not stepping(err_path.read_text()) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.05)
         assert stepping(err_path.read_text()), err_path.read_text()
-        line = next(h for h in hosts_running() if "--agents 4 " in h and "t_final=40" in h)
-        run_id = re.search(r"--run (\S+)", line).group(1)  # type: ignore[union-attr]
-        endpoint = re.search(r"--connect (\S+)", line).group(1)  # type: ignore[union-attr]
-        cred = load_credentials(re.search(r"--auth-file (\S+)", line).group(1))  # type: ignore[union-attr]
-        assert cred.user == "agent-4"
-        s = open_session(client_config([endpoint], auth=cred))
+        k, s = _join_as(next(h for h in hosts_running() if "--agents 4 " in h and "t_final=40" in h))
         try:
-            k = RunKeys(run_id)
             block = zenoh.CongestionControl.BLOCK  # every sample leaves (the default drops on a full queue)
             foreign = [s.declare_publisher(key, congestion_control=block) for key in (k.host("2"), k.control("stop"))]
             own = s.declare_publisher(k.host("4"), congestion_control=block)

@@ -183,6 +183,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.halt_at: int | None = None  # the launcher halts the run: complete this step, then stop
         self.rows_from = 0  # the first completed row not yet sent to the launcher
         self.rows_sent_at = time.monotonic()
+        self.rows_final = False  # the last batch was sent (the process is stopping)
 
     # -- bus ------------------------------------------------------------------------------
 
@@ -265,6 +266,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             "bc": grp.rec_bc[s0:s1],
         }
         self.host_seq_rows += 1
+        self.rows_final = final
         data = codec.encode("rows", self.host_id, self.host_seq_rows, max(0, s1 - 1), (s1 - 1) * self.sc.dt, body)
         self.rows_pub.put(data)
         self.rows_from = s1
@@ -615,14 +617,11 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                         self.stats["timing"] = await self._steps_realtime(grp, k0)
                     else:
                         await self._steps(grp, k0)
-            except NonFinite as exc:
-                # the status first: the launcher waits for every process's last rows, and then has every status
-                self._send(self.ids[0], "status", "stopped", exc.step, {"agents": exc.agents, "reason": str(exc)})
-                self._checkpoint(grp, final=True)
-                self.halt_at = None
-                await self._await_stop()
-                return str(exc)
-            except Halted as exc:
+            except (NonFinite, Halted) as exc:
+                if isinstance(exc, NonFinite):
+                    # the status before the rows: the launcher waits for every process's last
+                    # rows, and then has every status
+                    self._send(self.ids[0], "status", "stopped", exc.step, {"agents": exc.agents, "reason": str(exc)})
                 self._checkpoint(grp, final=True)
                 self.halt_at = None  # done: now only wait for stop
                 await self._await_stop()
@@ -633,7 +632,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         except asyncio.CancelledError:
             return f"stopped by SIGTERM after step {self.done_to}"
         finally:
-            if self.grp is not None and self.done_to < self.sc.steps - 1:
+            if self.grp is not None and self.done_to < self.sc.steps - 1 and not self.rows_final:
                 self._checkpoint(self.grp, final=True)  # ending early, whatever the cause: keep our rows
             ann = getattr(self, "_announcer", None)
             if ann is not None:

@@ -302,13 +302,14 @@ class Launcher(Children):
             k = min(s for s, _ in self.stops)
             self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, k, k * self.sc.dt, {"step": k}))
             self.halt_deadline = time.monotonic() + timeout
-        waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
-        waiting -= set(self.lost) | self._exited()
-        return not waiting or time.monotonic() > self.halt_deadline
+        return not self._awaiting_rows() or time.monotonic() > self.halt_deadline
 
-    def _exited(self) -> set[str]:
-        """Agents whose (latest) process has exited."""
-        return {a for c in self.children if c.proc.poll() is not None for a in c.agents if self._child_of(a) is c}
+    def _awaiting_rows(self) -> set[str]:
+        """Agents whose process may still send its last batch of rows: no result, no final
+        batch, not gone, and its (latest) process alive."""
+        dead = {a for c in self.children if c.proc.poll() is not None for a in c.agents if self._child_of(a) is c}
+        waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
+        return waiting - set(self.lost) - dead
 
     def _stop_reason(self) -> str:
         """The earliest non-finite stop, with every agent that stopped at that step (as simulate says it)."""
@@ -321,9 +322,7 @@ class Launcher(Children):
         deadline = time.monotonic() + timeout
         while True:
             self._drain()
-            waiting = {a.id for a in self.sc.agents} - set(self.results) - self.gone - self.rows.final
-            waiting -= set(self.lost) | self._exited()  # a dead process sends nothing more
-            if not waiting or time.monotonic() > deadline:
+            if not self._awaiting_rows() or time.monotonic() > deadline:
                 return
             await self.inbox.wait(0.1)
 
@@ -340,12 +339,11 @@ class Launcher(Children):
         if self.opts.connect:
             router_cm: _ExternalRouter | EmbeddedRouter = _ExternalRouter(self.opts, self.run_id)
         else:
-            # the embedded router admits only this run's processes: fresh credentials, in a private file
             # the embedded router admits only this run's processes, each under its own name and
             # with its own password (a private file each), and lets each speak only on its keys
-            names = {cn: g for g in groups(self.sc, self.opts.agents_per_process) if len(g) > 1 for cn in [g[0]]}
+            hosts = {g[0]: g for g in groups(self.sc, self.opts.agents_per_process) if len(g) > 1}  # host-<g[0]>
             self.auth_dir = new_credentials(self.run_id, [*self.identities(), RECORDER_ID])
-            acl = access_control([a.id for a in self.sc.agents], [], names, by="usernames")
+            acl = access_control([a.id for a in self.sc.agents], [], hosts, by="usernames")
             router_cm = EmbeddedRouter(lease_ms=self.opts.lease_ms, users=self.auth_dir / DICTIONARY, acl=acl)
         with contextlib.ExitStack() as cleanup, router_cm as router:
             if self.auth_dir is not None:
