@@ -82,7 +82,7 @@ CASES = [
     Case("restart realtime", "realtime", "restart", duration=1.0),
     Case("pause realtime silence=0.5", "realtime", "pause", duration=1.5),
     Case("pause realtime silence=0.1", "realtime", "pause", duration=1.5, emergency="silence = 0.1"),
-    Case("pause lockstep stall=1.0", "lockstep", "pause", duration=1.5, record=True),
+    Case("pause lockstep stall=1.0", "lockstep", "pause", duration=1.5, emergency="stall = 1.0", record=True),
     # In lockstep the three others run on at 1000+ steps/s once they stop waiting for agent 4:
     # they finish before it resumes (tried up to t_final = 40 s: a rejoin in 1 of 5 runs), so
     # these two measure detection and the final error, not a rejoin.

@@ -114,24 +114,31 @@ class AsyncInbox:
             _release(waiter)
 
     async def wait(self, timeout: float | None = None, min_items: int = 1) -> bool:
-        """Until at least ``min_items`` items are waiting (True) or ``timeout`` passes (False).
+        """Until at least ``min_items`` items are waiting (True), or ``timeout`` passes or
+        :meth:`wake` is called (True if enough items are waiting then).
 
         A consumer that knows it needs, say, five more messages asks for five and is
         woken once instead of five times.
         """
-        while len(self._items) < min_items:
-            fut = self._loop.create_future()
-            self._want = min_items
-            self._waiter = fut
-            if len(self._items) >= min_items:  # arrived between the check and publishing the waiter
+        if len(self._items) >= min_items:
+            return True
+        fut = self._loop.create_future()
+        self._want = min_items
+        self._waiter = fut
+        if len(self._items) >= min_items:  # arrived between the check and publishing the waiter
+            self._waiter = None
+            return True
+        # a timer on the future, not asyncio.wait_for: on Python 3.11 wait_for drops a
+        # cancellation (SIGTERM -> task.cancel) that comes while the future completes
+        timer = None if timeout is None else self._loop.call_later(timeout, _release, fut)
+        try:
+            await fut  # released by the items, by wake() or by the timer
+        finally:
+            if timer is not None:
+                timer.cancel()
+            if self._waiter is fut:
                 self._waiter = None
-                break
-            try:
-                await asyncio.wait_for(fut, timeout)
-            except TimeoutError:
-                self._waiter = None
-                return len(self._items) >= min_items
-        return True
+        return len(self._items) >= min_items
 
     async def get(self) -> Item:
         while not self._items:

@@ -33,9 +33,10 @@ def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:
     return [line for line in out.splitlines() if "pgrep" not in line and ours(int(line.split()[0]))]
 
 
-def stepping(stderr: str) -> bool:
-    """Whether ``hanes run``'s progress lines (its stderr) show the agents past their first step."""
-    return any(int(k) > 1 for k in re.findall(r"hanes run: step (\d+)/", stderr))
+def stepping(stderr: str, past: int = 1) -> bool:
+    """Whether ``hanes run``'s progress lines (its stderr) show the agents past step ``past``
+    (a line every 10 % and every 5 s)."""
+    return any(int(k) > past for k in re.findall(r"hanes run: step (\d+)/", stderr))
 
 
 def wait_no_hosts(timeout: float = 10.0) -> list[str]:

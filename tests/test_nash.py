@@ -465,7 +465,7 @@ def test_compare_report_leader_follower():
 
     sc = load_scenario("scenarios/leader_follower.toml")
     res = compare(sc)
-    assert list(res["solvers"]) == ["decoupled", "coupled", "exact", "fixed"]
+    assert list(res["solvers"]) == ["decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash"]
     for entry in res["solvers"].values():
         assert entry["ok"], entry["error"]
         assert entry["wall_s"] >= 0 and len(entry["gaps"]) == 4 and len(entry["eigenvalues"]) == 4
@@ -473,9 +473,16 @@ def test_compare_report_leader_follower():
     assert max(abs(g["abs"]) for g in res["solvers"]["exact"]["gaps"]) <= 1e-8
     json.dumps(res)  # plain data only
     table = format_table(res)
-    for word in ("decoupled", "coupled", "exact", "fixed", "residual", "Nash gap"):
+    for word in ("decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash", "residual", "Nash gap"):
         assert word in table
-    assert max(len(line) for line in table.splitlines()) <= 120
+    # every solver: the network's loop (continuous and sampled), and both gaps
+    assert "network max Re" in table and "rho, dt=0.01" in table and "local (own K_i only" in table
+    for entry in res["solvers"].values():
+        assert entry["network"]["stable"] and entry["network"]["max_re"] < 0 and entry["network"]["rho_sampled"] < 1
+        if entry["local"]:
+            assert len(entry["local_gaps"]) == 4 and all(g["rel"] >= -1e-12 for g in entry["local_gaps"])
+    assert max(g["rel"] for g in res["solvers"]["local_nash"]["local_gaps"]) < 1e-9
+    assert max(len(line) for line in table.splitlines()) <= 122  # six solvers
 
 
 def test_compare_raises_when_no_solver_succeeds():

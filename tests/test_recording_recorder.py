@@ -131,7 +131,11 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     assert r["complete"] is False
     total = 0
     for i, a in enumerate(["1", "2", "3", "4"]):
-        steps, values = rec.scalars(f"/agents/{a}/x")
+        try:
+            steps, values = rec.scalars(f"/agents/{a}/x")
+        except KeyError:  # none of this agent's chunks was flushed before the kill: an empty prefix
+            assert r["samples"].get(a, 0) == 0
+            continue
         assert np.array_equal(steps, np.arange(len(steps)))
         assert np.array_equal(values[:, 0], z["x"][steps, i, 0])  # exactly the run's values
         assert r["samples"][a] == len(steps)

@@ -27,7 +27,7 @@ CASES = {
     "lf": ("scenarios/leader_follower.toml", []),
     "lf-faults": (
         "scenarios/leader_follower.toml",
-        ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static"],
+        ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static", "t_final=10.0"],
     ),
     "pe": ("scenarios/pursuit_evasion.toml", []),
     "pe-faults": ("scenarios/pursuit_evasion.toml", ["faults.default.loss=0.2", "faults.default.delay=2"]),
@@ -42,6 +42,7 @@ CASES = {
             "faults.default.duplicate=0.2",
             "faults.default.reorder=0.1",
             "t_final=8.0",
+            "game.solver=decoupled",
         ],
     ),
 }
@@ -55,7 +56,7 @@ def _sets(overrides):
 def test_lockstep_run_equals_simulate(tmp_path, case):
     path, overrides = CASES[case]
     # Equality is the point here, not loss detection: the barrier's wall-clock stall
-    # (default 1 s) can fire on a loaded 2-core machine and rightly change the run.
+    # (default 5 s) can fire on a loaded 2-core machine and rightly change the run.
     overrides = [*overrides, "emergency.stall=30"]
     sim = hanes("simulate", path, "--out", str(tmp_path / "sim"), *_sets(overrides))
     assert sim.returncode == 0, sim.stderr

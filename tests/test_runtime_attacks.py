@@ -23,7 +23,9 @@ from hanes_bus.codec import encode
 from hanes_bus.keys import RunKeys
 from hanes_bus.session import client_config, open_session
 
-SETS = ["--set", "t_final=8", "--set", "game.solver=decoupled"]
+# stall 30 s: the run is compared with the simulation; a flood on a loaded machine must not
+# turn a slow barrier into a loss
+SETS = ["--set", "t_final=8", "--set", "game.solver=decoupled", "--set", "emergency.stall=30"]
 
 
 def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:

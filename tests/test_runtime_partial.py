@@ -35,11 +35,13 @@ def _same_rows(run_dir, sim_dir, last: int) -> None:
 
 
 def test_a_non_finite_value_stops_both_engines_at_the_same_step(tmp_path):
-    # with the coupled gains the sampled loop is unstable at dt = 0.5: agents 3 and 4 overflow at step 895
-    diverge = ["--set", "dt=0.5", "--set", "t_final=600", "--set", "emergency.stall=30"]
+    # with the coupled gains the sampled loop is unstable at dt = 0.5 (spectral radius 2.2): agents 3
+    # and 4 overflow at step 895; --allow-unstable runs it all the same
+    diverge = ["--set", "dt=0.5", "--set", "t_final=600", "--set", "emergency.stall=30", "--allow-unstable"]
     sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), *diverge)
     run = hanes("run", SCENARIO, "--out", str(tmp_path / "run"), "--quiet", "--no-record", *diverge)
     assert sim.returncode == 1 and run.returncode == 1, run.stderr
+    assert "warning: game.solver = 'coupled': the network's loop sampled at dt = 0.5 is unstable" in sim.stderr
     ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     mr = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert ms["complete"] is False and mr["complete"] is False

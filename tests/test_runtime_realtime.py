@@ -7,6 +7,8 @@ import json
 import pytest
 from runtime_helpers import hanes, wait_no_hosts
 
+from hanes_agents.scenario import load_scenario
+
 
 def test_pursuit_evasion_realtime(tmp_path):
     out = tmp_path / "pe"
@@ -27,7 +29,12 @@ def test_pursuit_evasion_realtime(tmp_path):
 
     late = np.load(out / "trajectory.npz")["lateness"]  # recorded per tick and agent
     assert late.shape == (301, 4) and np.isfinite(late).all()
-    assert np.median(late) == pytest.approx(rt["lateness_p50_s"], abs=0.01)
+    ids = [a.id for a in load_scenario("scenarios/pursuit_evasion.toml").agents]
+    for i, a in enumerate(ids):  # an agent's median is over the ticks it computed (a coasted tick is not)
+        t = m["agents"][a]["timing"]
+        if t["coasted"] == 0:
+            assert np.median(late[:, i]) == pytest.approx(t["lateness_p50_s"], abs=1e-12)
+    assert rt["lateness_p50_s"] == pytest.approx(np.median([t["lateness_p50_s"] for t in timing]), abs=1e-12)
     assert wait_no_hosts() == []
 
 

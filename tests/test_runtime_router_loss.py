@@ -49,12 +49,12 @@ def _run_and_kill_router(tmp_path, restart_after: float | None, *extra: str):
         cmd += ["--router-grace", "8"]  # the agents' reconnect takes seconds on a loaded machine
         with open(err_path, "w") as err_file, open(tmp_path / "run.stdout", "w") as out_file:
             run = subprocess.Popen(cmd, stdout=out_file, stderr=err_file, text=True)
-        # the router goes once the agents are stepping (start-up and the Nash rounds take
+        # the router goes once the agents are past step 100 (start-up and the Nash rounds take
         # seconds, more on a loaded machine: no fixed sleep), a second into the run
         deadline = time.monotonic() + 60
-        while not stepping(err_path.read_text()) and time.monotonic() < deadline and run.poll() is None:
+        while not stepping(err_path.read_text(), 100) and time.monotonic() < deadline and run.poll() is None:
             time.sleep(0.1)
-        assert stepping(err_path.read_text()), err_path.read_text()
+        assert stepping(err_path.read_text(), 100), err_path.read_text()
         _kill(router)
         t_kill = time.monotonic()
         if restart_after is not None:

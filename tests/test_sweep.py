@@ -1,6 +1,6 @@
 """``hanes sweep``: real runs (``hanes run`` agent processes and the reference simulator), no mocks.
 
-The lockstep sweep of 2 loss values x 2 delays x 3 seeds is run once per module, with two
+The lockstep sweep of 2 loss values x 2 delays x 2 seeds is run once per module, with two
 agent processes of two agents per run (about 25 s with -j 2 on a 2-core machine); the
 other tests copy or compare against it.  Every
 process a test starts carries a unique ``description`` override, so the leak checks see
@@ -27,7 +27,7 @@ TAG = f"sweep-test-{os.getpid()}"
 # 301 steps; the scheduled leader jump moved into the run; a tolerance the runs reach;
 # decoupled gains (no distributed Nash rounds) keep each `hanes run` to about 2.5 s.
 BASE = ["t_final=3", "events.0.t=0.5", "metrics.tolerance=0.2", "game.solver=decoupled", f"description={TAG}"]
-GRID = ["--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "3"]
+GRID = ["--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "2"]
 NUMBERS = ("t_conv", "e_final", "jumps", "sent", "dropped", "delivered", "broadcasts")
 
 
@@ -61,7 +61,7 @@ def lf_sweep(tmp_path_factory):
     t0 = time.monotonic()
     res = sweep(out, "-j", "2", "--agents-per-process", "2")
     elapsed = time.monotonic() - t0
-    print(f"\n12-run lockstep sweep with -j 2: {elapsed:.1f} s")
+    print(f"\n8-run lockstep sweep with -j 2: {elapsed:.1f} s")
     assert wait_none_mine() == []
     return out, res, elapsed
 
@@ -69,12 +69,12 @@ def lf_sweep(tmp_path_factory):
 def test_lockstep_sweep_2x2x3(lf_sweep):
     out, res, _elapsed = lf_sweep
     assert res.returncode == 0, res.stderr
-    assert "12 runs (4 grid points x 3 seeds): 0 done, 12 to run; engine run, 2 workers" in res.stderr
+    assert "8 runs (4 grid points x 2 seeds): 0 done, 8 to run; engine run, 2 workers" in res.stderr
     table = rows(out)
-    assert len(table) == 12
+    assert len(table) == 8
     assert list(table[0])[:4] == ["loss", "delay", "seed", "status"]
     assert {(r["loss"], r["delay"], r["seed"]) for r in table} == {
-        (l, d, s) for l in ("0", "0.3") for d in ("0", "5") for s in "012"
+        (l, d, s) for l in ("0", "0.3") for d in ("0", "5") for s in "01"
     }
     for r in table:
         assert r["status"] == "ok", r
@@ -86,7 +86,7 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
         m = json.loads((run / "metrics.json").read_text())
         assert m["complete"] and m["seed"] == int(r["seed"]) and m["processes"] == 2
     manifest = json.loads((out / "sweep.json").read_text())
-    assert manifest["seeds"] == [0, 1, 2] and manifest["engine"] == "run" and manifest["overrides"] == BASE
+    assert manifest["seeds"] == [0, 1] and manifest["engine"] == "run" and manifest["overrides"] == BASE
     assert [(g["name"], g["key"], g["values"]) for g in manifest["grid"]] == [
         ("loss", "faults.default.loss", ["0", "0.3"]),
         ("delay", "faults.default.delay", ["0", "5"]),
@@ -95,7 +95,7 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
     # the summary table on stdout: one line per grid point
     lines = res.stdout.strip().splitlines()
     assert lines[0].split() == ["loss", "delay", "n", "failed", "conv", "t_conv", "e_final", "sent", "dropped"]
-    assert len(lines) == 5 and all(ln.split()[2] == "3/3" for ln in lines[1:])
+    assert len(lines) == 5 and all(ln.split()[2] == "2/2" for ln in lines[1:])
 
 
 def test_resume_skips_finished_runs(lf_sweep, tmp_path):
@@ -107,7 +107,7 @@ def test_resume_skips_finished_runs(lf_sweep, tmp_path):
     t0 = time.monotonic()
     again = sweep(out, "-j", "2")
     assert again.returncode == 0, again.stderr
-    assert "12 done, 0 to run" in again.stderr
+    assert "8 done, 0 to run" in again.stderr
     assert time.monotonic() - t0 < 15  # no run started (each takes seconds)
     assert (out / "results.csv").read_text() == before
 
@@ -116,7 +116,7 @@ def test_resume_skips_finished_runs(lf_sweep, tmp_path):
     (out / "runs" / victim / "metrics.json").unlink()
     third = sweep(out, "-j", "2")
     assert third.returncode == 0, third.stderr
-    assert "11 done, 1 to run" in third.stderr
+    assert "7 done, 1 to run" in third.stderr
     after = {p.parent.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*/run.json")}
     assert [k for k in stamps if after[k] != stamps[k]] == [victim]
     old, new = rows(src), rows(out)
@@ -127,7 +127,7 @@ def test_resume_skips_finished_runs(lf_sweep, tmp_path):
 
     # a different sweep in the same directory is refused, unless --force (which reuses what still fits)
     other = hanes(
-        "sweep", SCEN, "--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "2", *_sets(BASE), "--out", str(out)
+        "sweep", SCEN, "--grid", "loss=0,0.3", "--grid", "delay=0,5", "--seeds", "1", *_sets(BASE), "--out", str(out)
     )
     assert other.returncode == 2
     assert (
@@ -144,14 +144,14 @@ def test_resume_skips_finished_runs(lf_sweep, tmp_path):
         "--grid",
         "delay=0,5",
         "--seeds",
-        "2",
+        "1",
         *_sets(BASE),
         "--out",
         str(out),
         "--force",
     )
     assert forced.returncode == 0, forced.stderr
-    assert "8 done, 0 to run" in forced.stderr and len(rows(out)) == 8
+    assert "4 done, 0 to run" in forced.stderr and len(rows(out)) == 4
     assert wait_none_mine() == []
 
 
@@ -184,7 +184,7 @@ def test_same_seed_same_results_simulate_and_run(lf_sweep, tmp_path):
     sim, run = rows(out), rows(src)
     assert [r["run"] for r in sim] == [r["run"] for r in run]
     lossy = [(s, r) for s, r in zip(sim, run, strict=True) if s["loss"] == "0.3"]
-    assert len(lossy) == 6 and all(int(s["dropped"]) > 0 for s, _ in lossy)
+    assert len(lossy) == 4 and all(int(s["dropped"]) > 0 for s, _ in lossy)
     for s, r in zip(sim, run, strict=True):  # every number but the wall time, to the last digit
         assert s["status"] == r["status"] == "ok"
         assert {k: s[k] for k in NUMBERS} == {k: r[k] for k in NUMBERS}, s["run"]

@@ -53,11 +53,43 @@ def _summary(what: str, m: dict) -> str:
     return line + "".join(f"\ndegraded: {why}" for why in m.get("degraded", []))
 
 
+def _network(sc):
+    """The network loop of the scenario's strategy profile (None with critic gains: they are
+    learnt online, so no fixed profile is run)."""
+    if sc.game.gain_source != "solver":
+        return None
+    from hanes_agents.nash import game_of, network_stability, solve
+
+    return network_stability(game_of(sc), solve(sc, eigenvalues=False), sc.dt)
+
+
+def _unstable(cmd: str, sc, allow: bool) -> int | None:
+    """Exit 2 (with the eigenvalue and the agents) when the network loop is unstable, unless allowed."""
+    from hanes_agents.nash import network_problem
+
+    why = network_problem(sc)
+    if why is None:
+        return None
+    if allow:
+        print(f"hanes {cmd}: warning: {why}; running it anyway (--allow-unstable)", file=sys.stderr)
+        return None
+    return fail("hanes", f"{sc.path}: {why} (--allow-unstable runs it anyway)")
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     sc = _load(args)
     roles = ", ".join(f"{a.id}:{a.role}" for a in sc.agents)
+    ns = _network(sc)
+    if ns is not None and (why := ns.problem([a.id for a in sc.agents])) is not None:
+        return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")
+    if ns is None:
+        loop = "network loop not checked (critic gains are learnt online)"
+    else:
+        rho = f", sampled at dt: spectral radius {ns.rho:.6g}" if ns.rho is not None else ""
+        loop = f"network loop stable (max Re {ns.rightmost.real:+.4g}{rho})"
     print(
-        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, {sc.steps} steps of {sc.dt} s, seed {sc.seed}"
+        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, "
+        f"{sc.steps} steps of {sc.dt} s, seed {sc.seed}; {loop}"
     )
     return 0
 
@@ -80,6 +112,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hanes_agents.results import clear_outputs, run_reference
 
     sc = _load(args)
+    if (rc := _unstable("simulate", sc, args.allow_unstable)) is not None:
+        return rc
     _replacing("simulate", args.out, clear_outputs(args.out))
     m = run_reference(sc, args.out, plot=args.plot)
     if not m["complete"]:
@@ -149,6 +183,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
 
     sc = _load(args)
+    if (rc := _unstable("run", sc, args.allow_unstable)) is not None:
+        return rc
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     opts = RunOptions(
         args.scenario,

@@ -98,6 +98,15 @@ def _zenoh_config_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _unstable_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--allow-unstable",
+        action="store_true",
+        help="run even when the network's closed loop (every agent's strategy at once, continuous and sampled at dt) "
+        "is unstable; without it that is an error (exit 2) naming the eigenvalue and the agents",
+    )
+
+
 def _mode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mode",
@@ -150,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=argtypes.output_dir, required=True, metavar="DIR", help="output directory (created if missing)"
     )
     p.add_argument("--plot", action="store_true", help="also write DIR/overview.png (states, controls, errors, values)")
+    _unstable_arg(p)
     p.set_defaults(func=commands.cmd_simulate)
 
     p = sub.add_parser(
@@ -167,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="output directory (created if missing; agent logs in DIR/logs)",
     )
     _mode_args(p)
+    _unstable_arg(p)
     p.add_argument(
         "--agents-per-process",
         type=argtypes.positive_int,
@@ -444,5 +455,6 @@ def _sweep_parser(subparsers) -> argparse.ArgumentParser:
         metavar="S",
         help="engine run: each run's `hanes run --timeout` (default: hanes run's)",
     )
+    _unstable_arg(p)
     p.set_defaults(func=sweep.cmd_sweep)
     return p

@@ -5,6 +5,8 @@ Graphical game (local errors, :class:`GraphicalGame`):
     ``coupled``    the distributed coupled fixed point (closure e_j ~ e_i), Jacobi iteration
     ``exact``      full-information feedback Nash equilibrium of the stacked game (reference)
     ``fixed``      the paper's hand-set gains and their values
+    ``cooperative`` the LQR gain with a coupling gain c (Zhang, Lewis & Das 2011): network-stable
+    ``local_nash`` the Nash equilibrium among local-error strategies (best-response sweeps)
 Zero-sum team game (:class:`TeamGame`):
     ``saddle``     the game Riccati equation with indefinite R
 
@@ -14,6 +16,7 @@ far a profile is from a Nash equilibrium / saddle point, :mod:`.report` compares
 Pure maths, no bus.  May import: :mod:`hanes_agents.linear`, :mod:`hanes_agents.scenario`.
 """
 
+from hanes_agents.nash.cooperative import coupling_gain_bound, solve_cooperative
 from hanes_agents.nash.coupled import (
     Coupling,
     NotConverged,
@@ -37,6 +40,7 @@ from hanes_agents.nash.game import (
 )
 from hanes_agents.nash.gap import nash_gaps, profile_costs, side_gaps
 from hanes_agents.nash.iteration import Monitor
+from hanes_agents.nash.local_nash import local_costs, local_gaps, solve_local_nash
 from hanes_agents.nash.report import GAP_MAX_DIM, compare, format_table
 from hanes_agents.nash.riccati import (
     DEFAULT_TOL,
@@ -49,6 +53,7 @@ from hanes_agents.nash.riccati import (
 )
 from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
+from hanes_agents.nash.stability import NetworkStability, network_problem, network_stability
 from hanes_agents.nash.strategy import Strategy
 
 __all__ = [
@@ -58,6 +63,7 @@ __all__ = [
     "Coupling",
     "GraphicalGame",
     "Monitor",
+    "NetworkStability",
     "NoStabilisingSolution",
     "NotConverged",
     "SolverError",
@@ -70,24 +76,31 @@ __all__ = [
     "coupled_residuals",
     "coupled_sweep",
     "coupled_update",
+    "coupling_gain_bound",
     "decoupled_riccati",
     "format_table",
     "game_of",
     "graphical_game",
     "initial_error",
     "lift",
+    "local_costs",
     "local_gains",
+    "local_gaps",
     "lyap",
     "lyap_batch",
     "nash_gaps",
     "nash_residuals",
+    "network_problem",
+    "network_stability",
     "profile_costs",
     "side_gaps",
     "solve",
+    "solve_cooperative",
     "solve_coupled",
     "solve_decoupled",
     "solve_exact",
     "solve_fixed",
+    "solve_local_nash",
     "solve_saddle",
     "team_game",
 ]

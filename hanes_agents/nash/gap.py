@@ -13,7 +13,8 @@ For a profile of global gains ``u_j = -K_j z`` (local gains are lifted first,
   stabilising feedbacks; the state cost may be indefinite, so a game-capable CARE is used);
   when it has none the gap is None with the reason;
 * gap: ``abs = z0^T (P_i^prof - P_i^BR) z0``, ``rel = abs / |z0^T P_i^prof z0|``,
-  ``trace = tr(P_i^prof - P_i^BR)`` (the expected gain for z0 ~ N(0, I)).
+  ``trace = tr(P_i^prof - P_i^BR)`` (the expected gain for z0 ~ N(0, I)), ``trace_rel``
+  that over ``|tr P_i^prof|``.
 
 Units and sign convention.  The gap is the *improvement available to the deviator, in its
 own objective*, so it is >= 0 in exact arithmetic for every agent and both game types;
@@ -118,6 +119,7 @@ def _gap_entry(lq: _LQ, K: np.ndarray, members: Sequence[int], z0: np.ndarray, t
         "abs": None,
         "rel": None,
         "trace": None,
+        "trace_rel": None,
         "reason": None,
     }
     try:
@@ -139,6 +141,7 @@ def _gap_entry(lq: _LQ, K: np.ndarray, members: Sequence[int], z0: np.ndarray, t
         abs=gap,
         rel=gap / abs(own) if own != 0 else (0.0 if gap == 0 else float("inf")),
         trace=float(np.trace(Pp - Pb)),
+        trace_rel=float(np.trace(Pp - Pb)) / abs(float(np.trace(Pp))) if np.trace(Pp) != 0 else 0.0,
     )
     return out
 

@@ -13,10 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.nash.game import initial_error
+from hanes_agents.nash.game import GraphicalGame, game_of, initial_error
 from hanes_agents.nash.gap import nash_gaps, side_gaps
+from hanes_agents.nash.local_nash import local_gaps
 from hanes_agents.nash.riccati import SolverError
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
+from hanes_agents.nash.stability import network_stability
 from hanes_agents.scenario import Scenario
 
 __all__ = ["EXACT_MAX_DIM", "GAP_MAX_DIM", "compare", "format_table"]
@@ -59,9 +61,12 @@ def compare(scenario: Scenario) -> dict[str, Any]:
         "agents": [a.id for a in scenario.agents],
         "roles": [a.role for a in scenario.agents],
         "initial": z0.tolist(),
+        "dt": scenario.dt,
         "solvers": {},
     }
     failures: list[SolverError] = []
+    game = game_of(scenario)
+    ids = [a.id for a in scenario.agents]
     for name in SOLVERS_BY_GAME[scenario.game.type]:
         entry: dict[str, Any] = {"ok": False, "error": None}
         result["solvers"][name] = entry
@@ -87,9 +92,13 @@ def compare(scenario: Scenario) -> dict[str, Any]:
             wall_s=st.wall_s,
             info=_info(st.info),
         )
+        ns = network_stability(game, st, scenario.dt)
+        entry["network"] = {**ns.as_dict(), "problem": ns.problem(ids)}
         if d <= GAP_MAX_DIM:
             t0 = time.perf_counter()
             entry["gaps"] = nash_gaps(scenario, st, z0)
+            if st.local and isinstance(game, GraphicalGame):  # the same E tr units as trace / trace_rel
+                entry["local_gaps"] = local_gaps(game, st.K)
             if scenario.game.type == "zero_sum":
                 entry["side_gaps"] = side_gaps(scenario, st, z0)
             entry["gap_s"] = time.perf_counter() - t0
@@ -137,7 +146,16 @@ def _gap_cell(g: dict | None) -> str:
         return "-"
     if g["abs"] is None:
         return "n/a"
-    return f"{g['abs']:.2e} ({g['rel']:.1e})"
+    return f"{g['abs']:.1e} ({g['rel']:.0e})"
+
+
+def _gap_pair(entry: dict, i: int) -> str:
+    if not entry["ok"] or not entry.get("gaps"):
+        return "-"
+    full = entry["gaps"][i]["trace_rel"]
+    loc = entry["local_gaps"][i]["rel"] if entry.get("local_gaps") else None
+    f = "n/a" if full is None else f"{full:.1e}"
+    return f"{'global' if not entry['local'] else ('n/a' if loc is None else f'{loc:.1e}')} | {f}"
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -145,7 +163,7 @@ def format_table(result: dict[str, Any]) -> str:
     names = list(result["solvers"])
     S = result["solvers"]
     n = result["n"]
-    w0, w = 16, 24
+    w0, w = 14, 18  # six solvers in 122 columns
     lines = [
         (
             f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {result['m']} "
@@ -162,13 +180,17 @@ def format_table(result: dict[str, Any]) -> str:
 
     row("", names)
     row("", ["-" * (w - 2)] * len(names))
-    row("status", ["ok" if S[s]["ok"] else "FAILED" for s in names])
+    row("status", [("ok" if S[s]["network"]["stable"] else "UNSTABLE") if S[s]["ok"] else "FAILED" for s in names])
     ok = [s for s in names if S[s]["ok"]]
     if ok:
         row("time ms", [_num(S[s]["wall_s"] * 1e3, ".3g") if S[s]["ok"] else "-" for s in names])
         row("iterations", [str(S[s]["iterations"]) if S[s]["ok"] else "-" for s in names])
         row("residual", [_num(S[s]["residual"], ".1e") if S[s]["ok"] else "-" for s in names])
-        row("max Re(eig)", [_num(S[s]["max_real_eigenvalue"], ".4g") if S[s]["ok"] else "-" for s in names])
+        row("network max Re", [_num(S[s]["network"]["max_re"], ".4g") if S[s]["ok"] else "-" for s in names])
+        row(
+            f"rho, dt={result['dt']:g}",
+            [_num(S[s]["network"]["rho_sampled"], ".6g") if S[s]["ok"] else "-" for s in names],
+        )
         if any("contraction" in S[s].get("info", {}) for s in ok):
             row("contraction", [_num(S[s]["info"].get("contraction"), ".3g") if S[s]["ok"] else "-" for s in names])
         lines.append("")
@@ -188,10 +210,18 @@ def format_table(result: dict[str, Any]) -> str:
                         f"  {sg['side']} (joint)",
                         [_gap_cell(S[s]["side_gaps"][k]) if S[s]["ok"] else "-" for s in names],
                     )
+            if any(S[s].get("local_gaps") for s in ok):
+                lines.append(
+                    "Nash gap, relative, expected over e0 ~ N(0, I): local (own K_i only, others fixed) | full information"
+                )
+                for i, aid in enumerate(result["agents"]):
+                    row(f"  {aid}", [_gap_pair(S[s], i) for s in names])
             reasons = [(s, g["agent"], g["reason"]) for s in ok for g in (S[s].get("gaps") or []) if g["reason"]]
             for s, i, why in reasons:
                 lines.append(f"  note: {s}, agent {result['agents'][i]}: {why}")
     for s in names:
         if not S[s]["ok"]:
             lines.append(f"{s}: {S[s]['error']}")
+        elif S[s]["network"]["problem"]:
+            lines.append(f"{s}: {S[s]['network']['problem']}")
     return "\n".join(lines)

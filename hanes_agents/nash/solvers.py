@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+from hanes_agents.nash.cooperative import solve_cooperative
 from hanes_agents.nash.coupled import solve_coupled
 from hanes_agents.nash.decoupled import solve_decoupled
 from hanes_agents.nash.exact import solve_exact
 from hanes_agents.nash.fixed import solve_fixed
 from hanes_agents.nash.game import graphical_game, team_game
+from hanes_agents.nash.local_nash import solve_local_nash
 from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.scenario import Scenario
 
-SOLVERS_BY_GAME = {"graphical": ("decoupled", "coupled", "exact", "fixed"), "zero_sum": ("saddle",)}
+SOLVERS_BY_GAME = {
+    "graphical": ("decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash"),
+    "zero_sum": ("saddle",),
+}
 
 
 def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | None = None) -> Strategy:
@@ -40,6 +45,10 @@ def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | 
         return solve_coupled(game, relaxation=c.relaxation, tol=c.tol, max_iter=c.max_iter, eigenvalues=eigenvalues)
     if solver == "exact":
         return solve_exact(game, eigenvalues=eigenvalues)
+    if solver == "local_nash":
+        return solve_local_nash(game, eigenvalues=eigenvalues)
+    if solver == "cooperative":
+        return solve_cooperative(game, c=g.cooperative.c, eigenvalues=eigenvalues)
     return solve_fixed(
         game, consensus_gain=g.fixed.consensus_gain, tracking_gain=g.fixed.tracking_gain, eigenvalues=eigenvalues
     )

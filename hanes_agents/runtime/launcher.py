@@ -77,13 +77,16 @@ class RunOptions:
 
 
 class _Progress:
-    """One status line on stderr: rewritten in place on a terminal, every 10 % otherwise."""
+    """One status line on stderr: rewritten in place on a terminal; otherwise (a log file) a
+    line every 10 %, and at least every ``PERIOD_S`` of wall time on a long run."""
+
+    PERIOD_S = 5.0
 
     def __init__(self, total: int, enabled: bool):
         self.total, self.enabled = total, enabled
         self.tty = sys.stderr.isatty()
         self.last_decile = -1
-        self.t0 = time.monotonic()
+        self.t0 = self.last_line = time.monotonic()
 
     def show(self, step: int, results: int, n_agents: int, sent: int, dropped: int) -> None:
         if not self.enabled:
@@ -95,8 +98,9 @@ class _Progress:
         )
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
-        elif int(frac * 10) > self.last_decile:
-            self.last_decile = int(frac * 10)
+        elif int(frac * 10) > self.last_decile or time.monotonic() - self.last_line >= self.PERIOD_S:
+            self.last_decile = max(self.last_decile, int(frac * 10))
+            self.last_line = time.monotonic()
             print(line, file=sys.stderr, flush=True)
 
     def close(self) -> None:

@@ -181,7 +181,7 @@ def emergency_section(t: Table, dt: float, faults: FaultModel) -> Emergency:
     em = Emergency(
         enabled=t.get_bool("enabled", True),
         silence=t.get_float("silence", 0.5, gt=0),
-        stall=t.get_float("stall", 1.0, gt=0),
+        stall=t.get_float("stall", Emergency.stall, gt=0),
         leader=t.get_str("leader", "hold", LEADER_POLICIES),
     )
     links = [faults.default, *faults.overrides.values()]

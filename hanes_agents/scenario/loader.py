@@ -35,6 +35,7 @@ from hanes_agents.scenario.model import (
     TRIGGER_RULES,
     Agent,
     Constraint,
+    CooperativeSolver,
     CoupledSolver,
     Critic,
     Event,
@@ -274,7 +275,7 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
         raise t.error(
             "solver",
             "'saddle' solves the zero_sum game only; the graphical game takes "
-            "'decoupled', 'coupled', 'exact' or 'fixed'",
+            "'decoupled', 'coupled', 'exact', 'fixed', 'cooperative' or 'local_nash'",
         )
     gain_source = t.get_str("gain_source", "solver", GAIN_SOURCES)
     if gain_source == "critic" and gtype != "graphical":
@@ -291,6 +292,9 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     fixed = FixedGains(
         consensus_gain=f.get_float("consensus_gain", 0.8, ge=0), tracking_gain=f.get_float("tracking_gain", 1.2, ge=0)
     )
+    co = t.table("cooperative")
+    co.check_keys(("c",))
+    cooperative = CooperativeSolver(c=co.get_float("c", None, gt=0) if "c" in co else None)
     critic = None
     if gain_source == "critic" or "critic" in t:
         k = t.table("critic")
@@ -315,7 +319,14 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
         for i, a in enumerate(agents):
             Q_team[i * n : (i + 1) * n, i * n : (i + 1) * n] = a.Q
     return Game(
-        type=gtype, solver=solver, gain_source=gain_source, Q_team=Q_team, coupled=coupled, fixed=fixed, critic=critic
+        type=gtype,
+        solver=solver,
+        gain_source=gain_source,
+        Q_team=Q_team,
+        coupled=coupled,
+        fixed=fixed,
+        cooperative=cooperative,
+        critic=critic,
     )
 
 
@@ -478,7 +489,7 @@ def _build(raw: dict, file: str) -> Scenario:
     if t_final < dt:
         raise top.error("t_final", f"must be >= dt = {dt:g}, got {t_final:g}")
     game_t = top.table("game")
-    game_t.check_keys(("type", "solver", "gain_source", "coupled", "fixed", "critic"))
+    game_t.check_keys(("type", "solver", "gain_source", "coupled", "fixed", "cooperative", "critic"))
     gtype = game_t.get_str("type", "graphical", GAME_TYPES)
     agents = _agents(top, gtype)
     _check_size(top, dt, t_final, agents, game_t)

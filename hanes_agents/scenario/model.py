@@ -17,7 +17,7 @@ from hanes_bus.faults import FaultModel
 
 ROLES = ("leader", "follower", "pursuer", "evader")
 GAME_TYPES = ("graphical", "zero_sum")
-SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed")
+SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed", "cooperative", "local_nash")
 GAIN_SOURCES = ("solver", "critic")
 REFERENCE_KINDS = ("constant", "sinusoid", "damped_cosine")
 PRIORITIES = ("jump", "flow")
@@ -124,6 +124,14 @@ class FixedGains:
 
 
 @dataclass(frozen=True)
+class CooperativeSolver:
+    """Solver ``cooperative``: the coupling gain c (None: the smallest gain that the theorem
+    guarantees, ``1 / (2 min Re lambda(M))``)."""
+
+    c: float | None = None
+
+
+@dataclass(frozen=True)
 class Critic:
     """Online value-function estimation (the 'adaptive' part of HANES).
 
@@ -145,6 +153,7 @@ class Game:
     Q_team: np.ndarray | None = None  # (N n, N n) shared cost of the zero-sum team game
     coupled: CoupledSolver = field(default_factory=CoupledSolver)
     fixed: FixedGains = field(default_factory=FixedGains)
+    cooperative: CooperativeSolver = field(default_factory=CooperativeSolver)
     critic: Critic | None = None
 
 
@@ -225,7 +234,8 @@ class Emergency:
 
     enabled: bool = True
     silence: float = 0.5  # s of simulated time
-    stall: float = 1.0  # s of wall time (lockstep barrier)
+    # s of wall time (lockstep barrier); 1 s gave false losses on a loaded 2-core CI machine
+    stall: float = 5.0
     leader: str = "hold"  # a lost leader's last value: hold | extrapolate
 
 

@@ -116,9 +116,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.engine == "run":
         watchdog = (args.timeout if args.timeout is not None else 60.0 + sc.steps * sc.N / 500.0) + 60.0
-        engine: Any = RunEngine(args.scenario, workers, args.agents_per_process, args.timeout, watchdog)
+        engine: Any = RunEngine(
+            args.scenario, workers, args.agents_per_process, args.timeout, watchdog, args.allow_unstable
+        )
     else:
-        engine = SimulateEngine(args.scenario, workers)
+        engine = SimulateEngine(args.scenario, workers, args.allow_unstable)
     bar = Progress(len(tasks), len(tasks) - len(todo), len(todo))
 
     def done(task: Task, res: dict[str, Any]) -> None:

@@ -108,8 +108,16 @@ def _child_env() -> dict[str, str]:
 class RunEngine:
     """``hanes run`` subprocesses, at most ``workers`` at a time (threads wait on them)."""
 
-    def __init__(self, scenario: Path, workers: int, agents_per_process: int, timeout: float | None, watchdog: float):
-        self.scenario, self.workers = scenario, workers
+    def __init__(
+        self,
+        scenario: Path,
+        workers: int,
+        agents_per_process: int,
+        timeout: float | None,
+        watchdog: float,
+        allow_unstable: bool = False,
+    ):
+        self.scenario, self.workers, self.allow_unstable = scenario, workers, allow_unstable
         self.agents_per_process, self.timeout, self.watchdog = agents_per_process, timeout, watchdog
         self.stopping = threading.Event()
         self.lock = threading.Lock()
@@ -129,6 +137,8 @@ class RunEngine:
             "--quiet",
         ]
         cmd += ["--agents-per-process", str(self.agents_per_process)]
+        if self.allow_unstable:
+            cmd += ["--allow-unstable"]
         if self.timeout is not None:
             cmd += ["--timeout", repr(self.timeout)]
         for o in task.overrides:
@@ -200,17 +210,23 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str, Any]:
+def simulate_one(scenario: str, overrides: list[str], out_dir: str, allow_unstable: bool = False) -> dict[str, Any]:
     """One reference run in a worker process (``hanes simulate`` without the printing)."""
     import traceback
 
     t0 = time.monotonic()
     out = Path(out_dir)
     try:
+        from hanes_agents.nash import network_problem
         from hanes_agents.results import run_reference
         from hanes_agents.scenario import load_scenario
 
-        m = run_reference(load_scenario(Path(scenario), overrides), out)
+        sc = load_scenario(Path(scenario), overrides)
+        if not allow_unstable and (why := network_problem(sc)) is not None:  # as `hanes simulate` refuses it
+            line = f"hanes: error: {sc.path}: {why} (--allow-unstable runs it anyway)"
+            (out / "stderr.txt").write_text(line + "\n")
+            return {"status": "failed", "returncode": 2, "elapsed_s": time.monotonic() - t0, "stderr_tail": [line]}
+        m = run_reference(sc, out)
     except Exception:
         (out / "stderr.txt").write_text(traceback.format_exc())
         return {
@@ -233,14 +249,17 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str) -> dict[str,
 class SimulateEngine:
     """``experiment.run_reference`` in a pool of worker processes."""
 
-    def __init__(self, scenario: Path, workers: int):
-        self.scenario, self.workers = scenario, workers
+    def __init__(self, scenario: Path, workers: int, allow_unstable: bool = False):
+        self.scenario, self.workers, self.allow_unstable = scenario, workers, allow_unstable
 
     def execute(self, tasks: Sequence[Task], done) -> None:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_init)
-        futs = {pool.submit(simulate_one, str(self.scenario), t.overrides, str(t.dir)): t for t in tasks}
+        futs = {
+            pool.submit(simulate_one, str(self.scenario), t.overrides, str(t.dir), self.allow_unstable): t
+            for t in tasks
+        }
         try:
             pending = set(futs)
             while pending:

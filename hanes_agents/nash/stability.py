@@ -1,0 +1,207 @@
+"""Stability of the network's closed loop: every agent's strategy at once, not each agent's own loop.
+
+A local strategy can make every agent's own loop ``A - s_i B K_i`` Hurwitz while the network
+diverges: agent i's error also moves with its neighbours' controls.  This module checks the
+stacked loop that the agents actually run.
+
+Continuous time (the game's model; :func:`~hanes_agents.nash.game.closed_loop`)::
+
+    graphical, local gains   e' = (I_N kron A - (M kron B) blkdiag(K_i)) e
+    graphical, global gains  e' = (I_N kron A - sum_j Bb_j K_j) e
+    zero-sum                 z' = (A - sum_i B_i K_i) z
+
+stable iff every eigenvalue has Re < 0.
+
+Sampled (what ``hanes simulate`` and lockstep ``hanes run`` execute when every agent uses its
+current error each step: zero-order hold over ``dt``, ``(Phi, Gamma) = zoh(A, B, dt)``)::
+
+    e[k+1] = (I_N kron Phi - (M kron Gamma) blkdiag(K_i)) e[k]
+
+stable iff the spectral radius is < 1.  Event-triggered broadcasts, delays and losses change
+the loop that runs; this is the loop without them.
+
+Up to :data:`DENSE_MAX_DIM` states the spectrum is computed densely (LAPACK); beyond, the
+local-gain loop is a sparse matrix and ARPACK (``scipy.sparse.linalg.eigs``) finds its
+rightmost (continuous) or largest-modulus (sampled) eigenvalues.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from hanes_agents.linear import zoh
+from hanes_agents.nash.game import GraphicalGame, TeamGame, closed_loop
+from hanes_agents.nash.strategy import Strategy
+from hanes_agents.scenario import Scenario
+
+__all__ = ["DENSE_MAX_DIM", "STABILITY_TOL", "NetworkStability", "network_problem", "network_stability"]
+
+DENSE_MAX_DIM = 512  # N n up to which the spectrum is dense (O(d^3) eig); ARPACK beyond
+STABILITY_TOL = 1e-9  # Re(lambda) >= -tol (or rho >= 1 - tol) counts as not stable: no margin claimed
+CARRIER_SHARE = 0.1  # an agent carries a mode when its block of the eigenvector is >= 10 % of the largest
+
+
+@dataclass(frozen=True)
+class NetworkStability:
+    """The network loop's worst eigenvalues and who carries them.
+
+    ``rightmost``: the continuous loop's eigenvalue with the largest real part; ``rho``: the
+    sampled loop's spectral radius (None when no ``dt`` was given); ``carriers``: agent
+    indices whose block of the failing (else the rightmost) mode's eigenvector is at least
+    ``CARRIER_SHARE`` of the largest, largest first; ``method``: "dense" or "arpack".
+    """
+
+    rightmost: complex
+    rho: float | None
+    dt: float | None
+    carriers: tuple[int, ...]
+    method: str
+
+    @property
+    def continuous_stable(self) -> bool:
+        return self.rightmost.real < -STABILITY_TOL
+
+    @property
+    def sampled_stable(self) -> bool:
+        return self.rho is None or self.rho < 1.0 - STABILITY_TOL
+
+    @property
+    def stable(self) -> bool:
+        return self.continuous_stable and self.sampled_stable
+
+    def problem(self, ids: list[str]) -> str | None:
+        """Why the network loop is not stable (one sentence naming eigenvalue and agents), or None."""
+        who = ", ".join(ids[i] for i in self.carriers)
+        lam = self.rightmost
+        if not self.continuous_stable:
+            return (
+                f"the network's closed loop is unstable: eigenvalue {lam.real:+.4g}{lam.imag:+.4g}j "
+                f"(Re >= 0), carried by agents {who}"
+            )
+        if not self.sampled_stable:
+            return (
+                f"the network's loop sampled at dt = {self.dt:g} is unstable: spectral radius {self.rho:.6g} >= 1 "
+                f"(the continuous loop is stable, max Re {lam.real:+.4g}), carried by agents {who}; try a smaller dt"
+            )
+        return None
+
+    def as_dict(self) -> dict:
+        return {
+            "stable": self.stable,
+            "max_re": float(self.rightmost.real),
+            "rightmost": [float(self.rightmost.real), float(self.rightmost.imag)],
+            "rho_sampled": self.rho,
+            "dt": self.dt,
+            "carriers": list(self.carriers),
+            "method": self.method,
+        }
+
+
+def _blocks(game: GraphicalGame | TeamGame) -> tuple[int, int]:
+    """(number of agents, states per agent block of the stacked vector)."""
+    if isinstance(game, TeamGame):
+        return game.N, game.d // game.N
+    return game.N, game.n
+
+
+def _carriers(v: np.ndarray, N: int, n: int) -> tuple[int, ...]:
+    w = np.linalg.norm(np.asarray(v).reshape(N, n), axis=1)
+    order = np.argsort(-w, kind="stable")
+    return tuple(int(i) for i in order if w[i] >= CARRIER_SHARE * w[order[0]])
+
+
+def _sampled_matrix(game: GraphicalGame | TeamGame, strategy: Strategy, dt: float) -> np.ndarray:
+    """Dense ``Phi_cl`` of the sampled loop."""
+    if isinstance(game, TeamGame):
+        d = game.d
+        Bcat = np.concatenate(list(game.B), axis=1)
+        Phi, Gam = zoh(game.A, Bcat, dt)
+        return Phi - Gam @ np.asarray(strategy.K, dtype=float).reshape(-1, d)
+    Phi, Gam = zoh(game.A, game.B, dt)
+    K = _global_K(game, strategy)
+    return np.kron(np.eye(game.N), Phi) - np.kron(game.M, Gam) @ K
+
+
+def _global_K(game: GraphicalGame, strategy: Strategy) -> np.ndarray:
+    N, n, m = game.N, game.n, game.m
+    if strategy.local:
+        return sp.block_diag(list(np.asarray(strategy.K, dtype=float).reshape(N, m, n))).toarray()
+    return np.asarray(strategy.K, dtype=float).reshape(N * m, N * n)
+
+
+def _sparse_loops(game: GraphicalGame, strategy: Strategy, dt: float | None):
+    """Sparse continuous and sampled loop matrices of a local-gain graphical profile."""
+    N, n, m = game.N, game.n, game.m
+    Kb = sp.block_diag(list(np.asarray(strategy.K, dtype=float).reshape(N, m, n)), format="csr")
+    Ms = sp.csr_matrix(game.M)
+    I_N = sp.identity(N, format="csr")
+    cont = (sp.kron(I_N, game.A) - sp.kron(Ms, game.B) @ Kb).tocsr()
+    samp = None
+    if dt is not None:
+        Phi, Gam = zoh(game.A, game.B, dt)
+        samp = (sp.kron(I_N, Phi) - sp.kron(Ms, Gam) @ Kb).tocsr()
+    return cont, samp
+
+
+def _arpack(A, which: str) -> tuple[complex, np.ndarray]:
+    """The extreme eigenvalue (``LR``: rightmost, ``LM``: largest modulus) and its eigenvector."""
+    d = A.shape[0]
+    k = min(6, d - 2)
+    try:
+        vals, vecs = spla.eigs(A, k=k, which=which, tol=1e-10, maxiter=50 * d, ncv=min(d - 1, max(4 * k, 40)))
+    except spla.ArpackNoConvergence as exc:  # the converged ones, if any, are still eigenvalues
+        vals, vecs = exc.eigenvalues, exc.eigenvectors
+        if len(vals) == 0:
+            raise RuntimeError(f"network stability: ARPACK found no eigenvalue of the {d}-state loop") from exc
+    i = int(np.argmax(vals.real if which == "LR" else np.abs(vals)))
+    return complex(vals[i]), vecs[:, i]
+
+
+def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: float | None = None) -> NetworkStability:
+    """The stacked closed loop of ``strategy`` on ``game``: its rightmost eigenvalue, the
+    spectral radius of its ZOH sampling at ``dt`` (if given), and the agents carrying the
+    failing mode.  Dense up to :data:`DENSE_MAX_DIM` states, ARPACK beyond (local gains)."""
+    N, n = _blocks(game)
+    d = N * n
+    sparse = d > DENSE_MAX_DIM and isinstance(game, GraphicalGame) and strategy.local
+    rho: float | None = None
+    w: np.ndarray | None = None
+    if sparse:
+        assert isinstance(game, GraphicalGame)
+        cont, samp = _sparse_loops(game, strategy, dt)
+        lam, v = _arpack(cont, "LR")
+        if samp is not None:
+            mu, w = _arpack(samp, "LM")
+            rho = float(abs(mu))
+        method = "arpack"
+    else:
+        ev, V = np.linalg.eig(closed_loop(game, strategy.K, strategy.local))
+        i = int(np.argmax(ev.real))
+        lam, v = complex(ev[i]), V[:, i]
+        if dt is not None:
+            evs, W = np.linalg.eig(_sampled_matrix(game, strategy, dt))
+            j = int(np.argmax(np.abs(evs)))
+            rho, w = float(abs(evs[j])), W[:, j]
+        method = "dense"
+    # the mode that fails: the continuous one first, else the sampled one; both stable: the slowest
+    sampled_fails = lam.real < -STABILITY_TOL and rho is not None and rho >= 1.0 - STABILITY_TOL
+    carriers = _carriers(w if sampled_fails and w is not None else v, N, n)
+    return NetworkStability(rightmost=lam, rho=rho, dt=dt, carriers=carriers, method=method)
+
+
+def network_problem(scenario: Scenario) -> str | None:
+    """Why the scenario's strategy profile cannot be run as it stands (its network loop is
+    unstable, continuous or sampled at ``dt``), or None.  Critic gains are learnt online: no
+    fixed profile runs, so there is nothing to check (None)."""
+    if scenario.game.gain_source != "solver":
+        return None
+    from hanes_agents.nash.game import game_of
+    from hanes_agents.nash.solvers import solve
+
+    ns = network_stability(game_of(scenario), solve(scenario, eigenvalues=False), scenario.dt)
+    why = ns.problem([a.id for a in scenario.agents])
+    return None if why is None else f"game.solver = {scenario.game.solver!r}: {why}"
