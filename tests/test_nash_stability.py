@@ -99,7 +99,7 @@ def test_an_unstable_network_is_an_error_unless_allowed(cycle, tmp_path):
 
 def test_a_dt_too_coarse_for_the_gains_is_caught_before_the_run():
     """The continuous loop is stable; sampled at dt = 0.5 it is not (simulate would overflow at step 895)."""
-    sc = load_scenario("scenarios/leader_follower.toml", ["dt=0.5", "t_final=600"])
+    sc = load_scenario("scenarios/leader_follower.toml", ["dt=0.5", "t_final=600", "game.solver=coupled"])
     ns = network_stability(graphical_game(sc), solve(sc), sc.dt)
     assert ns.continuous_stable and not ns.sampled_stable and ns.rho > 2
     assert [sc.agents[i].id for i in ns.carriers] == ["4", "3"]  # the agents that overflow

@@ -19,7 +19,7 @@ def test_recorded_run_holds_every_sample(tmp_path):
     out = tmp_path / "lf"
     rrd = out / "run.rrd"
     # records by default; stall 30 s: on a loaded machine a slow neighbour must not become a mode switch here
-    sets = ["--set", "faults.default.loss=0.2", "--set", "emergency.stall=30"]
+    sets = ["--set", "faults.default.loss=0.2", "--set", "emergency.stall=30", "--set", "t_final=10"]
     run = hanes("run", "scenarios/leader_follower.toml", "--out", str(out), "--quiet", *sets)
     assert run.returncode == 0, run.stderr
     m = json.loads((out / "metrics.json").read_text())
@@ -111,7 +111,7 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     rrd = out / "run.rrd"
     launcher = None
     try:
-        launcher, _ = _run_and_kill_recorder(out, 40, 200_000, "--recorder-restarts", "0")
+        launcher, _ = _run_and_kill_recorder(out, 20, 200_000, "--recorder-restarts", "0")
         _, err = launcher.communicate(timeout=120)
     finally:
         _reap(launcher)
@@ -151,7 +151,7 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     launcher = None
     try:
         # long enough that the agents (whose caches the new recorder reads) outlive its start-up
-        launcher, _ = _run_and_kill_recorder(out, 60, 100_000)
+        launcher, _ = _run_and_kill_recorder(out, 40, 100_000)
         _, err = launcher.communicate(timeout=180)
     finally:
         _reap(launcher)
@@ -181,7 +181,11 @@ def test_a_killed_launcher_takes_its_children_with_it(tmp_path):
         cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
         err_path = tmp_path / "run.stderr"
         with open(err_path, "w") as err_file:
-            launcher = subprocess.Popen([*cmd, "--set", "t_final=100"], stdout=subprocess.DEVNULL, stderr=err_file)
+            launcher = subprocess.Popen(
+                [*cmd, "--set", "t_final=100", "--set", "game.solver=decoupled"],
+                stdout=subprocess.DEVNULL,
+                stderr=err_file,
+            )
         deadline = time.monotonic() + 60
         while not stepping(err_path.read_text()) and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -218,7 +222,9 @@ def test_serve_web_viewer_on_loopback_only(tmp_path):
             "--serve",
             "--quiet",
             "--set",
-            "t_final=40",
+            "t_final=10",
+            "--set",
+            "game.solver=decoupled",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

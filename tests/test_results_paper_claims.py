@@ -52,10 +52,16 @@ def test_pursuit_evasion_converges_and_saddle_point_holds(pe):
     assert m["nash"]["residual"] <= 1e-9
 
 
-def test_leader_follower_jump_at_2_5_s_and_consensus_within_8_s(lf):
+def test_leader_follower_within_8_s_with_the_papers_closure_only(tmp_path):
+    m = run_reference(load_scenario("scenarios/leader_follower.toml", ["game.solver=coupled"]), tmp_path)
+    assert m["t_conv"] is not None and m["t_conv"] <= 8.0  # measured 7.94 s
+
+
+def test_leader_follower_jump_at_2_5_s_and_consensus_near_8_s(lf):
     m, z = lf
     assert [(j["agent"], j["step"]) for j in m["jumps"]] == [("2", 250)]
-    assert m["t_conv"] is not None and m["t_conv"] <= 8.0  # measured 7.94 s with the coupled solver
+    # the paper's 8 s holds with its closure (coupled: 7.94 s), not with local_nash, the default (8.17 s)
+    assert m["t_conv"] is not None and 8.0 < m["t_conv"] <= 8.2
     assert m["e_final"] < 1e-2
     assert z["j"][249] == 0 and z["j"][250] == 1
     assert m["nash"]["residual"] <= 1e-9

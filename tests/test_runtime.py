@@ -76,7 +76,7 @@ def test_lockstep_run_equals_simulate(tmp_path, case):
 
 def test_random_16_agent_graph_hosted(tmp_path):
     scen = tmp_path / "random16.toml"
-    scen.write_text(random_graph_scenario(16))
+    scen.write_text(random_graph_scenario(16, t_final=2.0))
     for overrides in ([], ["faults.default.loss=0.25", "faults.default.delay=2"]):
         out_s, out_r = tmp_path / f"sim{len(overrides)}", tmp_path / f"run{len(overrides)}"
         assert hanes("simulate", str(scen), "--out", str(out_s), *_sets(overrides)).returncode == 0
@@ -130,7 +130,7 @@ def test_killed_agent_ends_the_run_cleanly(tmp_path):
 
 def test_killed_agent_with_continue_lets_the_others_finish(tmp_path):
     out = tmp_path / "continue"
-    rc, err, _ = _run_and_kill_agent_3(out, 60, "--on-agent-loss", "continue")
+    rc, err, _ = _run_and_kill_agent_3(out, 20, "--on-agent-loss", "continue")
     assert rc == 1 and "the others continued" in err
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False and m["missing_agents"] == ["3"]

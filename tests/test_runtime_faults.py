@@ -25,7 +25,7 @@ def _lf_with(tmp_path: Path, extra: str, t_final: float) -> Path:
     """The leader-follower scenario, shorter, with extra TOML tables appended; decoupled gains
     (these runs are about faults: no distributed Nash rounds at start-up)."""
     text = LF.read_text().replace("t_final = 25.0     # [paper]", f"t_final = {t_final}")
-    text = text.replace('solver = "coupled"', 'solver = "decoupled"')
+    text = text.replace('solver = "local_nash"', 'solver = "decoupled"')
     path = tmp_path / "scenario.toml"
     path.write_text(text + "\n" + extra)
     return path
@@ -37,7 +37,7 @@ def _switches(m, agent):
 
 def test_partition_splits_the_graph_and_heals(tmp_path):
     # stall 30 s: equality is the point, and a loaded machine must not turn a slow barrier into a loss
-    sets = ["--set", "emergency.stall=30"]
+    sets = ["--set", "emergency.stall=30", "--set", "game.solver=coupled"]  # the figures below are coupled's
     sim = hanes("simulate", PARTITION, "--out", str(tmp_path / "sim"), *sets)
     assert sim.returncode == 0, sim.stderr
     run = hanes("run", PARTITION, "--out", str(tmp_path / "run"), "--quiet", *sets)

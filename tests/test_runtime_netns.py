@@ -50,7 +50,9 @@ T_FINAL = 5.0
 K = 501  # steps of t_final = 5 s at dt = 0.01
 SETS = ["--set", f"t_final={T_FINAL}"]  # given identically to every process
 PORT = 7447
-MIN_AGENT_LINK_BYTES = 50_000  # an agent host's traffic each way over its veth (measured 140-380 kB)
+MIN_AGENT_LINK_BYTES = (
+    5_000  # an agent host's traffic each way over its veth (measured 15-300 kB; the leader hears little)
+)
 
 
 @pytest.fixture

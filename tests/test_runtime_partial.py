@@ -38,6 +38,7 @@ def test_a_non_finite_value_stops_both_engines_at_the_same_step(tmp_path):
     # with the coupled gains the sampled loop is unstable at dt = 0.5 (spectral radius 2.2): agents 3
     # and 4 overflow at step 895; --allow-unstable runs it all the same
     diverge = ["--set", "dt=0.5", "--set", "t_final=600", "--set", "emergency.stall=30", "--allow-unstable"]
+    diverge += ["--set", "game.solver=coupled"]
     sim = hanes("simulate", SCENARIO, "--out", str(tmp_path / "sim"), *diverge)
     run = hanes("run", SCENARIO, "--out", str(tmp_path / "run"), "--quiet", "--no-record", *diverge)
     assert sim.returncode == 1 and run.returncode == 1, run.stderr
@@ -59,7 +60,7 @@ def _interrupt(tmp_path, how: str):
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCENARIO, "--out", str(out), "--no-record"]
     cmd += ["--set", f"t_final={T_FINAL[how]}", *QUIET]
     if how == "timeout":
-        cmd += ["--timeout", "14"]  # start-up takes seconds; the run itself would take longer than this
+        cmd += ["--timeout", "10"]  # start-up takes seconds; the run itself would take longer than this
     if how == "kill-agent":
         cmd += ["--on-agent-loss", "stop"]
     err_path = tmp_path / "run.stderr"

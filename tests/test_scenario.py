@@ -85,7 +85,7 @@ def test_leader_follower_loads():
     np.testing.assert_array_equal(s.graph.pinning, [0, 1, 0, 0])
     assert s.faults.default == LinkFault(delay=0, loss=0.0) and s.faults.is_perfect
     assert s.game.Q_team.shape == (4, 4) and s.game.Q_team[0, 1] == 0.3
-    assert (s.game.type, s.game.solver) == ("graphical", "coupled")
+    assert (s.game.type, s.game.solver) == ("graphical", "local_nash")
     np.testing.assert_allclose(s.game.critic.rates, [0.8, 0.9, 0.85, 0.75])
     assert s.reference.kind == "damped_cosine" and s.reference.decay == 0.3
     assert all(a.jump_weight == 0.4 and a.A[0, 0] == -1.0 for a in s.agents)

@@ -268,7 +268,9 @@ def _graph(t: Table, agents: tuple[Agent, ...], gtype: str) -> Graph:
 
 def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     N, n = len(agents), agents[0].n
-    solver = t.get_str("solver", "coupled" if gtype == "graphical" else "saddle", SOLVERS)
+    # graphical default: decoupled, O(N) and within a few % of a Nash equilibrium on the shipped
+    # graphs; the shipped scenarios name local_nash, which is O((N n)^3) per step
+    solver = t.get_str("solver", "decoupled" if gtype == "graphical" else "saddle", SOLVERS)
     if gtype == "zero_sum" and solver != "saddle":
         raise t.error("solver", f"the zero_sum game is solved by 'saddle' only, got '{solver}'")
     if gtype == "graphical" and solver == "saddle":

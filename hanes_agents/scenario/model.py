@@ -148,7 +148,7 @@ class Critic:
 @dataclass(frozen=True)
 class Game:
     type: str = "graphical"
-    solver: str = "coupled"
+    solver: str = "decoupled"
     gain_source: str = "solver"
     Q_team: np.ndarray | None = None  # (N n, N n) shared cost of the zero-sum team game
     coupled: CoupledSolver = field(default_factory=CoupledSolver)
