@@ -10,7 +10,7 @@ import scipy.linalg as sl
 
 from hanes_agents.agent import critic
 from hanes_agents.nash import solve
-from hanes_agents.scenario import load_scenario_text
+from hanes_agents.scenario import load_scenario, load_scenario_text
 from hanes_agents.simulate import simulate
 
 
@@ -80,3 +80,19 @@ def test_two_state_critic_converges_to_riccati_solution():
     assert err(0) > 0.5
     assert err(-1) < 0.02
     assert err(-1) < err(len(res.t) // 4)  # it improves over the run
+
+
+def test_the_critic_stays_positive_definite_under_kicks():
+    """At rate 20 the leader's jump kicks the followers' samples; unprojected, P_hat_1 reached -2.05."""
+    sc = load_scenario(
+        "scenarios/leader_follower.toml",
+        ["game.gain_source=critic", "game.critic.rates=20", "game.critic.epsilon=0.01", "t_final=10"],
+    )
+    res = simulate(sc, solve(sc))
+    assert res.stopped is None
+    lam = np.linalg.eigvalsh(res.P_hat)  # (K, N, n)
+    assert lam.min() >= 0.01 - 1e-15  # every step, every agent
+    assert np.isclose(lam.min(), 0.01)  # and the floor was needed: the projection acted
+    P = np.array([[[2.0, 0.0], [0.0, -1.0]]])
+    out = critic.P_from_theta(critic.project(critic.theta_from_P(P), 2, 0.5), 2)
+    assert np.allclose(out, [[[2.0, 0.0], [0.0, 0.5]]])  # the nearest P >= 0.5 I (Frobenius)

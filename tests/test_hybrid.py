@@ -107,6 +107,10 @@ def test_decision_minimiser_vs_maximiser():
     V = np.array([2.0, 2.0])
     assert jump.decide(J, V, np.array([1, -1]), "worst").tolist() == [True, False]
     assert jump.decide(J, V, np.array([1, -1]), "always").tolist() == [True, True]
+    # the jump set is closed: a tie jumps, for either side; a hair beyond it does not
+    assert jump.decide(V, V, np.array([1, -1]), "worst").tolist() == [True, True]
+    assert jump.decide(V + 1e-15, V, np.array([1, 1]), "worst").tolist() == [False, False]
+    assert jump.decide(V - 1e-15, V, np.array([-1, -1]), "worst").tolist() == [False, False]
 
 
 def test_jump_draws_are_seeded_and_in_interval():

@@ -21,6 +21,12 @@ u_i = -s_i R_i^{-1} B^T P_hat_i e_i: critic and actor improve together, a contin
 form of policy iteration whose fixed point is the discounted Riccati solution
 (A - rho/2 I)^T P + P (A - rho/2 I) + Q - s^2 P B R^{-1} B^T P = 0.  Samples across a jump
 of the agent are skipped (the Bellman equation of the flow does not hold there).
+
+After every step P_hat is projected onto {P : P >= epsilon I} (the nearest such matrix in
+the Frobenius norm: its eigenvalues clipped at epsilon, :func:`project`).  A value function
+of a positive definite cost is positive definite; without the projection a kick in the
+samples (a neighbour's jump) can drive P_hat indefinite, and the actor's gain with it
+(measured: P_hat_1 reached -2.05 on the leader-follower scenario at rates = 20).
 """
 
 from __future__ import annotations
@@ -52,6 +58,17 @@ def P_from_theta(theta: np.ndarray, n: int) -> np.ndarray:
     P[:, a, b] = theta
     P[:, b, a] = theta
     return P
+
+
+def project(theta: np.ndarray, n: int, epsilon: float) -> np.ndarray:
+    """theta of the nearest (Frobenius) P >= epsilon I to each agent's P(theta): eigenvalues clipped."""
+    P = P_from_theta(theta, n)
+    lam, V = np.linalg.eigh(P)
+    if lam.min() >= epsilon:
+        return theta
+    clipped = np.einsum("iab,ib,icb->iac", V, np.maximum(lam, epsilon), V)
+    low = lam.min(axis=1) < epsilon  # agents already inside keep their theta bit for bit
+    return np.where(low[:, None], theta_from_P(0.5 * (clipped + clipped.swapaxes(1, 2))), theta)
 
 
 def update(

@@ -93,8 +93,9 @@ class Group:
         if self.use_critic:
             cr = sc.game.critic
             assert cr is not None  # the loader builds it for gain_source = "critic"
-            self.theta = critic_mod.theta_from_P(np.tile(cr.initial * np.eye(n), (G, 1, 1)))
+            self.theta = critic_mod.theta_from_P(np.tile(max(cr.initial, cr.epsilon) * np.eye(n), (G, 1, 1)))
             self.rho = -math.log(cr.discount)
+            self.critic_epsilon = cr.epsilon
             self.rates = np.asarray(cr.rates, dtype=float)[hosted]
             self.Rinv_BT = np.array([np.linalg.solve(a.R, a.B.T) for a in agents])
             self._critic_gains()
@@ -398,6 +399,7 @@ class Group:
                 self.theta, _ = critic_mod.update(
                     self.theta, self._e_prev, e, self._cost_prev, sc.dt, self.rates, self.rho, active
                 )
+                self.theta = critic_mod.project(self.theta, self.n, self.critic_epsilon)
             self._critic_gains()
         z = self._views(self.x, e)
         u_fb = self._feedback(e, z)

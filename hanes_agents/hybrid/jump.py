@@ -12,7 +12,8 @@ u_c the unit vector of the jumped coordinate), so the jump cost plus the post-ju
 
 is a quadratic in g (see :func:`jump_quadratic` for how each solver's value enters).  It is compared with the value of flowing on, V(e):
 
-- a minimiser jumps when J < V(e), a maximiser (evader) when J > V(e);
+- a minimiser jumps when J <= V(e), a maximiser (evader) when J >= V(e): the jump set is
+  closed, so at a tie (jumping neither gains nor loses) the agent jumps;
 - ``worst``: J is the worst case over G (max for a minimiser, min for a maximiser);
 - ``mean``:  J is the mean over the uniform draw;
 - ``always``: jump whenever the state is in the jump set.
@@ -71,4 +72,4 @@ def decide(J_jump: np.ndarray, V_flow: np.ndarray, sign: np.ndarray, decision: s
     """True where jumping beats flowing for the agent (minimiser: lower, maximiser: higher)."""
     if decision == "always":
         return np.ones(np.shape(V_flow), dtype=bool)
-    return np.where(np.asarray(sign) > 0, J_jump < V_flow, J_jump > V_flow)
+    return np.where(np.asarray(sign) > 0, J_jump <= V_flow, J_jump >= V_flow)  # closed: a tie jumps

@@ -300,7 +300,7 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     critic = None
     if gain_source == "critic" or "critic" in t:
         k = t.table("critic")
-        k.check_keys(("rates", "discount", "initial"))
+        k.check_keys(("rates", "discount", "initial", "epsilon"))
         if isinstance(k.raw("rates", None), list):
             rates = k.vector("rates", REQUIRED, N, " (N)")
             if (rates <= 0).any():
@@ -309,7 +309,10 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
         else:
             rates = np.full(N, k.get_float("rates", 0.5, gt=0))
         critic = Critic(
-            rates=rates, discount=k.get_float("discount", 1.0, gt=0, le=1), initial=k.get_float("initial", 0.5, ge=0)
+            rates=rates,
+            discount=k.get_float("discount", 1.0, gt=0, le=1),
+            initial=k.get_float("initial", 0.5, ge=0),
+            epsilon=k.get_float("epsilon", Critic.epsilon, gt=0),
         )
     cost.check_keys(("team_Q",))
     if "team_Q" in cost:

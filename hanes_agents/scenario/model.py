@@ -137,12 +137,14 @@ class Critic:
 
     ``rates[i]`` is the learning rate Gamma_i, ``discount`` the discount factor beta
     per second (1 = undiscounted), ``initial`` the initial critic P_hat_i = initial * I
-    (the paper's gamma_base).
+    (the paper's gamma_base), ``epsilon`` the floor of P_hat's eigenvalues (it is projected
+    onto P_hat >= epsilon I after every step).
     """
 
     rates: np.ndarray  # (N,)
     discount: float = 1.0
     initial: float = 0.5
+    epsilon: float = 1e-3
 
 
 @dataclass(frozen=True)
