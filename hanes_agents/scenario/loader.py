@@ -84,6 +84,7 @@ REF_PARAMS = {
     "constant": ("value",),
     "sinusoid": ("amplitude", "omega", "phase", "offset"),
     "damped_cosine": ("amplitude", "decay", "omega", "phase", "offset"),
+    "generator": (),  # x0, a vector (n)
 }
 KIND_LEVEL = {"threshold": "agent", "max_gap": "pair", "value_budget": "global"}
 KIND_PARAMS = {"threshold": ("mu", "band"), "max_gap": ("bound",), "value_budget": ("budget", "share")}
@@ -124,7 +125,7 @@ def _kind_params(t: Table, kind: str, params: dict[str, tuple[str, ...]]) -> Non
     """Reject parameters that belong to a different ``kind``."""
     for key in t.data:
         if any(key in p for p in params.values()) and key not in params[kind]:
-            raise t.error(key, f"not a parameter of kind '{kind}' (allowed: {', '.join(params[kind])})")
+            raise t.error(key, f"not a parameter of kind '{kind}' (allowed: {', '.join(params[kind]) or 'none'})")
 
 
 # -- agents ---------------------------------------------------------------------------
@@ -335,7 +336,8 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
     )
 
 
-def _reference(top: Table, n: int, gtype: str) -> Reference:
+def _reference(top: Table, agents: Sequence[Agent], gtype: str) -> Reference:
+    n = agents[0].n
     if gtype == "zero_sum":
         if "reference" in top:
             raise top.error(
@@ -345,15 +347,34 @@ def _reference(top: Table, n: int, gtype: str) -> Reference:
         return Reference(vector=np.zeros(n), feedforward=False)
     t = top.table("reference")
     every = sorted({p for ps in REF_PARAMS.values() for p in ps})
-    t.check_keys(("kind", "vector", "feedforward", *every))
+    t.check_keys(("kind", "vector", "feedforward", "x0", *every))
     kind = t.get_str("kind", "constant", REFERENCE_KINDS)
     _kind_params(t, kind, REF_PARAMS)
     params = {p: t.get_float(p, 0.0) for p in REF_PARAMS[kind]}
+    if kind == "generator":
+        if "vector" in t:
+            raise t.error("vector", "a generator reference is x_0' = A x_0 from x0; it has no vector")
+        if any(not np.array_equal(a.A, agents[0].A) for a in agents):
+            raise t.error("kind", "a generator reference needs one A for every agent (x_0' = A x_0)")
+        return Reference(
+            kind=kind,
+            vector=np.ones(n),
+            feedforward=t.get_bool("feedforward", True),
+            A=np.array(agents[0].A, dtype=float),
+            x0=t.vector("x0", REQUIRED, n, " (n)"),
+        )
+    if "x0" in t:
+        raise t.error("x0", f"only a generator reference starts from x0; kind '{kind}' has its own parameters")
     return Reference(
         kind=kind,
         vector=t.vector("vector", np.ones(n), n, " (n)"),
         feedforward=t.get_bool("feedforward", True),
-        **params,
+        value=params.get("value", 0.0),
+        amplitude=params.get("amplitude", 0.0),
+        omega=params.get("omega", 0.0),
+        phase=params.get("phase", 0.0),
+        decay=params.get("decay", 0.0),
+        offset=params.get("offset", 0.0),
     )
 
 
@@ -511,7 +532,7 @@ def _build(raw: dict, file: str) -> Scenario:
         seed=top.get_int("seed", 0, ge=0, le=SEED_MAX),
         agents=agents,
         graph=graph,
-        reference=_reference(top, agents[0].n, gtype),
+        reference=_reference(top, agents, gtype),
         game=_game(game_t, top.table("cost"), agents, gtype),
         hybrid=_hybrid(top.table("hybrid"), agents[0].n, len(agents)),
         trigger=_trigger(top.table("trigger")),

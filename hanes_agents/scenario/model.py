@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import expm
 
 from hanes_bus.faults import FaultModel
 
@@ -19,7 +20,7 @@ ROLES = ("leader", "follower", "pursuer", "evader")
 GAME_TYPES = ("graphical", "zero_sum")
 SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed", "cooperative", "local_nash")
 GAIN_SOURCES = ("solver", "critic")
-REFERENCE_KINDS = ("constant", "sinusoid", "damped_cosine")
+REFERENCE_KINDS = ("constant", "sinusoid", "damped_cosine", "generator")
 PRIORITIES = ("jump", "flow")
 DECISIONS = ("worst", "mean", "always")
 TRIGGER_RULES = ("periodic", "static", "dynamic")
@@ -72,11 +73,15 @@ class Graph:
 
 @dataclass(frozen=True)
 class Reference:
-    """Leader reference ``x_0(t) = r(t) * vector`` with ``r`` from a named family.
+    """Leader reference ``x_0(t) = r(t) * vector`` with ``r`` from a named family, or a node
+    with the agents' dynamics.
 
     constant:       r = value
     sinusoid:       r = offset + amplitude * sin(omega t + phase)
     damped_cosine:  r = offset + amplitude * exp(-decay t) * cos(omega t + phase)
+    generator:      x_0' = A x_0 from x_0(0) = ``x0``, A the agents' common drift: the command
+                    generator of the cooperative-control literature, x_0(t) = expm(A t) x0
+                    (exactly the reference the graphical game's error dynamics assume)
     """
 
     kind: str = "constant"
@@ -88,9 +93,13 @@ class Reference:
     offset: float = 0.0
     vector: np.ndarray = field(default_factory=lambda: np.ones(1))  # (n,)
     feedforward: bool = True  # leaders add u_ff with B u_ff = x0' - A x0 (least squares)
+    A: np.ndarray | None = None  # generator: the drift (n, n)
+    x0: np.ndarray | None = None  # generator: x_0(0) (n,)
 
     def r(self, t: float) -> tuple[float, float]:
-        """Scalar profile and its time derivative at ``t``."""
+        """Scalar profile and its time derivative at ``t`` (not for a generator: it is a vector)."""
+        if self.kind == "generator":
+            raise ValueError("a generator reference has no scalar profile; use value_at")
         if self.kind == "constant":
             return self.value, 0.0
         if self.kind == "sinusoid":
@@ -102,6 +111,10 @@ class Reference:
 
     def value_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``(x_0(t), x_0'(t))`` as (n,) vectors."""
+        if self.kind == "generator":
+            assert self.A is not None and self.x0 is not None  # the loader sets both
+            x = expm(self.A * t) @ self.x0
+            return x, self.A @ x
         r, dr = self.r(t)
         return r * self.vector, dr * self.vector
 
