@@ -248,6 +248,30 @@ def test_coupled_not_converged():
     assert info.value.iterations < 50 and len(info.value.history) == info.value.iterations
 
 
+def test_coupled_blow_up_is_reported_as_divergence():
+    """A pinned ring of double integrators: P grows by ~1.5x per sweep while the relative update
+    stays near 0.47 (a ratio just under 1).  It used to end as "NoStabilisingSolution ... Riccati
+    residual exceeds tol" at sweep 18; it is a divergence, said as such, by sweep 8."""
+    N = 8
+    adj = np.zeros((N, N))
+    for i in range(N):
+        adj[i, (i - 1) % N] = adj[i, (i + 1) % N] = 1.0
+    M = np.diag(adj.sum(1)) - adj
+    M[0, 0] += 1.0
+    game = GraphicalGame(
+        A=np.array([[0.0, 1.0], [0.0, 0.0]]),
+        B=np.array([[0.0], [1.0]]),
+        M=M,
+        Q=np.tile(np.eye(2), (N, 1, 1)),
+        R=np.ones((N, 1, 1)),
+        R_cross=np.zeros((N, N, 1, 1)),
+        leaders=np.zeros(N, dtype=bool),
+    )
+    with pytest.raises(NotConverged, match=r"coupled iteration diverges: the largest \|\|P_i\|\| grew") as info:
+        solve_coupled(game)
+    assert info.value.iterations <= 10 and "may not exist" in str(info.value)
+
+
 # --------------------------------------------------------------------------- exact
 
 

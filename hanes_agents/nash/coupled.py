@@ -31,6 +31,7 @@ update, :func:`coupled_update`, is what one agent process runs on the bus.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 
@@ -163,6 +164,22 @@ def coupled_sweep(
     return P_new, sol.P, delta, float(sol.residual.max(initial=0.0))
 
 
+GROWTH_WINDOW = 8  # iterations over which a growing P with steady relative updates counts as divergence
+GROWTH_FACTOR = 10.0  # ... the largest ||P_i|| growing at least this much over them
+
+
+def growing(norms: list[float], deltas: list[float]) -> bool:
+    """Whether the iterates diverge by growth: over the last ``GROWTH_WINDOW`` iterations the
+    largest ``||P_i||`` grew every time, by ``GROWTH_FACTOR`` in all, while the relative update
+    did not even halve.  (A steady relative update of a growing P is a geometric blow-up,
+    which the update-ratio test alone reads as "not yet converged".)"""
+    if len(norms) <= GROWTH_WINDOW or len(deltas) < GROWTH_WINDOW:
+        return False
+    w = norms[-GROWTH_WINDOW - 1 :]
+    steady = deltas[-1] >= 0.5 * deltas[-GROWTH_WINDOW]
+    return all(b > a for a, b in itertools.pairwise(w)) and w[-1] >= GROWTH_FACTOR * w[0] and steady
+
+
 def solve_coupled(
     game: GraphicalGame,
     *,
@@ -197,17 +214,34 @@ def solve_coupled(
     worst_care = 0.0
     converged = False
     k = 0
+    norms = [float(np.linalg.norm(P, axis=(1, 2)).max())]
+
+    def diverges(why: str) -> NotConverged:
+        return NotConverged(
+            f"coupled iteration diverges: the largest ||P_i|| grew from {norms[0]:.3g} to {norms[-1]:.3g} in "
+            f"{len(norms) - 1} iterations while the relative update stayed near {monitor.history[-1]:.2g}{why}; "
+            f"{monitor.hint}",
+            iterations=len(monitor.history),
+            last_update=monitor.history[-1],
+            history=monitor.history,
+        )
+
     for k in range(1, max_iter + 1):
         try:
             P_new, P_ric, d, care_res = coupled_sweep(game, coupling, P, P_ric, rows, relaxation, care_tol=care_tol)
         except NoStabilisingSolution as exc:
+            if monitor.history and norms[-1] >= GROWTH_FACTOR * norms[0]:  # the blow-up broke the CARE
+                raise diverges(f", until at iteration {k} {exc}") from exc
             raise NoStabilisingSolution(f"coupled iteration {k}: {exc}") from exc
         worst_care = max(worst_care, care_res)
         delta = float(d.max(initial=0.0))
         P = P_new
+        norms.append(float(np.linalg.norm(P, axis=(1, 2)).max()))
         if monitor.record(k, delta):
             converged = True
             break
+        if growing(norms, monitor.history):
+            raise diverges("")
     if not converged:
         raise monitor.not_converged(max_iter)
     K = local_gains(game, P)
