@@ -6,13 +6,14 @@ This is what lets separate agent processes reproduce the reference simulator exa
 from __future__ import annotations
 
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hanes_agents.agent import Group, build_plant
 from hanes_agents.nash import solve
-from hanes_agents.scenario import load_scenario
+from hanes_agents.scenario import load_scenario, load_scenario_text
 from hanes_agents.simulate import links, simulate
 from hanes_bus.link import LinkLayer
 
@@ -97,3 +98,23 @@ def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):
     assert np.array_equal(x, ref.x) and np.array_equal(u, ref.u)
     x2, u2 = partitioned(sc, [[0, 2], [1, 3]])  # hosted groups of two
     assert np.array_equal(x2, ref.x) and np.array_equal(u2, ref.u)
+
+
+def test_a_coasted_step_still_takes_its_scheduled_disturbance():
+    """A paused controller (a coasted real-time tick) does not stop the plant: the scenario's
+    disturbance at that step hits it all the same, and is recorded."""
+    text = Path("scenarios/leader_follower.toml").read_text()
+    text += '\n[[events]]\nt = 0.5\nkind = "disturbance"\nagent = "3"\ndx = [0.25]\n'
+    sc = load_scenario_text(text, "lf-kick.toml")
+    plant = build_plant(sc)
+    g = Group(sc, solve(sc), list(range(sc.N)), plant)
+    k = 50
+    for s in range(k):  # the controller never ran: the plant flows open loop
+        g.coast(s)
+    x_before = g.x.copy()
+    g.coast(k)
+    assert [(e["step"], e["agent"], e["kind"]) for e in g.events] == [(k, "3", "disturbance")]
+    assert g.rec_x[k][2] == pytest.approx(x_before[2] + 0.25, abs=1e-15)  # recorded after the kick
+    u = g.rec_u[k][2]
+    assert g.x[2] == pytest.approx(plant.Phi[2] @ (x_before[2] + 0.25) + plant.Gam[2] @ u, abs=1e-15)
+    assert g.x[0] == pytest.approx(plant.Phi[0] @ x_before[0] + plant.Gam[0] @ g.rec_u[k][0], abs=1e-15)

@@ -285,15 +285,9 @@ class Group:
         t = k * sc.dt
         x_ref, _ = reference(sc, t, self.n)
         forced = np.zeros(self.G, dtype=bool)
-        self._disturbed[:] = False
+        self._disturb(k)
         for r, ev in self._sched.get(k, ()):
-            if ev.kind == "disturbance":
-                self.x[r] = self.x[r] + ev.dx
-                self._disturbed[r] = True
-                self.events.append(
-                    {"t": t, "step": k, "kind": "disturbance", "agent": sc.agents[self.idx[r]].id, "dx": ev.dx.tolist()}
-                )
-            else:
+            if ev.kind != "disturbance":
                 forced[r] = True
         jumping = forced.copy()
         reason = np.where(forced, "scheduled", "")
@@ -367,9 +361,28 @@ class Group:
         self.held_step[r, s_] = send_step[newer]
         self.stale += int((~newer).sum())
 
+    def _disturb(self, k: int) -> None:
+        """The scheduled disturbances of step k: they act on the plant, controller or not."""
+        self._disturbed[:] = False
+        for r, ev in self._sched.get(k, ()):
+            if ev.kind == "disturbance":
+                self.x[r] = self.x[r] + ev.dx
+                self._disturbed[r] = True
+                self.events.append(
+                    {
+                        "t": k * self.sc.dt,
+                        "step": k,
+                        "kind": "disturbance",
+                        "agent": self.sc.agents[self.idx[r]].id,
+                        "dx": ev.dx.tolist(),
+                    }
+                )
+
     def coast(self, k: int) -> None:
         """A step the controller missed (its process was paused): the plant flows with the
-        last control, nothing is sent, and the record shows it."""
+        last control, nothing is sent, and the record shows it.  A scheduled disturbance
+        still hits the plant; a scheduled jump, a decision of the controller, does not happen."""
+        self._disturb(k)
         x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
         e = self.local_errors(self.x, x_ref)
         u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])

@@ -175,7 +175,7 @@ class StepLoops(HostState):
             elif -wait > max(COAST_S, 3 * period):
                 late[k] = -wait
                 coast[k] = True
-                grp.coast(k)
+                self._coast(grp, k)
                 grp.heard_at[:] = k  # we were the ones stopped: our neighbours were not silent
                 coasted += 1
                 self._step_done(grp, k)
@@ -186,7 +186,7 @@ class StepLoops(HostState):
             if self.frozen:  # paused in _fault: this tick and the missed ones are coasted
                 self.frozen = False
                 coast[k] = True
-                grp.coast(k)
+                self._coast(grp, k)
                 grp.heard_at[:] = k
                 self._step_done(grp, k)
                 continue

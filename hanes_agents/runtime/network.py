@@ -146,7 +146,7 @@ class NetworkLayer(HostState):
         ahead = [p.max_step for a, p in self.peers.items() if a in self.remote_links and a not in self.dead]
         target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
         for s_ in range(k, target):
-            grp.coast(s_)
+            self._coast(grp, s_)
             self._step_done(grp, s_)
         for a, peer in self.peers.items():
             if a in self.remote_links:

@@ -77,6 +77,14 @@ class HostState:
     inbox: AsyncInbox
     host_subs: dict[str, zenoh.Subscriber[None]]
 
+    def _coast(self, grp: Group, k: int) -> None:
+        """A step the process missed (paused, or catching up): the plant flows with the last
+        control, and the step's scheduled disturbances still hit it (and are announced)."""
+        n_ev = len(grp.events)
+        grp.coast(k)
+        for ev in grp.events[n_ev:]:
+            self._send(ev["agent"], "event", "scheduled", k, ev)
+
     # -- defined by Host --------------------------------------------------------------------
 
     def _send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
