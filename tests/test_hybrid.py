@@ -124,3 +124,33 @@ def test_jump_draws_are_seeded_and_in_interval():
 
 def test_roles_default_is_all():
     assert THRESH.roles == ROLES
+
+
+def test_choose_lands_at_the_arg_inf_of_the_post_jump_cost():
+    rng = np.random.default_rng(5)
+    alpha, beta, gamma = rng.uniform(0.1, 2, 50), rng.normal(size=50), rng.normal(size=50)
+    v, lo, hi = rng.uniform(-1, 2, 50), 0.3, 0.5
+    sign = np.where(rng.uniform(size=50) < 0.5, 1, -1)
+    g = jump.choose_landing(alpha, beta, gamma, v, lo, hi, sign)
+    grid = np.linspace(lo, hi, 20001)
+    J = (alpha[:, None] * (grid - v[:, None]) + beta[:, None]) * (grid - v[:, None]) + gamma[:, None]
+    best = np.where(sign > 0, J.min(axis=1), J.max(axis=1))
+    got = (alpha * (g - v) + beta) * (g - v) + gamma
+    assert ((g >= lo) & (g <= hi)).all()
+    assert np.all(sign * (got - best) <= 1e-12)  # no grid point does better (a minimiser: lower)
+
+
+def test_choose_on_pursuit_evasion_is_eq_17_as_written(tmp_path):
+    from hanes_agents.nash import solve
+    from hanes_agents.scenario import load_scenario
+    from hanes_agents.simulate import simulate
+
+    sc = load_scenario("scenarios/pursuit_evasion.toml", ["hybrid.decision=choose"])
+    res = simulate(sc, solve(sc))
+    # every agent that enters the jump set jumps (no declines), the pursuers to the interval's
+    # lower end 0.3 (the inf of their cost), the evaders to its upper end 0.5 (the sup of theirs)
+    assert sorted(j["agent"] for j in res.jumps) == ["e1", "e2", "p1", "p2"]
+    assert all(j["x_after"][0] == (0.3 if j["agent"][0] == "p" else 0.5) for j in res.jumps)
+    assert int(res.declined.sum()) == 0
+    x = np.abs(res.x[:, :, 0]).max(axis=1)
+    assert res.t[np.flatnonzero(x >= 0.2)[-1] + 1] == pytest.approx(0.76, abs=0.011)  # measured 0.76 s

@@ -285,6 +285,7 @@ class Group:
         t = k * sc.dt
         x_ref, _ = reference(sc, t, self.n)
         forced = np.zeros(self.G, dtype=bool)
+        landing = np.full(self.G, np.nan)  # decision "choose": the chosen post-jump values
         self._disturb(k)
         for r, ev in self._sched.get(k, ()):
             if ev.kind != "disturbance":
@@ -310,6 +311,9 @@ class Group:
                 )
                 J = jump_mod.jump_value(alpha, beta, gamma, self.x[:, comp], *hy.post_jump, self.sign, hy.decision)
                 wants = optional & jump_mod.decide(J, V_now, self.sign, hy.decision)
+                if hy.decision == "choose":
+                    land = jump_mod.choose_landing(alpha, beta, gamma, self.x[:, comp], *hy.post_jump, self.sign)
+                    landing = np.where(wants, land, landing)
                 self.declined += optional & ~wants
                 jumping |= wants
                 reason = np.where(wants, "jump set", reason)
@@ -319,7 +323,9 @@ class Group:
         out = []
         for r in np.flatnonzero(jumping):
             before = self.x[r].copy()
-            self.x[r, hy.component] = jump_mod.draw(sc.seed, int(self.idx[r]), k, *hy.post_jump)
+            chosen = landing[r]
+            drawn = jump_mod.draw(sc.seed, int(self.idx[r]), k, *hy.post_jump) if np.isnan(chosen) else chosen
+            self.x[r, hy.component] = drawn
             self.last_jump[r] = t
             out.append(
                 {

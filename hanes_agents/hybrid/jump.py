@@ -16,7 +16,9 @@ is a quadratic in g (see :func:`jump_quadratic` for how each solver's value ente
   closed, so at a tie (jumping neither gains nor loses) the agent jumps;
 - ``worst``: J is the worst case over G (max for a minimiser, min for a maximiser);
 - ``mean``:  J is the mean over the uniform draw;
-- ``always``: jump whenever the state is in the jump set.
+- ``always``: jump whenever the state is in the jump set;
+- ``choose``: eq. (17) as written — jump whenever in the jump set, and land not at a draw but
+  at ``g* = arg inf_g J(g)`` over the interval (a maximiser: arg sup), :func:`choose_landing`.
 """
 
 from __future__ import annotations
@@ -68,8 +70,25 @@ def jump_value(alpha, beta, gamma, v, lo, hi, sign, decision: str) -> np.ndarray
     return np.where(np.asarray(sign) > 0, C.max(axis=0), C.min(axis=0))
 
 
+def choose_landing(alpha, beta, gamma, v, lo, hi, sign) -> np.ndarray:
+    """``g*`` in [lo, hi] minimising J (a minimiser, sign > 0) or maximising it (sign < 0);
+    ``v`` = current x[c], J(delta) = alpha delta^2 + beta delta + gamma with delta = g - v."""
+
+    def q(g):
+        d = g - v
+        return (alpha * d + beta) * d + gamma
+
+    lo_, hi_ = np.full(np.shape(v), float(lo)), np.full(np.shape(v), float(hi))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_v = np.where(alpha != 0, v - beta / (2.0 * alpha), lo_)
+    cands = np.stack([lo_, hi_, np.clip(g_v, lo, hi)])  # the ends exactly, and the vertex if inside
+    vals = q(cands)
+    best = np.where(np.asarray(sign) > 0, np.argmin(vals, axis=0), np.argmax(vals, axis=0))
+    return np.take_along_axis(cands, best[None], axis=0)[0]
+
+
 def decide(J_jump: np.ndarray, V_flow: np.ndarray, sign: np.ndarray, decision: str) -> np.ndarray:
     """True where jumping beats flowing for the agent (minimiser: lower, maximiser: higher)."""
-    if decision == "always":
+    if decision in ("always", "choose"):
         return np.ones(np.shape(V_flow), dtype=bool)
     return np.where(np.asarray(sign) > 0, J_jump <= V_flow, J_jump >= V_flow)  # closed: a tie jumps

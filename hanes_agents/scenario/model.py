@@ -22,7 +22,7 @@ SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed", "cooperative", "l
 GAIN_SOURCES = ("solver", "critic")
 REFERENCE_KINDS = ("constant", "sinusoid", "damped_cosine", "generator")
 PRIORITIES = ("jump", "flow")
-DECISIONS = ("worst", "mean", "always")
+DECISIONS = ("worst", "mean", "always", "choose")
 TRIGGER_RULES = ("periodic", "static", "dynamic")
 EVENT_KINDS = ("jump", "disturbance")
 CONSTRAINT_LEVELS = ("agent", "pair", "global")
@@ -201,7 +201,9 @@ class Hybrid:
     post_jump: tuple[float, float] = (0.3, 0.5)  # [sigma, sigma_bar]: the jump map draws x[c]^+ here
     dwell: float = 0.1  # minimum time between two jumps of one agent (Zeno guard)
     priority: str = "jump"  # in C and D at once: 'jump' lets the decision jump, 'flow' keeps flowing
-    decision: str = "worst"  # eq. (17) over the post-jump interval: worst case, mean, or always jump
+    # eq. (17): jump if it pays in the worst case / on average over the draw, always, or
+    # "choose": always jump in D, landing at the arg-inf of the post-jump cost (eq. 17 as written)
+    decision: str = "worst"
     constraints: tuple[Constraint, ...] = ()
 
 
