@@ -102,7 +102,7 @@ def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):
 
 def test_a_coasted_step_still_takes_its_scheduled_disturbance():
     """A paused controller (a coasted real-time tick) does not stop the plant: the scenario's
-    disturbance at that step hits it all the same, and is recorded."""
+    disturbance at that step hits it all the same, and is recorded; so does a scheduled jump."""
     text = Path("scenarios/leader_follower.toml").read_text()
     text += '\n[[events]]\nt = 0.5\nkind = "disturbance"\nagent = "3"\ndx = [0.25]\n'
     sc = load_scenario_text(text, "lf-kick.toml")
@@ -118,3 +118,6 @@ def test_a_coasted_step_still_takes_its_scheduled_disturbance():
     u = g.rec_u[k][2]
     assert g.x[2] == pytest.approx(plant.Phi[2] @ (x_before[2] + 0.25) + plant.Gam[2] @ u, abs=1e-15)
     assert g.x[0] == pytest.approx(plant.Phi[0] @ x_before[0] + plant.Gam[0] @ g.rec_u[k][0], abs=1e-15)
+    for s in range(k + 1, 251):  # the scenario's scheduled jump of the leader at 2.5 s happens too
+        g.coast(s)
+    assert [(j["agent"], j["step"], j["reason"]) for j in g.jumps] == [("2", 250, "scheduled")]

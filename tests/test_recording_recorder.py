@@ -151,7 +151,7 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     launcher = None
     try:
         # long enough that the agents (whose caches the new recorder reads) outlive its start-up
-        launcher, _ = _run_and_kill_recorder(out, 40, 100_000)
+        launcher, _ = _run_and_kill_recorder(out, 30, 100_000)
         _, err = launcher.communicate(timeout=180)
     finally:
         _reap(launcher)

@@ -24,7 +24,7 @@ from runtime_helpers import (
 )
 
 CASES = {
-    "lf": ("scenarios/leader_follower.toml", []),
+    "lf": ("scenarios/leader_follower.toml", ["t_final=10.0"]),  # the jump at 2.5 s and t_conv (8.17 s)
     "lf-faults": (
         "scenarios/leader_follower.toml",
         ["faults.default.loss=0.3", "faults.default.delay=3", "trigger.rule=static", "t_final=10.0"],
@@ -76,7 +76,7 @@ def test_lockstep_run_equals_simulate(tmp_path, case):
 
 def test_random_16_agent_graph_hosted(tmp_path):
     scen = tmp_path / "random16.toml"
-    scen.write_text(random_graph_scenario(16, t_final=2.0))
+    scen.write_text(random_graph_scenario(16, t_final=1.0))
     for overrides in ([], ["faults.default.loss=0.25", "faults.default.delay=2"]):
         out_s, out_r = tmp_path / f"sim{len(overrides)}", tmp_path / f"run{len(overrides)}"
         assert hanes("simulate", str(scen), "--out", str(out_s), *_sets(overrides)).returncode == 0

@@ -68,9 +68,11 @@ def _interrupt(tmp_path, how: str):
         launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
     try:
         deadline = time.monotonic() + 60
-        while not stepping(err_path.read_text()) and time.monotonic() < deadline and launcher.poll() is None:
+        # a tenth of the run (the leader's progress): the slow agents 3 and 4 have sent rows by then
+        past = round(T_FINAL[how] / 0.01) // 10
+        while not stepping(err_path.read_text(), past) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.1)
-        assert stepping(err_path.read_text()), err_path.read_text()
+        assert stepping(err_path.read_text(), past), err_path.read_text()
         time.sleep(2.0)  # a few batches of rows
         if how == "sigterm":
             launcher.send_signal(signal.SIGTERM)

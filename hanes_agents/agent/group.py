@@ -319,7 +319,17 @@ class Group:
                 reason = np.where(wants, "jump set", reason)
             jumping |= must
             reason = np.where(must, "left flow set", reason)
-        jumping &= (t - self.last_jump) >= hy.dwell - 1e-12
+        out, self._jumping = self._land_jumps(k, jumping, reason, landing)
+        return out
+
+    def _land_jumps(
+        self, k: int, jumping: np.ndarray, reason: np.ndarray, landing: np.ndarray
+    ) -> tuple[list[dict[str, Any]], np.ndarray]:
+        """Carry out the jumps of step k (those past their dwell): the landing point (chosen,
+        else a seeded draw), the record; returns (the records, who jumped)."""
+        sc, hy = self.sc, self.sc.hybrid
+        t = k * sc.dt
+        jumping = jumping & ((t - self.last_jump) >= hy.dwell - 1e-12)
         out = []
         for r in np.flatnonzero(jumping):
             before = self.x[r].copy()
@@ -338,8 +348,7 @@ class Group:
                 }
             )
         self.jumps.extend(out)
-        self._jumping = jumping
-        return out
+        return out, jumping
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
@@ -387,8 +396,14 @@ class Group:
     def coast(self, k: int) -> None:
         """A step the controller missed (its process was paused): the plant flows with the
         last control, nothing is sent, and the record shows it.  A scheduled disturbance
-        still hits the plant; a scheduled jump, a decision of the controller, does not happen."""
+        still hits the plant, and a scheduled jump still happens (both are the scenario's, not
+        the controller's); the jump decisions of the jump set are the controller's: none."""
         self._disturb(k)
+        forced = np.zeros(self.G, dtype=bool)
+        for r, ev in self._sched.get(k, ()):
+            forced[r] = ev.kind != "disturbance"
+        if forced.any():
+            self._land_jumps(k, forced, np.where(forced, "scheduled", ""), np.full(self.G, np.nan))
         x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
         e = self.local_errors(self.x, x_ref)
         u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])

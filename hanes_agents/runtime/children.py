@@ -211,7 +211,8 @@ class Children(LauncherState):
             )
 
     async def _await_recorder(self, timeout: float = 30.0) -> None:
-        """Agents start only once the recorder is subscribed (its liveliness token is up)."""
+        """Until the recorder is subscribed (its liveliness token is up).  The agents start beside
+        it, but take no step (lockstep) and get no start (real time) before that."""
         recorder = self.recorder
         assert recorder is not None  # _spawn_recorder ran first
         deadline = time.monotonic() + timeout

@@ -64,7 +64,7 @@ from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
 from hanes_bus.bridge import AsyncInbox, hand_over
-from hanes_bus.keys import LAUNCHER_ID, RunKeys
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys
 from hanes_bus.link import LinkLayer
 from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
@@ -154,6 +154,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.stop_requested = False
         self.launcher_gone = False
         self.launcher_seen = False  # a launcher's token was seen: someone collects the result
+        self.recorder_seen = False  # the recorder's token was seen: its subscriptions are up
         self.start_at = None
         self.dead = set()  # remote agents whose liveliness token is gone
         self.gone = set()  # remote agents not waited for (dead, or the barrier stalled on them)
@@ -388,7 +389,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         hand_over(self.loop, self._alive_changed, agent_id, alive)
 
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
-        if agent_id == LAUNCHER_ID:
+        if agent_id == RECORDER_ID:
+            self.recorder_seen = self.recorder_seen or alive
+        elif agent_id == LAUNCHER_ID:
             self.launcher_gone = not alive
             self.launcher_seen = self.launcher_seen or alive
         elif agent_id in self.remote_ids:
@@ -604,6 +607,12 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 strategy = await self._nash()
                 t2 = time.perf_counter()
                 grp = Group(self.sc, strategy, self.idx, self.plant)
+                if self.opts.telemetry:  # the recorder started beside us: no step before it listens
+                    await self._wait(
+                        lambda: self.recorder_seen,
+                        "recorder (--telemetry is for `hanes record`)",
+                        self.opts.startup_timeout,
+                    )
             self.grp = grp
             self.rows_from, self.done_to = k0, k0 - 1
             # Everything allocated so far (numpy, scipy, the scenario) lives for the whole run:

@@ -232,7 +232,8 @@ class Launcher(Children):
         while len(self.results) + len(self.gone - set(self.results)) < N:
             await self.inbox.wait(0.1)
             self._drain()
-            if self.opts.mode == "realtime" and not self.started and len(self.ready) == N:
+            recording = self.opts.record is None or self.recorder_up
+            if self.opts.mode == "realtime" and not self.started and len(self.ready) == N and recording:
                 # a common start time, a little ahead so every host is sleeping when it comes
                 self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
                 self.started = True
@@ -374,10 +375,13 @@ class Launcher(Children):
             try:
                 self.endpoint = router.endpoint
                 self.endpoints = list(self.opts.connect) or [router.endpoint]
+                # the recorder and the agents start side by side (each takes seconds to import);
+                # the agents take no step before the recorder's token is up
                 if self.opts.record:
                     self._spawn_recorder()
-                    await self._await_recorder()
                 self._spawn()
+                if self.opts.record:
+                    await self._await_recorder()
                 await self._collect(bar)
                 if self.losses:
                     reason = "; ".join(self.losses) + "; the others continued"
