@@ -54,13 +54,9 @@ def _summary(what: str, m: dict) -> str:
 
 
 def _network(sc):
-    """The network loop of the scenario's strategy profile (None with critic gains: they are
-    learnt online, so no fixed profile is run)."""
-    if sc.game.gain_source != "solver":
-        return None
-    from hanes_agents.nash import game_of, network_stability, solve
+    from hanes_agents.nash import scenario_network
 
-    return network_stability(game_of(sc), solve(sc, eigenvalues=False), sc.dt)
+    return scenario_network(sc)
 
 
 def _unstable(cmd: str, sc, allow: bool) -> int | None:

@@ -53,7 +53,7 @@ from hanes_agents.nash.riccati import (
 )
 from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
-from hanes_agents.nash.stability import NetworkStability, network_problem, network_stability
+from hanes_agents.nash.stability import NetworkStability, network_problem, network_stability, scenario_network
 from hanes_agents.nash.strategy import Strategy
 
 __all__ = [
@@ -93,6 +93,7 @@ __all__ = [
     "network_problem",
     "network_stability",
     "profile_costs",
+    "scenario_network",
     "side_gaps",
     "solve",
     "solve_cooperative",

@@ -38,7 +38,14 @@ from hanes_agents.nash.game import GraphicalGame, TeamGame, closed_loop
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.scenario import Scenario
 
-__all__ = ["DENSE_MAX_DIM", "STABILITY_TOL", "NetworkStability", "network_problem", "network_stability"]
+__all__ = [
+    "DENSE_MAX_DIM",
+    "STABILITY_TOL",
+    "NetworkStability",
+    "network_problem",
+    "network_stability",
+    "scenario_network",
+]
 
 DENSE_MAX_DIM = 512  # N n up to which the spectrum is dense (O(d^3) eig); ARPACK beyond
 STABILITY_TOL = 1e-9  # Re(lambda) >= -tol (or rho >= 1 - tol) counts as not stable: no margin claimed
@@ -193,15 +200,22 @@ def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: fl
     return NetworkStability(rightmost=lam, rho=rho, dt=dt, carriers=carriers, method=method)
 
 
-def network_problem(scenario: Scenario) -> str | None:
-    """Why the scenario's strategy profile cannot be run as it stands (its network loop is
-    unstable, continuous or sampled at ``dt``), or None.  Critic gains are learnt online: no
-    fixed profile runs, so there is nothing to check (None)."""
+def scenario_network(scenario: Scenario) -> NetworkStability | None:
+    """The network loop of the scenario's strategy profile at its ``dt``; None with critic gains
+    (they are learnt online: no fixed profile runs, so there is nothing to check)."""
     if scenario.game.gain_source != "solver":
         return None
     from hanes_agents.nash.game import game_of
     from hanes_agents.nash.solvers import solve
 
-    ns = network_stability(game_of(scenario), solve(scenario, eigenvalues=False), scenario.dt)
+    return network_stability(game_of(scenario), solve(scenario, eigenvalues=False), scenario.dt)
+
+
+def network_problem(scenario: Scenario) -> str | None:
+    """Why the scenario's strategy profile cannot be run as it stands (its network loop is
+    unstable, continuous or sampled at ``dt``), or None (stable, or critic gains)."""
+    ns = scenario_network(scenario)
+    if ns is None:
+        return None
     why = ns.problem([a.id for a in scenario.agents])
     return None if why is None else f"game.solver = {scenario.game.solver!r}: {why}"
