@@ -167,3 +167,96 @@ def test_different_drifts_are_refused_with_the_reason():
         load_scenario_text(text, "five.toml")
     msg = str(err.value)
     assert 'agents[3] (id "4").A' in msg and "one drift A" in msg and "B may differ" in msg
+
+
+# -- agents with different numbers of inputs -----------------------------------------------
+# agent "2" gets a second input (m_2 = 2), so agent "1"'s weight on it is 2 x 2
+WIDE = [
+    "agents.2.B=[[2.0, 0.0], [3.0, 1.0]]",
+    "agents.2.R=[[9.0, 0.0], [0.0, 4.0]]",
+    "agents.1.R_others.2=[[1.0, 0.0], [0.0, 2.0]]",
+]
+ALL = (*LOCAL, "exact")
+
+
+@pytest.fixture(scope="module")
+def wide():
+    sc = load_scenario(FIVE, WIDE)
+    return sc, graphical_game(sc)
+
+
+def test_mixed_widths_are_padded_with_inputs_that_move_nothing(wide):
+    sc, game = wide
+    assert [a.m_own for a in sc.agents] == [1, 2, 1, 1, 1] and game.m == 2
+    a1 = sc.agents[0]
+    assert np.all(a1.B[:, 1] == 0) and a1.R[1, 1] == 1.0 and a1.R[0, 1] == 0.0
+    assert a1.R_others[1] == pytest.approx(np.diag([1.0, 2.0]))  # agent 2's own width, not padded
+    assert sc.agents[3].R_others[0].shape == (2, 2) and sc.agents[3].R_others[0][1, 1] == 0.0
+
+
+def test_a_neighbour_weight_has_the_neighbours_width():
+    bad = [*WIDE[:2], "agents.1.R_others.2=[[1.0]]"]
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(FIVE, bad)
+    assert "R_others.2" in str(err.value) and "m_j = 2" in str(err.value)
+
+
+@pytest.mark.parametrize("solver", ALL)
+def test_every_solver_gives_padded_inputs_a_zero_gain(wide, solver):
+    sc, game = wide
+    st = solve(sc, solver)
+    for i, a in enumerate(sc.agents):  # local (N, m, n) or global (N, m, N n) gains alike
+        assert np.abs(st.K[i, a.m_own :]).max(initial=0.0) < 1e-12, (solver, i)
+    assert network_stability(game, st, sc.dt).stable
+
+
+def test_decoupled_gains_of_mixed_widths_against_scipy(wide):
+    sc, game = wide
+    st = solve_decoupled(game)
+    for i, a in enumerate(sc.agents):
+        mi = a.m_own
+        B = game.s[i] * a.B[:, :mi]  # the agent's own inputs, unpadded
+        P = sla.solve_continuous_are(game.A, B, a.Q, a.R[:mi, :mi])
+        assert st.P[i] == pytest.approx(P, rel=1e-10)
+        assert st.K[i, :mi] == pytest.approx(np.linalg.solve(a.R[:mi, :mi], B.T @ P), rel=1e-10)
+
+
+def test_exact_gains_of_mixed_widths_are_best_responses_with_the_own_inputs(wide):
+    sc, game = wide
+    st = solve(sc, "exact")
+    N, n = game.N, game.n
+    w = [a.m_own for a in sc.agents]
+    Ab = np.kron(np.eye(N), game.A)
+    Bb = [np.kron(game.M[:, [j]], sc.agents[j].B[:, : w[j]]) for j in range(N)]  # unpadded
+    K = [st.K[j, : w[j]] for j in range(N)]
+    for i in range(N):
+        A_i = Ab - sum(Bb[j] @ K[j] for j in range(N) if j != i)
+        E = np.zeros((n, N * n))
+        E[:, i * n : (i + 1) * n] = np.eye(n)
+        Rij = [game.R_cross[i, j][: w[j], : w[j]] for j in range(N)]
+        Q_i = E.T @ game.Q[i] @ E + sum(K[j].T @ Rij[j] @ K[j] for j in range(N) if j != i)
+        R_i = game.R[i][: w[i], : w[i]]
+        P = sla.solve_continuous_are(A_i, Bb[i], Q_i, R_i)
+        assert np.abs(K[i] - np.linalg.solve(R_i, Bb[i].T @ P)).max() < 1e-9, i
+
+
+def test_padded_inputs_stay_zero_in_the_run_and_the_recording_shows_own_inputs(tmp_path, wide):
+    from runtime_helpers import hanes, wait_no_hosts
+
+    from hanes_agents.recording import read_rrd
+
+    sc, _ = wide
+    sets = [a for o in [*WIDE, "t_final=0.5", "emergency.stall=30"] for a in ("--set", o)]
+    short = load_scenario(FIVE, [*WIDE, "t_final=0.5"])
+    sim = simulate(short, solve(short))
+    for i, a in enumerate(sc.agents):
+        assert np.all(sim.u[:, i, a.m_own :] == 0.0)
+    assert np.abs(sim.u[:, 1, 1]).max() > 1e-3  # agent 2's second input is used
+    run = hanes("run", FIVE, "--out", str(tmp_path / "run"), "--quiet", *sets)
+    assert run.returncode == 0, run.stderr
+    rec = read_rrd(tmp_path / "run" / "run.rrd")
+    for i, a in enumerate(sc.agents):
+        steps, u = rec.scalars(f"/agents/{a.id}/u")
+        assert u.shape[1] == a.m_own
+        assert np.array_equal(u, sim.u[steps, i, : a.m_own])  # lockstep equals simulate, bit for bit
+    assert wait_no_hosts() == []

@@ -199,7 +199,7 @@ CASES = {
     "mixed n": (
         edit(BASE, 'id = "f2"\n', 'id = "f2"\nA = [[0.0]]\nB = [[1.0]]\n'),
         'agents[2] (id "f2").A',
-        "share n and m",
+        "must share n",
     ),
     "Zeno": (
         BASE + "[hybrid]\npost_jump = [0.9, 1.2]\n",

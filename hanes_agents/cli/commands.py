@@ -95,8 +95,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
                     f"; broadcasting every h steps is stable up to h = {ns.hold_limit} "
                     f"({ns.hold_limit * sc.dt:g} s): trigger.miet must not exceed that"
                 )
+    widths = sorted({a.m_own for a in sc.agents})
+    m_txt = f"m={sc.m}" if len(widths) == 1 else f"m_i={'..'.join(map(str, (widths[0], widths[-1])))}"
     print(
-        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, m={sc.m}) [{roles}], game {sc.game.type}/{sc.game.solver}, "
+        f"{sc.path}: ok — {sc.N} agents (n={sc.n}, {m_txt}) [{roles}], game {sc.game.type}/{sc.game.solver}, "
         f"{sc.steps} steps of {sc.dt} s, seed {sc.seed}; {loop}"
     )
     return 0

@@ -58,6 +58,7 @@ def compare(scenario: Scenario) -> dict[str, Any]:
         "N": N,
         "n": n,
         "m": scenario.m,
+        "m_i": [a.m_own for a in scenario.agents],  # each agent's own inputs (the rest are padding)
         "agents": [a.id for a in scenario.agents],
         "roles": [a.role for a in scenario.agents],
         "initial": z0.tolist(),
@@ -158,6 +159,12 @@ def _gap_pair(entry: dict, i: int) -> str:
     return f"{'global' if not entry['local'] else ('n/a' if loc is None else f'{loc:.1e}')} | {f}"
 
 
+def _widths(result: dict) -> str:
+    """``m`` when every agent has it, else the per-agent widths the solvers pad to m."""
+    own = result.get("m_i", [])
+    return str(result["m"]) if len(set(own)) <= 1 else f"{result['m']} (m_i = {', '.join(map(str, own))}: padded)"
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The comparison as a terminal table: one column per solver."""
     names = list(result["solvers"])
@@ -166,7 +173,7 @@ def format_table(result: dict[str, Any]) -> str:
     w0, w = 14, 18  # six solvers in 122 columns
     lines = [
         (
-            f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {result['m']} "
+            f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {_widths(result)} "
             f"(scenario solver: {result['default_solver']})"
         ),
         f"initial {'error e0' if result['game'] == 'graphical' else 'state z0'} = {_vec(np.array(result['initial']), 8)}",

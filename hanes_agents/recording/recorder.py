@@ -212,7 +212,8 @@ class Recorder:
             wall = np.array(r.wall)
             base = f"/agents/{a}"
             rec.scalars(f"{base}/x", steps, t, j, np.array(r.x), wall_time_s=wall)
-            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u), wall_time_s=wall)
+            width = self.sc.agents[self.sc.index(a)].m_own  # an agent's padded inputs are zero: not shown
+            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u)[:, :width], wall_time_s=wall)
             rec.scalars(f"{base}/e", steps, t, j, np.array(r.e), wall_time_s=wall)
             rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None], wall_time_s=wall)
             rec.scalars(f"{base}/mode", steps, t, j, np.array(r.mode, dtype=float), wall_time_s=wall)

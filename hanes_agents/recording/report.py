@@ -94,7 +94,10 @@ def _plot(rec, sc, t, x, e_true, ref, jumps, path: Path) -> None:
                 steps, values = rec.scalars(f"/agents/{a.id}/{name}")
             except KeyError:
                 continue
-            arr[steps, i] = values if name == "u" else values[:, 0]
+            if name == "u":
+                arr[steps, i, : values.shape[1]] = values  # an agent's own m_i inputs; the padded ones are zero
+            else:
+                arr[steps, i] = values[:, 0]
     res = SimResult(
         t, x, u, e_true, e_true, np.zeros(K, dtype=np.int64), V, ref, np.zeros((K, N), dtype=bool), None, jumps
     )

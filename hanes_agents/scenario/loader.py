@@ -10,6 +10,7 @@ from __future__ import annotations
 import stat
 import tomllib
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -149,8 +150,10 @@ def _agent_ids(entries: list[Table]) -> list[str]:
     return ids
 
 
-def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) -> Agent:
-    """One agent, checked against the first agent (shared n, m; one drift A if graphical)."""
+def _agent(t: Table, aid: str, first: Agent | None, gtype: str) -> Agent:
+    """One agent with its own m_i inputs, checked against the first agent (shared n; one
+    drift A if graphical; one m in the zero-sum game).  ``R_others`` is read by
+    :func:`_pad_inputs`, once every agent's m_j is known."""
     role = t.get_str("role", "follower", ROLES)
     if role not in GAME_ROLES[gtype]:
         dflt = " (the default)" if "role" not in t else ""
@@ -163,13 +166,15 @@ def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) 
         raise t.error("A", f"A must be square (n x n), got {A.shape[0]} x {A.shape[1]}")
     if first is not None and n != first.n:
         raise t.error(
-            "A", f"has n = {n} states but {agent_path(0, first.id)} has n = {first.n}: all agents must share n and m"
+            "A", f"has n = {n} states but {agent_path(0, first.id)} has n = {first.n}: all agents must share n"
         )
     B = t.matrix("B", REQUIRED, rows=n, what=f" (n x m with n = {n} from A)")
     m = B.shape[1]
-    if first is not None and m != first.m:
+    if gtype == "zero_sum" and first is not None and m != first.m:
         raise t.error(
-            "B", f"has m = {m} inputs but {agent_path(0, first.id)} has m = {first.m}: all agents must share n and m"
+            "B",
+            f"has m = {m} inputs but {agent_path(0, first.id)} has m = {first.m}: the agents of a zero-sum game "
+            "share m (give an agent fewer inputs with zero columns of B)",
         )
     x0 = t.vector("x0", np.zeros(n), n, " (n)")
     Q = _psd(t, "Q", t.matrix("Q", np.eye(n), n, n, " (n x n)"), "Q")
@@ -183,14 +188,6 @@ def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) 
         raise t.error("R", f"an evader maximises, so its R must be negative definite; largest eigenvalue {lam[-1]:.6g}")
     if role != "evader" and lam[0] <= 0:
         raise t.error("R", f"a minimiser ({role}) needs a positive definite R; smallest eigenvalue {lam[0]:.6g}")
-    ro = t.table("R_others")
-    R_others = {}
-    for j_id in ro.data:
-        if j_id not in ids:
-            raise ro.error(j_id, _unknown_id(j_id, ids))
-        if j_id == aid:
-            raise ro.error(j_id, "an agent's own input weight is R, not R_others")
-        R_others[ids.index(j_id)] = _psd(ro, j_id, ro.matrix(j_id, REQUIRED, m, m, " (m x m)"), "R_ij")
     jump_weight = t.get_float("jump_weight", 0.0, ge=0)
     modes = uncontrollable_unstable_modes(A, B)
     if modes:
@@ -205,7 +202,36 @@ def _agent(t: Table, aid: str, ids: list[str], first: Agent | None, gtype: str) 
             "(local errors of agents with different A do not obey one error equation; B may differ; "
             'use game.type = "zero_sum" for agents with different A)',
         )
-    return Agent(id=aid, role=role, A=A, B=B, x0=x0, Q=Q, R=R, R_others=R_others, jump_weight=jump_weight)
+    return Agent(id=aid, role=role, A=A, B=B, x0=x0, Q=Q, R=R, jump_weight=jump_weight, inputs=m)
+
+
+def _pad_inputs(agent: Agent, t: Table, ids: list[str], widths: list[int], m: int) -> Agent:
+    """Read agent i's ``R_others`` (``R_ij`` is m_j x m_j) and pad it to the scenario's m inputs.
+
+    An agent with m_i < m gets zero columns of B_i and an identity block of R_i (minus the
+    identity for an evader), so its extra inputs cost something and move nothing: every
+    solver gives them a zero gain row, and the agent's inputs beyond m_i stay exactly 0.
+    ``R_ij`` is padded with zeros.  ``Agent.inputs`` keeps m_i for the recorder and reports.
+    """
+    ro = t.table("R_others")
+    R_others: dict[int, np.ndarray] = {}
+    for j_id in ro.data:
+        if j_id not in ids:
+            raise ro.error(j_id, _unknown_id(j_id, ids))
+        if j_id == agent.id:
+            raise ro.error(j_id, "an agent's own input weight is R, not R_others")
+        j = ids.index(j_id)
+        mj = widths[j]
+        Rij = _psd(
+            ro, j_id, ro.matrix(j_id, REQUIRED, mj, mj, f" (m_j x m_j with m_j = {mj}, agent {j_id}'s inputs)"), "R_ij"
+        )
+        R_others[j] = np.pad(Rij, ((0, m - mj), (0, m - mj)))
+    mi, pad = agent.m, m - agent.m
+    B = np.pad(agent.B, ((0, 0), (0, pad)))
+    R = np.zeros((m, m))
+    R[:mi, :mi] = agent.R
+    R[mi:, mi:] = agent.sign * np.eye(pad)
+    return replace(agent, B=B, R=R, R_others=R_others, inputs=mi)
 
 
 def _agents(top: Table, gtype: str) -> tuple[Agent, ...]:
@@ -216,14 +242,18 @@ def _agents(top: Table, gtype: str) -> tuple[Agent, ...]:
         raise top.error("agents", "required: at least one [[agents]] table")
     ids = _agent_ids(entries)
     agents: list[Agent] = []
+    tables: list[Table] = []
     for i, (e, aid) in enumerate(zip(entries, ids, strict=True)):
         t = Table(e.data, agent_path(i, aid), top.file)
         t.check_keys(AGENT_KEYS)
         # Merge [defaults] under the agent; inherited keys keep their defaults.KEY path.
         inherited = {k: defaults.field(k) for k in defaults.data if k not in e.data}
         merged = Table({**defaults.data, **e.data}, t.path, top.file, inherited)
-        agents.append(_agent(merged, aid, ids, agents[0] if agents else None, gtype))
-    return tuple(agents)
+        agents.append(_agent(merged, aid, agents[0] if agents else None, gtype))
+        tables.append(merged)
+    widths = [a.m for a in agents]
+    m = max(widths)
+    return tuple(_pad_inputs(a, t, ids, widths, m) for a, t in zip(agents, tables, strict=True))
 
 
 # -- graph, game, reference -------------------------------------------------------------

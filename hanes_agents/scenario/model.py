@@ -45,6 +45,9 @@ class Agent:
     R: np.ndarray  # (m, m) symmetric, nonsingular; negative definite for maximisers
     R_others: Mapping[int, np.ndarray] = field(default_factory=dict)  # R_ij keyed by agent index j
     jump_weight: float = 0.0  # P_i in the paper's jump cost P_i ||e_i(t_k^+)||^2
+    # m_i, the inputs the agent was given; B, R and R_others are padded to the scenario's m
+    # (zero columns of B, an identity block of R), so inputs m_i.. are exactly zero.
+    inputs: int | None = None
 
     @property
     def sign(self) -> int:
@@ -57,7 +60,13 @@ class Agent:
 
     @property
     def m(self) -> int:
+        """The scenario's input width (B's columns); the agent's own inputs are :attr:`m_own`."""
         return self.B.shape[1]
+
+    @property
+    def m_own(self) -> int:
+        """m_i: the inputs the scenario gave this agent (the first m_i of its m)."""
+        return self.m if self.inputs is None else self.inputs
 
 
 @dataclass(frozen=True)
