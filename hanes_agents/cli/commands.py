@@ -59,11 +59,12 @@ def _network(sc):
     return scenario_network(sc, scan=True)
 
 
-def _unstable(cmd: str, sc, allow: bool) -> int | None:
-    """Exit 2 (with the eigenvalue and the agents) when the network loop is unstable, unless allowed."""
+def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
+    """Exit 2 (with the eigenvalue and the agents) when the network loop is unstable, unless
+    allowed.  ``strategy``: the profile the run will use, when it is solved already."""
     from hanes_agents.nash import network_problem
 
-    why = network_problem(sc)
+    why = network_problem(sc, strategy)
     if why is None:
         return None
     if allow:
@@ -119,13 +120,14 @@ def cmd_nash(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from hanes_agents.results import clear_outputs, run_reference
+    from hanes_agents.results import clear_outputs, run_reference, solve_timed
 
     sc = _load(args)
-    if (rc := _unstable("simulate", sc, args.allow_unstable)) is not None:
+    solved = solve_timed(sc)  # once: for the network check and for the run
+    if (rc := _unstable("simulate", sc, args.allow_unstable, solved[0])) is not None:
         return rc
     _replacing("simulate", args.out, clear_outputs(args.out))
-    m = run_reference(sc, args.out, plot=args.plot)
+    m = run_reference(sc, args.out, plot=args.plot, solved=solved)
     if not m["complete"]:
         print(f"hanes simulate: stopped: {m['reason']}", file=sys.stderr)
         print(
@@ -190,10 +192,12 @@ def cmd_host(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from hanes_agents.nash import solve
     from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
 
     sc = _load(args)
-    if (rc := _unstable("run", sc, args.allow_unstable)) is not None:
+    strategy = solve(sc, eigenvalues=False)  # once: for the network check and the run's summary
+    if (rc := _unstable("run", sc, args.allow_unstable, strategy)) is not None:
         return rc
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     opts = RunOptions(
@@ -241,7 +245,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if opts.spawn != "none" or not opts.connect:
         _replacing("run", args.out, clear_outputs(args.out, opts.record))
     try:
-        m = Launcher(sc, opts).run()
+        m = Launcher(sc, opts, strategy).run()
     except RunFailed as err:  # before the run could start (e.g. no router at --connect)
         print(f"hanes run: {err}", file=sys.stderr)
         return EXIT_RUN_FAILED

@@ -201,17 +201,22 @@ def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: fl
     return NetworkStability(rightmost=lam, rho=rho, dt=dt, carriers=carriers, method=method)
 
 
-def scenario_network(scenario: Scenario, scan: bool = False) -> NetworkStability | None:
+def scenario_network(
+    scenario: Scenario, scan: bool = False, strategy: Strategy | None = None
+) -> NetworkStability | None:
     """The network loop of the scenario's strategy profile at its ``dt``, and held over the
     broadcast period (``trigger.period``, or ``trigger.miet`` for the event-triggered rules);
     ``scan``: also the longest stable broadcast period (what ``hanes validate`` prints).  None
-    with critic gains (they are learnt online: no fixed profile runs, so there is nothing to check)."""
+    with critic gains (they are learnt online: no fixed profile runs, so there is nothing to check).
+    ``strategy``: the scenario's profile when the caller has solved it already (else solved here)."""
     if scenario.game.gain_source != "solver":
         return None
     from hanes_agents.nash.game import game_of
     from hanes_agents.nash.solvers import solve
 
-    game, strategy = game_of(scenario), solve(scenario, eigenvalues=False)
+    game = game_of(scenario)
+    if strategy is None:
+        strategy = solve(scenario, eigenvalues=False)
     ns = network_stability(game, strategy, scenario.dt)
     tr = scenario.trigger
     if tr.rule == "periodic":
@@ -227,10 +232,10 @@ def scenario_network(scenario: Scenario, scan: bool = False) -> NetworkStability
     return replace(ns, hold=hold, hold_why=why, rho_hold=rho_hold, hold_limit=limit, hold_scan=scanned)
 
 
-def network_problem(scenario: Scenario) -> str | None:
+def network_problem(scenario: Scenario, strategy: Strategy | None = None) -> str | None:
     """Why the scenario's strategy profile cannot be run as it stands (its network loop is
     unstable, continuous or sampled at ``dt``), or None (stable, or critic gains)."""
-    ns = scenario_network(scenario)
+    ns = scenario_network(scenario, strategy=strategy)
     if ns is None:
         return None
     why = ns.problem([a.id for a in scenario.agents])

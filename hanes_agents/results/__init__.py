@@ -14,6 +14,7 @@ from hanes_agents.results.experiment import (
     nash_summary,
     partial_metrics,
     run_reference,
+    solve_timed,
     write_json,
     write_trajectory_npz,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "nash_summary",
     "partial_metrics",
     "run_reference",
+    "solve_timed",
     "write_json",
     "write_trajectory_npz",
 ]

@@ -292,12 +292,21 @@ def jsonable(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def run_reference(sc: Scenario, out_dir: Path, plot: bool = False) -> dict[str, Any]:
-    """Solve, simulate and write ``trajectory.npz``, ``metrics.json`` (and figures) into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def solve_timed(sc: Scenario) -> tuple[Strategy, float]:
+    """The scenario's strategy profile and the seconds it took: solved once, for the network
+    check before a run and for the run itself."""
     t0 = time.perf_counter()
     strategy = solve(sc)
-    solve_s = time.perf_counter() - t0
+    return strategy, time.perf_counter() - t0
+
+
+def run_reference(
+    sc: Scenario, out_dir: Path, plot: bool = False, solved: tuple[Strategy, float] | None = None
+) -> dict[str, Any]:
+    """Solve (unless ``solved``, from :func:`solve_timed`, is given), simulate and write
+    ``trajectory.npz``, ``metrics.json`` (and figures) into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    strategy, solve_s = solve_timed(sc) if solved is None else solved
     res = simulate(sc, strategy)
     nash = nash_summary(sc, strategy, solve_s)
     m = build_metrics(sc, res, nash) if res.stopped is None else partial_metrics(sc, res, nash)

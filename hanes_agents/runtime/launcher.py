@@ -28,7 +28,7 @@ import zenoh
 import zenoh.ext
 
 from hanes_agents.agent import fault_schedule, nonfinite_reason
-from hanes_agents.nash import solve
+from hanes_agents.nash import Strategy, solve
 from hanes_agents.results import (
     build_metrics,
     nash_summary,
@@ -130,8 +130,9 @@ class _ExternalRouter:
 
 
 class Launcher(Children):
-    def __init__(self, sc: Scenario, opts: RunOptions):
-        self.sc, self.opts = sc, opts
+    def __init__(self, sc: Scenario, opts: RunOptions, strategy: Strategy | None = None):
+        # strategy: the centrally solved profile for the summary, when the caller has it already
+        self.sc, self.opts, self.strategy = sc, opts, strategy
         self.run_id = opts.run_id or new_run_id()
         self.keys = RunKeys(self.run_id)
         self.results = {}
@@ -450,7 +451,9 @@ class Launcher(Children):
         done_to = {a.id: sc.steps - 1 if a.id in self.results else self.rows.upto.get(a.id, -1) for a in sc.agents}
         t0 = time.perf_counter()
         nash: dict[str, Any] = (
-            nash_summary(sc, solve(sc, eigenvalues=False), 0.0) if complete else {"solver": sc.game.solver}
+            nash_summary(sc, solve(sc, eigenvalues=False) if self.strategy is None else self.strategy, 0.0)
+            if complete
+            else {"solver": sc.game.solver}
         )
         agents_nash = {a: r["nash"] for a, r in self.results.items()}
         if agents_nash:

@@ -218,15 +218,16 @@ def simulate_one(scenario: str, overrides: list[str], out_dir: str, allow_unstab
     out = Path(out_dir)
     try:
         from hanes_agents.nash import network_problem
-        from hanes_agents.results import run_reference
+        from hanes_agents.results import run_reference, solve_timed
         from hanes_agents.scenario import load_scenario
 
         sc = load_scenario(Path(scenario), overrides)
-        if not allow_unstable and (why := network_problem(sc)) is not None:  # as `hanes simulate` refuses it
+        solved = solve_timed(sc)  # once: for the network check and for the run
+        if not allow_unstable and (why := network_problem(sc, solved[0])) is not None:  # as `hanes simulate` refuses it
             line = f"hanes: error: {sc.path}: {why} (--allow-unstable runs it anyway)"
             (out / "stderr.txt").write_text(line + "\n")
             return {"status": "failed", "returncode": 2, "elapsed_s": time.monotonic() - t0, "stderr_tail": [line]}
-        m = run_reference(sc, out)
+        m = run_reference(sc, out, solved=solved)
     except Exception:
         (out / "stderr.txt").write_text(traceback.format_exc())
         return {
