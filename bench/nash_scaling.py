@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hanes_agents.linear import local_error_matrix
+from hanes_agents.linear import random_spanning_graph
 from hanes_agents.nash import (
     GraphicalGame,
     NotConverged,
@@ -55,32 +55,8 @@ def ring(N: int) -> np.ndarray:
     return W
 
 
-def random_tree(N: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    W = np.zeros((N, N))
-    for i in range(1, N):
-        W[i, rng.integers(0, i)] = 1.0  # spanning tree rooted at the leader
-        if rng.random() < 0.5:
-            j = int(rng.integers(0, N - 1))
-            W[i, j + (j >= i)] = 1.0  # one extra in-edge, never a self loop
-    return W
-
-
 def make_game(W: np.ndarray) -> GraphicalGame:
-    N = W.shape[0]
-    leaders = np.zeros(N, dtype=bool)
-    leaders[0] = True
-    pinning = leaders.astype(float)
-    M = local_error_matrix(W, pinning, leaders)
-    return GraphicalGame(
-        A=A,
-        B=B,
-        M=M,
-        Q=np.broadcast_to(np.eye(2), (N, 2, 2)).copy(),
-        R=np.ones((N, 1, 1)),
-        R_cross=np.zeros((N, N, 1, 1)),
-        leaders=leaders,
-    )
+    return GraphicalGame.uniform(A, B, W)
 
 
 def best_of(fn, repeats: int) -> tuple[float, object]:
@@ -116,7 +92,7 @@ def run(max_n: int, repeats: int, budget: float) -> str:
         "-" * 100,
     ]
     summary = []
-    for gname, build in (("ring", ring), ("random", random_tree)):
+    for gname, build in (("ring", ring), ("random", random_spanning_graph)):
         td, tc, te, Ne = [], [], [], []
         exact_stop = None
         for N in Ns:

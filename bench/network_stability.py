@@ -22,29 +22,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hanes_agents.linear import zoh
+from hanes_agents.linear import random_spanning_graph, zoh
 from hanes_agents.nash import GraphicalGame, closed_loop, network_stability, solve_decoupled
 
 
 def random_game(N: int, seed: int = 0) -> GraphicalGame:
-    rng = np.random.default_rng(seed)
-    adj = np.zeros((N, N))
-    for i in range(1, N):
-        adj[i, rng.integers(0, i)] = 1.0
-        if rng.uniform() < 0.5:
-            j = int(rng.integers(0, N))
-            if j != i:
-                adj[i, j] = 1.0
-    M = np.diag(adj.sum(1)) - adj
-    M[0, 0] = 1.0
-    return GraphicalGame(
-        A=np.array([[0.0, 1.0], [-4.0, -4.0]]),
-        B=np.array([[0.0], [1.0]]),
-        M=M,
-        Q=np.tile(np.eye(2), (N, 1, 1)),
-        R=np.ones((N, 1, 1)),
-        R_cross=np.zeros((N, N, 1, 1)),
-        leaders=np.eye(N, dtype=bool)[0],
+    return GraphicalGame.uniform(
+        np.array([[0.0, 1.0], [-4.0, -4.0]]), np.array([[0.0], [1.0]]), random_spanning_graph(N, seed)
     )
 
 

@@ -133,24 +133,15 @@ def test_sampled_radius_matches_the_closed_form_on_a_chain():
 def test_cooperative_network_eigenvalues_are_those_of_a_minus_c_lambda_bk():
     """Identical (Q, R): eig(network) = union over lambda in eig(M) of eig(A - c lambda B K)."""
     rng = np.random.default_rng(4)
-    N, n = 6, 2
+    N = 6
     # weighted edges: M's eigenvalues are distinct, so both spectra are well conditioned
     adj = (rng.uniform(size=(N, N)) < 0.4) * rng.uniform(0.2, 1.0, size=(N, N))
     np.fill_diagonal(adj, 0)
     adj[np.arange(1, N), rng.integers(0, np.arange(1, N))] = rng.uniform(0.5, 1.5, N - 1)  # a tree from agent 0
-    adj[0] = 0
-    M = np.diag(adj.sum(1)) - adj
-    M[0, 0] = 1.0
     A, B = np.array([[0.0, 1.0], [-1.0, 0.2]]), np.array([[0.0], [1.0]])
-    game = GraphicalGame(
-        A=A,
-        B=B,
-        M=M,
-        Q=np.tile(np.eye(n), (N, 1, 1)),
-        R=np.ones((N, 1, 1)),
-        R_cross=np.zeros((N, N, 1, 1)),
-        leaders=np.eye(N, dtype=bool)[0],
-    )
+    game = GraphicalGame.uniform(A, B, adj)  # agent 0 pinned, its in-edges dropped
+    M = game.M
+    assert M[0, 0] == 1.0 and np.all(M[0, 1:] == 0)
     st = solve_cooperative(game)
     c, K = st.info["c"], st.K[0] / st.info["c"]
     assert c == pytest.approx(coupling_gain_bound(game))
@@ -170,17 +161,8 @@ def test_arpack_beyond_the_dense_limit_agrees_with_a_dense_solve():
         i, j = rng.integers(1, N), rng.integers(0, N)
         if i != j:
             adj[i, j] = rng.uniform(0.2, 1.0)
-    M = np.diag(adj.sum(1)) - adj
-    M[0, 0] = 1.0
-    game = GraphicalGame(
-        A=np.array([[0.0, 1.0], [-4.0, -4.0]]),
-        B=np.array([[0.0], [1.0]]),
-        M=M,
-        Q=np.tile(np.eye(2), (N, 1, 1)),
-        R=np.ones((N, 1, 1)),
-        R_cross=np.zeros((N, N, 1, 1)),
-        leaders=np.eye(N, dtype=bool)[0],
-    )
+    game = GraphicalGame.uniform(np.array([[0.0, 1.0], [-4.0, -4.0]]), np.array([[0.0], [1.0]]), adj)
+    M = game.M
     assert game.N * game.n > DENSE_MAX_DIM
     st = solve_decoupled(game, eigenvalues=False)
     ns = network_stability(game, st, 0.01)

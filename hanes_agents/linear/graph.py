@@ -46,3 +46,17 @@ def unreachable_from_reference(adjacency: np.ndarray, pinning: np.ndarray, leade
                 seen[i] = True
                 queue.append(int(i))
     return [i for i in range(N) if not seen[i]]
+
+
+def random_spanning_graph(N: int, seed: int = 0, extra: float = 0.5) -> np.ndarray:
+    """A seeded random digraph (N x N adjacency, unit weights) in which agent 0 reaches every
+    agent: each agent i >= 1 hears one of agents 0..i-1 (a random spanning tree rooted at 0)
+    and, with probability ``extra``, one more agent (never itself).  For benches and tests."""
+    rng = np.random.default_rng(seed)
+    W = np.zeros((N, N))
+    for i in range(1, N):
+        W[i, rng.integers(0, i)] = 1.0
+        if rng.random() < extra:
+            j = int(rng.integers(0, N - 1))
+            W[i, j + (j >= i)] = 1.0
+    return W

@@ -99,6 +99,33 @@ class GraphicalGame:
             if np.any(np.linalg.eigvalsh(0.5 * (self.R[i] + self.R[i].T)) <= 0):
                 raise ValueError(f"GraphicalGame: agent {i}: R_i must be positive definite")
 
+    @classmethod
+    def uniform(
+        cls,
+        A: np.ndarray,
+        B: np.ndarray,
+        adjacency: np.ndarray,
+        Q: np.ndarray | None = None,
+        R: np.ndarray | None = None,
+    ) -> GraphicalGame:
+        """N identical agents ``(A, B, Q, R)`` (defaults ``Q = I``, ``R = I``, no cross weights)
+        on ``adjacency``, agent 0 the leader pinned with weight 1: the game of a generated
+        graph, as the benches and tests build it."""
+        A, B = np.atleast_2d(np.asarray(A, dtype=float)), np.atleast_2d(np.asarray(B, dtype=float))
+        N, (n, m) = adjacency.shape[0], B.shape
+        Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
+        R = np.eye(m) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
+        leaders = np.eye(N, dtype=bool)[0]
+        return cls(
+            A=A,
+            B=B,
+            M=local_error_matrix(adjacency, leaders.astype(float), leaders),
+            Q=np.tile(Q, (N, 1, 1)),
+            R=np.tile(R, (N, 1, 1)),
+            R_cross=np.zeros((N, N, m, m)),
+            leaders=leaders,
+        )
+
     @property
     def N(self) -> int:
         return self.M.shape[0]
