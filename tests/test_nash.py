@@ -496,7 +496,15 @@ def test_compare_report_leader_follower():
 
     sc = load_scenario("scenarios/leader_follower.toml")
     res = compare(sc)
-    assert list(res["solvers"]) == ["decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash"]
+    assert list(res["solvers"]) == [
+        "decoupled",
+        "coupled",
+        "exact",
+        "fixed",
+        "cooperative",
+        "local_nash",
+        "neighbour_nash",
+    ]
     for entry in res["solvers"].values():
         assert entry["ok"], entry["error"]
         assert entry["wall_s"] >= 0 and len(entry["gaps"]) == 4 and len(entry["eigenvalues"]) == 4

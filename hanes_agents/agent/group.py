@@ -62,7 +62,8 @@ class Group:
         self.local = strategy.local or self.use_critic
         if not self.local and sc.game.type == "graphical" and G != N:
             raise ValueError(
-                "the exact solver is a centralised reference: its strategies need every agent's current error (use hanes simulate)"
+                f"game.solver = {strategy.solver!r} is a reference on other agents' current errors, which the "
+                "step messages do not carry (use hanes simulate)"
             )
         self.zero_sum = sc.game.type == "zero_sum"
         agents = [sc.agents[i] for i in hosted]

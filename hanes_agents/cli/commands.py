@@ -197,6 +197,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     strategy = solve(sc, eigenvalues=False)  # once: for the network check and the run's summary
+    central = not strategy.local and sc.game.type == "graphical" and sc.game.gain_source == "solver"
+    if central and args.agents_per_process < sc.N:
+        return fail(
+            "hanes",
+            f"{sc.path}: game.solver = {sc.game.solver!r} reads other agents' current errors, which the step "
+            "messages do not carry: it is a reference for hanes simulate and hanes nash "
+            f"(or host every agent in one process: --agents-per-process {sc.N})",
+        )
     if (rc := _unstable("run", sc, args.allow_unstable, strategy)) is not None:
         return rc
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])

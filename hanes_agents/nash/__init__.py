@@ -7,6 +7,7 @@ Graphical game (local errors, :class:`GraphicalGame`):
     ``fixed``      the paper's hand-set gains and their values
     ``cooperative`` the LQR gain with a coupling gain c (Zhang, Lewis & Das 2011): network-stable
     ``local_nash`` the Nash equilibrium among local-error strategies (best-response sweeps)
+    ``neighbour_nash`` ... among strategies on own and in-neighbours' errors (a reference)
 Zero-sum team game (:class:`TeamGame`):
     ``saddle``     the game Riccati equation with indefinite R
 
@@ -41,7 +42,8 @@ from hanes_agents.nash.game import (
 from hanes_agents.nash.gap import nash_gaps, profile_costs, side_gaps
 from hanes_agents.nash.held_loop import held_loop_matrix, held_loop_radius, longest_stable_period
 from hanes_agents.nash.iteration import Monitor
-from hanes_agents.nash.local_nash import local_costs, local_gaps, solve_local_nash
+from hanes_agents.nash.local_nash import local_costs, local_gaps, pattern_gaps, solve_local_nash
+from hanes_agents.nash.neighbour_nash import neighbour_blocks, solve_neighbour_nash
 from hanes_agents.nash.report import GAP_MAX_DIM, compare, format_table
 from hanes_agents.nash.riccati import (
     DEFAULT_TOL,
@@ -94,8 +96,10 @@ __all__ = [
     "lyap_batch",
     "nash_gaps",
     "nash_residuals",
+    "neighbour_blocks",
     "network_problem",
     "network_stability",
+    "pattern_gaps",
     "profile_costs",
     "scenario_network",
     "side_gaps",
@@ -106,6 +110,7 @@ __all__ = [
     "solve_exact",
     "solve_fixed",
     "solve_local_nash",
+    "solve_neighbour_nash",
     "solve_saddle",
     "team_game",
 ]

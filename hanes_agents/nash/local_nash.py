@@ -35,7 +35,7 @@ from hanes_agents.nash.iteration import Monitor, NotConverged
 from hanes_agents.nash.riccati import NoStabilisingSolution
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["local_costs", "local_gaps", "solve_local_nash"]
+__all__ = ["best_response_sweeps", "local_costs", "local_gaps", "pattern_gaps", "solve_local_nash"]
 
 _INNER_MAX = 500  # best-response steps per agent and sweep
 _ARMIJO = 1e-4
@@ -43,64 +43,67 @@ _FLAT = 1e-14  # a best response stops when its next step would gain less than t
 
 
 class _Costs:
-    """The stacked game's matrices, and agent i's cost and best-response step for local gains."""
+    """The stacked game's matrices, and agent i's cost and best-response step for gains on an
+    information pattern: agent i reads the errors of the agents in ``blocks[i]`` (itself
+    first), ``u_i = -F_i C_i e`` with ``C_i`` their selector; ``F`` is a list of (m, |blocks_i| n)."""
 
-    def __init__(self, game: GraphicalGame):
+    def __init__(self, game: GraphicalGame, blocks: list[list[int]] | None = None):
         self.g = game
         self.N, self.n, self.m = game.N, game.n, game.m
         self.Ab, self.Bb = game.global_system()
         self.Qbar = np.stack([game.cost_weights(i)[0] for i in range(game.N)])
         self.Ro = np.array(game.R_cross, dtype=float, copy=True)
         self.Ro[np.arange(game.N), np.arange(game.N)] = game.R
+        self.blocks = [[i] for i in range(game.N)] if blocks is None else blocks
+        n = self.n
+        self.cols = [np.concatenate([np.arange(j * n, (j + 1) * n) for j in b]) for b in self.blocks]
 
-    def blk(self, i: int) -> slice:
-        return slice(i * self.n, (i + 1) * self.n)
-
-    def acl(self, K: np.ndarray) -> np.ndarray:
+    def acl(self, F: list[np.ndarray]) -> np.ndarray:
         A = self.Ab.copy()
         for j in range(self.N):
-            A[:, self.blk(j)] -= self.Bb[j] @ K[j]
+            A[:, self.cols[j]] -= self.Bb[j] @ F[j]
         return A
 
-    def value(self, i: int, K: np.ndarray, Acl: np.ndarray) -> np.ndarray | None:
+    def value(self, i: int, F: list[np.ndarray], Acl: np.ndarray) -> np.ndarray | None:
         """P_i of the profile (None when Acl is not Hurwitz: the cost is infinite)."""
         if np.linalg.eigvals(Acl).real.max() >= 0:
             return None
         C = self.Qbar[i].copy()
         for j in range(self.N):
-            b = self.blk(j)
-            C[b, b] += K[j].T @ self.Ro[i, j] @ K[j]
+            c = self.cols[j]
+            C[np.ix_(c, c)] += F[j].T @ self.Ro[i, j] @ F[j]
         P = sla.solve_continuous_lyapunov(Acl.T, -C)
         return 0.5 * (P + P.T)
 
-    def cost(self, i: int, K: np.ndarray) -> float:
-        P = self.value(i, K, self.acl(K))
+    def cost(self, i: int, F: list[np.ndarray]) -> float:
+        P = self.value(i, F, self.acl(F))
         return float("inf") if P is None else float(np.trace(P))
 
-    def gradient(self, i: int, K: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
-        """(J_i, dJ_i/dK_i, the Anderson-Moore step) at K, or None when K is not stabilising."""
-        b = self.blk(i)
-        Acl = self.acl(K)
-        P = self.value(i, K, Acl)
+    def gradient(self, i: int, F: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """(J_i, dJ_i/dF_i, the Anderson-Moore step) at F, or None when F is not stabilising."""
+        c = self.cols[i]
+        Acl = self.acl(F)
+        P = self.value(i, F, Acl)
         if P is None:
             return None
         L = sla.solve_continuous_lyapunov(Acl, -np.eye(Acl.shape[0]))
-        Lii = 0.5 * (L[b, b] + L[b, b].T)
-        BPL = self.Bb[i].T @ P @ L[:, b]
-        G = 2.0 * (self.Ro[i, i] @ K[i] @ Lii - BPL)
-        am = np.linalg.solve(self.Ro[i, i], BPL) @ np.linalg.inv(Lii) - K[i]
+        Lcc = L[np.ix_(c, c)]
+        Lcc = 0.5 * (Lcc + Lcc.T)
+        BPL = self.Bb[i].T @ P @ L[:, c]
+        G = 2.0 * (self.Ro[i, i] @ F[i] @ Lcc - BPL)
+        am = np.linalg.solve(self.Ro[i, i], BPL) @ np.linalg.inv(Lcc) - F[i]
         return float(np.trace(P)), G, am
 
-    def best_response(self, i: int, K: np.ndarray, tol: float) -> tuple[np.ndarray, float, int]:
-        """Agent i's best local gain against the others in K: (K_i, its cost, steps).
+    def best_response(self, i: int, K: list[np.ndarray], tol: float) -> tuple[np.ndarray, float, int]:
+        """Agent i's best gain on its pattern against the others in K: (K_i, its cost, steps).
 
         Newton steps on dJ_i/dK_i = 0 (Hessian by central differences of the analytic
         gradient), the Anderson-Moore step where Newton's is no descent direction, and a
         backtracking (Armijo) line search that keeps the loop Hurwitz."""
-        K = K.copy()
+        K = list(K)
         got = self.gradient(i, K)
         if got is None:
-            raise NoStabilisingSolution(f"local_nash: the profile is not stabilising at agent {i}'s best response")
+            raise NoStabilisingSolution(f"best response: the profile is not stabilising at agent {i}'s best response")
         J, G, am = got
         shape = K[i].shape
         for step in range(1, _INNER_MAX + 1):
@@ -109,7 +112,7 @@ class _Costs:
             for q in range(G.size):
                 E = np.zeros(G.size)
                 E[q] = h
-                Kp, Km = K.copy(), K.copy()
+                Kp, Km = list(K), list(K)
                 Kp[i] = K[i] + E.reshape(shape)
                 Km[i] = K[i] - E.reshape(shape)
                 gp, gm = self.gradient(i, Kp), self.gradient(i, Km)
@@ -130,7 +133,7 @@ class _Costs:
                 return K[i], J, step
             alpha = 1.0
             while True:
-                Kt = K.copy()
+                Kt = list(K)
                 Kt[i] = K[i] + alpha * dK
                 nxt = self.gradient(i, Kt)
                 if nxt is not None and nxt[0] <= J + _ARMIJO * alpha * slope:
@@ -141,10 +144,39 @@ class _Costs:
             K = Kt
             J, G, am = nxt
         raise NotConverged(
-            f"local_nash: agent {i}'s best response did not converge in {_INNER_MAX} Newton steps",
+            f"agent {i}'s best response did not converge in {_INNER_MAX} Newton steps",
             iterations=_INNER_MAX,
             last_update=float(np.linalg.norm(dK)),
         )
+
+
+def best_response_sweeps(
+    game: GraphicalGame,
+    blocks: list[list[int]] | None,
+    F: list[np.ndarray],
+    name: str,
+    *,
+    tol: float = 1e-12,
+    max_iter: int = 200,
+) -> tuple[list[np.ndarray], _Costs, int, int, Monitor]:
+    """Gauss-Seidel best-response sweeps on the information pattern ``blocks`` (None: every
+    agent its own error) from the gains ``F``, until no agent's best response gains more than
+    ``tol`` (relative to its cost) in a sweep: ``(F, costs, sweeps, best-response steps, monitor)``."""
+    c = _Costs(game, blocks)
+    F = [np.array(f, dtype=float) for f in F]
+    monitor = Monitor(f"{name} best-response sweeps", tol, hint="the best-response dynamics may cycle here")
+    steps = 0
+    for sweep in range(1, max_iter + 1):
+        delta = 0.0
+        for i in range(game.N):
+            J0 = c.cost(i, F)
+            Fi, J, k = c.best_response(i, F, 1e-9)
+            steps += k
+            delta = max(delta, (J0 - J) / abs(J0) if J0 else 0.0)
+            F[i] = Fi
+        if monitor.record(sweep, delta):
+            return F, c, sweep, steps, monitor
+    raise monitor.not_converged(max_iter)
 
 
 def solve_local_nash(
@@ -155,30 +187,18 @@ def solve_local_nash(
     be flat in some directions of its gain: the gains are then determined less precisely
     than the costs, which is why the test is on what the agents gain.)"""
     t0 = time.perf_counter()
-    c = _Costs(game)
     start = solve_decoupled(game, eigenvalues=False)
-    K = np.array(start.K, dtype=float)
-    monitor = Monitor("local_nash best-response sweeps", tol, hint="the best-response dynamics may cycle here")
-    steps = 0
-    for sweep in range(1, max_iter + 1):
-        delta = 0.0
-        for i in range(game.N):
-            J0 = c.cost(i, K)
-            Ki, J, k = c.best_response(i, K, 1e-9)
-            steps += k
-            delta = max(delta, (J0 - J) / abs(J0) if J0 else 0.0)
-            K[i] = Ki
-        if monitor.record(sweep, delta):
-            break
-    else:
-        raise monitor.not_converged(max_iter)
-    Acl = c.acl(K)
-    P_full = [c.value(i, K, Acl) for i in range(game.N)]
-    P = np.stack([Pf[c.blk(i), c.blk(i)] for i, Pf in enumerate(P_full) if Pf is not None])
+    F, c, sweeps, steps, monitor = best_response_sweeps(
+        game, None, list(start.K), "local_nash", tol=tol, max_iter=max_iter
+    )
+    K = np.stack(F)
+    Acl = c.acl(F)
+    P_full = [c.value(i, F, Acl) for i in range(game.N)]
+    P = np.stack([Pf[c.cols[i]][:, c.cols[i]] for i, Pf in enumerate(P_full) if Pf is not None])
     ev = closed_loop_eigenvalues(game, K, local=True, compute=eigenvalues)
     # the residual of a best-response equilibrium: what the agents could still gain (local gaps);
     # the gradient is no measure where an agent's cost is flat in a direction of its gain
-    gaps = local_gaps(game, K)
+    gaps = pattern_gaps(game, None, F)
     residual = max(g["rel"] for g in gaps if g["rel"] is not None)
     return Strategy(
         solver="local_nash",
@@ -186,7 +206,7 @@ def solve_local_nash(
         K=K,
         P=P,
         residual=residual,
-        iterations=sweep,
+        iterations=sweeps,
         eigenvalues=ev,
         wall_s=time.perf_counter() - t0,
         info={
@@ -201,21 +221,27 @@ def solve_local_nash(
 def local_costs(game: GraphicalGame, K: np.ndarray) -> np.ndarray:
     """Every agent's cost ``J_i = tr P_i`` (e0 ~ N(0, I)) under local gains K (inf if unstable)."""
     c = _Costs(game)
-    return np.array([c.cost(i, np.asarray(K, dtype=float)) for i in range(game.N)])
+    F = list(np.asarray(K, dtype=float))
+    return np.array([c.cost(i, F) for i in range(game.N)])
 
 
-def local_gaps(game: GraphicalGame, K: np.ndarray) -> list[dict[str, Any]]:
-    """Per agent: what it gains by changing its own local gain only (others fixed), in
-    ``J_i = E tr`` units: ``abs = J_i(K) - J_i(best response)``, ``rel = abs / J_i(K)``."""
-    c = _Costs(game)
-    K = np.asarray(K, dtype=float)
+def pattern_gaps(game: GraphicalGame, blocks: list[list[int]] | None, F: list[np.ndarray]) -> list[dict[str, Any]]:
+    """Per agent: what it gains by changing its own gain on the pattern ``blocks`` only
+    (others fixed), in ``J_i = E tr`` units: ``abs = J_i(F) - J_i(best response)``, ``rel = abs / J_i(F)``."""
+    c = _Costs(game, blocks)
+    F = [np.asarray(f, dtype=float) for f in F]
     out: list[dict[str, Any]] = []
     for i in range(game.N):
-        J = c.cost(i, K)
+        J = c.cost(i, F)
         if not np.isfinite(J):
             out.append({"agent": i, "cost": None, "best_response_cost": None, "abs": None, "rel": None})
             continue
-        _, J_br, _ = c.best_response(i, K, 1e-9)
+        _, J_br, _ = c.best_response(i, F, 1e-9)
         gap = J - J_br
         out.append({"agent": i, "cost": J, "best_response_cost": J_br, "abs": gap, "rel": gap / abs(J) if J else 0.0})
     return out
+
+
+def local_gaps(game: GraphicalGame, K: np.ndarray) -> list[dict[str, Any]]:
+    """Per agent: what it gains by changing its own local gain K_i only (others fixed)."""
+    return pattern_gaps(game, None, list(np.asarray(K, dtype=float)))

@@ -100,6 +100,8 @@ def compare(scenario: Scenario) -> dict[str, Any]:
             entry["gaps"] = nash_gaps(scenario, st, z0)
             if st.local and isinstance(game, GraphicalGame):  # the same E tr units as trace / trace_rel
                 entry["local_gaps"] = st.info.get("local_gaps") or local_gaps(game, st.K)
+            elif "class_gaps" in st.info:  # a wider class than local errors: the gap within it
+                entry["class_gaps"] = st.info["class_gaps"]
             if scenario.game.type == "zero_sum":
                 entry["side_gaps"] = side_gaps(scenario, st, z0)
             entry["gap_s"] = time.perf_counter() - t0
@@ -153,10 +155,17 @@ def _gap_cell(g: dict | None) -> str:
 def _gap_pair(entry: dict, i: int) -> str:
     if not entry["ok"] or not entry.get("gaps"):
         return "-"
-    full = entry["gaps"][i]["trace_rel"]
-    loc = entry["local_gaps"][i]["rel"] if entry.get("local_gaps") else None
-    f = "n/a" if full is None else f"{full:.1e}"
-    return f"{'global' if not entry['local'] else ('n/a' if loc is None else f'{loc:.1e}')} | {f}"
+    full = _rel(entry["gaps"][i]["trace_rel"])
+    if entry.get("class_gaps"):  # own gains on own and neighbours' errors
+        return f"{_rel(entry['class_gaps'][i]['rel'])} | {full}"
+    if not entry["local"]:
+        return f"global | {full}"
+    return f"{_rel(entry['local_gaps'][i]['rel'] if entry.get('local_gaps') else None)} | {full}"
+
+
+def _rel(x: float | None) -> str:
+    """A relative gap; below 1e-12 in size it is rounding (a gap is >= 0 in exact arithmetic)."""
+    return "n/a" if x is None else ("~0" if abs(x) < 1e-12 else f"{x:.1e}")
 
 
 def _widths(result: dict) -> str:
@@ -165,20 +174,41 @@ def _widths(result: dict) -> str:
     return str(result["m"]) if len(set(own)) <= 1 else f"{result['m']} (m_i = {', '.join(map(str, own))}: padded)"
 
 
-def format_table(result: dict[str, Any]) -> str:
-    """The comparison as a terminal table: one column per solver."""
+_W0, _W = 14, 18  # label and solver column widths
+
+
+def format_table(result: dict[str, Any], width: int = 122) -> str:
+    """The comparison as a terminal table: one column per solver, in panels of as many
+    solvers as fit in ``width`` columns (seven solvers: two panels of 4 and 3)."""
     names = list(result["solvers"])
     S = result["solvers"]
-    n = result["n"]
-    w0, w = 14, 18  # six solvers in 122 columns
     lines = [
         (
             f"{result['scenario']}: {result['game']} game, N = {result['N']}, n = {result['n']}, m = {_widths(result)} "
             f"(scenario solver: {result['default_solver']})"
         ),
         f"initial {'error e0' if result['game'] == 'graphical' else 'state z0'} = {_vec(np.array(result['initial']), 8)}",
-        "",
     ]
+    fit = max(1, (width - _W0) // _W)
+    panels = -(-len(names) // fit)
+    size = -(-len(names) // panels)  # balanced: 7 in two panels of 4 and 3
+    for p in range(panels):
+        lines.append("")
+        lines.extend(_panel(result, names[p * size : (p + 1) * size]))
+    for s in names:
+        if not S[s]["ok"]:
+            lines.append(f"{s}: {S[s]['error']}")
+        elif S[s]["network"]["problem"]:
+            lines.append(f"{s}: {S[s]['network']['problem']}")
+    return "\n".join(lines)
+
+
+def _panel(result: dict[str, Any], names: list[str]) -> list[str]:
+    """The table's rows for the solvers ``names``."""
+    S = result["solvers"]
+    n = result["n"]
+    w0, w = _W0, _W
+    lines: list[str] = []
 
     def row(label: str, cells: list[str]) -> None:
         lines.append(
@@ -221,14 +251,13 @@ def format_table(result: dict[str, Any]) -> str:
                 lines.append(
                     "Nash gap, relative, expected over e0 ~ N(0, I): local (own K_i only, others fixed) | full information"
                 )
+                if any(S[s].get("class_gaps") for s in names if S[s]["ok"]):
+                    lines.append(
+                        "  (neighbour_nash's left figure: own gains on own and in-neighbours' errors; ~0: below 1e-12)"
+                    )
                 for i, aid in enumerate(result["agents"]):
                     row(f"  {aid}", [_gap_pair(S[s], i) for s in names])
             reasons = [(s, g["agent"], g["reason"]) for s in ok for g in (S[s].get("gaps") or []) if g["reason"]]
             for s, i, why in reasons:
                 lines.append(f"  note: {s}, agent {result['agents'][i]}: {why}")
-    for s in names:
-        if not S[s]["ok"]:
-            lines.append(f"{s}: {S[s]['error']}")
-        elif S[s]["network"]["problem"]:
-            lines.append(f"{s}: {S[s]['network']['problem']}")
-    return "\n".join(lines)
+    return lines

@@ -9,12 +9,13 @@ from hanes_agents.nash.exact import solve_exact
 from hanes_agents.nash.fixed import solve_fixed
 from hanes_agents.nash.game import graphical_game, team_game
 from hanes_agents.nash.local_nash import solve_local_nash
+from hanes_agents.nash.neighbour_nash import solve_neighbour_nash
 from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.scenario import Scenario
 
 SOLVERS_BY_GAME = {
-    "graphical": ("decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash"),
+    "graphical": ("decoupled", "coupled", "exact", "fixed", "cooperative", "local_nash", "neighbour_nash"),
     "zero_sum": ("saddle",),
 }
 
@@ -47,6 +48,8 @@ def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | 
         return solve_exact(game, eigenvalues=eigenvalues)
     if solver == "local_nash":
         return solve_local_nash(game, eigenvalues=eigenvalues)
+    if solver == "neighbour_nash":
+        return solve_neighbour_nash(game, eigenvalues=eigenvalues)
     if solver == "cooperative":
         return solve_cooperative(game, c=g.cooperative.c, eigenvalues=eigenvalues)
     return solve_fixed(

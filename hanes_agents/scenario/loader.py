@@ -310,7 +310,7 @@ def _game(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -> Game:
         raise t.error(
             "solver",
             "'saddle' solves the zero_sum game only; the graphical game takes "
-            "'decoupled', 'coupled', 'exact', 'fixed', 'cooperative' or 'local_nash'",
+            "'decoupled', 'coupled', 'exact', 'fixed', 'cooperative', 'local_nash' or 'neighbour_nash'",
         )
     gain_source = t.get_str("gain_source", "solver", GAIN_SOURCES)
     if gain_source == "critic" and gtype != "graphical":

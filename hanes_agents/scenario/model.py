@@ -18,7 +18,7 @@ from hanes_bus.faults import FaultModel
 
 ROLES = ("leader", "follower", "pursuer", "evader")
 GAME_TYPES = ("graphical", "zero_sum")
-SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed", "cooperative", "local_nash")
+SOLVERS = ("decoupled", "coupled", "exact", "saddle", "fixed", "cooperative", "local_nash", "neighbour_nash")
 GAIN_SOURCES = ("solver", "critic")
 REFERENCE_KINDS = ("constant", "sinusoid", "damped_cosine", "generator")
 PRIORITIES = ("jump", "flow")
