@@ -88,7 +88,8 @@ class LinkBlocks:
 def number_jumps(
     jumps: list[dict[str, Any]], switches: list[dict[str, Any]], order: dict[str, int]
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Hybrid time j: state jumps and mode switches counted together, j = 1, 2, ...
+    """Hybrid time j: the state jumps numbered j = 1, 2, ... (a mode switch changes the
+    communication mode, not x: it is no jump, and carries the j in force when it happens).
 
     Order: step, then mode switches (phase 0) before state jumps (phase 1), then agent index.
     """
@@ -96,8 +97,11 @@ def number_jumps(
     tagged += [(sw["step"], 0, order[sw["agent"]], n, sw) for n, sw in enumerate(switches)]
     out_j: list[dict[str, Any]] = []
     out_s: list[dict[str, Any]] = []
-    for q, (*_, rec) in enumerate(sorted(tagged, key=lambda r: r[:4])):
-        (out_s if rec.get("kind") == "mode" else out_j).append({**rec, "j": q + 1})
+    for *_, rec in sorted(tagged, key=lambda r: r[:4]):
+        if rec.get("kind") == "mode":
+            out_s.append({**rec, "j": len(out_j)})
+        else:
+            out_j.append({**rec, "j": len(out_j) + 1})
     return out_j, out_s
 
 

@@ -34,8 +34,8 @@ def test_recorded_run_holds_every_sample(tmp_path):
             steps, values = rec.scalars(f"/agents/{a}/{name}")
             assert np.array_equal(steps, np.arange(K))  # steps x agents samples, in order
             assert np.array_equal(values, arr)  # bit for bit
-    events = rec.texts("/events")
-    assert [s for s, _ in events] == [250] and "agent=2" in events[0][1]
+    events = rec.events("/agents/2/events")
+    assert [(e["step"], e["kind"]) for e in events] == [(250, "jump")] and events[0]["data"]["agent"] == "2"
     # every dropped message is on its link's timeline: the cumulative count ends at the agent's own tally
     from hanes_agents.recording import link_path
     from hanes_agents.scenario import load_scenario
@@ -45,7 +45,7 @@ def test_recorded_run_holds_every_sample(tmp_path):
     assert dropped[-1, 0] == m["agents"]["1"]["links"]["1->0"]["dropped"] > 0
     assert np.all(np.diff(dropped[:, 0]) == 1) and np.all(np.diff(steps) > 0)
     nodes, edges = rec.graph("/comm")
-    assert len(nodes) == 4 and len(edges) == 8  # the paper's A_topo has 8 directed links
+    assert len(nodes) == 4 and len(edges) == 5  # the paper's A_topo has 8 directed links, 3 of them into the leader
     assert wait_no_hosts() == []
 
     # the report recomputes the run's metrics from the recording alone
@@ -220,6 +220,8 @@ def test_serve_web_viewer_on_loopback_only(tmp_path):
             "--out",
             str(out),
             "--serve",
+            "--linger",
+            "1",
             "--quiet",
             "--set",
             "t_final=10",
@@ -246,6 +248,7 @@ def test_serve_web_viewer_on_loopback_only(tmp_path):
     finally:
         _reap(p)
     assert p.returncode == 0, err
+    assert "still serving http://127.0.0.1:" in err and "for 1 s" in err  # after the run, for --linger
     assert read_rrd(out / "run.rrd").has_footer  # the file sink is not disturbed by the viewer sink
     assert (
         subprocess.run(["pgrep", "-f", f"rerun --bind 127.0.0.1 --port {grpc_port}"], capture_output=True).returncode

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import signal
 import subprocess
 import sys
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun.blueprint as rrb
 
 from hanes_agents.recording import (
     RunRecording,
@@ -83,7 +83,8 @@ def _verify(path: Path) -> subprocess.CompletedProcess:
 
 def test_entities_and_ids(run):
     _path, _, rec = run
-    expected = {f"/agents/{a}/{leaf}" for a in IDS for leaf in ("x", "u", "e", "V")} | {"/events", "/comm"}
+    expected = {f"/agents/{a}/{leaf}" for a in IDS for leaf in ("x", "u", "e", "V")} | {"/comm"}
+    expected |= {"/agents/1/events", "/agents/p3/events"}  # the two agents that jump
     assert expected <= set(rec.entities())
     assert rec.application_id == "hanes"
     assert rec.recording_id == "run-under-test"
@@ -115,16 +116,18 @@ def test_timelines_and_same_time_jump_samples(run):
 
 def test_jump_events(run):
     _, d, rec = run
-    texts = rec.texts("/events")
-    assert [s for s, _ in texts] == list(JUMP_STEPS)
-    for (step, text), jump in zip(texts, d["jumps"], strict=True):
-        payload = json.loads(text.split(" | ", 1)[1])
-        assert payload["step"] == step == jump["step"]
+    events = rec.events("/agents/1/events") + rec.events("/agents/p3/events")
+    assert [e["step"] for e in events] == list(JUMP_STEPS)
+    for e, jump in zip(events, d["jumps"], strict=True):
+        assert e["kind"] == "jump" and e["level"] == "INFO" and "{" not in e["text"]  # a line to read, not JSON
+        payload = e["data"]  # the fields, as a component beside the line
+        assert payload["step"] == e["step"] == jump["step"]
         assert payload["agent"] == jump["agent"] and payload["j"] == jump["j"]
         assert payload["reason"] == jump["reason"]
         assert np.array_equal(payload["x_before"], jump["x_before"])
         assert np.array_equal(payload["x_after"], jump["x_after"])
-    assert np.array_equal(rec.index("/events", "jump", component="TextLog:text"), [1, 2])
+    assert np.array_equal(rec.index("/agents/1/events", "jump", component="TextLog:text"), [1])
+    assert np.array_equal(rec.index("/agents/p3/events", "jump", component="TextLog:text"), [2])
 
 
 def test_comm_graph(run):
@@ -137,7 +140,7 @@ def test_comm_graph(run):
 
 def test_blueprint_and_footer(run):
     path, _, rec = run
-    assert rec.has_blueprint()
+    assert not rec.has_blueprint()  # write_trajectory gives none: the recorder's is tested on real runs
     assert rec.has_footer
     res = _verify(path)
     assert res.returncode == 0, res.stderr[-1500:]
@@ -148,11 +151,13 @@ def test_run_recording_api(tmp_path):
     steps = np.arange(10)
     sim = steps * 0.5
     wall = 1.7e9 + steps * 0.25
-    with RunRecording(path, application_id="hanes-test", agent_ids=["a"]) as rec:
+    bp = rrb.Blueprint(rrb.TimeSeriesView(name="s", origin="/s"))
+    with RunRecording(path, application_id="hanes-test", blueprint=bp, name="api run", properties={"seed": 3}) as rec:
         rec.scalars("/s", steps, sim, np.zeros(10), np.arange(10.0), wall_time_s=wall)
         # out of order on purpose: the reader sorts by step
         rec.scalars("/m", steps[::-1], sim[::-1], np.zeros(10), np.c_[steps[::-1], -steps[::-1]])
-        rec.text_events("/log", [2, 7], [1.0, 3.5], [0, 1], ["a", "b"], level=["INFO", "WARN"])
+        rec.events("/log", [2, 7], [1.0, 3.5], [0, 1], ["a", "b"], ["INFO", "WARN"], kind="k", data=['{"v": 1}', "{}"])
+        rec.document("/doc", "# title", data='{"x": 2}')
         rec.flush()
     with pytest.raises(RuntimeError):
         rec.scalars("/s", steps, sim, np.zeros(10), np.arange(10.0))
@@ -164,6 +169,13 @@ def test_run_recording_api(tmp_path):
     s, v = r.scalars("/m")
     assert np.array_equal(s, steps) and np.array_equal(v, np.c_[steps, -steps].astype(float))
     assert r.texts("/log") == [(2, "a"), (7, "b")]
+    ev = r.events("/log")
+    assert [(e["step"], e["level"], e["kind"], e["data"]) for e in ev] == [
+        (2, "INFO", "k", {"v": 1}),
+        (7, "WARN", "k", {}),
+    ]
+    assert r.static("/doc", "TextDocument:text") == "# title" and r.static("/doc", "data") == '{"x": 2}'
+    assert r.properties() == {"name": "api run", "seed": 3}
 
 
 CHILD = textwrap.dedent(
@@ -172,7 +184,7 @@ CHILD = textwrap.dedent(
     import numpy as np
     sys.path.insert(0, {repo!r})
     from hanes_agents.recording import RunRecording
-    rec = RunRecording(sys.argv[1], recording_id="killed", agent_ids=["1"])
+    rec = RunRecording(sys.argv[1], recording_id="killed")
     B = 1000
     def batch(b):
         s = np.arange(b * B, (b + 1) * B)
@@ -214,7 +226,7 @@ def test_killed_writer_is_readable_or_repairable(tmp_path):
         np.testing.assert_array_equal(steps[:n_flushed], np.arange(n_flushed))
         s = steps.astype(float)
         assert np.array_equal(vals, np.c_[s, 2.0 * s, 0.5 * s])
-        assert rec.recording_id == "killed" and rec.has_blueprint()
+        assert rec.recording_id == "killed"
 
     as_is = read_rrd(path)  # 0.41 streams footer-less files
     assert not as_is.has_footer

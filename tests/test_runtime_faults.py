@@ -15,6 +15,7 @@ import pytest
 from runtime_helpers import hanes, max_diff, wait_no_hosts
 
 from hanes_agents.recording import link_path, read_rrd
+from hanes_agents.recording.layout import LINK_STATES
 from hanes_agents.scenario import load_scenario
 
 LF = Path("scenarios/leader_follower.toml")
@@ -35,17 +36,10 @@ def _switches(m, agent):
     return [(s["step"], s["mode_after"], s["lost"], s["rejoined"]) for s in m["mode_switches"] if s["agent"] == agent]
 
 
-def test_partition_splits_the_graph_and_heals(tmp_path):
-    # stall 30 s: equality is the point, and a loaded machine must not turn a slow barrier into a loss
-    sets = ["--set", "emergency.stall=30", "--set", "game.solver=coupled"]  # the figures below are coupled's
-    sim = hanes("simulate", PARTITION, "--out", str(tmp_path / "sim"), *sets)
-    assert sim.returncode == 0, sim.stderr
-    run = hanes("run", PARTITION, "--out", str(tmp_path / "run"), "--quiet", *sets)
-    assert run.returncode == 0, run.stderr
+def test_partition_splits_the_graph_and_heals(partition_run):
+    tmp_path, ms, mr = partition_run  # conftest.py: simulated and run once for the session
     # the same seeded faults and the same emergency logic: lockstep equals the simulator
     assert max_diff(tmp_path / "sim", tmp_path / "run") == 0.0
-    ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
-    mr = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {
         k: ms["messages"][k] for k in ("sent", "delivered", "dropped")
     }
@@ -78,18 +72,24 @@ def test_partition_splits_the_graph_and_heals(tmp_path):
     s3, m3 = rec.scalars("/agents/3/mode")
     assert np.array_equal(s3, np.arange(sc.steps))
     assert set(np.flatnonzero(m3[:, 0] == 1)) == set(range(start + silence + 1, _switches(mr, "3")[1][0]))
-    assert len(rec.graph("/comm", step=0)[1]) == 8 and len(rec.graph("/comm", step=600)[1]) == 4
-    texts = [t for _, t in rec.texts("/events")]
-    assert sum(t.startswith("fault what=outage") for t in texts) == 2 and sum(t.startswith("mode ") for t in texts) == 4
+    # the five links messages flow on (none into the leader); in the partition 2 -> 3 and 2 -> 4 are cut
+    assert len(rec.graph("/comm", step=0)[1]) == 5 and len(rec.graph("/comm", step=600)[1]) == 3
+    events = [e for p in rec.event_entities() for e in rec.events(p)]
+    assert sum(e["kind"] == "outage" for e in events) == 2 and sum(e["kind"] == "mode" for e in events) == 4
     assert rec.blueprint_views() == [
-        "Communication graph",
-        "Controls u",
-        "Errors e",
+        "Communication graph (red: emergency mode)",
+        "Controls u_i (held over each step)",
         "Events",
-        "Link states (0 up, 1 lossy, 2 down)",
-        "Modes (1 = emergency)",
-        "States x",
-        "Value functions V",
+        f"Link states ({LINK_STATES})",
+        "Messages",
+        "Messages dropped per link (count)",
+        "Modes (0 normal, 1 emergency)",
+        "Nash",
+        "Recorder",
+        "Scenario",
+        "States x_i (dashed: reference x_0; grey: jump threshold)",
+        "True local error |e_i| (grey: tolerance)",
+        "Value functions V_i",
     ]
     rep = json.loads(hanes("report", str(tmp_path / "run" / "run.rrd"), "--json").stdout)
     assert rep["mode_switch_count"] == 4 and rep["t_conv"] == mr["t_conv"]
@@ -112,7 +112,7 @@ def test_crash_of_an_agent_sends_its_neighbour_into_emergency(tmp_path):
     assert np.isfinite(z["x"][:, :3]).all() and np.abs(z["x"][-1, :3]).max() < 1.0  # the others go on, stable
     assert m["e_final"] is not None and np.isfinite(m["e_final"])
     rec = read_rrd(tmp_path / "run" / "run.rrd")
-    assert any(t.startswith("fault what=crash") for _, t in rec.texts("/events"))
+    assert any(e["data"]["what"] == "crash" for e in rec.events("/faults"))
     assert wait_no_hosts() == []
 
 

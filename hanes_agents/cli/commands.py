@@ -222,6 +222,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority,
         record=None if args.no_record else (args.record or args.out / "run.rrd"),
         serve=args.serve,
+        linger=args.linger,
         connect=args.router_connect or [],
         run_id=args.run_id,
         spawn=args.spawn,
@@ -252,11 +253,23 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if opts.spawn != "none" or not opts.connect:
         _replacing("run", args.out, clear_outputs(args.out, opts.record))
+    launcher = Launcher(sc, opts, strategy)
     try:
-        m = Launcher(sc, opts, strategy).run()
+        m = launcher.run()
     except RunFailed as err:  # before the run could start (e.g. no router at --connect)
         print(f"hanes run: {err}", file=sys.stderr)
         return EXIT_RUN_FAILED
+    try:
+        return _run_verdict(args, sc, opts, m)
+    finally:
+        if opts.serve:
+            launcher.linger()  # the results are written and said; the viewer may stay up
+
+
+def _run_verdict(args: argparse.Namespace, sc, opts, m: dict) -> int:
+    """What ``hanes run`` says about a run that ran: exit 0, or EXIT_RUN_FAILED with what was kept."""
+    from hanes_agents.runtime import EXIT_RUN_FAILED
+
     if not m["complete"]:
         last = m["complete_to_step"]
         kept = f"steps 0..{last} of every agent" if last >= 0 else "no step of every agent"
@@ -327,19 +340,27 @@ def cmd_record(args: argparse.Namespace) -> int:
             scenario_text=args.scenario.read_text(),
             overrides=overrides,
             viewer_url=viewer.grpc_url if viewer else None,
+            mode=args.mode,
             zenoh_config=args.zenoh_config,
             auth_file=args.auth_file,
         )
         out = asyncio.run(recorder.run(timeout=args.timeout))
         print(f"hanes record: {out['samples']} samples, {out['jumps']} jumps -> {args.out}", file=sys.stderr)
         if viewer is not None and args.linger != 0:
+            import signal
+
+            def stop(*_: object) -> None:
+                raise KeyboardInterrupt  # SIGTERM (the launcher's Ctrl-C): stop the viewer, then exit
+
+            signal.signal(signal.SIGTERM, stop)
+            Path(str(args.out) + ".serving").write_text((viewer.web_url or viewer.grpc_url) + "\n")  # the file is done
             print(
                 f"hanes record: still serving {viewer.web_url or viewer.grpc_url}; Ctrl-C to stop",
                 file=sys.stderr,
                 flush=True,
             )
             viewer.proc.wait(timeout=None if args.linger < 0 else args.linger)
-    except subprocess.TimeoutExpired:
+    except (subprocess.TimeoutExpired, KeyboardInterrupt):
         pass
     finally:
         if viewer is not None:

@@ -222,7 +222,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--serve",
         action="store_true",
-        help="serve the Rerun web viewer on 127.0.0.1 while the run lasts and print its address",
+        help="serve the Rerun web viewer on 127.0.0.1 during the run and print its address",
+    )
+    p.add_argument(
+        "--linger",
+        type=argtypes.linger,
+        default=-1,
+        metavar="S",
+        help="with --serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)",
     )
     p.add_argument(
         "--connect",
@@ -294,6 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=3600.0,
         metavar="S",
         help="stop after S seconds at the latest",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime", "unknown"),
+        default="unknown",
+        help="the run's stepping mode, for the recording's properties (hanes run passes it)",
     )
     _zenoh_config_arg(p)
     _auth_file_arg(p)

@@ -5,11 +5,12 @@ May import: everything up to :mod:`hanes_agents.runtime`, and :mod:`hanes_bus`.
 """
 
 from hanes_agents.recording.blueprint import default_blueprint
+from hanes_agents.recording.layout import link_path
 from hanes_agents.recording.reader import NotARecording, Recording, check_rrd_file, read_rrd, repair_rrd, rerun_cli
-from hanes_agents.recording.recorder import Recorder, link_path
+from hanes_agents.recording.recorder import Recorder
 from hanes_agents.recording.report import format_report, report
 from hanes_agents.recording.viewer import ViewerError, start_viewer
-from hanes_agents.recording.writer import RunRecording, format_jump, write_trajectory
+from hanes_agents.recording.writer import RunRecording, write_trajectory
 
 __all__ = [
     "NotARecording",
@@ -19,7 +20,6 @@ __all__ = [
     "ViewerError",
     "check_rrd_file",
     "default_blueprint",
-    "format_jump",
     "format_report",
     "link_path",
     "read_rrd",

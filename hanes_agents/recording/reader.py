@@ -166,6 +166,66 @@ class Recording:
                 flat.append("\n".join(row or []))
         return [(int(s), flat[i]) for s, i in zip(idx["step"], order, strict=True)]
 
+    def events(self, entity_path: str) -> list[dict]:
+        """The event rows of an entity, sorted by step (stable): ``step``, ``text``, ``level``,
+        ``kind`` and ``data`` (the event's fields, decoded from their JSON component)."""
+        import json
+
+        parts = [p for p in self._parts.get(entity_path, []) if _TEXT in p.components and "step" in p.indexes]
+        if not parts:
+            raise KeyError(f"{entity_path!r} has no events in {self.path}")
+        out = []
+        for p in parts:
+            steps = _index_to_numpy(p.indexes["step"])
+            cols = {
+                c: p.components[c].to_pylist() if c in p.components else [None] * len(steps)
+                for c in (_TEXT, "TextLog:level", "kind", "data")
+            }
+            for q, s in enumerate(steps):
+                first = [(v[0] if isinstance(v, list) and v else v) for v in (cols[c][q] for c in cols)]
+                text, level, kind, data = first
+                out.append(
+                    {
+                        "step": int(s),
+                        "text": text,
+                        "level": level,
+                        "kind": kind,
+                        "data": json.loads(data) if data else {},
+                    }
+                )
+        out.sort(key=lambda r: r["step"])
+        return out
+
+    def event_entities(self) -> list[str]:
+        """Every entity that holds event rows (``.../events``, ``/faults``)."""
+        return [
+            p for p in self.entities() if any(_TEXT in q.components and "kind" in q.components for q in self._parts[p])
+        ]
+
+    def static(self, entity_path: str, component: str) -> object:
+        """The last static value of a component (e.g. an ``AnyValues`` field beside a document)."""
+        for p in reversed(self._parts.get(entity_path, [])):
+            if not p.indexes and component in p.components:
+                v = p.components[component].to_pylist()[-1]
+                return v[0] if isinstance(v, list) and len(v) == 1 else v
+        raise KeyError(f"{entity_path!r} has no static {component} in {self.path}")
+
+    def properties(self) -> dict:
+        """The recording's properties: ``name`` (the recording name) and the ``hanes`` fields."""
+        out: dict = {}
+        for path, parts in self._parts.items():
+            if not path.startswith("/__properties"):
+                continue
+            for p in parts:
+                for comp, col in p.components.items():
+                    v = col.to_pylist()[-1]
+                    v = v[0] if isinstance(v, list) and len(v) == 1 else v
+                    if comp == "RecordingInfo:name":
+                        out["name"] = v
+                    elif path == "/__properties/hanes":
+                        out[comp] = v
+        return out
+
     def graph(self, entity_path: str, step: int | None = None) -> tuple[list[str], list[tuple[str, str]]]:
         """(node ids, edges) of a graph entity: its static graph, or -- when it changes over
         time -- the graph in force at ``step`` (default: the first one written)."""

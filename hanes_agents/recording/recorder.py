@@ -22,56 +22,28 @@ import asyncio
 import json
 import signal
 import time
-from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import rerun as rr
 import zenoh
 import zenoh.ext
 
+from hanes_agents.recording import documents
+from hanes_agents.recording import layout as L
 from hanes_agents.recording.blueprint import default_blueprint
-from hanes_agents.recording.writer import (
-    RunRecording,
-    format_event,
-    format_jump,
-    format_mode,
-)
+from hanes_agents.recording.live import LiveRun
+from hanes_agents.recording.writer import RunRecording
 from hanes_agents.runtime import RunSchema
 from hanes_agents.scenario import Scenario
-from hanes_agents.simulate import number_jumps
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
 from hanes_bus.bridge import AsyncInbox
-from hanes_bus.faults import LinkFates, link_state
 from hanes_bus.keys import RECORDER_ID, RunKeys
 from hanes_bus.liveliness import declare_alive
 from hanes_bus.session import client_config, open_session
 
 FLUSH_PERIOD_S = 0.5
-MODE_COLOURS = ((150, 150, 150), (220, 40, 40))  # graph nodes: normal, emergency
-
-
-@dataclass
-class _Rows:
-    """Telemetry rows of one agent not yet written."""
-
-    steps: list[int] = field(default_factory=list)
-    t: list[float] = field(default_factory=list)
-    x: list[np.ndarray] = field(default_factory=list)
-    u: list[np.ndarray] = field(default_factory=list)
-    e: list[np.ndarray] = field(default_factory=list)
-    V: list[float] = field(default_factory=list)
-    mode: list[int] = field(default_factory=list)
-    wall: list[float] = field(default_factory=list)
-
-
-def link_path(sc: Scenario, src: int, dst: int) -> str:
-    """Entity of the directed link src -> dst: ``/links/<src id>-><dst id>`` (``>`` escaped for Rerun)."""
-    return "/links/" + rr.escape_entity_path_part(f"{sc.agents[src].id}->{sc.agents[dst].id}")
 
 
 class Recorder:
@@ -84,35 +56,29 @@ class Recorder:
         scenario_text: str = "",
         overrides: Sequence[str] = (),
         viewer_url: str | None = None,
+        mode: str = "unknown",
         zenoh_config: Path | None = None,
         auth_file: Path | None = None,
     ):
         self.sc, self.out, self.connect = sc, Path(out), list(connect)
+        self.mode = mode  # the run's stepping mode, for the recording's properties
         self.viewer_url = viewer_url
         self.zenoh_config = zenoh_config
         self.auth_file = auth_file  # credentials for a run's embedded router (hanes_bus.auth)
         self.scenario_text, self.overrides = scenario_text, list(overrides)
         self.messages: dict[str, dict[str, int]] = {}  # per agent, from its result
         self.nash: dict[str, dict[str, Any]] = {}  # per agent: solver, residual, iterations
-        self.drop_total: dict[tuple[int, int], int] = {}  # per link: dropped so far
-        self.drop_rows: dict[tuple[int, int], list[tuple[int, float, int]]] = {}  # not yet written
         self.keys = RunKeys(run_id)
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
         self.handler_errors = 0  # from the inbox, when the recording is finished
         self.garbage = 0  # samples that were not even a message (from the inbox, at the end)
         self.owner_of: dict[str, str] = {}  # agent -> the process that first recorded it
-        self.rows: dict[str, _Rows] = defaultdict(_Rows)
-        self.jumps: list[dict[str, Any]] = []
-        self.modes: list[dict[str, Any]] = []  # mode switches (emergency mode entered / left)
-        self.scheduled: list[dict[str, Any]] = []  # scheduled events (disturbances) as applied
-        self.faults: list[dict[str, Any]] = []  # process faults as carried out
-        self.jump_steps: list[int] = []
+        self.live: LiveRun | None = None  # the recording being written (from run())
         self.results: set[str] = set()
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
         self.ended = "timeout"  # why the recording ended: results (every agent's), stop, sigterm, timeout
-        self.samples = 0
         self.max_backlog = 0
         self.t_start = time.monotonic()
         self.wall_start = time.time()
@@ -158,163 +124,32 @@ class Recorder:
         # publishers number their messages per sender id; host batches have their own counter
         if not self._count(f"{kind}/{msg.sender}/{topic}", msg.seq, msg.wall):
             return
+        live = self.live
+        assert live is not None  # messages are absorbed only while run() records
         if kind == "host" and topic == "record":
             b = msg.body
             for q, a in enumerate(b["ids"]):
-                r = self.rows[a]
-                r.steps.append(msg.step)
-                r.t.append(msg.t)
-                r.x.append(b["x"][q])
-                r.u.append(b["u"][q])
-                r.e.append(b["e"][q])
-                r.V.append(float(b["V"][q]))
-                r.mode.append(int(b["mode"][q]) if "mode" in b else 0)
-                r.wall.append(msg.wall)
-                self.samples += 1
+                live.telemetry(a, msg.step, b, q, msg.wall)
             for src, dst, *sent in b.get("drops", ()):
-                n = self.drop_total[(src, dst)] = self.drop_total.get((src, dst), 0) + 1
-                s = int(sent[0]) if sent else msg.step  # on the step the message was sent
-                self.drop_rows.setdefault((src, dst), []).append((s, s * self.sc.dt, n))
-        elif topic == "event" and msg.kind == "jump":
-            self.jumps.append(msg.body)
-            self.jump_steps.append(int(msg.body["step"]))
-        elif topic == "event" and msg.kind == "mode":
-            self.modes.append(msg.body)
-            self.jump_steps.append(int(msg.body["step"]))  # a mode switch is a jump of the automaton too
-        elif topic == "event" and msg.kind == "scheduled":
-            self.scheduled.append(msg.body)
+                live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
+        elif topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined"):
+            live.event(msg.kind, msg.body, msg.wall)
         elif topic == "event" and msg.kind == "fault":
-            self.faults.append(
-                {
-                    "what": msg.body["kind"],
-                    "agents": msg.body["agents"],
-                    "step": msg.step,
-                    "t": msg.step * self.sc.dt,
-                    "duration": msg.body.get("duration", 0.0),
-                }
-            )
+            body = {
+                "what": msg.body["kind"],
+                "agents": msg.body["agents"],
+                "step": msg.step,
+                "t": msg.step * self.sc.dt,
+                "duration": msg.body.get("duration", 0.0),
+            }
+            live.event("fault", body, msg.wall)
         elif topic == "result":
             self.results.add(who)
             self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
             self.nash[who] = msg.body["nash"]
 
-    def _jump_counter(self, steps: np.ndarray) -> np.ndarray:
-        """Hybrid jump counter at each step, from the jumps seen so far."""
-        return np.searchsorted(np.sort(np.array(self.jump_steps, dtype=np.int64)), steps, side="right").astype(np.int64)
-
-    def _flush(self, rec: RunRecording) -> None:
-        for a, r in self.rows.items():
-            if not r.steps:
-                continue
-            steps = np.array(r.steps, dtype=np.int64)
-            t = np.array(r.t)
-            j = self._jump_counter(steps)
-            wall = np.array(r.wall)
-            base = f"/agents/{a}"
-            rec.scalars(f"{base}/x", steps, t, j, np.array(r.x), wall_time_s=wall)
-            width = self.sc.agents[self.sc.index(a)].m_own  # an agent's padded inputs are zero: not shown
-            rec.scalars(f"{base}/u", steps, t, j, np.array(r.u)[:, :width], wall_time_s=wall)
-            rec.scalars(f"{base}/e", steps, t, j, np.array(r.e), wall_time_s=wall)
-            rec.scalars(f"{base}/V", steps, t, j, np.array(r.V)[:, None], wall_time_s=wall)
-            rec.scalars(f"{base}/mode", steps, t, j, np.array(r.mode, dtype=float), wall_time_s=wall)
-            self.rows[a] = _Rows()
-        for (src, dst), rows in self.drop_rows.items():
-            if rows:
-                steps = np.array([r[0] for r in rows], dtype=np.int64)
-                rec.scalars(
-                    f"{link_path(self.sc, src, dst)}/dropped",
-                    steps,
-                    np.array([r[1] for r in rows]),
-                    self._jump_counter(steps),
-                    np.array([r[2] for r in rows], dtype=float),
-                )
-        self.drop_rows = {}
-        rec.flush()
-
-    def _events(self, rec: RunRecording) -> None:
-        """/events: jumps and mode switches (numbered together: the hybrid j), scheduled events, faults."""
-        order = {a.id: i for i, a in enumerate(self.sc.agents)}
-        jumps, modes = number_jumps(self.jumps, self.modes, order)
-        rows = [(jp["step"], 1, jp["j"], "INFO", format_jump(jp)) for jp in jumps]
-        rows += [(sw["step"], 0, sw["j"], "WARN", format_mode(sw)) for sw in modes]
-        rows += [
-            (int(ev["step"]), 2, None, "INFO", format_event("scheduled", {"what": ev.get("kind", "event"), **ev}))
-            for ev in self.scheduled
-        ]
-        rows += [(f["step"], 0, None, "ERROR", format_event("fault", f)) for f in self.faults]
-        ids = [a.id for a in self.sc.agents]
-        for o in self.sc.faults.outages:  # link outages and partitions, as planned (the fault model is pure)
-            links = sorted(f"{ids[a]}->{ids[b]}" for a, b in o.links)
-            for step, what, level in (
-                (o.start, "outage starts", "ERROR"),
-                (min(o.end, self.sc.steps - 1), "outage ends", "INFO"),
-            ):
-                rows.append(
-                    (
-                        step,
-                        0,
-                        None,
-                        level,
-                        format_event(
-                            "fault",
-                            {"what": what, "name": o.name, "step": step, "t": step * self.sc.dt, "links": links},
-                        ),
-                    )
-                )
-        if not rows:
-            return
-        rows.sort(key=lambda r: (r[0], r[1]))
-        steps = np.array([r[0] for r in rows], dtype=np.int64)
-        rec.text_events(
-            "/events",
-            steps,
-            steps * self.sc.dt,
-            self._jump_counter(steps),
-            [r[4] for r in rows],
-            level=[r[3] for r in rows],
-        )
-
-    def _links_over_time(self, rec: RunRecording) -> None:
-        """Each link's state per step -- the fault model's plan (up, lossy, down), and down while its
-        receiver counts the sender as lost -- as /links/<l>/state and the /comm graph over time."""
-        sc, K = self.sc, self.sc.steps
-        ids = [a.id for a in sc.agents]
-        W = np.asarray(sc.graph.adjacency) > 0
-        links = [(int(j), int(i)) for i, j in zip(*np.nonzero(W), strict=True) if i != j]
-        plan = {(src, dst): link_state(LinkFates(sc.seed, sc.faults, src, dst), np.arange(K)) for src, dst in links}
-        state = {lk: st.copy() for lk, st in plan.items()}
-        modes = sorted(self.modes, key=lambda sw: sw["step"])
-        for sw in modes:  # receivers' view: a lost sender's link is down until it rejoins
-            dst, k = sc.index(sw["agent"]), sw["step"]
-            for a in sw.get("neighbours_lost", []):
-                if (sc.index(a), dst) in state:
-                    state[(sc.index(a), dst)][k:] = np.maximum(state[(sc.index(a), dst)][k:], 2)
-            for a in sw.get("rejoined", []):
-                if (sc.index(a), dst) in state:
-                    state[(sc.index(a), dst)][k:] = plan[(sc.index(a), dst)][k:]
-        change = np.zeros(K, dtype=bool)
-        change[0] = True
-        for (src, dst), st in state.items():
-            c = np.flatnonzero(np.diff(st) != 0) + 1
-            change[c] = True
-            keep = np.unique(np.concatenate([[0], c, [K - 1]]))
-            rec.scalars(
-                f"{link_path(sc, src, dst)}/state", keep, keep * sc.dt, self._jump_counter(keep), st[keep].astype(float)
-            )
-        # the graph view: links not down, agents coloured by mode (grey normal, red emergency)
-        mode = np.zeros((K, sc.N), dtype=np.int8)
-        for sw in modes:
-            mode[sw["step"] :, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
-        change[1:] |= (np.diff(mode, axis=0) != 0).any(axis=1)
-        at = np.flatnonzero(change)
-        colours = [[MODE_COLOURS[m] for m in mode[k]] for k in at]
-        edges = [[(ids[a], ids[b]) for (a, b), st in state.items() if st[k] < 2] for k in at]
-        rec.graph_over_time("/comm", at, at * sc.dt, self._jump_counter(at), ids, colours, edges)
-
-    def _finish(self, rec: RunRecording) -> None:
-        self._flush(rec)
-        self._events(rec)
-        self._links_over_time(rec)
+    def _finish(self, live: LiveRun) -> None:
+        live.flush(final=True)
         ledger = {
             p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")}
             for p, v in sorted(self.ledger.items())
@@ -323,7 +158,7 @@ class Recorder:
             "received": sum(v["received"] for v in ledger.values()),
             "missing": sum(v["missing"] for v in ledger.values()),
             "recovered": sum(v["recovered"] for v in ledger.values()),
-            "samples": self.samples,
+            "samples": live.samples,
             "results": len(self.results),  # agents whose final result was recorded
             "ended": self.ended,
             "publishers": ledger,
@@ -333,13 +168,11 @@ class Recorder:
             "rejected": {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid},
             "handler_errors": self.handler_errors,
         }
-        last = (np.array([self.sc.steps - 1]), np.array([self.sc.t_final]), np.array([len(self.jumps)]))
-        rec.text_events("/recorder", *last, [json.dumps(summary)])
-        rec.text_events("/messages", *last, [json.dumps(self.messages, sort_keys=True)])
-        for a, nash in sorted(self.nash.items()):
-            rec.text_events(
-                f"/nash/{a}", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(nash, sort_keys=True)]
-            )
+        live.rec.document("/run/recorder", documents.recorder_markdown(summary), data=json.dumps(summary))
+        live.rec.document(
+            "/run/messages", documents.messages_markdown(self.messages), data=json.dumps(self.messages, sort_keys=True)
+        )
+        live.rec.document("/run/nash", documents.nash_markdown(self.nash), data=json.dumps(self.nash, sort_keys=True))
         Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:
@@ -357,24 +190,26 @@ class Recorder:
         session = open_session(client_config(self.connect, file=self.zenoh_config, auth=auth))
         ids = [a.id for a in self.sc.agents]
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        W = np.asarray(self.sc.graph.adjacency) > 0
-        links = [link_path(self.sc, int(j), int(i)) for i, j in zip(*np.nonzero(W), strict=True) if i != j]
-        rec = RunRecording(self.out, agent_ids=ids, viewer_url=self.viewer_url, blueprint=default_blueprint(ids, links))
+        rec = RunRecording(
+            self.out,
+            L.application_id(self.sc),
+            recording_id=self.keys.run_id,  # a restarted recorder's file is the same recording
+            name=f"{self.sc.name} {self.out.parent.name or self.keys.run_id}",
+            properties=L.run_properties(self.sc, self.scenario_text, mode=self.mode, run_id=self.keys.run_id),
+            viewer_url=self.viewer_url,
+            blueprint=default_blueprint(self.sc),
+        )
+        self.live = live = LiveRun(self.sc, rec)
         try:
-            W = np.asarray(self.sc.graph.adjacency) > 0
-            for i, j in zip(*np.nonzero(W), strict=True):  # each link's configured delay (steps) and loss, at step 0
-                f = self.sc.faults.link(int(j), int(i))
-                zero = (np.array([0]), np.array([0.0]), np.array([0]))
-                rec.scalars(f"{link_path(self.sc, int(j), int(i))}/delay", *zero, np.array([float(f.delay)]))
-                rec.scalars(f"{link_path(self.sc, int(j), int(i))}/loss", *zero, np.array([float(f.loss)]))
             # the scenario as run, so `hanes report` can recompute the metrics from this file alone
-            run = {
-                "file": self.sc.path,
-                "overrides": self.overrides,
-                "text": self.scenario_text,
-                "run_id": self.keys.run_id,
-            }
-            rec.text_events("/run/scenario", np.array([0]), np.array([0.0]), np.array([0]), [json.dumps(run)])
+            live.start(
+                {
+                    "file": self.sc.path,
+                    "overrides": self.overrides,
+                    "text": self.scenario_text,
+                    "run_id": self.keys.run_id,
+                }
+            )
             # Telemetry, events and results through advanced subscribers: they fetch what the
             # publishers' caches hold (everything, for a late or restarted recorder) and then
             # follow live; control through a plain one.
@@ -397,7 +232,7 @@ class Recorder:
                 inbox.drain(self._absorb)
                 now = time.monotonic()
                 if now - last_flush > FLUSH_PERIOD_S:
-                    self._flush(rec)
+                    live.flush()
                     last_flush = now
                 if len(self.results) == len(ids):
                     self.ended = "results"
@@ -413,11 +248,11 @@ class Recorder:
             inbox.drain(self._absorb)
             self.handler_errors = inbox.handler_errors
             self.garbage = inbox.refused
-            self._finish(rec)
+            self._finish(live)
             token.undeclare()
             for sub in subs:
                 sub.undeclare()
         finally:
             rec.close()
             session.close()
-        return {"samples": self.samples, "jumps": len(self.jumps)}
+        return {"samples": live.samples, "jumps": len(live.jumps)}

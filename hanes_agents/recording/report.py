@@ -1,8 +1,9 @@
 """``hanes report``: the run's metrics recomputed from its Rerun recording alone.
 
 The recording holds the scenario as run (``/run/scenario``), every agent's x, u, e, V
-per step, the jumps (``/events``), the agents' message counters (``/messages``) and the
-recorder's ledger (``/recorder``).  From those the report rebuilds the same figures as
+per step, its events (``/agents/<id>/events``: jumps, mode switches), the faults
+(``/faults``), the agents' message counters (``/run/messages``) and the recorder's
+ledger (``/run/recorder``), each document's data beside it as a component.  From those the report rebuilds the same figures as
 ``metrics.json``: t_conv and e_final from the true local errors, jumps, messages.
 """
 
@@ -18,22 +19,22 @@ from hanes_agents.agent import build_plant, reference, true_errors
 from hanes_agents.recording.reader import read_rrd
 from hanes_agents.results import metrics as metrics_mod
 from hanes_agents.scenario import load_scenario_text
+from hanes_agents.simulate import number_jumps
 
 
-def _texts(rec, entity: str) -> list[tuple[int, str]]:
-    """Text rows of ``entity``; none when the recorder died before writing it."""
+def _data(rec, entity: str) -> Any:
+    """The JSON data beside a document; None when the recorder died before writing it."""
     try:
-        return rec.texts(entity)
+        return json.loads(str(rec.static(entity, "data")))
     except KeyError:
-        return []
+        return None
 
 
 def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
     """Metrics from the recording at ``path``; with ``plot``, also the overview figure."""
     rec = read_rrd(path, repair=True)
-    (_, run_json), *_ = rec.texts("/run/scenario")
-    run = json.loads(run_json)
-    sc = load_scenario_text(run["text"], run["file"], run["overrides"])
+    run = {k: rec.static("/run/scenario", k) for k in ("text", "file", "overrides", "run_id")}
+    sc = load_scenario_text(str(run["text"]), str(run["file"]), json.loads(str(run["overrides"])))
     K, N, n = sc.steps, sc.N, sc.n
     x = np.full((K, N, n), np.nan)
     samples = {}
@@ -50,15 +51,21 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {"scenario": sc.name, "seed": sc.seed, "run_id": run.get("run_id"), "recording": str(path)}
     complete = all(s == K for s in samples.values())
     out.update(metrics_mod.summarise(t, e_true, sc.tolerance) if complete else {"t_conv": None, "e_final": None})
-    events = [(text.split(" ", 1)[0], json.loads(text.split(" | ", 1)[1])) for _, text in _texts(rec, "/events")]
-    jumps = [e for kind, e in events if kind == "jump"]
+    events = sorted(
+        (e for entity in rec.event_entities() for e in rec.events(entity)), key=lambda e: (e["step"], e["kind"])
+    )
+    # hybrid time j as the run numbered it (state jumps only; mode switches carry the j in force)
+    jumps, switches = number_jumps(
+        [e["data"] for e in events if e["kind"] == "jump"],
+        [e["data"] for e in events if e["kind"] == "mode"],
+        {a.id: i for i, a in enumerate(sc.agents)},
+    )
     out["jumps"] = jumps
     out["jump_count"] = len(jumps)
-    out["mode_switches"] = [e for kind, e in events if kind == "mode"]
+    out["mode_switches"] = switches
     out["mode_switch_count"] = len(out["mode_switches"])
-    out["faults"] = [e for kind, e in events if kind == "fault"]
-    msgs = [json.loads(text) for _, text in _texts(rec, "/messages")]
-    per_agent = msgs[-1] if msgs else {}
+    out["faults"] = [e["data"] for e in events if e["kind"] in ("fault", "outage")]
+    per_agent = _data(rec, "/run/messages") or {}
     sent = sum(v["links_sent"] for v in per_agent.values())
     delivered = sum(v["delivered"] for v in per_agent.values())
     dropped = sum(v["dropped"] for v in per_agent.values())
@@ -69,8 +76,8 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
         "in_flight": sent - delivered - dropped,
         "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())},
     }
-    ledger = [json.loads(text) for _, text in _texts(rec, "/recorder")]
-    out["recorder"] = {k: ledger[-1][k] for k in ("received", "missing", "recovered")} if ledger else None
+    ledger = _data(rec, "/run/recorder")
+    out["recorder"] = {k: ledger[k] for k in ("received", "missing", "recovered")} if ledger else None
     out["samples"] = samples
     out["complete"] = complete
     out["repaired"] = rec.repaired

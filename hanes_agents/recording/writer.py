@@ -23,9 +23,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from hanes_agents.recording.blueprint import default_blueprint
-
-__all__ = ["RunRecording", "format_event", "format_jump", "format_mode", "write_trajectory"]
+__all__ = ["RunRecording", "write_trajectory"]
 
 
 def _as_1d(name: str, a: Any, dtype: Any) -> np.ndarray:
@@ -48,10 +46,11 @@ class RunRecording:
         application_id: str = "hanes",
         recording_id: str | None = None,
         *,
-        agent_ids: Sequence[str] | None = None,
         blueprint: rrb.Blueprint | None = None,
         write_footer: bool = True,
         viewer_url: str | None = None,
+        name: str | None = None,
+        properties: Mapping[str, Any] | None = None,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -63,8 +62,6 @@ class RunRecording:
             make_thread_default=False,
         )
         self.recording_id = self._rec.get_recording_id()
-        if blueprint is None:
-            blueprint = default_blueprint(list(agent_ids) if agent_ids is not None else [])
         # The sinks must be set before any data is logged; the blueprint goes into the
         # same file as a separate store of kind "blueprint".  ``viewer_url``: also tee the
         # stream into a running viewer (hanes_agents.recording.viewer).
@@ -75,6 +72,10 @@ class RunRecording:
                 rr.FileSink(self.path, write_footer=write_footer), rr.GrpcSink(viewer_url), default_blueprint=blueprint
             )
         self._closed = False
+        if name is not None:  # the viewer's recording list shows it instead of the id
+            self._rec.send_recording_name(name)
+        if properties:
+            self._rec.send_property("hanes", rr.AnyValues(**dict(properties)))
 
     # ------------------------------------------------------------------ utils
     @property
@@ -135,33 +136,45 @@ class RunRecording:
             self._rec.log(entity_path, rr.SeriesLines(names=list(names)), static=True)
         rr.send_columns(entity_path, indexes=indexes, columns=rr.Scalars.columns(scalars=vals), recording=self._rec)
 
-    def text_events(
+    def events(
         self,
         entity_path: str,
         steps: np.ndarray,
         sim_time_s: np.ndarray,
         jump: np.ndarray,
         texts: Sequence[str],
-        level: str | Sequence[str] = "INFO",
+        levels: Sequence[str],
         *,
+        kind: str,
+        data: Sequence[str],
         wall_time_s: np.ndarray | None = None,
     ) -> None:
-        """One send_columns call of TextLog rows (one row per text)."""
+        """Log rows: a short text and a level to read, and beside them as components the
+        event's ``kind`` and its full ``data`` (JSON) to query."""
         self._check_open()
         indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
-        texts = [str(s) for s in texts]
-        if len(texts) != k:
-            raise ValueError(f"{len(texts)} texts for {k} index rows")
+        if not (len(texts) == len(levels) == len(data) == k):
+            raise ValueError(f"{len(texts)} texts, {len(levels)} levels, {len(data)} data for {k} rows")
         if k == 0:
             return
-        levels = [level] * k if isinstance(level, str) else [str(x) for x in level]
-        if len(levels) != k:
-            raise ValueError(f"{len(levels)} levels for {k} texts")
         rr.send_columns(
             entity_path,
             indexes=indexes,
-            columns=rr.TextLog.columns(text=texts, level=levels),
+            columns=[
+                *rr.TextLog.columns(text=[str(s) for s in texts], level=[str(v) for v in levels]),
+                *rr.AnyValues.columns(kind=[kind] * k, data=[str(d) for d in data]),
+            ],
             recording=self._rec,
+        )
+
+    def document(self, entity_path: str, markdown: str, **data: str) -> None:
+        """A static Markdown document, with ``data`` (strings) as components beside it."""
+        self._check_open()
+        self._rec.log(
+            entity_path,
+            rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN),
+            *([rr.AnyValues(**data)] if data else []),  # type: ignore[arg-type]  # AnyValues takes any value
+            static=True,
         )
 
     def static_graph(
@@ -195,10 +208,12 @@ class RunRecording:
         node_ids: Sequence[str],
         node_colors: Sequence[Sequence[tuple[int, int, int]]],
         edges: Sequence[Sequence[tuple[str, str]]],
+        *,
+        wall_time_s: np.ndarray | None = None,
     ) -> None:
         """GraphNodes (colours per row) and directed GraphEdges (edge set per row), one row per step."""
         self._check_open()
-        indexes, k = self._indexes(steps, sim_time_s, jump, None)
+        indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
         if len(node_colors) != k or len(edges) != k:
             raise ValueError(f"{len(node_colors)} colour rows and {len(edges)} edge rows for {k} steps")
         if k == 0:
@@ -207,9 +222,9 @@ class RunRecording:
         rr.send_columns(
             entity_path,
             indexes=indexes,
-            columns=rr.GraphNodes.columns(
-                node_ids=nodes * k, labels=nodes * k, colors=[c for row in node_colors for c in row]
-            ).partition([len(nodes)] * k),
+            columns=rr.GraphNodes.columns(node_ids=nodes * k, colors=[c for row in node_colors for c in row]).partition(
+                [len(nodes)] * k
+            ),
             recording=self._rec,
         )
         flat = [(str(a), str(b)) for row in edges for a, b in row]
@@ -248,9 +263,9 @@ def _floats(v: Any) -> list[float]:
     return [float(a) for a in np.asarray(v, dtype=np.float64).ravel()]
 
 
-def format_jump(jump: Mapping[str, Any]) -> str:
-    """One TextLog line for a jump dict; the trailing JSON round-trips exactly."""
-    payload = {
+def _jump_data(jump: Mapping[str, Any]) -> dict[str, Any]:
+    """A jump's fields as JSON-able data; floats round-trip exactly through JSON."""
+    return {
         "agent": str(jump["agent"]),
         "t": float(jump["t"]),
         "step": int(jump["step"]),
@@ -259,44 +274,6 @@ def format_jump(jump: Mapping[str, Any]) -> str:
         "x_before": _floats(jump["x_before"]),
         "x_after": _floats(jump["x_after"]),
     }
-    return (
-        f"jump agent={payload['agent']} reason={payload['reason']} "
-        f"step={payload['step']} t={payload['t']!r} j={payload['j']} | {json.dumps(payload)}"
-    )
-
-
-def format_mode(sw: Mapping[str, Any]) -> str:
-    """One TextLog line for a mode switch (emergency mode entered or left); trailing JSON."""
-    payload = {
-        k: sw[k]
-        for k in (
-            "agent",
-            "t",
-            "step",
-            "j",
-            "mode_before",
-            "mode_after",
-            "lost",
-            "rejoined",
-            "neighbours_lost",
-            "s",
-            "policy",
-            "reason",
-        )
-        if k in sw
-    }
-    what = f"lost {','.join(sw['lost'])}" if sw.get("lost") else f"back {','.join(sw.get('rejoined', []))}"
-    return (
-        f"mode agent={payload['agent']} {payload['mode_before']}->{payload['mode_after']} ({what}; {payload.get('policy', '')}) "
-        f"step={payload['step']} t={float(payload['t'])!r} | {json.dumps(payload)}"
-    )
-
-
-def format_event(kind: str, event: Mapping[str, Any]) -> str:
-    """One TextLog line for a scheduled event or a fault (``kind``: scheduled | fault); trailing JSON."""
-    body = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in event.items()}
-    head = " ".join(f"{k}={body[k]}" for k in ("what", "agent", "agents", "links") if k in body and k != "links")
-    return f"{kind} {head} step={body.get('step')} | {json.dumps(body, default=float)}"
 
 
 def write_trajectory(
@@ -340,7 +317,7 @@ def write_trajectory(
     if V is not None:
         series.append(("V", np.asarray(V, dtype=np.float64).reshape(k, n_agents, -1), "V"))
 
-    with RunRecording(path, application_id, recording_id, agent_ids=ids) as rec:
+    with RunRecording(path, application_id, recording_id) as rec:
         for leaf, arr, sym in series:
             if arr.ndim != 3 or arr.shape[:2] != (k, n_agents):
                 raise ValueError(f"{leaf} must be (K={k}, N={n_agents}, ...), got {arr.shape}")
@@ -357,18 +334,21 @@ def write_trajectory(
                     names=[f"{aid}:{nm}" for nm in names],
                 )
 
-        jl = sorted(jumps or [], key=lambda d: (int(d["step"]), str(d["agent"])))
-        if jl:
-            jsteps = np.array([int(d["step"]) for d in jl], dtype=np.int64)
-            rec.text_events(
-                "/events",
-                jsteps,
-                np.array([float(d["t"]) for d in jl]),
-                np.array([int(d["j"]) for d in jl], dtype=np.int64),
-                [format_jump(d) for d in jl],
-                level="INFO",
-                wall_time_s=None if wall_time_s is None else np.asarray(wall_time_s, np.float64)[jsteps],
-            )
+        for aid in ids:  # each agent's jumps under its /agents/<id>/events
+            jl = sorted((d for d in jumps or [] if str(d["agent"]) == aid), key=lambda d: int(d["step"]))
+            if jl:
+                jsteps = np.array([int(d["step"]) for d in jl], dtype=np.int64)
+                rec.events(
+                    f"/agents/{aid}/events",
+                    jsteps,
+                    np.array([float(d["t"]) for d in jl]),
+                    np.array([int(d["j"]) for d in jl], dtype=np.int64),
+                    [f"jump ({d.get('reason', '')})" for d in jl],
+                    ["INFO"] * len(jl),
+                    kind="jump",
+                    data=[json.dumps(_jump_data(d)) for d in jl],
+                    wall_time_s=None if wall_time_s is None else np.asarray(wall_time_s, np.float64)[jsteps],
+                )
 
         edges: list[tuple[str, str]] = []
         if adjacency is not None:

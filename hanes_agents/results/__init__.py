@@ -18,14 +18,21 @@ from hanes_agents.results.experiment import (
     write_json,
     write_trajectory_npz,
 )
+from hanes_agents.results.style import GUIDE, REFERENCE, agent_colour, agent_colours, agent_label, mpl_colour
 
 __all__ = [
+    "GUIDE",
+    "REFERENCE",
+    "agent_colour",
+    "agent_colours",
+    "agent_label",
     "build_metrics",
     "clear_outputs",
     "critic_network_value",
     "critic_reference",
     "jsonable",
     "metrics",
+    "mpl_colour",
     "nash_summary",
     "partial_metrics",
     "run_reference",

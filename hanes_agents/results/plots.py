@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from hanes_agents.results.experiment import atomic_path
+from hanes_agents.results.style import GUIDE, REFERENCE, agent_colour, agent_label, mpl_colour
 from hanes_agents.scenario import Scenario
 from hanes_agents.simulate import SimResult
 
@@ -27,44 +28,70 @@ def hybrid_arc_line(t: np.ndarray, x: np.ndarray, jumps: list[dict], c: int) -> 
     return np.array(ts), np.array(xs)
 
 
+def _outages(sc: Scenario, axes, legend_ax) -> None:
+    """Shade every planned link outage or partition, in every panel (named in ``legend_ax``'s legend)."""
+    for o in sc.faults.outages:
+        for ax in axes:
+            ax.axvspan(
+                o.start * sc.dt,
+                min(o.end, sc.steps - 1) * sc.dt,
+                color="#d62728",
+                alpha=0.08,
+                lw=0,
+                label=f"outage {o.name}".rstrip() if ax is legend_ax else None,
+            )
+
+
 def overview(sc: Scenario, res: SimResult, path: Path) -> Path:
-    """(a) states as hybrid arcs with jump markers, (b) controls, (c) error norms, (d) value functions."""
+    """(a) states as hybrid arcs with jump markers, (b) controls, (c) error norms, (d) value functions.
+    Each agent has its colour of :mod:`hanes_agents.results.style` (as in the recording)."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     ids = [a.id for a in sc.agents]
+    colour = [mpl_colour(agent_colour(i)) for i in range(sc.N)]
+    label = [agent_label(a) for a in sc.agents]
     c = sc.hybrid.component
     ax = axes[0, 0]
     for i, aid in enumerate(ids):
         ax.plot(
             *hybrid_arc_line(res.t, res.x[:, i], [j for j in res.jumps if j["agent"] == aid], c),
-            label=f"{aid} ({sc.agents[i].role})",
+            color=colour[i],
+            label=label[i],
         )
     if sc.game.type == "graphical":
-        ax.plot(res.t, res.ref[:, c], "k--", lw=1, label="reference")
+        ax.plot(res.t, res.ref[:, c], "--", color=mpl_colour(REFERENCE), lw=1, label="reference x_0")
     for jp in res.jumps:  # x(t, j) starred, x(t, j + 1) circled
         ax.plot(jp["t"], jp["x_before"][c], "k*", ms=9)
         ax.plot(jp["t"], jp["x_after"][c], "ko", ms=4, mfc="none")
     if sc.hybrid.enabled:
-        ax.axhline(sc.hybrid.constraints[0].params["mu"], color="grey", lw=0.6, ls="-.")
+        for con in sc.hybrid.constraints:
+            if con.kind == "threshold" and con.level == "agent":
+                mu, band = con.params["mu"], con.params.get("band", 0.0)
+                ax.axhline(mu, color=mpl_colour(GUIDE), lw=0.6, ls="-.", label=f"threshold mu = {mu:g}")
+                if band:
+                    ax.axhspan(mu - band, mu + band, color=mpl_colour(GUIDE), alpha=0.12, lw=0)
+                break
     ax.set_title("(a) states x_i (* x(t, j) before a jump, o x(t, j+1) after)")
     ax.legend(fontsize=7, ncol=2)
     ax = axes[0, 1]
-    for i, aid in enumerate(ids):
-        ax.plot(res.t, res.u[:, i, 0], label=aid)
+    for i in range(sc.N):
+        ax.plot(res.t, res.u[:, i, 0], color=colour[i], label=label[i])
     ax.axhline(0, color="grey", lw=0.6)
     ax.set_title("(b) controls u_i")
     ax = axes[1, 0]
     norms = np.linalg.norm(res.e_true, axis=2)
-    for i, aid in enumerate(ids):
-        ax.semilogy(res.t, np.maximum(norms[:, i], 1e-12), label=aid)
-    ax.axhline(sc.tolerance, color="k", ls="--", lw=0.8, label="tolerance")
+    for i in range(sc.N):
+        ax.semilogy(res.t, np.maximum(norms[:, i], 1e-12), color=colour[i], label=label[i])
+    ax.axhline(sc.tolerance, color="k", ls="--", lw=0.8, label=f"tolerance {sc.tolerance:g}")
     ax.set_title("(c) local error norms |e_i|")
     ax.legend(fontsize=7)
     ax = axes[1, 1]
-    for i, aid in enumerate(ids):
-        ax.plot(res.t, res.V[:, i], label=aid)
+    for i in range(sc.N):
+        ax.plot(res.t, res.V[:, i], color=colour[i], label=label[i])
     ax.set_title("(d) value functions V_i")
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
+    _outages(sc, list(axes.ravel()), axes[0, 1])
+    axes[0, 1].legend(fontsize=7)
     fig.suptitle(f"{sc.name}  (seed {sc.seed})")
     fig.tight_layout()
     with atomic_path(path) as tmp, tmp.open("wb") as fh:  # no 0-byte PNG on a full disk
@@ -80,8 +107,9 @@ def critic(sc: Scenario, res: SimResult, P_ref: np.ndarray, path: Path, network:
         raise ValueError("the run has no critic estimates (P_hat)")
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, a in enumerate(sc.agents):
-        line = ax.plot(res.t, res.P_hat[:, i, 0, 0], label=f"P_hat {a.id}")[0]
-        ax.axhline(P_ref[i, 0, 0], color=line.get_color(), ls="--", lw=0.8)
+        col = mpl_colour(agent_colour(i))
+        ax.plot(res.t, res.P_hat[:, i, 0, 0], color=col, label=f"P_hat {agent_label(a)}")
+        ax.axhline(P_ref[i, 0, 0], color=col, ls="--", lw=0.8)
     ax.set_xlabel("t [s]")
     what = "network value of the final policy" if network else "isolated discounted Riccati solution"
     ax.set_title(f"critic P_hat_i[0,0] (dashed: {what})")

@@ -195,8 +195,10 @@ class Children(LauncherState):
             "--out",
             str(self.opts.record),
         ]
-        cmd += ["--run", self.run_id, *self._bus_args("recorder")]
-        cmd += ["--serve", "--linger", "0"] if self.opts.serve else []
+        cmd += ["--run", self.run_id, "--mode", self.opts.mode, *self._bus_args("recorder")]
+        cmd += (
+            ["--serve", "--linger", "-1" if self.opts.linger else "0"] if self.opts.serve else []
+        )  # the launcher times it
         for o in self.opts.overrides:
             cmd += ["--set", o]
         log = logs / ("recorder.log" if not life else f"recorder-restart{life}.log")
@@ -227,7 +229,8 @@ class Children(LauncherState):
         url = Path(str(self.opts.record) + ".viewer-url")
         if self.opts.serve and url.exists():
             print(
-                f"hanes run: web viewer at {url.read_text().strip()} (while the run lasts; afterwards: rerun {self.opts.record} --web-viewer --bind 127.0.0.1)",
+                f"hanes run: web viewer at {url.read_text().strip()}"
+                + (" (while the run lasts)" if not self.opts.linger else " (after the run too; Ctrl-C stops it)"),
                 file=sys.stderr,
                 flush=True,
             )

@@ -40,7 +40,7 @@ from hanes_agents.runtime.assemble import assemble
 from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.runtime.children import Children, RunFailed, groups, zenoh_config_for
 from hanes_agents.runtime.messages import RunSchema
-from hanes_agents.runtime.procgroup import signal_group
+from hanes_agents.runtime.procgroup import kill_group, signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.acl import access_control
@@ -67,7 +67,8 @@ class RunOptions:
     rt_priority: int = 0
     record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on
-    serve: bool = False  # the recorder also serves the web viewer on 127.0.0.1 (for the run's duration)
+    serve: bool = False  # the recorder also serves the web viewer on 127.0.0.1
+    linger: float = -1.0  # with serve: seconds to keep serving after the run (-1: until Ctrl-C)
     connect: Sequence[str] = ()  # external Zenoh router(s); empty: start one in this process
     run_id: str | None = None  # default: a new one
     spawn: str = "all"  # all | none | comma-separated ids: the agents this launcher starts
@@ -412,11 +413,7 @@ class Launcher(Children):
                 if self.recorder is not None:
                     if reason is not None:  # no results will come: finish the file with what arrived
                         signal_group(self.recorder.pid, signal.SIGTERM)
-                    try:  # it finishes once it has every result (or 1 s after stop)
-                        self.recorder.wait(timeout=30)
-                    except subprocess.TimeoutExpired:
-                        self.recorder.kill()
-                        self.recorder.wait()
+                    await self._await_recording(30.0)
                 for sub in subs:
                     sub.undeclare()
                 token.undeclare()
@@ -513,6 +510,43 @@ class Launcher(Children):
         write_trajectory_npz(out / "trajectory.npz", res, [a.id for a in self.sc.agents], self.sc.hybrid.dwell)
         write_json(out / "metrics.json", m)
         return m
+
+    async def _await_recording(self, timeout: float) -> None:
+        """Until the recorder has finished its file: it exits, or -- serving a viewer that
+        lingers -- it says so in ``FILE.rrd.serving``.  It finishes once it has every
+        result (or 1 s after stop); killed after ``timeout``."""
+        recorder = self.recorder
+        assert recorder is not None
+        serving = Path(str(self.opts.record) + ".serving")
+        deadline = time.monotonic() + timeout
+        while recorder.poll() is None and not serving.exists():
+            if time.monotonic() > deadline:
+                recorder.kill()
+                recorder.wait()
+                return
+            await asyncio.sleep(0.05)
+
+    def linger(self) -> None:
+        """After the run: keep the recorder's web viewer up for ``--linger`` seconds, or until
+        Ctrl-C, then stop it."""
+        recorder = self.recorder
+        if recorder is None or recorder.poll() is not None:
+            return
+        url = Path(str(self.opts.record) + ".viewer-url")
+        where = url.read_text().strip() if url.exists() else "the web viewer"
+        how = "until Ctrl-C" if self.opts.linger < 0 else f"for {self.opts.linger:g} s (Ctrl-C stops it)"
+        print(f"hanes run: still serving {where} {how}", file=sys.stderr, flush=True)
+        try:
+            recorder.wait(timeout=None if self.opts.linger < 0 else self.opts.linger)
+        except (subprocess.TimeoutExpired, KeyboardInterrupt):
+            pass
+        finally:
+            if recorder.poll() is None:
+                signal_group(recorder.pid, signal.SIGTERM)  # it stops its viewer and exits
+                try:
+                    recorder.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    kill_group(recorder)
 
     def run(self) -> dict[str, Any]:
         return asyncio.run(self._run())

@@ -1,0 +1,193 @@
+"""Where a run lives in its recording, and how the viewer draws it.
+
+Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
+
+    /agents/<id>/x, u, e, V, mode     the agent's telemetry (e: the error it runs on)
+    /agents/<id>/e_true, e_norm       its true local error, from every agent's state
+    /agents/<id>/jumps                x before (star) and after (circle) each jump
+    /agents/<id>/events               its jumps, declined jumps, mode switches, disturbances
+    /reference/x                      the reference x_0(t) (graphical game)
+    /hybrid/threshold, /hybrid/band   the agent-level jump threshold mu and mu +- band
+    /metrics/tolerance                the convergence tolerance on |e_i|
+    /links/<l>/state, dropped, delay, loss
+    /faults                           process faults and planned outages
+    /comm                             the communication graph (fixed layout) over time
+    /run/scenario, /run/nash, /run/messages, /run/recorder   Markdown documents
+
+Identity: application id ``hanes-<scenario name>`` (Rerun keeps one blueprint per
+application, so two scenarios opened side by side keep their own layouts), the run's
+name as the recording name, and the run's facts as recording properties.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import socket
+import subprocess
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rerun as rr
+
+from hanes_agents import __version__
+from hanes_agents.results import GUIDE, REFERENCE, agent_colour, agent_label
+from hanes_agents.scenario import Scenario
+
+REFERENCE_PATH = "/reference/x"
+THRESHOLD_PATH = "/hybrid/threshold"
+BAND_PATH = "/hybrid/band"
+TOLERANCE_PATH = "/metrics/tolerance"
+FAULTS_PATH = "/faults"
+GRAPH_PATH = "/comm"
+MODE_COLOURS = ((150, 150, 150), (220, 40, 40))  # graph nodes: normal, emergency
+LINK_STATES = "0 up, 1 lossy, 2 down"
+
+
+def agent_path(agent_id: str, leaf: str) -> str:
+    return f"/agents/{agent_id}/{leaf}"
+
+
+def link_name(sc: Scenario, src: int, dst: int) -> str:
+    return f"{sc.agents[src].id}->{sc.agents[dst].id}"
+
+
+def link_path(sc: Scenario, src: int, dst: int, leaf: str | None = None) -> str:
+    """Entity of the directed link src -> dst: ``/links/<src id>-><dst id>`` (``>`` escaped for Rerun)."""
+    base = "/links/" + rr.escape_entity_path_part(link_name(sc, src, dst))
+    return base if leaf is None else f"{base}/{leaf}"
+
+
+def message_links(sc: Scenario) -> list[tuple[int, int]]:
+    """The links messages flow on, ``(src, dst)``: the adjacency without leaders' in-edges
+    (a leader hears nobody; its error is its own), in receiver-major order."""
+    W = sc.graph.adjacency
+    return [
+        (int(j), int(i))
+        for i in range(sc.N)
+        for j in range(sc.N)
+        if i != j and W[i, j] > 0 and sc.agents[i].role != "leader"
+    ]
+
+
+def application_id(sc: Scenario) -> str:
+    """``hanes-<scenario name>``, in the characters Rerun keeps as they are."""
+    return "hanes-" + re.sub(r"[^A-Za-z0-9_-]", "_", sc.name)
+
+
+def graph_positions(sc: Scenario, radius: float = 100.0) -> list[tuple[float, float]]:
+    """Fixed node positions: a circle in agent order, the first agent at the top."""
+    out = []
+    for i in range(sc.N):
+        a = math.pi / 2 - 2 * math.pi * i / max(1, sc.N)
+        out.append((radius * math.cos(a), -radius * math.sin(a)))
+    return out
+
+
+def _git_revision() -> str:
+    """The HANES source tree's git revision, or ``unknown`` (an installed copy has none)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+def run_properties(sc: Scenario, scenario_text: str, *, mode: str, run_id: str) -> dict[str, Any]:
+    """The recording's properties: what was run, where, when and with which HANES."""
+    return {
+        "scenario": sc.name,
+        "scenario_sha256": hashlib.sha256(scenario_text.encode()).hexdigest(),
+        "seed": sc.seed,
+        "solver": sc.game.solver,
+        "gain_source": sc.game.gain_source,
+        "mode": mode,
+        "run_id": run_id,
+        "git_revision": _git_revision(),
+        "host": socket.gethostname(),
+        "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "hanes_version": __version__,
+    }
+
+
+def _lines(label: str, sym: str, d: int, colour: tuple[int, int, int], step: bool) -> rr.SeriesLines:
+    """An agent's d series in its colour, named by its label (and the component when d > 1)."""
+    return rr.SeriesLines(
+        names=[label if d == 1 else f"{label} {sym}[{q}]" for q in range(d)],
+        colors=[colour] * d,
+        widths=[1.5] * d,
+        interpolation_mode="StepAfter" if step else None,
+    )
+
+
+def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
+    """Static styles of every series: one colour and label per agent in every view, step
+    interpolation for what is piecewise constant, guides in grey."""
+    out: list[tuple[str, rr.AsComponents]] = []
+    n, c = sc.n, sc.hybrid.component
+    for i, a in enumerate(sc.agents):
+        col, lab = agent_colour(i), agent_label(a)
+        for leaf, sym, d, step in (
+            ("x", "x", n, False),
+            ("u", "u", a.m_own, True),  # a zero-order hold: constant over each step
+            ("e", "e", n, False),
+            ("e_true", "e", n, False),
+            ("e_norm", "|e|", 1, False),
+            ("V", "V", 1, False),
+            ("mode", "mode", 1, True),
+        ):
+            out.append((agent_path(a.id, leaf), _lines(lab, sym, d, col, step)))
+        out.append(
+            (
+                agent_path(a.id, "jumps"),
+                rr.SeriesPoints(
+                    names=[f"{lab} x[{c}] before jump", f"{lab} x[{c}] after jump"],
+                    colors=[col, col],
+                    markers=["asterisk", "circle"],
+                    marker_sizes=[6.0, 4.0],
+                ),
+            )
+        )
+    if sc.game.type == "graphical":
+        out.append(
+            (
+                REFERENCE_PATH,
+                rr.SeriesLines(
+                    names=["reference x_0" if n == 1 else f"reference x_0[{q}]" for q in range(n)],
+                    colors=[REFERENCE] * n,
+                    widths=[1.0] * n,
+                ),
+            )
+        )
+    out.append((THRESHOLD_PATH, rr.SeriesLines(names=["threshold mu"], colors=[GUIDE], widths=[1.0])))
+    out.append((BAND_PATH, rr.SeriesLines(names=["mu - band", "mu + band"], colors=[GUIDE, GUIDE], widths=[0.5, 0.5])))
+    out.append((TOLERANCE_PATH, rr.SeriesLines(names=["tolerance"], colors=[GUIDE], widths=[1.0])))
+    for q, (src, dst) in enumerate(message_links(sc)):
+        col = agent_colour(q)
+        name = link_name(sc, src, dst)
+        for leaf in ("state", "dropped", "delay", "loss"):
+            out.append(
+                (
+                    link_path(sc, src, dst, leaf),
+                    rr.SeriesLines(names=[name], colors=[col], widths=[1.5], interpolation_mode="StepAfter"),
+                )
+            )
+    return out
+
+
+def link_paths(sc: Scenario, leaf: str) -> list[str]:
+    return [link_path(sc, s, d, leaf) for s, d in message_links(sc)]
+
+
+def agent_paths(sc: Scenario, leaf: str) -> list[str]:
+    return [agent_path(a.id, leaf) for a in sc.agents]
+
+
+def ids_of(sc: Scenario) -> Sequence[str]:
+    return [a.id for a in sc.agents]

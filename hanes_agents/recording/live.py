@@ -1,0 +1,393 @@
+"""What the recorder writes while a run goes on (entities: :mod:`.layout`).
+
+Telemetry rows, events and everything derived from them (the true local errors, the
+reference, link states, the graph, guides, outages) are written every flush period up
+to the *safe step*: the last step that every agent still running has reported.  Rows
+past it wait, so that a jump event that arrives a little after its neighbours'
+telemetry still numbers the ``jump`` timeline right.  A live viewer, and a file whose
+recorder was killed and repaired, hold everything up to the last flush.
+
+Timelines on every entity: ``step``, ``sim_time``, ``jump`` (state jumps only: mode
+switches are no jumps of x) and ``wall_time`` (the earliest telemetry of the step,
+interpolated between telemetry for derived rows).
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+from collections import defaultdict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from hanes_agents.agent import build_plant, reference, true_errors
+from hanes_agents.recording import layout as L
+from hanes_agents.recording.writer import RunRecording
+from hanes_agents.results import agent_label
+from hanes_agents.scenario import Scenario
+from hanes_bus.faults import LinkFates, link_state
+
+LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INFO", "fault": "ERROR"}
+
+
+@dataclass
+class _Rows:
+    """Telemetry rows of one agent not yet written."""
+
+    steps: list[int] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)
+    u: list[np.ndarray] = field(default_factory=list)
+    e: list[np.ndarray] = field(default_factory=list)
+    V: list[float] = field(default_factory=list)
+    mode: list[int] = field(default_factory=list)
+    wall: list[float] = field(default_factory=list)
+
+
+def _vec(v: Any) -> str:
+    return ", ".join(f"{float(a):.4g}" for a in np.ravel(v))
+
+
+def event_text(kind: str, body: Mapping[str, Any]) -> str:
+    """The short line an event shows in the viewer's log (its data are components beside it)."""
+    if kind == "jump":
+        return f"jump ({body.get('reason', '')}): x [{_vec(body['x_before'])}] -> [{_vec(body['x_after'])}]"
+    if kind == "declined":
+        return f"jump declined ({body.get('reason', '')})"
+    if kind == "mode":
+        what = f"lost {', '.join(body['lost'])}" if body.get("lost") else f"back {', '.join(body.get('rejoined', []))}"
+        return f"mode {body.get('mode_before')} -> {body.get('mode_after')}: {what}"
+    if kind == "scheduled":
+        return f"scheduled {body.get('kind', 'event')}"
+    if kind == "fault":
+        agents = body.get("agents") or body.get("links") or []
+        return f"{body.get('what', 'fault')} {', '.join(map(str, agents))}".rstrip()
+    return kind
+
+
+class LiveRun:
+    """The recording of one run, written as its messages arrive."""
+
+    def __init__(self, sc: Scenario, rec: RunRecording):
+        self.sc, self.rec = sc, rec
+        K, N, n = sc.steps, sc.N, sc.n
+        self.ids = [a.id for a in sc.agents]
+        self.plant = build_plant(sc)
+        self.x = np.full((K, N, n), np.nan)
+        self.seen = np.zeros((K, N), dtype=bool)
+        self.latest = np.full(N, -1)  # each agent's latest telemetry step
+        self.wall = np.full(K, np.nan)  # the earliest telemetry wall time of each step
+        self.rows: dict[str, _Rows] = defaultdict(_Rows)
+        self.pending: list[tuple[int, str, str, dict[str, Any], float | None]] = []  # events: step, entity, kind
+        self.jumps: list[dict[str, Any]] = []
+        self.jump_steps: list[int] = []  # sorted
+        self.modes: list[dict[str, Any]] = []
+        self.scheduled: list[dict[str, Any]] = []
+        self.faults: list[dict[str, Any]] = []
+        self.gone: set[int] = set()  # agents that crashed: they report no more
+        self.drop_total: dict[tuple[int, int], int] = {}
+        self.drop_rows: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+        self.links = L.message_links(sc)
+        self.plan = {lk: link_state(LinkFates(sc.seed, sc.faults, *lk), np.arange(K)) for lk in self.links}
+        self.written_to = -1  # derived entities are written through this step
+        self.samples = 0
+
+    # ------------------------------------------------------------------ input
+    def start(self, run: Mapping[str, Any]) -> None:
+        """Static styles, the scenario document, and the guides at step 0."""
+        for path, style in L.series_styles(self.sc):
+            self.rec.stream.log(path, style, static=True)
+        fence = "`" * max(3, 1 + max((len(r) for r in _backtick_runs(run["text"])), default=0))
+        md = (
+            f"# {self.sc.name}\n\n{self.sc.description or ''}\n\n"
+            f"- file: `{run['file']}`\n- overrides: {', '.join(f'`{o}`' for o in run['overrides']) or 'none'}\n"
+            f"- run id: `{run['run_id']}`, seed {self.sc.seed}, solver `{self.sc.game.solver}`\n\n"
+            f"{fence}toml\n{run['text'].rstrip()}\n{fence}\n"
+        )
+        self.rec.document(
+            "/run/scenario",
+            md,
+            file=run["file"],
+            overrides=json.dumps(run["overrides"]),
+            text=run["text"],
+            run_id=run["run_id"],
+        )
+        self.rec.stream.log(
+            L.GRAPH_PATH,
+            rr.GraphNodes(
+                node_ids=self.ids,
+                labels=[agent_label(a) for a in self.sc.agents],
+                positions=L.graph_positions(self.sc),
+                colors=[L.MODE_COLOURS[0]] * self.sc.N,
+                radii=[12.0] * self.sc.N,
+                show_labels=True,
+            ),
+            static=True,
+        )
+
+    def telemetry(self, agent: str, step: int, body: Mapping[str, Any], q: int, wall: float) -> None:
+        """Agent ``agent``'s row of a host's step-``step`` record (``q``: its column)."""
+        i = self.sc.index(agent)
+        r = self.rows[agent]
+        r.steps.append(step)
+        r.x.append(body["x"][q])
+        r.u.append(body["u"][q][: self.sc.agents[i].m_own])  # an agent's padded inputs are zero: not shown
+        r.e.append(body["e"][q])
+        r.V.append(float(body["V"][q]))
+        r.mode.append(int(body["mode"][q]) if "mode" in body else 0)
+        r.wall.append(wall)
+        self.x[step, i] = body["x"][q]
+        self.seen[step, i] = True
+        self.latest[i] = max(self.latest[i], step)
+        self.wall[step] = np.fmin(self.wall[step], wall)  # the earliest: nondecreasing in the step
+        self.samples += 1
+
+    def drop(self, src: int, dst: int, step: int) -> None:
+        """A message of ``src`` to ``dst`` (agent indices) sent in ``step`` was lost."""
+        lk = (int(src), int(dst))
+        n = self.drop_total[lk] = self.drop_total.get(lk, 0) + 1
+        self.drop_rows[lk].append((step, n))
+
+    def event(self, kind: str, body: Mapping[str, Any], wall: float | None) -> None:
+        """A jump, declined jump, mode switch, scheduled event or process fault."""
+        body = dict(body)
+        step = int(body["step"])
+        if kind == "jump":
+            self.jumps.append(body)
+            bisect.insort(self.jump_steps, step)
+        elif kind == "mode":
+            self.modes.append(body)
+        elif kind == "scheduled":
+            self.scheduled.append(body)
+        elif kind == "fault":
+            self.faults.append(body)
+            if body.get("what") == "crash":
+                self.gone.update(self.sc.index(a) for a in body.get("agents", []))
+        entity = L.FAULTS_PATH if kind == "fault" else L.agent_path(str(body["agent"]), "events")
+        self.pending.append((step, entity, kind, body, wall))
+
+    # ----------------------------------------------------------------- output
+    def _j(self, steps: np.ndarray) -> np.ndarray:
+        """The ``jump`` timeline: state jumps at or before each step."""
+        return np.searchsorted(np.array(self.jump_steps, dtype=np.int64), steps, side="right").astype(np.int64)
+
+    def _walls(self, steps: np.ndarray) -> np.ndarray | None:
+        """Wall times for derived rows: interpolated between the steps seen, extrapolated at dt."""
+        known = np.flatnonzero(~np.isnan(self.wall))
+        if not len(known):
+            return None
+        s = np.asarray(steps, dtype=float)
+        w = np.interp(s, known, self.wall[known])
+        w = np.where(s > known[-1], self.wall[known[-1]] + (s - known[-1]) * self.sc.dt, w)
+        return np.where(s < known[0], self.wall[known[0]] - (known[0] - s) * self.sc.dt, w)
+
+    def _scalars(self, path: str, steps: np.ndarray, values: np.ndarray, wall: np.ndarray | None = None) -> None:
+        steps = np.asarray(steps, dtype=np.int64)
+        if len(steps):
+            w = self._walls(steps) if wall is None else wall
+            self.rec.scalars(path, steps, steps * self.sc.dt, self._j(steps), values, wall_time_s=w)
+
+    def safe_step(self) -> int:
+        """The last step every agent still running has reported (telemetry and events up to
+        it are in: each process sends a step's events before that step's record)."""
+        alive = [i for i in range(self.sc.N) if i not in self.gone]
+        return int(min(self.latest[i] for i in alive)) if alive else int(self.latest.max())
+
+    def flush(self, final: bool = False) -> None:
+        """Write everything up to the safe step (``final``: everything)."""
+        upto = self.sc.steps - 1 if final else self.safe_step()
+        self._telemetry_rows(upto, final)
+        self._events(upto, final)
+        if upto > self.written_to:
+            self._derived(self.written_to + 1, upto)
+            self.written_to = upto
+        self.rec.flush()
+
+    def _telemetry_rows(self, upto: int, final: bool) -> None:
+        for a, r in self.rows.items():
+            if not r.steps:
+                continue
+            steps = np.array(r.steps, dtype=np.int64)
+            now = np.ones(len(steps), dtype=bool) if final else steps <= upto
+            if not now.any():
+                continue
+            idx = np.flatnonzero(now)
+            wall = np.array(r.wall)[idx]
+            for leaf, vals in (
+                ("x", np.array(r.x)[idx]),
+                ("u", np.array(r.u)[idx]),
+                ("e", np.array(r.e)[idx]),
+                ("V", np.array(r.V)[idx][:, None]),
+                ("mode", np.array(r.mode, dtype=float)[idx]),
+            ):
+                self._scalars(L.agent_path(a, leaf), steps[idx], vals, wall)
+            keep = np.flatnonzero(~now)
+            self.rows[a] = _Rows(
+                [r.steps[k] for k in keep],
+                [r.x[k] for k in keep],
+                [r.u[k] for k in keep],
+                [r.e[k] for k in keep],
+                [r.V[k] for k in keep],
+                [r.mode[k] for k in keep],
+                [r.wall[k] for k in keep],
+            )
+        for lk, rows in self.drop_rows.items():
+            if rows:
+                self._scalars(
+                    L.link_path(self.sc, *lk, "dropped"),
+                    np.array([s for s, _ in rows]),
+                    np.array([c for _, c in rows], dtype=float),
+                )
+        self.drop_rows = defaultdict(list)
+
+    def _events(self, upto: int, final: bool) -> None:
+        now = [p for p in self.pending if final or p[0] <= upto]
+        self.pending = [p for p in self.pending if not (final or p[0] <= upto)]
+        groups: dict[tuple[str, str], list[tuple[int, dict[str, Any], float | None]]] = defaultdict(list)
+        for step, entity, kind, body, wall in now:
+            groups[(entity, kind)].append((step, body, wall))
+        c = self.sc.hybrid.component
+        for (entity, kind), rows in sorted(groups.items()):
+            rows.sort(key=lambda r: r[0])
+            steps = np.array([r[0] for r in rows], dtype=np.int64)
+            walls = self._walls(steps)
+            if walls is not None:
+                walls = np.array([w if w is not None else walls[q] for q, (_, _, w) in enumerate(rows)])
+            self.rec.events(
+                entity,
+                steps,
+                np.array([float(b.get("t", s * self.sc.dt)) for s, b, _ in rows]),
+                self._j(steps),
+                [event_text(kind, b) for _, b, _ in rows],
+                [LEVELS.get(kind, "INFO")] * len(rows),
+                kind=kind,
+                data=[json.dumps(b, sort_keys=True, default=_plain) for _, b, _ in rows],
+                wall_time_s=walls,
+            )
+            if kind == "jump":  # the jump marks on the states: x(t, j) and x(t, j + 1)
+                marks = np.array([[float(b["x_before"][c]), float(b["x_after"][c])] for _, b, _ in rows])
+                by_agent: dict[str, list[int]] = defaultdict(list)
+                for q, (_, b, _) in enumerate(rows):
+                    by_agent[str(b["agent"])].append(q)
+                for a, qs in by_agent.items():
+                    self.rec.scalars(
+                        L.agent_path(a, "jumps"),
+                        steps[qs],
+                        np.array([float(rows[q][1]["t"]) for q in qs]),
+                        self._j(steps[qs]),
+                        marks[qs],
+                        wall_time_s=None if walls is None else walls[qs],
+                    )
+
+    def _derived(self, a: int, b: int) -> None:
+        """Steps a..b of everything computed from the scenario and the data so far."""
+        sc = self.sc
+        steps = np.arange(a, b + 1)
+        t = steps * sc.dt
+        ref = np.array([reference(sc, tk, sc.n)[0] for tk in t])
+        if sc.game.type == "graphical":
+            self._scalars(L.REFERENCE_PATH, steps, ref)
+        # the true local errors where every running agent's state is known
+        alive = [i for i in range(sc.N) if i not in self.gone]
+        full = self.seen[a : b + 1][:, alive].all(axis=1)
+        if full.any():
+            k = steps[full]
+            e = true_errors(sc, self.plant, self.x[k], ref[full], exclude=sorted(self.gone))
+            for i, ag in enumerate(sc.agents):
+                if i in self.gone:
+                    continue
+                self._scalars(L.agent_path(ag.id, "e_true"), k, e[:, i])
+                self._scalars(L.agent_path(ag.id, "e_norm"), k, np.linalg.norm(e[:, i], axis=1))
+        # guides and link parameters: constant lines, a row at each flush so they follow the run
+        ends = np.unique([a, b])
+        if sc.hybrid.enabled:
+            for con in sc.hybrid.constraints:
+                if con.kind == "threshold" and con.level == "agent":
+                    mu, band = float(con.params["mu"]), float(con.params.get("band", 0.0))
+                    self._scalars(L.THRESHOLD_PATH, ends, np.full(len(ends), mu))
+                    self._scalars(L.BAND_PATH, ends, np.tile([mu - band, mu + band], (len(ends), 1)))
+                    break
+        self._scalars(L.TOLERANCE_PATH, ends, np.full(len(ends), sc.tolerance))
+        state = self._link_states()
+        for lk in self.links:
+            f = sc.faults.link(*lk)
+            self._scalars(L.link_path(sc, *lk, "delay"), ends, np.full(len(ends), float(f.delay)))
+            self._scalars(L.link_path(sc, *lk, "loss"), ends, np.full(len(ends), float(f.loss)))
+            st = state[lk]
+            change = steps[(steps == 0) | (st[steps] != st[np.maximum(steps - 1, 0)])]
+            self._scalars(
+                L.link_path(sc, *lk, "state"), np.union1d(change, [b]), st[np.union1d(change, [b])].astype(float)
+            )
+        self._graph(steps, state)
+        self._outages(a, b)
+
+    def _link_states(self) -> dict[tuple[int, int], np.ndarray]:
+        """Each link's state per step: the fault model's plan (up, lossy, down), and down while
+        its receiver counts the sender as lost."""
+        sc = self.sc
+        state = {lk: st.copy() for lk, st in self.plan.items()}
+        for sw in sorted(self.modes, key=lambda s: s["step"]):
+            dst, k = sc.index(sw["agent"]), int(sw["step"])
+            for a in sw.get("neighbours_lost", []):
+                if (sc.index(a), dst) in state:
+                    state[(sc.index(a), dst)][k:] = np.maximum(state[(sc.index(a), dst)][k:], 2)
+            for a in sw.get("rejoined", []):
+                if (sc.index(a), dst) in state:
+                    state[(sc.index(a), dst)][k:] = self.plan[(sc.index(a), dst)][k:]
+        return state
+
+    def _graph(self, steps: np.ndarray, state: dict[tuple[int, int], np.ndarray]) -> None:
+        """The /comm graph where it changes: nodes by mode (grey normal, red emergency), the
+        message links that are not down."""
+        sc = self.sc
+        mode = np.zeros((sc.steps, sc.N), dtype=np.int8)
+        for sw in sorted(self.modes, key=lambda s: s["step"]):
+            mode[int(sw["step"]) :, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
+        up = np.array([state[lk] < 2 for lk in self.links]).reshape(len(self.links), sc.steps)
+        prev = np.maximum(steps - 1, 0)
+        change = (steps == 0) | (mode[steps] != mode[prev]).any(axis=1) | (up[:, steps] != up[:, prev]).any(axis=0)
+        at = steps[change]
+        if not len(at):
+            return
+        colours = [[L.MODE_COLOURS[m] for m in mode[k]] for k in at]
+        edges = [[(self.ids[s], self.ids[d]) for q, (s, d) in enumerate(self.links) if up[q, k]] for k in at]
+        self.rec.graph_over_time(
+            L.GRAPH_PATH, at, at * sc.dt, self._j(at), self.ids, colours, edges, wall_time_s=self._walls(at)
+        )
+
+    def _outages(self, a: int, b: int) -> None:
+        """Planned link outages and partitions, as their start and end steps pass."""
+        sc = self.sc
+        rows = []
+        for o in sc.faults.outages:
+            links = sorted(f"{self.ids[s]}->{self.ids[d]}" for s, d in o.links)
+            for step, what in ((o.start, "outage starts"), (min(o.end, sc.steps - 1), "outage ends")):
+                if a <= step <= b:
+                    rows.append((step, {"what": what, "name": o.name, "step": step, "t": step * sc.dt, "links": links}))
+        if rows:
+            rows.sort(key=lambda r: r[0])
+            steps = np.array([s for s, _ in rows], dtype=np.int64)
+            self.rec.events(
+                L.FAULTS_PATH,
+                steps,
+                steps * sc.dt,
+                self._j(steps),
+                [event_text("fault", r) for _, r in rows],
+                ["ERROR" if r["what"] == "outage starts" else "INFO" for _, r in rows],
+                kind="outage",
+                data=[json.dumps(r, sort_keys=True) for _, r in rows],
+                wall_time_s=self._walls(steps),
+            )
+
+
+def _plain(v: Any) -> Any:
+    return v.tolist() if isinstance(v, np.ndarray) else float(v)
+
+
+def _backtick_runs(text: str) -> list[str]:
+    import re
+
+    return re.findall(r"`+", text)
