@@ -8,6 +8,12 @@ from hanes_agents.recording import layout as L
 from hanes_agents.scenario import Scenario
 
 
+def _series(**kw) -> rrb.TimeSeriesView:
+    """A time-series view with its legend in the top right corner, off the start of the run
+    (where the transients and the first jumps are)."""
+    return rrb.TimeSeriesView(plot_legend=rrb.PlotLegend(corner="RightTop"), **kw)
+
+
 def default_blueprint(sc: Scenario) -> rrb.Blueprint:
     """Series per agent on the left (states with the reference, the threshold band and the
     jump marks; controls; |e_i| with the tolerance; values), the graph, the events and the
@@ -23,30 +29,30 @@ def default_blueprint(sc: Scenario) -> rrb.Blueprint:
     if graphical:
         states.append(L.REFERENCE_PATH)
     series = rrb.Vertical(
-        rrb.TimeSeriesView(
-            name="States x_i" + (" (dashed: reference x_0; grey: jump threshold)" if graphical else ""),
+        _series(
+            name="States x_i"
+            + (" (white: reference x_0)" if graphical else "")
+            + (" (grey: threshold mu +- band; jumps * before, o after)" if guides else ""),
             origin="/",
             contents=states,
         ),
-        rrb.TimeSeriesView(name="Controls u_i (held over each step)", origin="/", contents=L.agent_paths(sc, "u")),
-        rrb.TimeSeriesView(
+        _series(name="Controls u_i (held over each step)", origin="/", contents=L.agent_paths(sc, "u")),
+        _series(
             name="True local error |e_i| (grey: tolerance)",
             origin="/",
             contents=[*L.agent_paths(sc, "e_norm"), L.TOLERANCE_PATH],
         ),
-        rrb.TimeSeriesView(name="Value functions V_i", origin="/", contents=L.agent_paths(sc, "V")),
+        _series(name="Value functions V_i", origin="/", contents=L.agent_paths(sc, "V")),
     )
     events = [*L.agent_paths(sc, "events"), L.FAULTS_PATH]
     side = rrb.Vertical(
         rrb.GraphView(name="Communication graph (red: emergency mode)", origin=L.GRAPH_PATH),
         rrb.TextLogView(name="Events", origin="/", contents=events),
-        rrb.TimeSeriesView(name="Modes (0 normal, 1 emergency)", origin="/", contents=L.agent_paths(sc, "mode")),
-        rrb.TimeSeriesView(
+        _series(name="Modes (0 normal, 1 emergency)", origin="/", contents=L.agent_paths(sc, "mode")),
+        _series(
             name=f"Link states ({L.LINK_STATES})", origin="/links", contents=L.link_paths(sc, "state") or "/links/**"
         ),
-        rrb.TimeSeriesView(
-            name="Messages dropped per link (count)", origin="/links", contents=L.link_paths(sc, "dropped")
-        ),
+        _series(name="Messages dropped per link (count)", origin="/links", contents=L.link_paths(sc, "dropped")),
         row_shares=[3, 2, 1, 1, 1],
     )
     docs = rrb.Tabs(

@@ -12,6 +12,7 @@ Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
     /links/<l>/state, dropped, delay, loss
     /faults                           process faults and planned outages
     /comm                             the communication graph (fixed layout) over time
+    /comm/labels                      the agents' labels beside its nodes
     /run/scenario, /run/nash, /run/messages, /run/recorder   Markdown documents
 
 Identity: application id ``hanes-<scenario name>`` (Rerun keeps one blueprint per
@@ -34,7 +35,7 @@ from typing import Any
 import rerun as rr
 
 from hanes_agents import __version__
-from hanes_agents.results import GUIDE, REFERENCE, agent_colour, agent_label
+from hanes_agents.results import GUIDE, agent_colour, agent_label
 from hanes_agents.scenario import Scenario
 
 REFERENCE_PATH = "/reference/x"
@@ -43,7 +44,9 @@ BAND_PATH = "/hybrid/band"
 TOLERANCE_PATH = "/metrics/tolerance"
 FAULTS_PATH = "/faults"
 GRAPH_PATH = "/comm"
+GRAPH_LABELS_PATH = "/comm/labels"
 MODE_COLOURS = ((150, 150, 150), (220, 40, 40))  # graph nodes: normal, emergency
+REFERENCE_COLOUR = (235, 235, 235)  # the viewer's background is dark (the PNG figures draw it dark)
 LINK_STATES = "0 up, 1 lossy, 2 down"
 
 
@@ -160,7 +163,7 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
                 REFERENCE_PATH,
                 rr.SeriesLines(
                     names=["reference x_0" if n == 1 else f"reference x_0[{q}]" for q in range(n)],
-                    colors=[REFERENCE] * n,
+                    colors=[REFERENCE_COLOUR] * n,
                     widths=[1.0] * n,
                 ),
             )

@@ -115,14 +115,27 @@ class LiveRun:
             text=run["text"],
             run_id=run["run_id"],
         )
+        # the graph: filled nodes at fixed places (their colour is the mode, over time), and
+        # beside each a label node of its own, since a labelled node is drawn as an outline only
+        pos = L.graph_positions(self.sc)
         self.rec.stream.log(
             L.GRAPH_PATH,
             rr.GraphNodes(
                 node_ids=self.ids,
                 labels=[agent_label(a) for a in self.sc.agents],
-                positions=L.graph_positions(self.sc),
-                colors=[L.MODE_COLOURS[0]] * self.sc.N,
-                radii=[12.0] * self.sc.N,
+                positions=pos,
+                radii=[14.0] * self.sc.N,
+                show_labels=False,
+            ),
+            static=True,
+        )
+        self.rec.stream.log(
+            L.GRAPH_LABELS_PATH,
+            rr.GraphNodes(
+                node_ids=[f"label {a}" for a in self.ids],
+                labels=[agent_label(a) for a in self.sc.agents],
+                positions=[(x, y + 34.0) for x, y in pos],
+                colors=[(200, 200, 200)] * self.sc.N,
                 show_labels=True,
             ),
             static=True,
