@@ -167,7 +167,7 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
         u=grp.rec_u,
         e=grp.rec_e,
         e_true=true_errors(sc, plant, grp.rec_x, ref),
-        j=jump_counter(jumps + switches, K),
+        j=jump_counter(jumps, K),
         V=grp.rec_V,
         ref=ref,
         broadcast=grp.rec_bc,

@@ -3,9 +3,13 @@ run: agent processes, the Zenoh router, the recorder) and checked view by view."
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import PARTITION, PARTITION_SETS
+from runtime_helpers import hanes
 
 from hanes_agents.agent import reference
 from hanes_agents.recording import layout as L
@@ -90,6 +94,8 @@ def test_the_jump_timeline_counts_jumps_only(run):
     assert len(jumps) == len(m["jumps"]) == 1 and len(modes) >= 2  # the partition switches modes
     j = rec.index(L.agent_path("3", "x"), "jump")
     assert j.max() == 1 and j[249] == 0 and j[250] == 1
+    z = np.load(rec.path.parent / "trajectory.npz")  # and the run's own j, in the simulator too
+    assert np.array_equal(z["j"], j) and np.load(rec.path.parent.parent / "sim" / "trajectory.npz")["j"][-1] == 1
 
 
 def test_every_entity_carries_wall_time(run):
@@ -139,4 +145,22 @@ def test_the_report_reads_the_new_layout(run, tmp_path):
     r = report(rec.path)
     assert r["jump_count"] == len(m["jumps"]) and r["t_conv"] == m["t_conv"]
     assert r["messages"]["sent"] == m["messages"]["sent"] and r["recorder"]["missing"] == 0
-    assert {f["what"] for f in r["faults"]} == {"outage starts", "outage ends"}
+    assert r["faults"]["executed"] == [] and r["faults"] == m["faults"]
+
+
+def test_report_json_carries_every_metric_the_file_determines(run):
+    """Every key of metrics.json is in `hanes report --json` with the same value, except
+    those about the launcher and the machine (NOT_IN_RECORDING), which the file cannot say."""
+    from hanes_agents.recording.report import NOT_IN_RECORDING
+
+    _sc, rec, m = run
+    r = json.loads(hanes("report", str(rec.path), "--json").stdout)
+    timing = ("solve_s", "gap_s")  # wall times of the launcher's own solve
+    for key in sorted(set(m) - set(NOT_IN_RECORDING)):
+        assert key in r, key
+        mine, theirs = r[key], m[key]
+        if key == "nash":
+            mine, theirs = ({k: v for k, v in d.items() if k not in timing} for d in (mine, theirs))
+        if key == "record":
+            mine, theirs = Path(mine).resolve(), Path(theirs).resolve()
+        assert mine == theirs, key

@@ -77,17 +77,19 @@ def test_partition_splits_the_graph_and_heals(partition_run):
     events = [e for p in rec.event_entities() for e in rec.events(p)]
     assert sum(e["kind"] == "outage" for e in events) == 2 and sum(e["kind"] == "mode" for e in events) == 4
     assert rec.blueprint_views() == [
+        "Broadcasts (agent i at height i)",
         "Communication graph (red: emergency mode)",
         "Controls u_i (held over each step)",
+        "Delay per state (steps)",
+        "Dropped per link (count)",
         "Events",
         f"Link states ({LINK_STATES})",
         "Messages",
-        "Messages dropped per link (count)",
         "Modes (0 normal, 1 emergency)",
         "Nash",
         "Recorder",
         "Scenario",
-        "States x_i (dashed: reference x_0; grey: jump threshold)",
+        "States x_i (white: reference x_0) (grey: threshold mu +- band; jumps * before, o after)",
         "True local error |e_i| (grey: tolerance)",
         "Value functions V_i",
     ]

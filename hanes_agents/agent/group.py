@@ -117,6 +117,7 @@ class Group:
         self.eta = np.full(G, sc.trigger.eta0)
         self.last_jump = np.full(G, -np.inf)
         self.declined = np.zeros(G, dtype=np.int64)
+        self.declines: list[dict[str, Any]] = []  # each declined decision, for the recording (taken by the host)
         self.broadcasts = np.zeros(G, dtype=np.int64)
         self.links_sent = 0
         self.stale = 0  # states that arrived older than the value held (late copies, duplicates)
@@ -344,6 +345,8 @@ class Group:
                 wants = optional & pays
                 landing = np.where(wants, land, landing)
                 self.declined += optional & ~wants
+                for r in map(int, np.flatnonzero(optional & ~wants)):
+                    self._declines(r, k * self.sc.dt, k, "in the jump set")
                 jumping |= wants
                 reason = np.where(wants, "jump set", reason)
             jumping |= must
@@ -371,6 +374,10 @@ class Group:
         if hy.decision == "choose":
             return pays, jump_mod.choose_landing(alpha, beta, gamma, xc, *hy.post_jump, self.sign[rows])
         return pays, np.full(np.shape(xc), np.nan)
+
+    def _declines(self, r: int, t: float, step: int, where: str) -> None:
+        """Hosted row r decided not to jump (eq. 17: flowing on costs no more)."""
+        self.declines.append({"agent": self.sc.agents[self.idx[r]].id, "t": t, "step": step, "reason": where})
 
     def _jumped(
         self, r: int, t: float, step: int, before: np.ndarray, after: np.ndarray, reason: str
@@ -565,6 +572,7 @@ class Group:
                 pays, land = self._decision(q, e[q], V[q], vPv[q], vPe[q], X[q, c])
                 if not pays[0]:
                     self.declined[r] += 1
+                    self._declines(r, t, k + 1, "at the threshold crossing")
                     continue
                 g = (
                     float(jump_mod.draw(sc.seed, int(self.idx[r]), k + 1, *hy.post_jump))

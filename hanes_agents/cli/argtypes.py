@@ -200,3 +200,15 @@ __all__ = [
     "seed_list",
     "zenoh_config",
 ]
+
+
+def window_size(text: str) -> tuple[int, int]:
+    """``WxH`` in pixels, each 200..8000."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        size = None
+    if not sep or size is None or not all(200 <= v <= 8000 for v in size):
+        raise argparse.ArgumentTypeError(f"expected WxH in pixels (200..8000 each), e.g. 1600x1000; got {text!r}")
+    return size

@@ -368,6 +368,29 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from hanes_agents.recording import NotARecording, ViewerError, check_rrd_file, screenshot, viewer_command
+
+    try:
+        check_rrd_file(args.recording)
+    except NotARecording as err:
+        return fail("hanes", str(err))
+    if args.screenshot is not None:
+        try:
+            out = screenshot(args.recording, args.screenshot, args.size)
+        except ViewerError as err:
+            return fail("hanes", f"view: {err}")
+        print(f"wrote {out}")
+        return 0
+    cmd = viewer_command(args.recording, web=args.web)
+    if not args.web:
+        cmd += ["--window-size", f"{args.size[0]}x{args.size[1]}"]
+    try:
+        return subprocess.run(cmd).returncode
+    except KeyboardInterrupt:
+        return 0
+
+
 def cmd_router(args: argparse.Namespace) -> int:
     from hanes_agents.runtime import run_router
 

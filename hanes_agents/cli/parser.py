@@ -336,6 +336,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_report)
 
+    p = sub.add_parser(
+        "view",
+        help="open a recording in the Rerun viewer, every port on 127.0.0.1 (or save what it shows as a PNG)",
+    )
+    p.add_argument("recording", type=Path, metavar="FILE.rrd")
+    p.add_argument("--web", action="store_true", help="the web viewer instead of the native one (prints its address)")
+    p.add_argument(
+        "--screenshot",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="no window: render the default view on a private Xvfb with Mesa's software Vulkan "
+        "(needs xvfb and mesa-vulkan-drivers) and save it",
+    )
+    p.add_argument(
+        "--size", type=argtypes.window_size, default=(1600, 1000), metavar="WxH", help="window size (default 1600x1000)"
+    )
+    p.set_defaults(func=commands.cmd_view)
+
     for name, helptext in (
         ("agent", "run one agent of a scenario (normally started by `hanes run`)"),
         ("host", "run several agents of a scenario in one process"),

@@ -9,7 +9,13 @@ from hanes_agents.recording.layout import link_path
 from hanes_agents.recording.reader import NotARecording, Recording, check_rrd_file, read_rrd, repair_rrd, rerun_cli
 from hanes_agents.recording.recorder import Recorder
 from hanes_agents.recording.report import format_report, report
-from hanes_agents.recording.viewer import ViewerError, start_viewer
+from hanes_agents.recording.viewer import (
+    ViewerError,
+    screenshot,
+    software_renderer_problem,
+    start_viewer,
+    viewer_command,
+)
 from hanes_agents.recording.writer import RunRecording, write_trajectory
 
 __all__ = [
@@ -26,6 +32,9 @@ __all__ = [
     "repair_rrd",
     "report",
     "rerun_cli",
+    "screenshot",
+    "software_renderer_problem",
     "start_viewer",
+    "viewer_command",
     "write_trajectory",
 ]

@@ -48,11 +48,28 @@ def default_blueprint(sc: Scenario) -> rrb.Blueprint:
     side = rrb.Vertical(
         rrb.GraphView(name="Communication graph (red: emergency mode)", origin=L.GRAPH_PATH),
         rrb.TextLogView(name="Events", origin="/", contents=events),
-        _series(name="Modes (0 normal, 1 emergency)", origin="/", contents=L.agent_paths(sc, "mode")),
         _series(
-            name=f"Link states ({L.LINK_STATES})", origin="/links", contents=L.link_paths(sc, "state") or "/links/**"
+            name="Modes (0 normal, 1 emergency)",
+            origin="/",
+            contents=L.agent_paths(sc, "mode"),
+            axis_y=rrb.ScalarAxis(range=(-0.25, 1.25)),  # both levels inside the plot, not on its border
         ),
-        _series(name="Messages dropped per link (count)", origin="/links", contents=L.link_paths(sc, "dropped")),
+        _series(
+            name=f"Link states ({L.LINK_STATES})",
+            origin="/links",
+            contents=L.link_paths(sc, "state") or "/links/**",
+            axis_y=rrb.ScalarAxis(range=(-0.3, 2.3)),
+        ),
+        rrb.Tabs(
+            _series(name="Dropped per link (count)", origin="/links", contents=L.link_paths(sc, "dropped")),
+            _series(name="Delay per state (steps)", origin="/links", contents=L.link_paths(sc, "message_delay")),
+            _series(name="Broadcasts (agent i at height i)", origin="/", contents=L.agent_paths(sc, "broadcasts")),
+            *(
+                [_series(name="Critic P_hat", origin="/", contents=L.agent_paths(sc, "P_hat"))]
+                if sc.game.gain_source == "critic"
+                else []
+            ),
+        ),
         row_shares=[3, 2, 1, 1, 1],
     )
     docs = rrb.Tabs(

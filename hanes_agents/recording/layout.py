@@ -5,11 +5,14 @@ Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
     /agents/<id>/x, u, e, V, mode     the agent's telemetry (e: the error it runs on)
     /agents/<id>/e_true, e_norm       its true local error, from every agent's state
     /agents/<id>/jumps                x before (star) and after (circle) each jump
+    /agents/<id>/broadcasts           a mark at each step it broadcast its state (at height i + 1)
+    /agents/<id>/P_hat                the critic's value estimate (gain_source = "critic")
     /agents/<id>/events               its jumps, declined jumps, mode switches, disturbances
     /reference/x                      the reference x_0(t) (graphical game)
     /hybrid/threshold, /hybrid/band   the agent-level jump threshold mu and mu +- band
     /metrics/tolerance                the convergence tolerance on |e_i|
-    /links/<l>/state, dropped, delay, loss
+    /links/<l>/state, dropped, delay, loss   (planned; dropped: cumulative count)
+    /links/<l>/message_delay          each delivered state's delay in steps, at its send step
     /faults                           process faults and planned outages
     /comm                             the communication graph (fixed layout) over time
     /comm/labels                      the agents' labels beside its nodes
@@ -146,6 +149,13 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
             ("mode", "mode", 1, True),
         ):
             out.append((agent_path(a.id, leaf), _lines(lab, sym, d, col, step)))
+        out.append((agent_path(a.id, "P_hat"), _lines(lab, "P_hat", n * n, col, False)))
+        out.append(
+            (
+                agent_path(a.id, "broadcasts"),
+                rr.SeriesPoints(names=[lab], colors=[col], markers=["circle"], marker_sizes=[1.5]),
+            )
+        )
         out.append(
             (
                 agent_path(a.id, "jumps"),
@@ -181,6 +191,12 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
                     rr.SeriesLines(names=[name], colors=[col], widths=[1.5], interpolation_mode="StepAfter"),
                 )
             )
+        out.append(
+            (
+                link_path(sc, src, dst, "message_delay"),
+                rr.SeriesPoints(names=[name], colors=[col], markers=["circle"], marker_sizes=[1.5]),
+            )
+        )
     return out
 
 

@@ -45,6 +45,8 @@ class _Rows:
     V: list[float] = field(default_factory=list)
     mode: list[int] = field(default_factory=list)
     wall: list[float] = field(default_factory=list)
+    bc: list[bool] = field(default_factory=list)
+    P_hat: list[np.ndarray] = field(default_factory=list)
 
 
 def _vec(v: Any) -> str:
@@ -90,6 +92,7 @@ class LiveRun:
         self.gone: set[int] = set()  # agents that crashed: they report no more
         self.drop_total: dict[tuple[int, int], int] = {}
         self.drop_rows: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+        self.delay_rows: dict[tuple[int, int], list[tuple[int, float]]] = defaultdict(list)
         self.links = L.message_links(sc)
         self.plan = {lk: link_state(LinkFates(sc.seed, sc.faults, *lk), np.arange(K)) for lk in self.links}
         self.written_to = -1  # derived entities are written through this step
@@ -152,6 +155,9 @@ class LiveRun:
         r.V.append(float(body["V"][q]))
         r.mode.append(int(body["mode"][q]) if "mode" in body else 0)
         r.wall.append(wall)
+        r.bc.append(bool(body["bc"][q]) if "bc" in body else False)
+        if "P_hat" in body:
+            r.P_hat.append(np.asarray(body["P_hat"][q]).ravel())
         self.x[step, i] = body["x"][q]
         self.seen[step, i] = True
         self.latest[i] = max(self.latest[i], step)
@@ -163,6 +169,10 @@ class LiveRun:
         lk = (int(src), int(dst))
         n = self.drop_total[lk] = self.drop_total.get(lk, 0) + 1
         self.drop_rows[lk].append((step, n))
+
+    def delay(self, src: int, dst: int, sent: int, delay: float) -> None:
+        """A state of ``src`` sent in step ``sent`` reached ``dst`` after ``delay`` steps (a copy each)."""
+        self.delay_rows[(src, dst)].append((sent, delay))
 
     def event(self, kind: str, body: Mapping[str, Any], wall: float | None) -> None:
         """A jump, declined jump, mode switch, scheduled event or process fault."""
@@ -237,6 +247,14 @@ class LiveRun:
                 ("mode", np.array(r.mode, dtype=float)[idx]),
             ):
                 self._scalars(L.agent_path(a, leaf), steps[idx], vals, wall)
+            bc = idx[np.array(r.bc, dtype=bool)[idx]]  # the broadcast instants: one mark each
+            if len(bc):
+                i = self.sc.index(a)
+                self._scalars(
+                    L.agent_path(a, "broadcasts"), steps[bc], np.full(len(bc), float(i + 1)), np.array(r.wall)[bc]
+                )
+            if r.P_hat:
+                self._scalars(L.agent_path(a, "P_hat"), steps[idx], np.array(r.P_hat)[idx], wall)
             keep = np.flatnonzero(~now)
             self.rows[a] = _Rows(
                 [r.steps[k] for k in keep],
@@ -246,6 +264,8 @@ class LiveRun:
                 [r.V[k] for k in keep],
                 [r.mode[k] for k in keep],
                 [r.wall[k] for k in keep],
+                [r.bc[k] for k in keep],
+                [r.P_hat[k] for k in keep] if r.P_hat else [],
             )
         for lk, rows in self.drop_rows.items():
             if rows:
@@ -255,6 +275,15 @@ class LiveRun:
                     np.array([c for _, c in rows], dtype=float),
                 )
         self.drop_rows = defaultdict(list)
+        for lk, delays in self.delay_rows.items():  # by send step; several copies of one message, several rows
+            if delays:
+                delays.sort()
+                self._scalars(
+                    L.link_path(self.sc, *lk, "message_delay"),
+                    np.array([s for s, _ in delays]),
+                    np.array([d for _, d in delays]),
+                )
+        self.delay_rows = defaultdict(list)
 
     def _events(self, upto: int, final: bool) -> None:
         now = [p for p in self.pending if final or p[0] <= upto]

@@ -132,6 +132,8 @@ class Recorder:
                 live.telemetry(a, msg.step, b, q, msg.wall)
             for src, dst, *sent in b.get("drops", ()):
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
+            for src, dst, sent, delay in b.get("delays", ()):
+                live.delay(int(src), int(dst), int(sent), float(delay))
         elif topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined"):
             live.event(msg.kind, msg.body, msg.wall)
         elif topic == "event" and msg.kind == "fault":
@@ -145,7 +147,10 @@ class Recorder:
             live.event("fault", body, msg.wall)
         elif topic == "result":
             self.results.add(who)
-            self.messages[who] = {k: int(msg.body[k]) for k in ("links_sent", "delivered", "dropped", "broadcasts")}
+            self.messages[who] = {
+                k: int(msg.body.get(k, 0))
+                for k in ("links_sent", "delivered", "dropped", "broadcasts", "duplicated", "stale")
+            }
             self.nash[who] = msg.body["nash"]
 
     def _finish(self, live: LiveRun) -> None:

@@ -15,11 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import build_plant, reference, true_errors
+from hanes_agents.agent import build_plant, fault_schedule, reference, true_errors
+from hanes_agents.nash import solve
 from hanes_agents.recording.reader import read_rrd
-from hanes_agents.results import metrics as metrics_mod
+from hanes_agents.results import build_metrics, nash_summary, partial_metrics
 from hanes_agents.scenario import load_scenario_text
-from hanes_agents.simulate import number_jumps
+from hanes_agents.simulate import SimResult, jump_counter, number_jumps
 
 
 def _data(rec, entity: str) -> Any:
@@ -30,85 +31,155 @@ def _data(rec, entity: str) -> Any:
         return None
 
 
-def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
-    """Metrics from the recording at ``path``; with ``plot``, also the overview figure."""
-    rec = read_rrd(path, repair=True)
+# metrics.json keys that describe the launcher or the machine, not the run's data: the file cannot say them
+NOT_IN_RECORDING = (
+    "wall_s",
+    "loop_s",
+    "steps_per_s",
+    "agents",
+    "router",
+    "router_outages",
+    "degraded",
+    "recorder_deaths",
+    "launcher_codec",
+    "launcher_rejected",
+    "launcher_handler_errors",
+    "realtime",
+    "reason",
+    "missing_agents",
+)
+
+
+def _series(rec, path: str, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of a scalar entity; none when it did not reach the file."""
+    try:
+        return rec.scalars(path)
+    except KeyError:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, *shape))
+
+
+def rebuild(rec) -> tuple[Any, SimResult, dict[str, Any]]:
+    """The scenario, the run (as :func:`hanes_agents.simulate.simulate` returns it) and the
+    facts beside it (samples per agent, agents' Nash results, the recorder's ledger), from
+    the recording alone."""
     run = {k: rec.static("/run/scenario", k) for k in ("text", "file", "overrides", "run_id")}
     sc = load_scenario_text(str(run["text"]), str(run["file"]), json.loads(str(run["overrides"])))
-    K, N, n = sc.steps, sc.N, sc.n
-    x = np.full((K, N, n), np.nan)
+    K, N, n, m = sc.steps, sc.N, sc.n, sc.m
+    x, e = np.full((K, N, n), np.nan), np.full((K, N, n), np.nan)
+    u, V = np.full((K, N, m), np.nan), np.full((K, N), np.nan)
+    mode, bc = np.zeros((K, N), dtype=np.int8), np.zeros((K, N), dtype=bool)
+    P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
     samples = {}
     for i, a in enumerate(sc.agents):
-        try:
-            steps, values = rec.scalars(f"/agents/{a.id}/x")
-        except KeyError:  # nothing of this agent reached the file (a recorder killed early)
-            steps, values = np.zeros(0, dtype=np.int64), np.zeros((0, n))
+        steps, values = _series(rec, f"/agents/{a.id}/x", (n,))
         x[steps, i] = values
         samples[a.id] = len(steps)
-    t = np.arange(K) * sc.dt
-    ref = np.array([reference(sc, tk, n)[0] for tk in t])
-    e_true = true_errors(sc, build_plant(sc), x, ref)
-    out: dict[str, Any] = {"scenario": sc.name, "seed": sc.seed, "run_id": run.get("run_id"), "recording": str(path)}
-    complete = all(s == K for s in samples.values())
-    out.update(metrics_mod.summarise(t, e_true, sc.tolerance) if complete else {"t_conv": None, "e_final": None})
+        steps, values = _series(rec, f"/agents/{a.id}/u", (a.m_own,))
+        u[steps, i] = 0.0  # an agent's padded inputs are zero; its own m_i are recorded
+        u[steps, i, : values.shape[1]] = values
+        steps, values = _series(rec, f"/agents/{a.id}/e", (n,))
+        e[steps, i] = values
+        steps, values = _series(rec, f"/agents/{a.id}/V", (1,))
+        V[steps, i] = values[:, 0]
+        steps, values = _series(rec, f"/agents/{a.id}/mode", (1,))
+        mode[steps, i] = values[:, 0].astype(np.int8)
+        steps, _ = _series(rec, f"/agents/{a.id}/broadcasts", (1,))
+        bc[steps, i] = True
+        if P_hat is not None:
+            steps, values = _series(rec, f"/agents/{a.id}/P_hat", (n * n,))
+            P_hat[steps, i] = values.reshape(-1, n, n)
     events = sorted(
-        (e for entity in rec.event_entities() for e in rec.events(entity)), key=lambda e: (e["step"], e["kind"])
+        (ev for entity in rec.event_entities() for ev in rec.events(entity)), key=lambda ev: (ev["step"], ev["kind"])
     )
     # hybrid time j as the run numbered it (state jumps only; mode switches carry the j in force)
     jumps, switches = number_jumps(
-        [e["data"] for e in events if e["kind"] == "jump"],
-        [e["data"] for e in events if e["kind"] == "mode"],
+        [ev["data"] for ev in events if ev["kind"] == "jump"],
+        [ev["data"] for ev in events if ev["kind"] == "mode"],
         {a.id: i for i, a in enumerate(sc.agents)},
     )
-    out["jumps"] = jumps
-    out["jump_count"] = len(jumps)
-    out["mode_switches"] = switches
-    out["mode_switch_count"] = len(out["mode_switches"])
-    out["faults"] = [e["data"] for e in events if e["kind"] in ("fault", "outage")]
+    executed = [ev["data"] for ev in events if ev["kind"] == "fault"]
+    crashed = sorted({a for f in executed if f["what"] == "crash" for a in f["agents"]})
+    t = np.arange(K) * sc.dt
+    ref = np.array([reference(sc, tk, n)[0] for tk in t])
+    e_true = true_errors(sc, build_plant(sc), x, ref, exclude=[sc.index(a) for a in crashed])
+    res = SimResult(t, x, u, e, e_true, jump_counter(jumps, K), V, ref, bc, P_hat, jumps, switches, mode)
+    res.events = [ev["data"] for ev in events if ev["kind"] == "scheduled"]
+    res.declined = np.array(
+        [sum(ev["kind"] == "declined" and ev["data"]["agent"] == a.id for ev in events) for a in sc.agents]
+    )
     per_agent = _data(rec, "/run/messages") or {}
     sent = sum(v["links_sent"] for v in per_agent.values())
     delivered = sum(v["delivered"] for v in per_agent.values())
     dropped = sum(v["dropped"] for v in per_agent.values())
-    out["messages"] = {
+    res.messages = {
         "sent": sent,
         "delivered": delivered,
         "dropped": dropped,
+        "duplicated": sum(v.get("duplicated", 0) for v in per_agent.values()),
+        "stale": sum(v.get("stale", 0) for v in per_agent.values()),
         "in_flight": sent - delivered - dropped,
         "broadcasts": {a: v["broadcasts"] for a, v in sorted(per_agent.items())},
     }
-    ledger = _data(rec, "/run/recorder")
-    out["recorder"] = {k: ledger[k] for k in ("received", "missing", "recovered")} if ledger else None
+    facts = {
+        "run_id": run["run_id"],
+        "samples": samples,
+        "crashed": crashed,
+        "executed": executed,
+        "nash": _data(rec, "/run/nash") or {},
+        "ledger": _data(rec, "/run/recorder"),
+        "mode": rec.properties().get("mode", "unknown"),
+    }
+    return sc, res, facts
+
+
+def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
+    """Metrics from the recording at ``path`` -- every key of ``metrics.json`` that the file's
+    data determine, by the same code (:func:`~hanes_agents.results.build_metrics`); with
+    ``plot``, also the overview figure."""
+    rec = read_rrd(path, repair=True)
+    sc, res, facts = rebuild(rec)
+    K = sc.steps
+    samples = facts["samples"]
+    expected = [a.id for a in sc.agents if a.id not in facts["crashed"]]
+    complete = all(samples[a] == K for a in expected)
+    agents_nash = facts["nash"]
+    nash: dict[str, Any] = {"solver": sc.game.solver}
+    if complete:  # the strategy is the scenario's: solved again, its gaps are the run's
+        nash = nash_summary(sc, solve(sc, eigenvalues=False), 0.0)
+        del nash["solve_s"]  # a wall time, not in the file
+    if agents_nash:
+        nash["residual"] = max(v["residual"] for v in agents_nash.values())
+        nash["iterations"] = max(v["iterations"] for v in agents_nash.values())
+        nash["distributed"] = all(v["distributed"] for v in agents_nash.values())
+    if complete:
+        out = build_metrics(sc, res, nash, mode=facts["mode"])
+    else:
+        have = np.array([np.isfinite(res.x[:, sc.index(a)]).all(axis=1) for a in expected]).all(axis=0)
+        res.keep_to(int(np.argmin(have)) - 1 if not have.all() else K - 1)
+        res.stopped = "the recording ends before the run's last step"
+        out = partial_metrics(sc, res, nash, facts["mode"])
+        out["t_conv"] = out["e_final"] = None
+    out["faults"] = {**fault_schedule.planned(sc), "executed": facts["executed"]}
+    out["crashed_agents"] = facts["crashed"]
+    out["agent_steps"] = {a: n - 1 for a, n in samples.items()}  # the last step each agent recorded
+    out["complete_to_step"] = K - 1 if complete else out["complete_to_step"]
+    out["run_id"] = facts["run_id"]
+    out["processes"] = sum(
+        p.startswith("host/") and p.endswith("/record") for p in (facts["ledger"] or {}).get("publishers", {})
+    )
+    ledger = facts["ledger"]
+    out["recorder"] = ledger  # the recorder's ledger, as metrics.json has it
+    out["record"] = str(path)
+    out["recording"] = str(path)
     out["samples"] = samples
     out["complete"] = complete
     out["repaired"] = rec.repaired
     if plot is not None:
-        _plot(rec, sc, t, x, e_true, ref, jumps, plot)
+        from hanes_agents.results import plots
+
+        plots.overview(sc, res, plot)
         out["plot"] = str(plot)
     return out
-
-
-def _plot(rec, sc, t, x, e_true, ref, jumps, path: Path) -> None:
-    """The same figure as ``hanes simulate --plot``, drawn from the recording."""
-    from hanes_agents.results import plots
-    from hanes_agents.simulate import SimResult
-
-    K, N = len(t), sc.N
-    u = np.full((K, N, sc.m), np.nan)
-    V = np.full((K, N), np.nan)
-    for i, a in enumerate(sc.agents):
-        for name, arr in (("u", u), ("V", V)):
-            try:
-                steps, values = rec.scalars(f"/agents/{a.id}/{name}")
-            except KeyError:
-                continue
-            if name == "u":
-                arr[steps, i, : values.shape[1]] = values  # an agent's own m_i inputs; the padded ones are zero
-            else:
-                arr[steps, i] = values[:, 0]
-    res = SimResult(
-        t, x, u, e_true, e_true, np.zeros(K, dtype=np.int64), V, ref, np.zeros((K, N), dtype=bool), None, jumps
-    )
-    plots.overview(sc, res, path)
 
 
 def format_report(r: dict[str, Any]) -> str:
@@ -117,7 +188,7 @@ def format_report(r: dict[str, Any]) -> str:
     m = r["messages"]
     lines = [
         f"{r['recording']}: {r['scenario']} (seed {r['seed']}, run {r['run_id']}){'' if r['complete'] else ' — INCOMPLETE'}",
-        f"  t_conv {t_conv}, |e_final| {e_final}, {r['jump_count']} jumps, {r['mode_switch_count']} mode switches",
+        f"  t_conv {t_conv}, |e_final| {e_final}, {len(r['jumps'])} jumps, {len(r['mode_switches'])} mode switches",
         f"  messages sent {m['sent']} delivered {m['delivered']} dropped {m['dropped']}",
         f"  samples per agent: {', '.join(f'{a}={s}' for a, s in r['samples'].items())}",
     ]

@@ -64,7 +64,7 @@ def assemble(sc: Scenario, results: dict[str, dict[str, Any]], rows: Checkpoints
         u,
         e,
         true_errors(sc, plant, x, ref, exclude=crashed),
-        jump_counter(jumps + switches, K),
+        jump_counter(jumps, K),
         V,
         ref,
         bc,

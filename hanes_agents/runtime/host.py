@@ -151,6 +151,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.host_seq_rec = 0
         self.host_seq_rows = 0
         self.drops = []  # (src, dst) of the messages dropped in this step
+        self.delays: list[list[float]] = []  # [src, dst, sent step, delay in steps] of the states delivered
         self.counts = {"foreign": 0}  # samples outside the key schema
         self.stop_requested = False
         self.launcher_gone = False
@@ -233,9 +234,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 "V": grp.rec_V[k],
                 "mode": grp.rec_mode[k],
                 "drops": self.drops,
+                "bc": grp.rec_bc[k],
+                "delays": self.delays,
             }
+            if grp.rec_P_hat is not None:
+                body["P_hat"] = grp.rec_P_hat[k]
             self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
         self.drops = []
+        self.delays = []
 
     def _step_done(self, grp: Group, k: int) -> None:
         """Step k is computed (or coasted): check it is finite, record it, maybe send a batch of rows."""

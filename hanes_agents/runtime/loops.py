@@ -31,6 +31,13 @@ class StepLoops(HostState):
             self._send(jp["agent"], "event", "jump", k, jp)
         for ev in grp.events[n_ev:]:
             self._send(ev["agent"], "event", "scheduled", k, ev)
+        self._declines(grp)
+
+    def _declines(self, grp: Group) -> None:
+        """The jump decisions that chose to flow since the last call, for the recording."""
+        for d in grp.declines:
+            self._send(d["agent"], "event", "declined", int(d["step"]), d)
+        grp.declines.clear()
 
     async def _steps(self, grp: Group, k0: int = 0) -> None:
         """Lockstep from step k0: a conservative barrier on every remote in-neighbour.

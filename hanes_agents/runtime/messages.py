@@ -72,6 +72,7 @@ class RunSchema:
             ),
             ("agent", "event", "jump"): fields({"step": integer(0, K), "agent": aid}),
             ("agent", "event", "mode"): fields({"step": integer(0, K), "agent": aid}),
+            ("agent", "event", "declined"): fields({"step": integer(0, K), "agent": aid}),
             ("agent", "event", "scheduled"): fields({"agent": aid}),
             ("agent", "result", "result"): fields(
                 {
@@ -146,7 +147,13 @@ class RunSchema:
                 "e": array((None, n), finite=False),
                 "V": array((None,), finite=False),
             },
-            {"mode": array((None,), "iu"), "drops": list_of(list_of(integer(0), 3), 100_000)},
+            {
+                "mode": array((None,), "iu"),
+                "drops": list_of(list_of(integer(0), 3), 100_000),
+                "bc": array((None,), "b"),  # who broadcast its state this step
+                "P_hat": array((None, n, n)),  # the critic's value estimates
+                "delays": list_of(list_of(number(0), 4, exact=4), 100_000),  # [src, dst, sent, delay]
+            },
         )
 
         def check(body: object) -> str | None:
@@ -154,7 +161,7 @@ class RunSchema:
                 return why
             assert isinstance(body, dict)
             q = len(body["ids"])
-            if any(body[k].shape[0] != q for k in ("x", "u", "e", "V")):
+            if any(body[k].shape[0] != q for k in ("x", "u", "e", "V", "bc", "P_hat") if k in body):
                 return "a row per agent in ids"
             return None
 

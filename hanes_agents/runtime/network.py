@@ -76,6 +76,8 @@ class NetworkLayer(HostState):
                 if x is not None:
                     self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
                 continue
+            if x is not None:  # for the recording: how long each state took on this link
+                self.delays.extend([j, i, s, float(dl)] for dl in d.delays)
             for when, delay in zip(d.arrivals, d.delays, strict=True):  # one arrival and one delay per copy
                 if wall is None:  # lockstep: at a step (a copy that is already late lands now)
                     if when < k:

@@ -68,6 +68,7 @@ class HostState:
     decoder: codec.Decoder
     schema: RunSchema
     drops: list[list[int]]
+    delays: list[list[float]]
     late: int
     period: float
     k_now: int
