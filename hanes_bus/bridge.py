@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import sys
+import time
 import traceback
 from collections.abc import Callable
 from typing import Any
@@ -152,15 +153,17 @@ class AsyncInbox:
         except IndexError:
             raise asyncio.QueueEmpty from None
 
-    def drain(self, consume: Callable[[Item], None]) -> int:
-        """Hand every waiting item to ``consume``, in order; returns how many.
+    def drain(self, consume: Callable[[Item], None], budget_s: float | None = None) -> int:
+        """Hand every waiting item to ``consume``, in order (with ``budget_s``: until that much
+        time has gone, so that a backlog does not starve the caller's other work); returns how many.
 
         An exception from ``consume`` is counted in ``handler_errors`` (the first few
         tracebacks go to stderr) and the next item follows: whatever arrives on the bus,
         one message cannot end the loop that reads them.
         """
         n = 0
-        while self._items:
+        until = None if budget_s is None else time.monotonic() + budget_s
+        while self._items and (until is None or n % 64 or time.monotonic() < until):
             item = self._items.popleft()
             try:
                 consume(item)

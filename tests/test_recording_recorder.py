@@ -34,8 +34,10 @@ def test_recorded_run_holds_every_sample(tmp_path):
             steps, values = rec.scalars(f"/agents/{a}/{name}")
             assert np.array_equal(steps, np.arange(K))  # steps x agents samples, in order
             assert np.array_equal(values, arr)  # bit for bit
-    events = rec.events("/agents/2/events")
+    events = [e for e in rec.events("/agents/2/events") if e["kind"] != "declined"]  # one declined decision too
     assert [(e["step"], e["kind"]) for e in events] == [(250, "jump")] and events[0]["data"]["agent"] == "2"
+    declined = [e for a in ids for e in rec.events(f"/agents/{a}/events") if e["kind"] == "declined"]
+    assert {e["data"]["agent"]: 1 for e in declined} == m["declined_jumps"]  # each agent declines once
     # every dropped message is on its link's timeline: the cumulative count ends at the agent's own tally
     from hanes_agents.recording import link_path
     from hanes_agents.scenario import load_scenario

@@ -35,18 +35,15 @@ LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INF
 
 
 @dataclass
-class _Rows:
-    """Telemetry rows of one agent not yet written."""
+class _Batch:
+    """The telemetry records of one process (its agents ``cols``) not yet written, one per step."""
 
+    cols: list[int]  # agent indices, in the record's order
+    last: int = -1  # its latest step
+    filed: int = 0  # how many of its records are in the arrays (x, seen, wall) already
     steps: list[int] = field(default_factory=list)
-    x: list[np.ndarray] = field(default_factory=list)
-    u: list[np.ndarray] = field(default_factory=list)
-    e: list[np.ndarray] = field(default_factory=list)
-    V: list[float] = field(default_factory=list)
-    mode: list[int] = field(default_factory=list)
-    wall: list[float] = field(default_factory=list)
-    bc: list[bool] = field(default_factory=list)
-    P_hat: list[np.ndarray] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)
+    bodies: list[Mapping[str, Any]] = field(default_factory=list)
 
 
 def _vec(v: Any) -> str:
@@ -82,7 +79,8 @@ class LiveRun:
         self.seen = np.zeros((K, N), dtype=bool)
         self.latest = np.full(N, -1)  # each agent's latest telemetry step
         self.wall = np.full(K, np.nan)  # the earliest telemetry wall time of each step
-        self.rows: dict[str, _Rows] = defaultdict(_Rows)
+        self.index = {a: i for i, a in enumerate(self.ids)}
+        self.batches: dict[tuple[str, ...], _Batch] = {}  # per process (its agents' ids)
         self.pending: list[tuple[int, str, str, dict[str, Any], float | None]] = []  # events: step, entity, kind
         self.jumps: list[dict[str, Any]] = []
         self.jump_steps: list[int] = []  # sorted
@@ -97,6 +95,7 @@ class LiveRun:
         self.plan = {lk: link_state(LinkFates(sc.seed, sc.faults, *lk), np.arange(K)) for lk in self.links}
         self.written_to = -1  # derived entities are written through this step
         self.samples = 0
+        self.flushes = 0
 
     # ------------------------------------------------------------------ input
     def start(self, run: Mapping[str, Any]) -> None:
@@ -144,25 +143,33 @@ class LiveRun:
             static=True,
         )
 
-    def telemetry(self, agent: str, step: int, body: Mapping[str, Any], q: int, wall: float) -> None:
-        """Agent ``agent``'s row of a host's step-``step`` record (``q``: its column)."""
-        i = self.sc.index(agent)
-        r = self.rows[agent]
-        r.steps.append(step)
-        r.x.append(body["x"][q])
-        r.u.append(body["u"][q][: self.sc.agents[i].m_own])  # an agent's padded inputs are zero: not shown
-        r.e.append(body["e"][q])
-        r.V.append(float(body["V"][q]))
-        r.mode.append(int(body["mode"][q]) if "mode" in body else 0)
-        r.wall.append(wall)
-        r.bc.append(bool(body["bc"][q]) if "bc" in body else False)
-        if "P_hat" in body:
-            r.P_hat.append(np.asarray(body["P_hat"][q]).ravel())
-        self.x[step, i] = body["x"][q]
-        self.seen[step, i] = True
-        self.latest[i] = max(self.latest[i], step)
-        self.wall[step] = np.fmin(self.wall[step], wall)  # the earliest: nondecreasing in the step
-        self.samples += 1
+    def telemetry(self, step: int, body: Mapping[str, Any], wall: float) -> None:
+        """A process's step-``step`` record of its agents ``body["ids"]`` (arrays with a row each):
+        kept as it is, and written column-wise at the next flush."""
+        ids = tuple(body["ids"])
+        batch = self.batches.get(ids)
+        if batch is None:
+            batch = self.batches[ids] = _Batch([self.index[a] for a in ids])
+        batch.steps.append(step)
+        batch.walls.append(wall)
+        batch.bodies.append(body)
+        if step > batch.last:
+            batch.last = step
+        self.samples += len(batch.cols)  # the arrays are filled at the flush (per message: list appends only)
+
+    def _file_batches(self) -> None:
+        """Records received since the last flush into the state, seen and wall-time arrays."""
+        for batch in self.batches.values():
+            new = slice(batch.filed, len(batch.steps))
+            if new.start == new.stop:
+                continue
+            steps = np.array(batch.steps[new], dtype=np.int64)
+            cols = np.array(batch.cols)
+            self.x[steps[:, None], cols[None, :]] = np.stack([b["x"] for b in batch.bodies[new]])
+            self.seen[steps[:, None], cols[None, :]] = True
+            self.latest[cols] = np.maximum(self.latest[cols], steps.max())
+            np.fmin.at(self.wall, steps, np.array(batch.walls[new]))  # the earliest: nondecreasing in the step
+            batch.filed = len(batch.steps)
 
     def drop(self, src: int, dst: int, step: int) -> None:
         """A message of ``src`` to ``dst`` (agent indices) sent in ``step`` was lost."""
@@ -216,57 +223,58 @@ class LiveRun:
     def safe_step(self) -> int:
         """The last step every agent still running has reported (telemetry and events up to
         it are in: each process sends a step's events before that step's record)."""
+        latest = self.latest.copy()
+        for batch in self.batches.values():  # also what arrived since the last flush
+            latest[batch.cols] = np.maximum(latest[batch.cols], batch.last)
         alive = [i for i in range(self.sc.N) if i not in self.gone]
-        return int(min(self.latest[i] for i in alive)) if alive else int(self.latest.max())
+        return int(min(latest[i] for i in alive)) if alive else int(latest.max())
 
     def flush(self, final: bool = False) -> None:
         """Write everything up to the safe step (``final``: everything)."""
+        self._file_batches()
         upto = self.sc.steps - 1 if final else self.safe_step()
+        self.flushes += 1
         self._telemetry_rows(upto, final)
         self._events(upto, final)
         if upto > self.written_to:
-            self._derived(self.written_to + 1, upto)
+            self._derived(self.written_to + 1, upto, final)
             self.written_to = upto
         self.rec.flush()
 
     def _telemetry_rows(self, upto: int, final: bool) -> None:
-        for a, r in self.rows.items():
-            if not r.steps:
+        for batch in self.batches.values():
+            if not batch.steps:
                 continue
-            steps = np.array(r.steps, dtype=np.int64)
+            steps = np.array(batch.steps, dtype=np.int64)
             now = np.ones(len(steps), dtype=bool) if final else steps <= upto
             if not now.any():
                 continue
             idx = np.flatnonzero(now)
-            wall = np.array(r.wall)[idx]
-            for leaf, vals in (
-                ("x", np.array(r.x)[idx]),
-                ("u", np.array(r.u)[idx]),
-                ("e", np.array(r.e)[idx]),
-                ("V", np.array(r.V)[idx][:, None]),
-                ("mode", np.array(r.mode, dtype=float)[idx]),
-            ):
-                self._scalars(L.agent_path(a, leaf), steps[idx], vals, wall)
-            bc = idx[np.array(r.bc, dtype=bool)[idx]]  # the broadcast instants: one mark each
-            if len(bc):
-                i = self.sc.index(a)
-                self._scalars(
-                    L.agent_path(a, "broadcasts"), steps[bc], np.full(len(bc), float(i + 1)), np.array(r.wall)[bc]
-                )
-            if r.P_hat:
-                self._scalars(L.agent_path(a, "P_hat"), steps[idx], np.array(r.P_hat)[idx], wall)
+            order = idx[np.argsort(steps[idx], kind="stable")]
+            st, wall = steps[order], np.array(batch.walls)[order]
+            bodies = [batch.bodies[q] for q in order]
+            series = {leaf: np.stack([b[leaf] for b in bodies]) for leaf in ("x", "u", "e", "V")}  # (S, q, ...)
+            mode = np.stack([b["mode"] if "mode" in b else np.zeros(len(batch.cols)) for b in bodies])
+            bc = np.stack([b["bc"] if "bc" in b else np.zeros(len(batch.cols), dtype=bool) for b in bodies])
+            P_hat = np.stack([b["P_hat"] for b in bodies]) if "P_hat" in bodies[0] else None
+            for q, i in enumerate(batch.cols):
+                a = self.ids[i]
+                self._scalars(L.agent_path(a, "x"), st, series["x"][:, q], wall)
+                # an agent's padded inputs are zero: not shown
+                self._scalars(L.agent_path(a, "u"), st, series["u"][:, q, : self.sc.agents[i].m_own], wall)
+                self._scalars(L.agent_path(a, "e"), st, series["e"][:, q], wall)
+                self._scalars(L.agent_path(a, "V"), st, series["V"][:, q, None], wall)
+                self._scalars(L.agent_path(a, "mode"), st, mode[:, q].astype(float), wall)
+                hit = np.flatnonzero(bc[:, q])  # the broadcast instants: one mark each, at height i + 1
+                if len(hit):
+                    self._scalars(L.agent_path(a, "broadcasts"), st[hit], np.full(len(hit), float(i + 1)), wall[hit])
+                if P_hat is not None:
+                    self._scalars(L.agent_path(a, "P_hat"), st, P_hat[:, q].reshape(len(st), -1), wall)
             keep = np.flatnonzero(~now)
-            self.rows[a] = _Rows(
-                [r.steps[k] for k in keep],
-                [r.x[k] for k in keep],
-                [r.u[k] for k in keep],
-                [r.e[k] for k in keep],
-                [r.V[k] for k in keep],
-                [r.mode[k] for k in keep],
-                [r.wall[k] for k in keep],
-                [r.bc[k] for k in keep],
-                [r.P_hat[k] for k in keep] if r.P_hat else [],
-            )
+            batch.steps = [batch.steps[k] for k in keep]
+            batch.walls = [batch.walls[k] for k in keep]
+            batch.bodies = [batch.bodies[k] for k in keep]
+            batch.filed = len(batch.steps)  # what is kept was filed above
         for lk, rows in self.drop_rows.items():
             if rows:
                 self._scalars(
@@ -324,7 +332,7 @@ class LiveRun:
                         wall_time_s=None if walls is None else walls[qs],
                     )
 
-    def _derived(self, a: int, b: int) -> None:
+    def _derived(self, a: int, b: int, final: bool) -> None:
         """Steps a..b of everything computed from the scenario and the data so far."""
         sc = self.sc
         steps = np.arange(a, b + 1)
@@ -343,8 +351,9 @@ class LiveRun:
                     continue
                 self._scalars(L.agent_path(ag.id, "e_true"), k, e[:, i])
                 self._scalars(L.agent_path(ag.id, "e_norm"), k, np.linalg.norm(e[:, i], axis=1))
-        # guides and link parameters: constant lines, a row at each flush so they follow the run
-        ends = np.unique([a, b])
+        # guides and link parameters: constant lines, a row at the start and one at the end (a
+        # live view draws them from the start; a row at every flush would cost a call per link)
+        ends = np.array([s for s in ((0 if a == 0 else None), (b if final else None)) if s is not None], dtype=np.int64)
         if sc.hybrid.enabled:
             for con in sc.hybrid.constraints:
                 if con.kind == "threshold" and con.level == "agent":
@@ -360,9 +369,9 @@ class LiveRun:
             self._scalars(L.link_path(sc, *lk, "loss"), ends, np.full(len(ends), float(f.loss)))
             st = state[lk]
             change = steps[(steps == 0) | (st[steps] != st[np.maximum(steps - 1, 0)])]
-            self._scalars(
-                L.link_path(sc, *lk, "state"), np.union1d(change, [b]), st[np.union1d(change, [b])].astype(float)
-            )
+            rows = np.union1d(change, [b]) if final else change  # only where it changes, and at the end
+            if len(rows):
+                self._scalars(L.link_path(sc, *lk, "state"), rows, st[rows].astype(float))
         self._graph(steps, state)
         self._outages(a, b)
 

@@ -128,8 +128,7 @@ class Recorder:
         assert live is not None  # messages are absorbed only while run() records
         if kind == "host" and topic == "record":
             b = msg.body
-            for q, a in enumerate(b["ids"]):
-                live.telemetry(a, msg.step, b, q, msg.wall)
+            live.telemetry(msg.step, b, msg.wall)
             for src, dst, *sent in b.get("drops", ()):
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
             for src, dst, sent, delay in b.get("delays", ()):
@@ -164,6 +163,7 @@ class Recorder:
             "missing": sum(v["missing"] for v in ledger.values()),
             "recovered": sum(v["recovered"] for v in ledger.values()),
             "samples": live.samples,
+            "flushes": live.flushes,
             "results": len(self.results),  # agents whose final result was recorded
             "ended": self.ended,
             "publishers": ledger,
@@ -230,11 +230,12 @@ class Recorder:
             token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this
             deadline = time.monotonic() + timeout
             last_flush = time.monotonic()
-            grace_until = None
+            quiet_since = time.monotonic()
             while time.monotonic() < deadline:
                 await inbox.wait(0.1)
                 self.max_backlog = max(self.max_backlog, inbox.qsize())  # messages waiting to be filed
-                inbox.drain(self._absorb)
+                if inbox.drain(self._absorb, budget_s=FLUSH_PERIOD_S):  # a backlog must not starve the flushes
+                    quiet_since = time.monotonic()
                 now = time.monotonic()
                 if now - last_flush > FLUSH_PERIOD_S:
                     live.flush()
@@ -245,11 +246,10 @@ class Recorder:
                 if terminated.is_set():
                     self.ended = "sigterm"
                     break
-                if self.stop:
-                    grace_until = grace_until or now + 1.0
-                    if now > grace_until:
-                        self.ended = "stop"
-                        break
+                # stopped: once what is still on its way has arrived (nothing for 1 s), or every step is in
+                if self.stop and (now - quiet_since > 1.0 or live.safe_step() >= self.sc.steps - 1):
+                    self.ended = "stop"
+                    break
             inbox.drain(self._absorb)
             self.handler_errors = inbox.handler_errors
             self.garbage = inbox.refused
