@@ -240,23 +240,11 @@ def test_exact_gains_of_mixed_widths_are_best_responses_with_the_own_inputs(wide
         assert np.abs(K[i] - np.linalg.solve(R_i, Bb[i].T @ P)).max() < 1e-9, i
 
 
-def test_padded_inputs_stay_zero_in_the_run_and_the_recording_shows_own_inputs(tmp_path, wide):
-    from runtime_helpers import hanes, wait_no_hosts
-
-    from hanes_agents.recording import read_rrd
-
+def test_padded_inputs_stay_exactly_zero_in_the_simulation(wide):
+    # the runtime with these widths equals simulate bit for bit: tests/test_runtime.py, case gg5
     sc, _ = wide
-    sets = [a for o in [*WIDE, "t_final=0.5", "emergency.stall=30"] for a in ("--set", o)]
     short = load_scenario(FIVE, [*WIDE, "t_final=0.5"])
     sim = simulate(short, solve(short))
     for i, a in enumerate(sc.agents):
         assert np.all(sim.u[:, i, a.m_own :] == 0.0)
     assert np.abs(sim.u[:, 1, 1]).max() > 1e-3  # agent 2's second input is used
-    run = hanes("run", FIVE, "--out", str(tmp_path / "run"), "--quiet", *sets)
-    assert run.returncode == 0, run.stderr
-    rec = read_rrd(tmp_path / "run" / "run.rrd")
-    for i, a in enumerate(sc.agents):
-        steps, u = rec.scalars(f"/agents/{a.id}/u")
-        assert u.shape[1] == a.m_own
-        assert np.array_equal(u, sim.u[steps, i, : a.m_own])  # lockstep equals simulate, bit for bit
-    assert wait_no_hosts() == []

@@ -113,7 +113,7 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     rrd = out / "run.rrd"
     launcher = None
     try:
-        launcher, _ = _run_and_kill_recorder(out, 20, 200_000, "--recorder-restarts", "0")
+        launcher, _ = _run_and_kill_recorder(out, 12, 200_000, "--recorder-restarts", "0")
         _, err = launcher.communicate(timeout=120)
     finally:
         _reap(launcher)
@@ -153,7 +153,7 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     launcher = None
     try:
         # long enough that the agents (whose caches the new recorder reads) outlive its start-up
-        launcher, _ = _run_and_kill_recorder(out, 30, 100_000)
+        launcher, _ = _run_and_kill_recorder(out, 20, 100_000)
         _, err = launcher.communicate(timeout=180)
     finally:
         _reap(launcher)

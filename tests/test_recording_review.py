@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import PARTITION, PARTITION_SETS
-from runtime_helpers import hanes
 
 from hanes_agents.agent import reference
 from hanes_agents.recording import layout as L
@@ -151,10 +150,12 @@ def test_the_report_reads_the_new_layout(run, tmp_path):
 def test_report_json_carries_every_metric_the_file_determines(run):
     """Every key of metrics.json is in `hanes report --json` with the same value, except
     those about the launcher and the machine (NOT_IN_RECORDING), which the file cannot say."""
+    from hanes_agents.recording import report
     from hanes_agents.recording.report import NOT_IN_RECORDING
+    from hanes_agents.results import jsonable
 
     _sc, rec, m = run
-    r = json.loads(hanes("report", str(rec.path), "--json").stdout)
+    r = json.loads(json.dumps(report(rec.path), default=jsonable))  # what --json prints
     timing = ("solve_s", "gap_s")  # wall times of the launcher's own solve
     for key in sorted(set(m) - set(NOT_IN_RECORDING)):
         assert key in r, key
@@ -164,3 +165,19 @@ def test_report_json_carries_every_metric_the_file_determines(run):
         if key == "record":
             mine, theirs = Path(mine).resolve(), Path(theirs).resolve()
         assert mine == theirs, key
+
+
+def test_report_compares_two_recordings_side_by_side(run, tmp_path):
+    import shutil
+
+    _sc, rec, m = run
+    other = tmp_path / "again" / "run.rrd"  # the same run under another name: equal columns
+    other.parent.mkdir()
+    shutil.copy(rec.path, other)
+    from hanes_agents.recording.compare import compare, format_comparison
+
+    lines = format_comparison(compare([rec.path, other], plot=tmp_path / "overlay.png")).splitlines()
+    assert lines[0].split()[-2:] == ["run", "again"]
+    row = {ln.split("  ")[0].strip(): ln.split()[-2:] for ln in lines[1:] if "  " in ln}
+    assert row["jumps"] == [str(len(m["jumps"]))] * 2 and row["dropped"] == [str(m["messages"]["dropped"])] * 2
+    assert (tmp_path / "overlay.png").stat().st_size > 10_000

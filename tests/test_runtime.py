@@ -33,8 +33,17 @@ CASES = {
     ),
     # pursuit-evasion: its jumps at the instant the flow reaches the threshold, inside a step
     "pe": ("scenarios/pursuit_evasion.toml", []),
-    # five agents, each with its own B_i, tracking a command generator (2 s: t_conv is 2.54 s)
-    "gg5": ("scenarios/graphical_game_five_agents.toml", ["t_final=2.0"]),
+    # five agents, each with its own B_i (agent 2 with two inputs, agent 1's weight on them
+    # 2 x 2), tracking a command generator (2 s: t_conv is 2.54 s)
+    "gg5": (
+        "scenarios/graphical_game_five_agents.toml",
+        [
+            "t_final=2.0",
+            "agents.2.B=[[2.0, 0.0], [3.0, 1.0]]",
+            "agents.2.R=[[9.0, 0.0], [0.0, 4.0]]",
+            "agents.1.R_others.2=[[1.0, 0.0], [0.0, 2.0]]",
+        ],
+    ),
     # ... and at the first sample in the band, with link faults
     "pe-faults": (
         "scenarios/pursuit_evasion.toml",

@@ -400,18 +400,22 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from hanes_agents.recording import NotARecording, format_report, report
+    from hanes_agents.recording import NotARecording, check_rrd_file, format_report, report
+    from hanes_agents.recording.compare import compare, format_comparison
+    from hanes_agents.results import jsonable
 
     try:
-        r = report(args.recording, plot=args.plot)
+        for path in args.recordings:
+            check_rrd_file(path)
+        if len(args.recordings) > 1:
+            c = compare(list(args.recordings), plot=args.plot)
+            print(json.dumps(c, indent=2, default=jsonable) if args.json else format_comparison(c))
+            return 0
+        r = report(args.recordings[0], plot=args.plot)
     except NotARecording as err:
         return fail("hanes", str(err))
     except RuntimeError as err:  # rerun's reader on a damaged file
-        return fail("hanes", f"{args.recording}: cannot read the recording: {err}")
-    if args.json:
-        from hanes_agents.results import jsonable
-
-        print(json.dumps(r, indent=2, default=jsonable))
-    else:
-        print(format_report(r))
+        which = ", ".join(map(str, args.recordings))
+        return fail("hanes", f"{which}: cannot read the recording: {err}")
+    print(json.dumps(r, indent=2, default=jsonable) if args.json else format_report(r))
     return 0

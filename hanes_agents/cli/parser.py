@@ -324,15 +324,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_record)
 
-    p = sub.add_parser("report", help="recompute a run's metrics from its .rrd recording")
-    p.add_argument("recording", type=Path, metavar="FILE.rrd")
+    p = sub.add_parser(
+        "report", help="recompute a run's metrics from its .rrd recording (several: a table side by side)"
+    )
+    p.add_argument("recordings", type=Path, nargs="+", metavar="FILE.rrd")
     p.add_argument("--json", action="store_true", help="print JSON (the same keys as metrics.json)")
     p.add_argument(
         "--plot",
         type=Path,
         default=None,
         metavar="OUT.png",
-        help="also draw states, controls, errors and values from the recording",
+        help="also draw states, controls, errors and values from the recording (several: overlaid)",
     )
     p.set_defaults(func=commands.cmd_report)
 

@@ -119,3 +119,31 @@ def critic(sc: Scenario, res: SimResult, P_ref: np.ndarray, path: Path, network:
         fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
     return path
+
+
+def overlay(runs: list[tuple[str, Scenario, SimResult]], path: Path) -> Path:
+    """Runs side by side: (a) every agent's state (its colour; one line style per run), (b) each
+    run's worst true local error max_i |e_i| against its tolerance."""
+    styles = ["-", "--", ":", "-."]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for q, (name, sc, res) in enumerate(runs):
+        ls = styles[q % len(styles)]
+        c = sc.hybrid.component
+        for i, a in enumerate(sc.agents):
+            axes[0].plot(
+                res.t, res.x[:, i, c], ls, color=mpl_colour(agent_colour(i)), lw=1.2, label=f"{agent_label(a)}, {name}"
+            )
+        worst = np.nanmax(np.linalg.norm(res.e_true, axis=2), axis=1)
+        axes[1].semilogy(res.t, np.maximum(worst, 1e-12), ls, color="k", lw=1.2, label=name)
+        axes[1].axhline(sc.tolerance, color=mpl_colour(GUIDE), lw=0.8, ls=ls)
+    axes[0].set_title("(a) states x_i (line style: run)")
+    axes[0].legend(fontsize=6, ncol=2)
+    axes[1].set_title("(b) max_i |e_i| (grey: tolerance)")
+    axes[1].legend(fontsize=7)
+    for ax in axes:
+        ax.set_xlabel("t [s]")
+    fig.tight_layout()
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)
+    return path
