@@ -174,7 +174,7 @@ def test_report_compares_two_recordings_side_by_side(run, tmp_path):
     other = tmp_path / "again" / "run.rrd"  # the same run under another name: equal columns
     other.parent.mkdir()
     shutil.copy(rec.path, other)
-    from hanes_agents.recording.compare import compare, format_comparison
+    from hanes_agents.recording import compare, format_comparison
 
     lines = format_comparison(compare([rec.path, other], plot=tmp_path / "overlay.png")).splitlines()
     assert lines[0].split()[-2:] == ["run", "again"]

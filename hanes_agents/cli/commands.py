@@ -400,8 +400,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from hanes_agents.recording import NotARecording, check_rrd_file, format_report, report
-    from hanes_agents.recording.compare import compare, format_comparison
+    from hanes_agents.recording import NotARecording, check_rrd_file, compare, format_comparison, format_report, report
     from hanes_agents.results import jsonable
 
     try:

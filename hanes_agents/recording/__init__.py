@@ -5,6 +5,7 @@ May import: everything up to :mod:`hanes_agents.runtime`, and :mod:`hanes_bus`.
 """
 
 from hanes_agents.recording.blueprint import default_blueprint
+from hanes_agents.recording.compare import compare, format_comparison
 from hanes_agents.recording.layout import link_path
 from hanes_agents.recording.reader import NotARecording, Recording, check_rrd_file, read_rrd, repair_rrd, rerun_cli
 from hanes_agents.recording.recorder import Recorder
@@ -25,7 +26,9 @@ __all__ = [
     "RunRecording",
     "ViewerError",
     "check_rrd_file",
+    "compare",
     "default_blueprint",
+    "format_comparison",
     "format_report",
     "link_path",
     "read_rrd",
