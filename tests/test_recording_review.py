@@ -181,3 +181,13 @@ def test_report_compares_two_recordings_side_by_side(run, tmp_path):
     row = {ln.split("  ")[0].strip(): ln.split()[-2:] for ln in lines[1:] if "  " in ln}
     assert row["jumps"] == [str(len(m["jumps"]))] * 2 and row["dropped"] == [str(m["messages"]["dropped"])] * 2
     assert (tmp_path / "overlay.png").stat().st_size > 10_000
+
+
+def test_each_process_logs_and_its_lines_are_recorded(run):
+    sc, rec, _ = run
+    lines = [e for p in rec.event_entities() for e in rec.events(p) if e["kind"] == "log"]
+    for a in sc.agents:  # one process per agent: its start-up and its finish
+        mine = [e["text"] for e in lines if e["data"]["agent"] == a.id]
+        assert any("strategy in" in t for t in mine) and any(t.startswith("finished") for t in mine), a.id
+    logs = sorted((rec.path.parent / "logs").glob("host-*.log"))
+    assert len(logs) == sc.N and all("finished" in p.read_text() for p in logs)  # no longer empty

@@ -31,7 +31,7 @@ from hanes_agents.results import agent_label
 from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, link_state
 
-LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INFO", "fault": "ERROR"}
+LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INFO", "fault": "ERROR", "log": "INFO"}
 
 
 @dataclass
@@ -59,6 +59,8 @@ def event_text(kind: str, body: Mapping[str, Any]) -> str:
     if kind == "mode":
         what = f"lost {', '.join(body['lost'])}" if body.get("lost") else f"back {', '.join(body.get('rejoined', []))}"
         return f"mode {body.get('mode_before')} -> {body.get('mode_after')}: {what}"
+    if kind == "log":
+        return str(body.get("text", ""))
     if kind == "scheduled":
         return f"scheduled {body.get('kind', 'event')}"
     if kind == "fault":
@@ -312,7 +314,7 @@ class LiveRun:
                 np.array([float(b.get("t", s * self.sc.dt)) for s, b, _ in rows]),
                 self._j(steps),
                 [event_text(kind, b) for _, b, _ in rows],
-                [LEVELS.get(kind, "INFO")] * len(rows),
+                [str(b.get("level", LEVELS.get(kind, "INFO"))) for _, b, _ in rows],
                 kind=kind,
                 data=[json.dumps(b, sort_keys=True, default=_plain) for _, b, _ in rows],
                 wall_time_s=walls,

@@ -133,7 +133,7 @@ class Recorder:
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
             for src, dst, sent, delay in b.get("delays", ()):
                 live.delay(int(src), int(dst), int(sent), float(delay))
-        elif topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined"):
+        elif topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined", "log"):
             live.event(msg.kind, msg.body, msg.wall)
         elif topic == "event" and msg.kind == "fault":
             body = {

@@ -190,6 +190,13 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
 
     # -- bus ------------------------------------------------------------------------------
 
+    def _log(self, step: int, text: str, level: str = "INFO") -> None:
+        """A line of this process's log: to its stderr (``logs/host-<id>.log``) and, as an event
+        of its first agent, into the recording."""
+        print(f"{time.strftime('%H:%M:%S')} host {self.host_id} step {step}: {text}", file=sys.stderr, flush=True)
+        a = self.ids[0]
+        self._send(a, "event", "log", step, {"step": step, "agent": a, "level": level, "text": text[:1000]})
+
     def _send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
         # one sequence per publisher (agent and topic), so a receiver sees gaps as losses
         seq = self.seq[(agent, topic)] = self.seq.get((agent, topic), 0) + 1
@@ -615,6 +622,11 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 strategy = await self._nash()
                 t2 = time.perf_counter()
                 grp = Group(self.sc, strategy, self.idx, self.plant)
+                self._log(
+                    0,
+                    f"agents {', '.join(self.ids)}: {strategy.solver} strategy in {t2 - t1:.2f} s "
+                    f"(residual {strategy.residual:.1e}, {strategy.iterations} iterations); start-up {t2 - t0:.2f} s",
+                )
                 if self.opts.telemetry:  # the recorder started beside us: no step before it listens
                     await self._wait(
                         lambda: self.recorder_seen,
@@ -635,6 +647,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                     else:
                         await self._steps(grp, k0)
             except (NonFinite, Halted) as exc:
+                self._log(min(self.done_to + 1, self.sc.steps - 1), f"stopped: {exc}", "ERROR")
                 if isinstance(exc, NonFinite):
                     # the status before the rows: the launcher waits for every process's last
                     # rows, and then has every status
@@ -644,6 +657,11 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 await self._await_stop()
                 return str(exc)
             t3 = time.perf_counter()
+            self._log(
+                self.sc.steps - 1,
+                f"finished {self.sc.steps - k0} steps in {t3 - t2:.2f} s; {len(grp.jumps)} jumps, "
+                f"{len(grp.mode_switches)} mode switches",
+            )
             self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
             await self._await_stop()
         except asyncio.CancelledError:

@@ -73,6 +73,14 @@ class RunSchema:
             ("agent", "event", "jump"): fields({"step": integer(0, K), "agent": aid}),
             ("agent", "event", "mode"): fields({"step": integer(0, K), "agent": aid}),
             ("agent", "event", "declined"): fields({"step": integer(0, K), "agent": aid}),
+            ("agent", "event", "log"): fields(
+                {
+                    "step": integer(0, K),
+                    "agent": aid,
+                    "level": one_of({"INFO", "WARN", "ERROR"}, "level"),
+                    "text": text(1000),
+                }
+            ),
             ("agent", "event", "scheduled"): fields({"agent": aid}),
             ("agent", "result", "result"): fields(
                 {
