@@ -34,7 +34,7 @@ def test_recorded_run_holds_every_sample(tmp_path):
             steps, values = rec.scalars(f"/agents/{a}/{name}")
             assert np.array_equal(steps, np.arange(K))  # steps x agents samples, in order
             assert np.array_equal(values, arr)  # bit for bit
-    events = [e for e in rec.events("/agents/2/events") if e["kind"] != "declined"]  # one declined decision too
+    events = [e for e in rec.events("/agents/2/events") if e["kind"] == "jump"]  # beside a declined one, log lines
     assert [(e["step"], e["kind"]) for e in events] == [(250, "jump")] and events[0]["data"]["agent"] == "2"
     declined = [e for a in ids for e in rec.events(f"/agents/{a}/events") if e["kind"] == "declined"]
     assert {e["data"]["agent"]: 1 for e in declined} == m["declined_jumps"]  # each agent declines once
