@@ -413,7 +413,7 @@ class Launcher(Children):
                 if self.recorder is not None:
                     if reason is not None:  # no results will come: finish the file with what arrived
                         signal_group(self.recorder.pid, signal.SIGTERM)
-                    await self._await_recording(30.0)
+                    await self._await_recording(90.0)  # a restarted recorder may still be catching up on the history
                 for sub in subs:
                     sub.undeclare()
                 token.undeclare()
