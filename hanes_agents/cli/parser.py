@@ -86,6 +86,16 @@ def _auth_file_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _linger_arg(p: argparse.ArgumentParser, viewers: str) -> None:
+    p.add_argument(
+        "--linger",
+        type=argtypes.linger,
+        default=-1,
+        metavar="S",
+        help=f"with {viewers}: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)",
+    )
+
+
 def _zenoh_config_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--zenoh-config",
@@ -224,13 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="serve the Rerun web viewer on 127.0.0.1 during the run and print its address",
     )
-    p.add_argument(
-        "--linger",
-        type=argtypes.linger,
-        default=-1,
-        metavar="S",
-        help="with --serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)",
-    )
+    _linger_arg(p, "--serve")
     p.add_argument(
         "--connect",
         dest="router_connect",
@@ -315,13 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--serve", action="store_true", help="also serve the Rerun web viewer on 127.0.0.1 and print its address"
     )
-    p.add_argument(
-        "--linger",
-        type=argtypes.linger,
-        default=-1,
-        metavar="S",
-        help="with --viewer/--serve: keep serving S seconds after the run (default: until Ctrl-C; 0: stop with the run)",
-    )
+    _linger_arg(p, "--viewer/--serve")
     p.set_defaults(func=commands.cmd_record)
 
     p = sub.add_parser(

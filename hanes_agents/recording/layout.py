@@ -31,7 +31,6 @@ import re
 import socket
 import subprocess
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -206,7 +205,3 @@ def link_paths(sc: Scenario, leaf: str) -> list[str]:
 
 def agent_paths(sc: Scenario, leaf: str) -> list[str]:
     return [agent_path(a.id, leaf) for a in sc.agents]
-
-
-def ids_of(sc: Scenario) -> Sequence[str]:
-    return [a.id for a in sc.agents]
