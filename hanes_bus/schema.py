@@ -79,6 +79,27 @@ def list_of(item: Check, max_len: int, exact: int | None = None) -> Check:
     return check
 
 
+def ids_of(allowed: set[str], max_len: int) -> Check:
+    """A list of at most ``max_len`` strings, each in ``allowed`` (a message names its agents
+    this way: checked with one set operation, not a call per id)."""
+
+    def check(v: Any) -> str | None:
+        if type(v) is not list:
+            return "not a list"
+        if len(v) > max_len:
+            return f"{len(v)} items"
+        try:
+            ok = allowed.issuperset(v)
+        except TypeError:  # an unhashable item
+            ok = False
+        if ok and all(type(x) is str for x in v):  # not a str subclass equal to an id
+            return None
+        bad = next(x for x in v if type(x) is not str or x not in allowed)
+        return "not a string" if type(bad) is not str else f"unknown agent id {bad!r}"[:120]
+
+    return check
+
+
 def array(shape: tuple[int | None, ...], kinds: str = "f", finite: bool = True) -> Check:
     """A numpy array of dtype kind in ``kinds`` and this shape (``None``: any length on that axis)."""
 

@@ -113,7 +113,7 @@ def test_killed_recorder_leaves_a_repairable_file(tmp_path):
     rrd = out / "run.rrd"
     launcher = None
     try:
-        launcher, _ = _run_and_kill_recorder(out, 12, 200_000, "--recorder-restarts", "0")
+        launcher, _ = _run_and_kill_recorder(out, 12, 600_000, "--recorder-restarts", "0")  # past the static styles
         _, err = launcher.communicate(timeout=120)
     finally:
         _reap(launcher)

@@ -191,3 +191,37 @@ def test_each_process_logs_and_its_lines_are_recorded(run):
         assert any("strategy in" in t for t in mine) and any(t.startswith("finished") for t in mine), a.id
     logs = sorted((rec.path.parent / "logs").glob("host-*.log"))
     assert len(logs) == sc.N and all("finished" in p.read_text() for p in logs)  # no longer empty
+
+
+def test_held_values_are_what_each_agent_used_of_its_neighbours(run):
+    """/agents/<i>/held: per in-neighbour j the value x_hat_ij that agent i's error was made of,
+    /agents/<i>/held_age its age.  In normal mode a held value is j's state at the step it was
+    sent, bit for bit; across the partition agent 3's value of the leader 2 only ages."""
+    sc, rec, m = run
+    x = {a.id: rec.scalars(L.agent_path(a.id, "x"))[1] for a in sc.agents}
+    checked = 0
+    for i, a in enumerate(sc.agents):
+        nbrs = [sc.agents[j].id for j in L.in_neighbours(sc, i)]
+        if not nbrs:
+            assert L.agent_path(a.id, "held") not in rec.entities()  # the leader holds nobody
+            continue
+        steps, held = rec.scalars(L.agent_path(a.id, "held"))
+        steps_a, age = rec.scalars(L.agent_path(a.id, "held_age"))
+        _, mode = rec.scalars(L.agent_path(a.id, "mode"))
+        assert np.array_equal(steps, np.arange(sc.steps)) and np.array_equal(steps_a, steps)
+        assert held.shape == (sc.steps, sc.n * len(nbrs)) and age.shape == (sc.steps, len(nbrs))
+        assert (age >= 0).all()
+        for q, b in enumerate(nbrs):
+            sent = (steps - age[:, q]).astype(int)
+            ok = (mode[:, 0] == 0) & (sent >= 0)  # in emergency a lost leader's value is extrapolated
+            assert np.array_equal(held[ok, q * sc.n : (q + 1) * sc.n], x[b][sent[ok]]), (a.id, b)
+            checked += int(ok.sum())
+    assert checked > 3 * sc.steps
+    back = next(s["step"] for s in m["mode_switches"] if s["agent"] == "3" and s["mode_after"] == "normal")
+    _, age = rec.scalars(L.agent_path("3", "held_age"))
+    of_leader = age[:, [sc.agents[j].id for j in L.in_neighbours(sc, 2)].index("2")]
+    # nothing from 2 across the cut; the first state after it lands a step before 3 switches back
+    assert np.array_equal(np.diff(of_leader[400 : back - 1]), np.ones(back - 402))
+    assert of_leader[back - 2] > 400 and of_leader[back - 1] <= 2
+    views = rec.blueprint_views()
+    assert "Held values x_hat_ij (what i uses of j)" in views and "Age of held values (steps)" in views

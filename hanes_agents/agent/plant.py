@@ -80,15 +80,21 @@ def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray, excl
         out = x.copy()
     elif not len(exclude):
         # 0 * NaN would spread a missing agent's gap to agents that do not hear it
-        return _unknown_where_used(plant.M, x, np.einsum("ij,kjn->kin", plant.M, np.nan_to_num(x - ref[:, None, :])))
+        return _unknown_where_used(plant.M, x, _apply(plant.M, np.nan_to_num(x - ref[:, None, :])))
     else:
         adj = np.array(sc.graph.adjacency, dtype=float)
         adj[:, list(exclude)] = 0.0
         adj[list(exclude), :] = 0.0
         M = local_error_matrix(adj, sc.graph.pinning, sc.leaders)
-        out = _unknown_where_used(M, x, np.einsum("ij,kjn->kin", M, np.nan_to_num(x - ref[:, None, :])))
+        out = _unknown_where_used(M, x, _apply(M, np.nan_to_num(x - ref[:, None, :])))
     out[:, list(exclude)] = np.nan
     return out
+
+
+def _apply(M: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(M kron I_n) applied to each step's stacked d (K, N, n): one matrix product per step
+    (an einsum here is unblocked, some 20x slower at N = 64)."""
+    return np.matmul(M, d)
 
 
 def _unknown_where_used(M: np.ndarray, x: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -266,9 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="which agents this launcher starts (default all); the others are started elsewhere with `hanes host`",
     )
     _zenoh_config_arg(p)
-    p.add_argument(
-        "--no-record", action="store_true", help="do not record (no recorder process, no per-step telemetry)"
-    )
+    p.add_argument("--no-record", action="store_true", help="do not record (no recorder process, no telemetry)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=commands.cmd_run)
 

@@ -64,6 +64,8 @@ def default_blueprint(sc: Scenario) -> rrb.Blueprint:
             _series(name="Dropped per link (count)", origin="/links", contents=L.link_paths(sc, "dropped")),
             _series(name="Delay per state (steps)", origin="/links", contents=L.link_paths(sc, "message_delay")),
             _series(name="Broadcasts (agent i at height i)", origin="/", contents=L.agent_paths(sc, "broadcasts")),
+            _series(name="Held values x_hat_ij (what i uses of j)", origin="/", contents=L.agent_paths(sc, "held")),
+            _series(name="Age of held values (steps)", origin="/", contents=L.agent_paths(sc, "held_age")),
             *(
                 [_series(name="Critic P_hat", origin="/", contents=L.agent_paths(sc, "P_hat"))]
                 if sc.game.gain_source == "critic"

@@ -7,6 +7,9 @@ Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
     /agents/<id>/jumps                x before (star) and after (circle) each jump
     /agents/<id>/broadcasts           a mark at each step it broadcast its state (at height i + 1)
     /agents/<id>/P_hat                the critic's value estimate (gain_source = "critic")
+    /agents/<id>/held                 what it holds of each in-neighbour j (the x_hat_ij its error
+                                      uses; n series per j, in j's colour)
+    /agents/<id>/held_age             how old each held value is, in steps (one series per j)
     /agents/<id>/events               its jumps, declined jumps, mode switches, disturbances
     /reference/x                      the reference x_0(t) (graphical game)
     /hybrid/threshold, /hybrid/band   the agent-level jump threshold mu and mu +- band
@@ -76,6 +79,13 @@ def message_links(sc: Scenario) -> list[tuple[int, int]]:
         for j in range(sc.N)
         if i != j and W[i, j] > 0 and sc.agents[i].role != "leader"
     ]
+
+
+def in_neighbours(sc: Scenario, i: int) -> list[int]:
+    """The agents whose messages agent ``i`` uses, in slot order (the senders of
+    :func:`message_links` into ``i``)."""
+    W = sc.graph.adjacency
+    return [] if sc.agents[i].role == "leader" else [j for j in range(sc.N) if j != i and W[i, j] > 0]
 
 
 def application_id(sc: Scenario) -> str:
@@ -149,6 +159,32 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
         ):
             out.append((agent_path(a.id, leaf), _lines(lab, sym, d, col, step)))
         out.append((agent_path(a.id, "P_hat"), _lines(lab, "P_hat", n * n, col, False)))
+        nbrs = [sc.agents[j] for j in in_neighbours(sc, i)]
+        if nbrs:  # a held value changes when a message lands: steps, in the sender's colour
+            out.append(
+                (
+                    agent_path(a.id, "held"),
+                    rr.SeriesLines(
+                        names=[
+                            f"{b.id} held by {a.id}" + (f" x[{q}]" if n > 1 else "") for b in nbrs for q in range(n)
+                        ],
+                        colors=[agent_colour(sc.index(b.id)) for b in nbrs for _ in range(n)],
+                        widths=[1.5] * (n * len(nbrs)),
+                        interpolation_mode="StepAfter",
+                    ),
+                )
+            )
+            out.append(
+                (
+                    agent_path(a.id, "held_age"),
+                    rr.SeriesLines(
+                        names=[f"{a.id}: age of {b.id}" for b in nbrs],
+                        colors=[agent_colour(sc.index(b.id)) for b in nbrs],
+                        widths=[1.0] * len(nbrs),
+                        interpolation_mode="StepAfter",
+                    ),
+                )
+            )
         out.append(
             (
                 agent_path(a.id, "broadcasts"),

@@ -28,6 +28,7 @@ from hanes_agents.agent import build_plant, reference, true_errors
 from hanes_agents.recording import layout as L
 from hanes_agents.recording.writer import RunRecording
 from hanes_agents.results import agent_label
+from hanes_agents.runtime import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, link_state
 
@@ -36,14 +37,15 @@ LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INF
 
 @dataclass
 class _Batch:
-    """The telemetry records of one process (its agents ``cols``) not yet written, one per step."""
+    """The telemetry records of one process (its agents ``cols``) not yet written, one per step
+    (each a block of rows, :mod:`hanes_agents.runtime.telemetry`)."""
 
     cols: list[int]  # agent indices, in the record's order
     last: int = -1  # its latest step
     filed: int = 0  # how many of its records are in the arrays (x, seen, wall) already
     steps: list[int] = field(default_factory=list)
     walls: list[float] = field(default_factory=list)
-    bodies: list[Mapping[str, Any]] = field(default_factory=list)
+    blocks: list[np.ndarray] = field(default_factory=list)
 
 
 def _vec(v: Any) -> str:
@@ -77,6 +79,12 @@ class LiveRun:
         K, N, n = sc.steps, sc.N, sc.n
         self.ids = [a.id for a in sc.agents]
         self.plant = build_plant(sc)
+        self.layout = RecordLayout.of(sc, self.plant)
+        # each agent's in-neighbour slots in its records' held values: (slot, neighbour index)
+        self.held_slots = [
+            [(q, int(self.plant.nbr[i, q])) for q in range(self.layout.slots) if self.plant.nbr_w[i, q] > 0]
+            for i in range(N)
+        ]
         self.x = np.full((K, N, n), np.nan)
         self.seen = np.zeros((K, N), dtype=bool)
         self.latest = np.full(N, -1)  # each agent's latest telemetry step
@@ -94,7 +102,11 @@ class LiveRun:
         self.drop_rows: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
         self.delay_rows: dict[tuple[int, int], list[tuple[int, float]]] = defaultdict(list)
         self.links = L.message_links(sc)
-        self.plan = {lk: link_state(LinkFates(sc.seed, sc.faults, *lk), np.arange(K)) for lk in self.links}
+        self.link_row = {lk: q for q, lk in enumerate(self.links)}
+        # each link's planned state per step (rows: self.links)
+        self.plan = np.array(
+            [link_state(LinkFates(sc.seed, sc.faults, *lk), np.arange(K)) for lk in self.links], dtype=np.int8
+        ).reshape(len(self.links), K)
         self.written_to = -1  # derived entities are written through this step
         self.samples = 0
         self.flushes = 0
@@ -145,19 +157,20 @@ class LiveRun:
             static=True,
         )
 
-    def telemetry(self, step: int, body: Mapping[str, Any], wall: float) -> None:
-        """A process's step-``step`` record of its agents ``body["ids"]`` (arrays with a row each):
-        kept as it is, and written column-wise at the next flush."""
-        ids = tuple(body["ids"])
-        batch = self.batches.get(ids)
+    def telemetry(self, ids: list[str], first: int, rows: np.ndarray) -> None:
+        """A process's record of its agents ``ids``: rows (S, q, width) of steps ``first ..``
+        (:mod:`hanes_agents.runtime.telemetry`), kept as they are and written column-wise at
+        the next flush."""
+        key = tuple(ids)
+        batch = self.batches.get(key)
         if batch is None:
-            batch = self.batches[ids] = _Batch([self.index[a] for a in ids])
-        batch.steps.append(step)
-        batch.walls.append(wall)
-        batch.bodies.append(body)
-        if step > batch.last:
-            batch.last = step
-        self.samples += len(batch.cols)  # the arrays are filled at the flush (per message: list appends only)
+            batch = self.batches[key] = _Batch([self.index[a] for a in ids])
+        S = rows.shape[0]
+        batch.steps.extend(range(first, first + S))
+        batch.blocks.extend(rows)  # a view per step
+        batch.walls.extend(rows[:, 0, self.layout.spans["wall"][0]].tolist())
+        batch.last = max(batch.last, first + S - 1)
+        self.samples += S * len(batch.cols)  # the arrays are filled at the flush (per message: list appends only)
 
     def _file_batches(self) -> None:
         """Records received since the last flush into the state, seen and wall-time arrays."""
@@ -167,7 +180,8 @@ class LiveRun:
                 continue
             steps = np.array(batch.steps[new], dtype=np.int64)
             cols = np.array(batch.cols)
-            self.x[steps[:, None], cols[None, :]] = np.stack([b["x"] for b in batch.bodies[new]])
+            x0, x1 = self.layout.spans["x"]
+            self.x[steps[:, None], cols[None, :]] = np.stack(batch.blocks[new])[..., x0:x1]
             self.seen[steps[:, None], cols[None, :]] = True
             self.latest[cols] = np.maximum(self.latest[cols], steps.max())
             np.fmin.at(self.wall, steps, np.array(batch.walls[new]))  # the earliest: nondecreasing in the step
@@ -222,6 +236,12 @@ class LiveRun:
             w = self._walls(steps) if wall is None else wall
             self.rec.scalars(path, steps, steps * self.sc.dt, self._j(steps), values, wall_time_s=w)
 
+    def _table(self, steps: np.ndarray, series: dict[str, np.ndarray]) -> None:
+        """Several entities' rows at the same steps, in one write."""
+        steps = np.asarray(steps, dtype=np.int64)
+        if len(steps) and series:
+            self.rec.scalar_table(steps, steps * self.sc.dt, self._j(steps), series, wall_time_s=self._walls(steps))
+
     def safe_step(self) -> int:
         """The last step every agent still running has reported (telemetry and events up to
         it are in: each process sends a step's events before that step's record)."""
@@ -241,7 +261,9 @@ class LiveRun:
         if upto > self.written_to:
             self._derived(self.written_to + 1, upto, final)
             self.written_to = upto
-        self.rec.flush()
+        # start the file's flush, without waiting: Rerun encodes and writes on its own threads
+        # while this one goes on filing (close() waits for it all)
+        self.rec.flush(timeout_sec=0.0)
 
     def _telemetry_rows(self, upto: int, final: bool) -> None:
         for batch in self.batches.values():
@@ -254,28 +276,11 @@ class LiveRun:
             idx = np.flatnonzero(now)
             order = idx[np.argsort(steps[idx], kind="stable")]
             st, wall = steps[order], np.array(batch.walls)[order]
-            bodies = [batch.bodies[q] for q in order]
-            series = {leaf: np.stack([b[leaf] for b in bodies]) for leaf in ("x", "u", "e", "V")}  # (S, q, ...)
-            mode = np.stack([b["mode"] if "mode" in b else np.zeros(len(batch.cols)) for b in bodies])
-            bc = np.stack([b["bc"] if "bc" in b else np.zeros(len(batch.cols), dtype=bool) for b in bodies])
-            P_hat = np.stack([b["P_hat"] for b in bodies]) if "P_hat" in bodies[0] else None
-            for q, i in enumerate(batch.cols):
-                a = self.ids[i]
-                self._scalars(L.agent_path(a, "x"), st, series["x"][:, q], wall)
-                # an agent's padded inputs are zero: not shown
-                self._scalars(L.agent_path(a, "u"), st, series["u"][:, q, : self.sc.agents[i].m_own], wall)
-                self._scalars(L.agent_path(a, "e"), st, series["e"][:, q], wall)
-                self._scalars(L.agent_path(a, "V"), st, series["V"][:, q, None], wall)
-                self._scalars(L.agent_path(a, "mode"), st, mode[:, q].astype(float), wall)
-                hit = np.flatnonzero(bc[:, q])  # the broadcast instants: one mark each, at height i + 1
-                if len(hit):
-                    self._scalars(L.agent_path(a, "broadcasts"), st[hit], np.full(len(hit), float(i + 1)), wall[hit])
-                if P_hat is not None:
-                    self._scalars(L.agent_path(a, "P_hat"), st, P_hat[:, q].reshape(len(st), -1), wall)
+            self._agent_rows(batch.cols, st, wall, np.stack([batch.blocks[q] for q in order]))
             keep = np.flatnonzero(~now)
             batch.steps = [batch.steps[k] for k in keep]
             batch.walls = [batch.walls[k] for k in keep]
-            batch.bodies = [batch.bodies[k] for k in keep]
+            batch.blocks = [batch.blocks[k] for k in keep]
             batch.filed = len(batch.steps)  # what is kept was filed above
         for lk, rows in self.drop_rows.items():
             if rows:
@@ -294,6 +299,31 @@ class LiveRun:
                     np.array([d for _, d in delays]),
                 )
         self.delay_rows = defaultdict(list)
+
+    def _agent_rows(self, cols: list[int], st: np.ndarray, wall: np.ndarray, blocks: np.ndarray) -> None:
+        """One process's records of steps ``st`` (blocks (S, q, width)): every series of its
+        agents in one table, and the broadcast marks."""
+        f = self.layout.unpack(blocks)
+        series: dict[str, np.ndarray] = {}
+        for q, i in enumerate(cols):
+            a = self.ids[i]
+            series[L.agent_path(a, "x")] = f["x"][:, q]
+            series[L.agent_path(a, "u")] = f["u"][:, q, : self.sc.agents[i].m_own]  # padded inputs are 0: not shown
+            series[L.agent_path(a, "e")] = f["e"][:, q]
+            series[L.agent_path(a, "V")] = f["V"][:, q]
+            series[L.agent_path(a, "mode")] = f["mode"][:, q]
+            if "P_hat" in f:
+                series[L.agent_path(a, "P_hat")] = f["P_hat"][:, q].reshape(len(st), -1)
+            slots = [s for s, _ in self.held_slots[i]]
+            if slots:  # the held values, and how old each is in steps (send step -1: the initial state)
+                series[L.agent_path(a, "held")] = f["held"][:, q, slots].reshape(len(st), -1)
+                series[L.agent_path(a, "held_age")] = st[:, None] - f["held_step"][:, q, slots]
+        self.rec.scalar_table(st, st * self.sc.dt, self._j(st), series, wall_time_s=wall)
+        for q, i in enumerate(cols):
+            hit = np.flatnonzero(f["bc"][:, q])  # the broadcast instants: one mark each, at height i + 1
+            if len(hit):
+                a = self.ids[i]
+                self._scalars(L.agent_path(a, "broadcasts"), st[hit], np.full(len(hit), float(i + 1)), wall[hit])
 
     def _events(self, upto: int, final: bool) -> None:
         now = [p for p in self.pending if final or p[0] <= upto]
@@ -348,65 +378,84 @@ class LiveRun:
         if full.any():
             k = steps[full]
             e = true_errors(sc, self.plant, self.x[k], ref[full], exclude=sorted(self.gone))
+            errs: dict[str, np.ndarray] = {}
             for i, ag in enumerate(sc.agents):
-                if i in self.gone:
-                    continue
-                self._scalars(L.agent_path(ag.id, "e_true"), k, e[:, i])
-                self._scalars(L.agent_path(ag.id, "e_norm"), k, np.linalg.norm(e[:, i], axis=1))
+                if i not in self.gone:
+                    errs[L.agent_path(ag.id, "e_true")] = e[:, i]
+                    errs[L.agent_path(ag.id, "e_norm")] = np.linalg.norm(e[:, i], axis=1)
+            self._table(k, errs)
         # guides and link parameters: constant lines, a row at the start and one at the end (a
         # live view draws them from the start; a row at every flush would cost a call per link)
         ends = np.array([s for s in ((0 if a == 0 else None), (b if final else None)) if s is not None], dtype=np.int64)
+        guides: dict[str, np.ndarray] = {L.TOLERANCE_PATH: np.full(len(ends), sc.tolerance)}
         if sc.hybrid.enabled:
             for con in sc.hybrid.constraints:
                 if con.kind == "threshold" and con.level == "agent":
                     mu, band = float(con.params["mu"]), float(con.params.get("band", 0.0))
-                    self._scalars(L.THRESHOLD_PATH, ends, np.full(len(ends), mu))
-                    self._scalars(L.BAND_PATH, ends, np.tile([mu - band, mu + band], (len(ends), 1)))
+                    guides[L.THRESHOLD_PATH] = np.full(len(ends), mu)
+                    guides[L.BAND_PATH] = np.tile([mu - band, mu + band], (len(ends), 1))
                     break
-        self._scalars(L.TOLERANCE_PATH, ends, np.full(len(ends), sc.tolerance))
-        state = self._link_states()
         for lk in self.links:
             f = sc.faults.link(*lk)
-            self._scalars(L.link_path(sc, *lk, "delay"), ends, np.full(len(ends), float(f.delay)))
-            self._scalars(L.link_path(sc, *lk, "loss"), ends, np.full(len(ends), float(f.loss)))
-            st = state[lk]
-            change = steps[(steps == 0) | (st[steps] != st[np.maximum(steps - 1, 0)])]
+            guides[L.link_path(sc, *lk, "delay")] = np.full(len(ends), float(f.delay))
+            guides[L.link_path(sc, *lk, "loss")] = np.full(len(ends), float(f.loss))
+        self._table(ends, guides)
+        lo = max(a - 1, 0)  # a change at step a is seen against step a - 1
+        state = self._link_states(lo, b)
+        by_rows: dict[bytes, tuple[np.ndarray, dict[str, np.ndarray]]] = {}  # links that change at the same steps
+        now, prev = steps - lo, np.maximum(steps - 1, 0) - lo
+        for q, lk in enumerate(self.links):
+            st = state[q]
+            change = steps[(steps == 0) | (st[now] != st[prev])]
             rows = np.union1d(change, [b]) if final else change  # only where it changes, and at the end
             if len(rows):
-                self._scalars(L.link_path(sc, *lk, "state"), rows, st[rows].astype(float))
-        self._graph(steps, state)
+                group = by_rows.setdefault(rows.tobytes(), (rows, {}))[1]
+                group[L.link_path(sc, *lk, "state")] = st[rows - lo].astype(float)
+        for rows, group in by_rows.values():
+            self._table(rows, group)
+        self._graph(steps, lo, state)
         self._outages(a, b)
 
-    def _link_states(self) -> dict[tuple[int, int], np.ndarray]:
-        """Each link's state per step: the fault model's plan (up, lossy, down), and down while
-        its receiver counts the sender as lost."""
+    def _link_states(self, lo: int, hi: int) -> np.ndarray:
+        """Each link's state (rows: ``self.links``) at steps lo..hi: the fault model's plan (up,
+        lossy, down), and down while its receiver counts the sender as lost."""
         sc = self.sc
-        state = {lk: st.copy() for lk, st in self.plan.items()}
+        state = self.plan[:, lo : hi + 1].copy()
         for sw in sorted(self.modes, key=lambda s: s["step"]):
             dst, k = sc.index(sw["agent"]), int(sw["step"])
+            if k > hi:
+                break
+            at = max(k - lo, 0)
             for a in sw.get("neighbours_lost", []):
-                if (sc.index(a), dst) in state:
-                    state[(sc.index(a), dst)][k:] = np.maximum(state[(sc.index(a), dst)][k:], 2)
+                if (q := self.link_row.get((sc.index(a), dst))) is not None:
+                    state[q, at:] = np.maximum(state[q, at:], 2)
             for a in sw.get("rejoined", []):
-                if (sc.index(a), dst) in state:
-                    state[(sc.index(a), dst)][k:] = self.plan[(sc.index(a), dst)][k:]
+                if (q := self.link_row.get((sc.index(a), dst))) is not None:
+                    state[q, at:] = self.plan[q, lo + at : hi + 1]
         return state
 
-    def _graph(self, steps: np.ndarray, state: dict[tuple[int, int], np.ndarray]) -> None:
-        """The /comm graph where it changes: nodes by mode (grey normal, red emergency), the
-        message links that are not down."""
-        sc = self.sc
-        mode = np.zeros((sc.steps, sc.N), dtype=np.int8)
+    def _modes(self, lo: int, hi: int) -> np.ndarray:
+        """Every agent's mode (0 normal, 1 emergency) at steps lo..hi, (steps, N)."""
+        mode = np.zeros((hi - lo + 1, self.sc.N), dtype=np.int8)
         for sw in sorted(self.modes, key=lambda s: s["step"]):
-            mode[int(sw["step"]) :, sc.index(sw["agent"])] = 1 if sw["mode_after"] == "emergency" else 0
-        up = np.array([state[lk] < 2 for lk in self.links]).reshape(len(self.links), sc.steps)
-        prev = np.maximum(steps - 1, 0)
-        change = (steps == 0) | (mode[steps] != mode[prev]).any(axis=1) | (up[:, steps] != up[:, prev]).any(axis=0)
+            if int(sw["step"]) > hi:
+                break
+            mode[max(int(sw["step"]) - lo, 0) :, self.sc.index(sw["agent"])] = sw["mode_after"] == "emergency"
+        return mode
+
+    def _graph(self, steps: np.ndarray, lo: int, state: np.ndarray) -> None:
+        """The /comm graph where it changes: nodes by mode (grey normal, red emergency), the
+        message links that are not down (``state``: the link states from step ``lo``)."""
+        sc = self.sc
+        mode = self._modes(lo, int(steps[-1]))
+        up = state < 2
+        now, prev = steps - lo, np.maximum(steps - 1, 0) - lo
+        change = (steps == 0) | (mode[now] != mode[prev]).any(axis=1) | (up[:, now] != up[:, prev]).any(axis=0)
         at = steps[change]
         if not len(at):
             return
-        colours = [[L.MODE_COLOURS[m] for m in mode[k]] for k in at]
-        edges = [[(self.ids[s], self.ids[d]) for q, (s, d) in enumerate(self.links) if up[q, k]] for k in at]
+        colours = [[L.MODE_COLOURS[m] for m in mode[k - lo]] for k in at]
+        edges = [[(self.ids[s], self.ids[d]) for q, (s, d) in enumerate(self.links) if up[q, k - lo]] for k in at]
         self.rec.graph_over_time(
             L.GRAPH_PATH, at, at * sc.dt, self._j(at), self.ids, colours, edges, wall_time_s=self._walls(at)
         )

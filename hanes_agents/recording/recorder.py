@@ -1,13 +1,15 @@
 """``hanes record``: subscribe to a run's whole namespace and stream it into a Rerun file.
 
-Agent processes publish one telemetry message per step (``host/<id>/record``: every
-hosted agent's x, u, e, V) besides their step messages; the recorder buffers rows per
-agent and writes them every ``FLUSH_PERIOD_S`` with ``send_columns`` (one call per
-entity), so the file grows during the run and a killed recorder loses at most the last
-period.  Jumps (``agent/<id>/event``) go to ``/events``, the graph to ``/comm``.
+Agent processes publish their telemetry (``host/<id>/record``: every hosted agent's x, u,
+e, V, mode, broadcasts and held values, :mod:`hanes_agents.runtime.telemetry`) every
+20 ms, a row per step; the recorder keeps the rows per process and writes them every
+``FLUSH_PERIOD_S`` (one Arrow batch per process for all its series), so the file grows
+during the run and a killed recorder loses at most the last period.  Events
+(``agent/<id>/event``) go to ``/agents/<id>/events`` and ``/faults``, the graph to ``/comm``.
 
-Nothing lost: every message carries its publisher's sequence number; the recorder
-keeps a ledger per publisher (received, missing = gaps in the sequence) and writes it
+Nothing lost: every message carries its publisher's sequence number (a telemetry record
+numbers its steps: step k is number k + 1); the recorder keeps a ledger per publisher
+(received messages, missing = gaps in the sequence: steps, for telemetry) and writes it
 to ``FILE.ledger.json`` and into the recording (``/recorder``).
 
 Telemetry, jump events and results are published with Zenoh's advanced publisher (a
@@ -22,7 +24,7 @@ import asyncio
 import json
 import signal
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,7 @@ from hanes_bus.liveliness import declare_alive
 from hanes_bus.session import client_config, open_session
 
 FLUSH_PERIOD_S = 0.5
+ROUTE_CACHE = 4096  # keys whose parse and check are kept
 
 
 class Recorder:
@@ -74,66 +77,100 @@ class Recorder:
         self.handler_errors = 0  # from the inbox, when the recording is finished
         self.garbage = 0  # samples that were not even a message (from the inbox, at the end)
         self.owner_of: dict[str, str] = {}  # agent -> the process that first recorded it
+        self._claims: set[tuple[str, tuple[str, ...]]] = set()  # (process, its agents) that passed owns()
+        self._routes: dict[str, Any] = {}  # key -> _route()'s answer
         self.live: LiveRun | None = None  # the recording being written (from run())
         self.results: set[str] = set()
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
         self.ended = "timeout"  # why the recording ended: results (every agent's), stop, sigterm, timeout
         self.max_backlog = 0
+        self.busy = {"filing_s": 0.0, "flushing_s": 0.0}  # decoding and filing messages; writing the file
         self.t_start = time.monotonic()
         self.wall_start = time.time()
 
-    def _count(self, publisher: str, seq: int, wall: float) -> bool:
-        """Ledger entry for one message; False for a duplicate (already filed)."""
+    def _count(self, publisher: str, seq: int, wall: float, span: int = 1) -> int:
+        """Ledger entry for one message, which numbers ``span`` sequence numbers from ``seq`` (a
+        telemetry record: one per step it holds); returns how many of them, from the first,
+        were filed already (``span``: a duplicate, dropped)."""
         led = self.ledger.setdefault(
             publisher, {"received": 0, "missing": 0, "last": 0, "recovered": 0, "duplicates": 0}
         )
-        if seq <= led["last"]:
+        if seq + span - 1 <= led["last"]:
             led["duplicates"] += 1
-            return False
+            return span
+        old = max(0, led["last"] - seq + 1)  # a restarted process resends steps it had sent
         led["received"] += 1
         if seq > led["last"] + 1:
             led["missing"] += seq - led["last"] - 1
-        led["last"] = seq
+        led["last"] = seq + span - 1
         if wall < self.wall_start:  # sent before this recorder existed: history from a cache
             led["recovered"] += 1
-        return True
+        return old
+
+    def _route(self, key: str) -> tuple[str, str | None, str | None, Callable[[codec.Message], str | None]] | None:
+        """A key's (kind, owner, topic, schema check), or None for a key outside the run's
+        schema.  Cached: a run has a few keys per agent, and this runs for every message
+        (a flood of distinct foreign keys is not cached beyond ``ROUTE_CACHE``)."""
+        route = self._routes.get(key)
+        if route is None and key not in self._routes:
+            try:
+                kind, who, topic = self.keys.parse(key)
+                route = (kind, who, topic, self.schema.checker(kind, who, topic))
+            except ValueError:
+                route = None
+            if len(self._routes) < ROUTE_CACHE:
+                self._routes[key] = route
+        return route
 
     def _absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample (a handler error is counted by the inbox)."""
         key, data = item
-        try:
-            kind, who, topic = self.keys.parse(key)
-        except ValueError:
+        route = self._route(key)
+        if route is None:
             return
+        kind, who, topic, check = route
         if kind == "control":
-            stop = self.decoder.try_decode(data, self.schema.checker(kind, who, topic))
+            stop = self.decoder.try_decode(data, check)
             self.stop = self.stop or (stop is not None and topic == "stop")
             return
         if kind not in ("agent", "host") or who is None:  # agent and host keys always name one
             return
-        msg = self.decoder.try_decode(data, self.schema.checker(kind, who, topic))
+        msg = self.decoder.try_decode(data, check)
         if msg is None:
             return
         if kind == "host" and topic == "record":
-            # a process speaks for the agents it claimed first (a restart claims the same again)
-            why = RunSchema.owns(list(msg.body["ids"]), who, self.owner_of, first_claim=True)
-            if why is not None:
-                self.decoder.refuse(msg, why)
-                return
-        # publishers number their messages per sender id; host batches have their own counter
-        if not self._count(f"{kind}/{msg.sender}/{topic}", msg.seq, msg.wall):
-            return
+            # a process speaks for the agents it claimed first (a restart claims the same again);
+            # a claim that held once holds for good (the first claim is final)
+            claim = (who, tuple(msg.body["ids"]))
+            if claim not in self._claims:
+                why = RunSchema.owns(list(msg.body["ids"]), who, self.owner_of, first_claim=True)
+                if why is not None:
+                    self.decoder.refuse(msg, why)
+                    return
+                self._claims.add(claim)
+        # publishers number their messages per sender id; a host's records number their steps
         live = self.live
         assert live is not None  # messages are absorbed only while run() records
+        publisher = f"{kind}/{msg.sender}/{topic}"
         if kind == "host" and topic == "record":
             b = msg.body
-            live.telemetry(msg.step, b, msg.wall)
+            first, S = int(b["first"]), int(b["rows"].shape[0])
+            if msg.seq != first + 1:
+                self.decoder.refuse(msg, f"sequence number {msg.seq}: a record of step {first} is {first + 1}")
+                return
+            old = self._count(publisher, msg.seq, msg.wall, span=S)
+            if old == S:
+                return
+            live.telemetry(list(b["ids"]), first + old, b["rows"][old:])
             for src, dst, *sent in b.get("drops", ()):
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
             for src, dst, sent, delay in b.get("delays", ()):
                 live.delay(int(src), int(dst), int(sent), float(delay))
-        elif topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined", "log"):
+            return
+        if self._count(publisher, msg.seq, msg.wall):
+            return
+        if topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined", "log"):
             live.event(msg.kind, msg.body, msg.wall)
         elif topic == "event" and msg.kind == "fault":
             body = {
@@ -169,6 +206,7 @@ class Recorder:
             "publishers": ledger,
             "max_backlog": self.max_backlog,
             "wall_s": time.monotonic() - self.t_start,
+            "busy": {k: round(v, 3) for k, v in self.busy.items()},  # this thread's time filing and flushing
             "codec": {**self.decoder.counts, "garbage": self.garbage},
             "rejected": {"by_source": dict(self.decoder.invalid), "last": self.decoder.last_invalid},
             "handler_errors": self.handler_errors,
@@ -234,12 +272,15 @@ class Recorder:
             while time.monotonic() < deadline:
                 await inbox.wait(0.1)
                 self.max_backlog = max(self.max_backlog, inbox.qsize())  # messages waiting to be filed
+                t = time.monotonic()
                 if inbox.drain(self._absorb, budget_s=FLUSH_PERIOD_S):  # a backlog must not starve the flushes
                     quiet_since = time.monotonic()
                 now = time.monotonic()
+                self.busy["filing_s"] += now - t
                 if now - last_flush > FLUSH_PERIOD_S:
                     live.flush()
-                    last_flush = now
+                    last_flush = time.monotonic()
+                    self.busy["flushing_s"] += last_flush - now
                 if len(self.results) == len(ids):
                     self.ended = "results"
                     break  # every agent's result follows its last telemetry on the same link

@@ -1,7 +1,7 @@
 """Write HANES runs to Rerun .rrd files (rerun-sdk 0.41), column-wise.
 
-Every temporal write goes through ``rr.send_columns`` (one chunk per call, no
-per-sample ``rr.log``) on three timelines:
+Every temporal write is column-wise (``rr.send_columns``, or one Arrow record batch for
+many scalar entities; never per-sample ``rr.log``) on three timelines:
 
 * ``step``     – sequence, the primary index (pre- and post-jump samples share
   ``sim_time`` but never ``step``),
@@ -20,10 +20,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
 __all__ = ["RunRecording", "write_trajectory"]
+
+
+# The descriptor of Scalars' one component, as send_columns would write it.
+_SCALARS = next(iter(rr.Scalars.columns(scalars=[0.0]))).component_descriptor()
+
+
+def _scalar_meta(path: str) -> dict[str, str]:
+    """Arrow field metadata that makes a column ``path``'s Scalars (as send_columns would)."""
+    return {
+        "rerun:entity_path": path,
+        "rerun:archetype": str(_SCALARS.archetype),
+        "rerun:component": _SCALARS.component,
+        "rerun:component_type": str(_SCALARS.component_type),
+    }
 
 
 def _as_1d(name: str, a: Any, dtype: Any) -> np.ndarray:
@@ -72,6 +87,7 @@ class RunRecording:
                 rr.FileSink(self.path, write_footer=write_footer), rr.GrpcSink(viewer_url), default_blueprint=blueprint
             )
         self._closed = False
+        self._schemas: dict[tuple[tuple[str, ...], tuple[str, ...]], pa.Schema] = {}  # of scalar_table's batches
         if name is not None:  # the viewer's recording list shows it instead of the id
             self._rec.send_recording_name(name)
         if properties:
@@ -118,23 +134,57 @@ class RunRecording:
         wall_time_s: np.ndarray | None = None,
         names: Sequence[str] | None = None,
     ) -> None:
-        """One send_columns call: values (K,) or (K, d) -> d series on ``entity_path``.
+        """One chunk: values (K,) or (K, d) -> d series on ``entity_path``.
 
         ``names`` (optional, length d) is logged once, statically, as SeriesLines names.
         """
+        if names is not None:
+            d = 1 if np.ndim(values) == 1 else np.shape(values)[1]
+            if len(names) != d:
+                raise ValueError(f"{len(names)} names for {d} columns")
+            self._check_open()
+            self._rec.log(entity_path, rr.SeriesLines(names=list(names)), static=True)
+        self.scalar_table(steps, sim_time_s, jump, {entity_path: values}, wall_time_s=wall_time_s)
+
+    def scalar_table(
+        self,
+        steps: np.ndarray,
+        sim_time_s: np.ndarray,
+        jump: np.ndarray,
+        series: Mapping[str, np.ndarray],
+        *,
+        wall_time_s: np.ndarray | None = None,
+    ) -> None:
+        """Many scalar entities on one index: ``series`` maps an entity path to its values,
+        (K,) or (K, d).  One Arrow record batch for all of them (Rerun cuts it into a chunk
+        per entity), so a flush of a few hundred series costs a few calls, not a few hundred
+        ``send_columns`` (whose Python wrappers cost more than the data here)."""
         self._check_open()
         indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
-        vals = np.asarray(values, dtype=np.float64)
-        if vals.ndim == 1:
-            vals = vals[:, None]
-        if vals.ndim != 2 or vals.shape[0] != k:
-            raise ValueError(f"values must be (K,) or (K, d) with K={k}, got {np.shape(values)}")
-        vals = np.ascontiguousarray(vals)
-        if names is not None:
-            if len(names) != vals.shape[1]:
-                raise ValueError(f"{len(names)} names for {vals.shape[1]} columns")
-            self._rec.log(entity_path, rr.SeriesLines(names=list(names)), static=True)
-        rr.send_columns(entity_path, indexes=indexes, columns=rr.Scalars.columns(scalars=vals), recording=self._rec)
+        if k == 0 or not series:
+            return
+        arrays = [t.as_arrow_array() for t in indexes]
+        offsets: dict[int, pa.Array] = {}
+        for path, values in series.items():
+            vals = np.asarray(values, dtype=np.float64)
+            if vals.ndim == 1:
+                vals = vals[:, None]
+            if vals.ndim != 2 or vals.shape[0] != k:
+                raise ValueError(f"{path}: values must be (K,) or (K, d) with K={k}, got {np.shape(values)}")
+            d = vals.shape[1]
+            if d not in offsets:
+                offsets[d] = pa.array(np.arange(0, k * d + 1, d, dtype=np.int32))
+            arrays.append(pa.ListArray.from_arrays(offsets[d], pa.array(np.ascontiguousarray(vals).ravel())))
+        key = (tuple(t.timeline_name() for t in indexes), tuple(series))
+        schema = self._schemas.get(key)
+        if schema is None:  # a flush writes the same entities each time: their schema is built once
+            fields = [pa.field(t.timeline_name(), a.type) for t, a in zip(indexes, arrays[: len(indexes)], strict=True)]
+            fields += [
+                pa.field(f"{path}:{_SCALARS.component}", pa.list_(pa.float64()), metadata=_scalar_meta(path))
+                for path in series
+            ]
+            schema = self._schemas[key] = pa.schema(fields)
+        rr.send_record_batch(pa.RecordBatch.from_arrays(arrays, schema=schema), recording=self._rec, index=list(key[0]))
 
     def events(
         self,
@@ -239,7 +289,8 @@ class RunRecording:
         )
 
     def flush(self, timeout_sec: float = 60.0) -> None:
-        """Block until everything sent so far is encoded into the file."""
+        """Block until everything sent so far is encoded into the file (at most ``timeout_sec``;
+        0: start the flush and return)."""
         self._check_open()
         self._rec.flush(timeout_sec=timeout_sec)
 

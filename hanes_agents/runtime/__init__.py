@@ -11,6 +11,7 @@ from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.network import PeerLost
 from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
 from hanes_agents.runtime.router import run_router
+from hanes_agents.runtime.telemetry import RecordLayout
 
 __all__ = [
     "EXIT_RUN_FAILED",
@@ -18,6 +19,7 @@ __all__ = [
     "Launcher",
     "Options",
     "PeerLost",
+    "RecordLayout",
     "RunFailed",
     "RunOptions",
     "RunSchema",

@@ -61,6 +61,7 @@ from hanes_agents.runtime.messages import RunSchema
 from hanes_agents.runtime.network import FROZEN_S, REJOIN_SLACK, NetworkLayer, PeerLost
 from hanes_agents.runtime.rejoin import Rejoin
 from hanes_agents.runtime.state import StateCopy
+from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
@@ -74,6 +75,7 @@ HELLO_PERIOD_S = 0.05
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
 CHECKPOINT_S = 1.0  # how often the completed rows go to the launcher
+TELEMETRY_PERIOD_S = 0.02  # how often the telemetry rows go to the recorder (a live viewer redraws at ~30 Hz)
 
 
 class Halted(RuntimeError):
@@ -144,11 +146,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.host_subs = {}
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
+        self.layout = RecordLayout.of(sc, self.plant)  # of its telemetry records
         self.owner_of: dict[str, str] = dict.fromkeys(self.ids, self.ids[0])  # agent -> its process (host id)
         self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
-        self.host_seq_rec = 0
+        self.tel_rows: list[np.ndarray] = []  # telemetry rows not yet sent (steps tel_first ..)
+        self.tel_first = 0
+        self.tel_sent_at = time.monotonic()
         self.host_seq_rows = 0
         self.drops = []  # (src, dst) of the messages dropped in this step
         self.delays: list[list[float]] = []  # [src, dst, sent step, delay in steps] of the states delivered
@@ -229,26 +234,52 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         )
 
     def _telemetry(self, grp: Group, k: int) -> None:
-        """Step k's record of every hosted agent, for ``hanes record`` (one message per process)."""
-        if self.opts.telemetry:
-            assert self.record_pub is not None  # declared in run() whenever telemetry is on
-            self.host_seq_rec = k + 1  # one record per step: a restart's gap shows as missing steps
-            body = {
-                "ids": self.ids,
-                "x": grp.rec_x[k],
-                "u": grp.rec_u[k],
-                "e": grp.rec_e[k],
-                "V": grp.rec_V[k],
-                "mode": grp.rec_mode[k],
-                "drops": self.drops,
-                "bc": grp.rec_bc[k],
-                "delays": self.delays,
-            }
-            if grp.rec_P_hat is not None:
-                body["P_hat"] = grp.rec_P_hat[k]
-            self.record_pub.put(codec.encode("record", self.host_id, self.host_seq_rec, k, k * self.sc.dt, body))
-        self.drops = []
-        self.delays = []
+        """Step k's row of every hosted agent, for ``hanes record``: kept, and sent with the
+        rows before it every ``TELEMETRY_PERIOD_S`` (one message per process, not per step)."""
+        if not self.opts.telemetry:
+            self.drops, self.delays = [], []
+            return
+        if self.tel_rows and k != self.tel_first + len(self.tel_rows):  # not the next step: a record holds a run
+            self._send_telemetry()
+        if not self.tel_rows:
+            self.tel_first = k
+        self.tel_rows.append(
+            self.layout.pack(
+                grp.rec_x[k],
+                grp.rec_u[k],
+                grp.rec_e[k],
+                grp.rec_V[k],
+                grp.rec_mode[k],
+                grp.rec_bc[k],
+                np.full(grp.G, time.time()),
+                grp.held[grp.rows[:, None], grp.nbr],  # what step k's errors were made of
+                grp.held_step[grp.rows[:, None], grp.nbr],
+                None if grp.rec_P_hat is None else grp.rec_P_hat[k],
+            )
+        )
+        if k >= self.sc.steps - 1 or time.monotonic() - self.tel_sent_at >= TELEMETRY_PERIOD_S:
+            self._send_telemetry()
+
+    def _send_telemetry(self) -> None:
+        """The telemetry rows kept so far, in one record (steps first .. first + S - 1), with the
+        messages dropped and delayed since the last one."""
+        self.tel_sent_at = time.monotonic()
+        if not self.tel_rows:
+            return
+        assert self.record_pub is not None  # declared in run() whenever telemetry is on
+        first, S = self.tel_first, len(self.tel_rows)
+        body = {
+            "ids": self.ids,
+            "first": first,
+            "rows": np.stack(self.tel_rows),
+            "drops": self.drops,
+            "delays": self.delays,
+        }
+        # a record numbers the steps it holds: sequence number first + 1 for step first, so that
+        # a restart's gap shows as missing steps and a resent step as a duplicate
+        data = codec.encode("record", self.host_id, first + 1, first + S - 1, (first + S - 1) * self.sc.dt, body)
+        self.record_pub.put(data)
+        self.tel_rows, self.drops, self.delays = [], [], []
 
     def _step_done(self, grp: Group, k: int) -> None:
         """Step k is computed (or coasted): check it is finite, record it, maybe send a batch of rows."""
@@ -265,6 +296,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
 
     def _checkpoint(self, grp: Group, final: bool = False) -> None:
         """Send the rows completed since the last batch (``final``: the process is stopping)."""
+        if self.opts.telemetry:
+            self._send_telemetry()  # whenever the rows go out, the telemetry goes with them
         s0, s1 = self.rows_from, self.done_to + 1
         self.rows_sent_at = time.monotonic()
         if s1 <= s0 and not final:

@@ -19,12 +19,16 @@ arrives on the bus raises out of a handler.  docs/bus.md lists the schema.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
+import numpy as np
+
+from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus.codec import Message
 from hanes_bus.keys import LAUNCHER_ID
-from hanes_bus.schema import Check, array, boolean, fields, integer, list_of, number, one_of, text
+from hanes_bus.schema import Check, array, boolean, fields, ids_of, integer, list_of, number, one_of, text
 
 AGENT_LIFE = "~r"  # a restarted process's agents send as "<id>~r<k>"
 
@@ -43,7 +47,7 @@ class RunSchema:
         # a publisher numbers its messages from 1; none sends more than a few per step
         self.max_seq = 16 * K + 100_000
         aid = one_of(set(self.ids), "agent id")
-        ids = list_of(aid, N)
+        ids = ids_of(set(self.ids), N)
         count = integer(0)
         rounds = max_rounds if max_rounds is not None else max(1, sc.game.coupled.max_iter)
         series = {  # per step of the run
@@ -103,7 +107,7 @@ class RunSchema:
                     "P_hat": array((K, n, n), finite=False),
                 },
             ),
-            ("host", "record", "record"): self._record_body(ids, n, m),
+            ("host", "record", "record"): self._record_body(ids, RecordLayout.of(sc), K),
             ("host", "rows", "rows"): self._rows_body(ids, n, m, K),
             ("host", "held", "held"): fields(
                 {"step": integer(0, K), "held": self._held(set(self.ids), n)},
@@ -146,31 +150,31 @@ class RunSchema:
         return check
 
     @staticmethod
-    def _record_body(ids: Check, n: int, m: int) -> Check:
+    def _record_body(ids: Check, layout: RecordLayout, K: int) -> Check:
+        """A telemetry record: rows (S, q, width) of steps ``first ..`` for the q agents in
+        ``ids`` (:mod:`.telemetry`), and the process's dropped and delayed messages since its last."""
         shape = fields(
+            {"ids": ids, "first": integer(0, K - 1), "rows": array((None, None, layout.width), finite=False)},
             {
-                "ids": ids,
-                "x": array((None, n)),
-                "u": array((None, m)),
-                "e": array((None, n), finite=False),
-                "V": array((None,), finite=False),
-            },
-            {
-                "mode": array((None,), "iu"),
                 "drops": list_of(list_of(integer(0), 3), 100_000),
-                "bc": array((None,), "b"),  # who broadcast its state this step
-                "P_hat": array((None, n, n)),  # the critic's value estimates
                 "delays": list_of(list_of(number(0), 4, exact=4), 100_000),  # [src, dst, sent, delay]
             },
         )
+        lo, hi = layout.finite
 
         def check(body: object) -> str | None:
             if (why := shape(body)) is not None:
                 return why
             assert isinstance(body, dict)
-            q = len(body["ids"])
-            if any(body[k].shape[0] != q for k in ("x", "u", "e", "V", "bc", "P_hat") if k in body):
-                return "a row per agent in ids"
+            rows = body["rows"]
+            if rows.shape[1] != len(body["ids"]) or rows.shape[0] < 1:
+                return "a row per agent in ids, at one step or more"
+            if body["first"] + rows.shape[0] > K:
+                return f"steps {body['first']}..{body['first'] + rows.shape[0] - 1} beyond the run's {K}"
+            finite = rows[..., lo:hi]
+            # the sum is finite when every element is (or, rarely, overflows: then look at each)
+            if not math.isfinite(finite.sum()) and not np.isfinite(finite).all():
+                return "rows: non-finite x or u"
             return None
 
         return check
