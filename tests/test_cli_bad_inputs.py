@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hanes_agents.recording.writer import RunRecording
+
 ROOT = Path(__file__).resolve().parents[1]
 LF = "scenarios/leader_follower.toml"
 COMMANDS_WITH_SCENARIO = ("validate", "nash", "simulate", "run", "sweep")
@@ -121,6 +123,9 @@ def _argument_cases(tmp: Path) -> dict[str, list[str]]:
     a_file.write_text("x")
     fifo = tmp / "fifo.rrd"
     os.mkfifo(fifo)
+    foreign = tmp / "foreign.rrd"  # a sound Rerun file without the scenario document
+    with RunRecording(foreign, "not-hanes") as r:
+        r.scalars("/x", np.arange(3), np.arange(3) * 0.1, np.zeros(3), np.ones(3))
     broken_cfg = tmp / "broken.json5"
     broken_cfg.write_text("{ listen: ")
     out = str(tmp / "out")
@@ -178,6 +183,7 @@ def _argument_cases(tmp: Path) -> dict[str, list[str]]:
     }.items():
         c[f"report on {name}"] = ["report", str(p)]
         c[f"record --repair on {name}"] = ["record", LF, "--repair", str(p)]
+    c["report on a recording HANES did not write"] = ["report", str(foreign)]  # or an older HANES did
     c["router --listen garbage"] = ["router", "--listen", "garbage"]
     c["router --listen port 99999"] = ["router", "--listen", "tcp/127.0.0.1:99999"]
     c["router --listen not loopback-parsable"] = ["router", "--listen", "tcp/not an address:7447"]

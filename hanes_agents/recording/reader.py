@@ -267,7 +267,8 @@ RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd file rerun-sdk 0.41 writes
 
 
 class NotARecording(ValueError):
-    """The path is not a Rerun recording (missing, not a regular file, empty, or other bytes)."""
+    """The path is not a Rerun recording (missing, not a regular file, empty, or other bytes),
+    or not one HANES can read a run from."""
 
 
 def check_rrd_file(path: str | Path) -> Path:

@@ -17,7 +17,7 @@ import numpy as np
 
 from hanes_agents.agent import build_plant, fault_schedule, reference, true_errors
 from hanes_agents.nash import solve
-from hanes_agents.recording.reader import read_rrd
+from hanes_agents.recording.reader import NotARecording, read_rrd
 from hanes_agents.results import build_metrics, nash_summary, partial_metrics
 from hanes_agents.scenario import load_scenario_text
 from hanes_agents.simulate import SimResult, jump_counter, number_jumps
@@ -62,7 +62,13 @@ def rebuild(rec) -> tuple[Any, SimResult, dict[str, Any]]:
     """The scenario, the run (as :func:`hanes_agents.simulate.simulate` returns it) and the
     facts beside it (samples per agent, agents' Nash results, the recorder's ledger), from
     the recording alone."""
-    run = {k: rec.static("/run/scenario", k) for k in ("text", "file", "overrides", "run_id")}
+    try:
+        run = {k: rec.static("/run/scenario", k) for k in ("text", "file", "overrides", "run_id")}
+    except KeyError:
+        raise NotARecording(
+            f"{rec.path}: no /run/scenario document with the scenario as run, so the run cannot be rebuilt: "
+            "a recording HANES did not write, or one from an older HANES; record the run again"
+        ) from None
     sc = load_scenario_text(str(run["text"]), str(run["file"]), json.loads(str(run["overrides"])))
     K, N, n, m = sc.steps, sc.N, sc.n, sc.m
     x, e = np.full((K, N, n), np.nan), np.full((K, N, n), np.nan)
