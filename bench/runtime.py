@@ -27,6 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from reference_zenoh import lockstep  # noqa: E402  (bench/, this script's directory)
+
 from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
 
@@ -67,25 +69,30 @@ def main() -> None:
     (tmp / "r64.toml").write_text(random_graph_scenario(64, seed=3, t_final=t64))
     (tmp / "rt16.toml").write_text(random_graph_scenario(16, seed=3, t_final=trt))
     d1 = ["--set", "faults.default.delay=1"]
-    cases = [
-        ("N=4 leader-follower", ROOT / "scenarios/leader_follower.toml", []),
-        ("N=4 leader-follower, d=1", ROOT / "scenarios/leader_follower.toml", d1),
-        ("N=4 leader-follower, 2x2 hosted", ROOT / "scenarios/leader_follower.toml", ["--agents-per-process", "2"]),
-        ("N=16 random", tmp / "r16.toml", []),
-        ("N=16 random, d=1", tmp / "r16.toml", d1),
-        ("N=64 random, 4x16 hosted", tmp / "r64.toml", ["--agents-per-process", "16"]),
-        ("N=64 4x16 hosted, d=1", tmp / "r64.toml", ["--agents-per-process", "16", *d1]),
+    lf = ROOT / "scenarios/leader_follower.toml"
+    cases = [  # (name, scenario, options, agents per process for the reference or None)
+        ("N=4 leader-follower", lf, [], 1),
+        ("N=4 leader-follower, d=1", lf, d1, None),
+        ("N=4 leader-follower, 2x2 hosted", lf, ["--agents-per-process", "2"], 2),
+        ("N=16 random", tmp / "r16.toml", [], 1),
+        ("N=16 random, d=1", tmp / "r16.toml", d1, None),
+        ("N=64 random, 4x16 hosted", tmp / "r64.toml", ["--agents-per-process", "16"], 16),
+        ("N=64 4x16 hosted, d=1", tmp / "r64.toml", ["--agents-per-process", "16", *d1], None),
     ]
     print("lockstep (per agent and step, mean over agents, microseconds of wall time: compute / publish / wait at")
     print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
     print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
+    print("ref: bench/reference_zenoh.py (the least a Python program on Zenoh does per step), run right after,")
+    print("same graph, grouping and steps; ratio = HANES / ref")
     print(
-        f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}"
+        f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'ref':>7s} {'ratio':>6s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}"
     )
-    for name, path, extra in cases:
+    for name, path, extra, per in cases:
         m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
+        ref = lockstep(path, m["steps"], per) if per is not None else None
+        refs = f"{ref:7.0f} {m['steps_per_s'] / ref:6.2f}" if ref else f"{'-':>7s} {'-':>6s}"
         print(
-            f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {m['nash']['solve_s']:7.2f} {profile(m)}"
+            f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {refs} {m['nash']['solve_s']:7.2f} {profile(m)}"
         )
     print()
     for label, extra in (("normal priority", []), ("--rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"])):

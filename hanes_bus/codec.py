@@ -159,9 +159,7 @@ def _has_nan(obj: Any) -> bool:
             return False
         return True
     if t is np.ndarray:
-        # A sum is NaN when any element is (or when +inf meets -inf: then look at each);
-        # it costs half of isnan(...).any(), on every array of every message.
-        return obj.dtype.kind in "fc" and math.isnan(obj.sum()) and bool(np.isnan(obj).any())
+        return obj.dtype.kind in "fc" and bool(np.isnan(obj).any())
     return False
 
 

@@ -77,12 +77,14 @@ def test_partition_splits_the_graph_and_heals(partition_run):
     events = [e for p in rec.event_entities() for e in rec.events(p)]
     assert sum(e["kind"] == "outage" for e in events) == 2 and sum(e["kind"] == "mode" for e in events) == 4
     assert rec.blueprint_views() == [
+        "Age of held values (steps)",
         "Broadcasts (agent i at height i)",
         "Communication graph (red: emergency mode)",
         "Controls u_i (held over each step)",
         "Delay per state (steps)",
         "Dropped per link (count)",
         "Events",
+        "Held values x_hat_ij (what i uses of j)",
         f"Link states ({LINK_STATES})",
         "Messages",
         "Modes (0 normal, 1 emergency)",

@@ -19,7 +19,6 @@ arrives on the bus raises out of a handler.  docs/bus.md lists the schema.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -171,9 +170,7 @@ class RunSchema:
                 return "a row per agent in ids, at one step or more"
             if body["first"] + rows.shape[0] > K:
                 return f"steps {body['first']}..{body['first'] + rows.shape[0] - 1} beyond the run's {K}"
-            finite = rows[..., lo:hi]
-            # the sum is finite when every element is (or, rarely, overflows: then look at each)
-            if not math.isfinite(finite.sum()) and not np.isfinite(finite).all():
+            if not np.isfinite(rows[..., lo:hi]).all():
                 return "rows: non-finite x or u"
             return None
 

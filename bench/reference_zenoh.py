@@ -1,0 +1,134 @@
+"""The reference for HANES's lockstep runtime: the least a Python program on Zenoh does per step.
+
+    python bench/reference_zenoh.py SCENARIO [--steps 2000] [--agents-per-process 1]
+
+The scenario's graph and linear agents (x' = Phi x + Gam u with a fixed feedback on the
+local error, no hybrid logic, no faults), one process per group of agents, all clients of
+one router on 127.0.0.1.  Each step a process publishes its agents' states (a struct
+header and a float64 block) on one key, then takes its in-neighbours' messages of that
+step from a FIFO channel with a blocking ``recv()`` (no callbacks, no asyncio), and
+steps.  Prints the steps per second of the slowest process's loop (start-up excluded),
+as ``bench/runtime.py`` does for HANES.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+HEADER = struct.Struct("<qi")  # step, sender process
+
+
+def child(args: argparse.Namespace) -> None:
+    import numpy as np
+    import zenoh
+
+    from hanes_agents.agent import build_plant
+    from hanes_agents.scenario import load_scenario
+    from hanes_bus.session import client_config, open_session
+
+    sc = load_scenario(args.scenario)
+    plant = build_plant(sc)
+    N, n = sc.N, sc.n
+    per = args.agents_per_process
+    groups = [list(range(g, min(N, g + per))) for g in range(0, N, per)]
+    mine = groups[args.child]
+    where = {i: g for g, grp in enumerate(groups) for i in grp}
+    senders = sorted({where[int(j)] for i in mine for j in plant.in_links(i)} - {args.child})
+    s = open_session(client_config([args.connect]))
+    pub = s.declare_publisher(f"ref/{args.run}/{args.child}", congestion_control=zenoh.CongestionControl.BLOCK)
+    subs = [s.declare_subscriber(f"ref/{args.run}/{g}", zenoh.handlers.FifoChannel(args.steps + 16)) for g in senders]
+    ready = s.declare_publisher(f"ref/{args.run}/ready/{args.child}")
+    go = s.declare_subscriber(f"ref/{args.run}/go", zenoh.handlers.FifoChannel(4))
+    x = np.array([a.x0 for a in sc.agents], dtype=float)  # what this process knows of every agent
+    K = np.array([0.5 * np.ones((sc.m, n)) for _ in range(N)])  # a fixed feedback: the work, not its value
+    while True:  # the start: every process subscribed
+        ready.put(b"r")
+        if go.try_recv() is not None:
+            break
+        time.sleep(0.02)
+    t0 = time.perf_counter()
+    for k in range(args.steps):
+        pub.put(HEADER.pack(k, args.child) + x[mine].tobytes())
+        for sub in subs:  # one message per sender and step, in order (FIFO, one router)
+            data = bytes(sub.recv().payload.to_bytes())
+            step, g = HEADER.unpack_from(data)
+            assert step == k, (step, k)
+            x[groups[g]] = np.frombuffer(data, dtype=np.float64, offset=HEADER.size).reshape(len(groups[g]), n)
+        e = plant.s[mine, None] * x[mine] - np.einsum("iq,iqn->in", plant.nbr_w[mine], x[plant.nbr[mine]])
+        u = -np.einsum("imn,in->im", K[mine], e)
+        x[mine] = np.einsum("inj,ij->in", plant.Phi[mine], x[mine]) + np.einsum("inm,im->in", plant.Gam[mine], u)
+    loop_s = time.perf_counter() - t0
+    print(json.dumps({"loop_s": loop_s, "steps": args.steps}), flush=True)
+    s.close()
+
+
+def lockstep(scenario: Path, steps: int, per: int) -> float:
+    """Steps per second of the slowest process (the reference's lockstep over ``scenario``)."""
+    import zenoh
+
+    from hanes_agents.scenario import load_scenario
+    from hanes_bus.keys import new_run_id
+    from hanes_bus.session import EmbeddedRouter, client_config, open_session
+
+    sc = load_scenario(scenario)
+    procs = -(-sc.N // per)
+    run = new_run_id()
+    with EmbeddedRouter() as router:
+        s = open_session(client_config([router.endpoint]))
+        seen: set[str] = set()
+        sub = s.declare_subscriber(f"ref/{run}/ready/*", lambda smp: seen.add(str(smp.key_expr)))
+        argv = [sys.executable, __file__, str(scenario), "--steps", str(steps), "--agents-per-process", str(per)]
+        kids = [
+            subprocess.Popen(
+                [*argv, "--child", str(g), "--connect", router.endpoint, "--run", run],
+                stdout=subprocess.PIPE,
+                text=True,
+                cwd=ROOT,
+            )
+            for g in range(procs)
+        ]
+        try:
+            deadline = time.monotonic() + 120
+            while len(seen) < procs and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)  # every subscription through the router
+            go = s.declare_publisher(f"ref/{run}/go", congestion_control=zenoh.CongestionControl.BLOCK)
+            go.put(b"go")
+            outs = [json.loads(k.communicate(timeout=600)[0].strip().splitlines()[-1]) for k in kids]
+        finally:
+            for k in kids:
+                if k.poll() is None:
+                    k.kill()
+                    k.wait()
+            sub.undeclare()
+            s.close()
+    return steps / max(o["loop_s"] for o in outs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", type=Path)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--agents-per-process", type=int, default=1)
+    ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--connect", help=argparse.SUPPRESS)
+    ap.add_argument("--run", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child is not None:
+        child(args)
+        return
+    rate = lockstep(args.scenario, args.steps, args.agents_per_process)
+    print(f"reference lockstep, {args.scenario.name}, {args.agents_per_process} agents a process: {rate:.0f} steps/s")
+
+
+if __name__ == "__main__":
+    main()
