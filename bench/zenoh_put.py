@@ -3,7 +3,8 @@
     python bench/zenoh_put.py [--puts 5000]
 
 One process puts 200-byte messages (``CongestionControl.BLOCK``, a client of one router on
-127.0.0.1) and times each call, in four setups, interleaved:
+127.0.0.1), with 200 us of busy work between puts (a step's own work), and times each
+call, in four setups, interleaved:
 
 * ``alone``: nothing else in the process;
 * ``fifo``: the process also receives another process's stream (2 messages per put) into a
@@ -12,7 +13,8 @@ One process puts 200-byte messages (``CongestionControl.BLOCK``, a client of one
   ``AsyncInbox.handler``, ``indirect=False``), with the switch interval HANES sets (100 us);
 * ``callback, 5 ms``: the same with Python's default switch interval.
 
-Prints the median and 90th percentile of the put call, and of the whole loop per put.
+Prints the median and 90th percentile of the put call, and of the loop per put less the
+work (the put and, with ``fifo``, taking in what arrived).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+WORK_S = 200e-6
 
 SENDER = r"""
 import sys, time, zenoh
@@ -72,11 +76,13 @@ def measure(endpoint: str, run: str, puts: int, setup: str) -> tuple[list[float]
         t0 = clock()
         pub.put(payload)
         t1 = clock()
+        while clock() - t1 < WORK_S:  # a step's own work, while the stream comes in
+            pass
         if setup == "fifo":
             assert sub is not None
             while sub.try_recv() is not None:
                 got[0] += 1
-        loop_s.append(clock() - t0)
+        loop_s.append(clock() - t0 - WORK_S)
         put_s.append(t1 - t0)
     if sender is not None:
         sender.kill()
