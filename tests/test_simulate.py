@@ -119,3 +119,20 @@ def test_pairwise_flow_constraint_forces_a_jump_when_violated():
     first = r.jumps[0]
     assert first["step"] == 0 and first["reason"] == "left flow set"
     assert {j["agent"] for j in r.jumps if j["step"] == 0} >= {"3"}
+
+
+def test_run_metrics_carry_the_nash_gaps_up_to_N_n_32_only():
+    """The gaps cost (N n)^4 (a Riccati solve of size N n per agent): a run's metrics leave them
+    out above N n = 32, and say why and where to get them."""
+    from hanes_agents.results import nash_summary
+    from hanes_agents.scenario import random_graph_scenario
+
+    for N, computed in ((16, True), (17, False)):  # n = 2: N n = 32, 34
+        sc = load_scenario_text(random_graph_scenario(N, seed=3, t_final=0.1))
+        s = nash_summary(sc, solve(sc, eigenvalues=False), 0.0)
+        if computed:
+            assert len(s["gap"]) == N and "gap_skipped" not in s
+        else:
+            assert (
+                s["gap"] is None and s["gap_skipped"].startswith("N n = 34 > 32") and "hanes nash" in s["gap_skipped"]
+            )

@@ -74,16 +74,28 @@ def critic_network_value(sc: Scenario, P_hat: np.ndarray) -> np.ndarray | None:
     return np.stack([P_full[i, i * n : (i + 1) * n, i * n : (i + 1) * n] for i in range(game.N)])
 
 
+# N n above which a run's metrics leave the Nash gaps out: they take a Riccati solve of size
+# N n per agent, so their cost grows as (N n)^4 (on this 2-core machine 0.2 s at N n = 32,
+# 39 s at 128, where the run itself may take 2 s); `hanes nash` computes them up to GAP_MAX_DIM
+RUN_GAP_MAX_DIM = 32
+
+
 def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, Any]:
-    """``metrics.json`` → ``nash``: the solver, its residual and iterations, and the Nash gaps."""
-    gaps = nash_gaps(sc, strategy, initial_error(sc)) if sc.N * sc.n <= GAP_MAX_DIM else None
-    return {
+    """``metrics.json`` → ``nash``: the solver, its residual and iterations, and the Nash gaps
+    (``None`` above ``RUN_GAP_MAX_DIM``, with the reason in ``gap_skipped``)."""
+    d = sc.N * sc.n
+    out = {
         "solver": strategy.solver if sc.game.gain_source == "solver" else "critic",
         "residual": strategy.residual,
         "iterations": strategy.iterations,
         "solve_s": solve_s,
-        "gap": gaps,
+        "gap": nash_gaps(sc, strategy, initial_error(sc)) if d <= RUN_GAP_MAX_DIM else None,
     }
+    if d > RUN_GAP_MAX_DIM:
+        out["gap_skipped"] = f"N n = {d} > {RUN_GAP_MAX_DIM}: the gaps take a Riccati solve of size N n per agent; " + (
+            "`hanes nash SCENARIO` computes them" if d <= GAP_MAX_DIM else f"none above N n = {GAP_MAX_DIM}"
+        )
+    return out
 
 
 def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str = "simulate") -> dict[str, Any]:
