@@ -7,7 +7,10 @@ Prints lockstep steps per second for N = 4 (the leader-follower scenario, one pr
 per agent, and two processes of two agents), N = 16 (random graph, one process per agent) and N = 64 (random graph,
 4 processes x 16 agents), where each loop's time goes (publishing, waiting at the
 barrier, the rest: control step, decoding, fault decisions), and for real time at
-100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.
+100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.  Beside each
+lockstep case without delays: the minimal Zenoh program (bench/reference_zenoh.py) at the
+same graph, grouping and steps, run right after, and the ratio; and for N = 4, dora-rs
+(bench/reference_dora.py) if it is installed (pip install '.[bench]').
 
 Steps per second = steps / loop time of the slowest agent (start-up, the distributed
 Nash phase and result collection excluded; they are printed separately).
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,7 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reference_zenoh import lockstep  # noqa: E402  (bench/, this script's directory)
+from reference_dora import lockstep as dora_lockstep  # noqa: E402  (bench/, this script's directory)
+from reference_zenoh import lockstep  # noqa: E402
 
 from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
@@ -94,6 +99,15 @@ def main() -> None:
         print(
             f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {refs} {m['nash']['solve_s']:7.2f} {profile(m)}"
         )
+    if shutil.which("dora"):  # the bench-only extra: pip install '.[bench]'
+        m = run(lf, tmp / "dora-pair")
+        rate = dora_lockstep(lf, m["steps"])
+        print(
+            f"N=4 leader-follower against dora-rs 1.1 (a Python node per agent, bench/reference_dora.py), run right "
+            f"after: HANES {m['steps_per_s']:.0f}, dora-rs {rate:.0f} steps/s, ratio {m['steps_per_s'] / rate:.2f}"
+        )
+    else:
+        print("dora-rs is not installed (pip install '.[bench]'): no dora-rs row")
     print()
     for label, extra in (("normal priority", []), ("--rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"])):
         m = run(tmp / "rt16.toml", tmp / f"rt16{len(extra)}", "--mode", "realtime", *extra)

@@ -1,0 +1,126 @@
+"""The dora-rs reference for HANES's lockstep runtime: the same work as ``reference_zenoh.py``
+in a dora-rs 1.1 dataflow, one Python node per agent.
+
+    pip install '.[bench]'                   # dora-rs and its CLI (bench-only)
+    python bench/reference_dora.py SCENARIO [--steps 2000]
+
+Writes a dataflow (a node per agent; node ``a<j>`` outputs ``x``; each node takes its
+in-neighbours' ``x`` with a queue for the whole run and backpressure, and every node's
+``done`` so that nobody exits before the others have finished), runs it with ``dora run``,
+and prints the steps per second of the slowest node's loop (start-up excluded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def node_main(args: argparse.Namespace) -> None:
+    import numpy as np
+    import pyarrow as pa
+    from dora import Node
+
+    from hanes_agents.agent import build_plant
+    from hanes_agents.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    plant = build_plant(sc)
+    i, n = args.node, sc.n
+    nbrs = [int(j) for j in plant.in_links(i)]
+    x = np.array([a.x0 for a in sc.agents], dtype=float)
+    K = 0.5 * np.ones((sc.m, n))
+    node = Node()
+    held: dict[int, dict[int, np.ndarray]] = {j: {} for j in nbrs}
+    done: set[str] = set()
+    t0 = time.perf_counter()
+    for k in range(args.steps):
+        node.send_output("x", pa.array(x[i]), {"step": k})
+        while any(k not in held[j] for j in nbrs):
+            ev = node.next()
+            if ev is None or ev["type"] == "STOP":
+                raise SystemExit(f"node {i}: stopped at step {k}")
+            if ev["type"] != "INPUT":
+                continue
+            if ev["id"].startswith("done"):
+                done.add(ev["id"])
+                continue
+            j = int(ev["id"][1:])
+            held[j][int(ev["metadata"]["step"])] = ev["value"].to_numpy()
+        for j in nbrs:
+            x[j] = held[j].pop(k)
+        e = plant.s[i] * x[i] - sum(plant.nbr_w[i, q] * x[plant.nbr[i, q]] for q in range(plant.nbr.shape[1]))
+        x[i] = plant.Phi[i] @ x[i] + plant.Gam[i] @ (-K @ e)
+    loop_s = time.perf_counter() - t0
+    Path(args.result).write_text(json.dumps({"loop_s": loop_s, "steps": args.steps}))
+    node.send_output("done", pa.array([1]))
+    while len(done) < sc.N - 1:  # stay until every node is done: its last outputs must be read
+        ev = node.next()
+        if ev is None or ev["type"] == "STOP":
+            break
+        if ev["type"] == "INPUT" and ev["id"].startswith("done"):
+            done.add(ev["id"])
+
+
+def dataflow(scenario: Path, steps: int, out: Path) -> Path:
+    from hanes_agents.agent import build_plant
+    from hanes_agents.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    plant = build_plant(sc)
+    lines = ["nodes:"]
+    for i in range(sc.N):
+        lines += [
+            f"  - id: n{i}",
+            f"    path: {Path(__file__).resolve()}",
+            f"    args: {scenario.resolve()} --steps {steps} --node {i} --result {out / f'n{i}.json'}",
+            "    outputs: [x, done]",
+            "    inputs:",
+        ]
+        for j in plant.in_links(i):
+            lines += [f"      a{int(j)}:", f"        source: n{int(j)}/x", f"        queue_size: {steps + 16}"]
+            lines += ["        queue_policy: backpressure"]
+        for j in range(sc.N):
+            if j != i:
+                lines += [f"      done{j}: n{j}/done"]
+    path = out / "dataflow.yml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def lockstep(scenario: Path, steps: int) -> float:
+    """Steps per second of the slowest node of the dora-rs dataflow over ``scenario``."""
+    out = Path(tempfile.mkdtemp(prefix="hanes-dora-"))
+    flow = dataflow(scenario, steps, out)
+    p = subprocess.run(["dora", "run", str(flow)], capture_output=True, text=True, cwd=out, timeout=600)
+    results = sorted(out.glob("n*.json"))
+    if p.returncode != 0 or not results:
+        raise SystemExit(f"dora run failed ({p.returncode}):\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
+    return steps / max(json.loads(r.read_text())["loop_s"] for r in results)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", type=Path)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--node", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--result", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.node is not None:
+        node_main(args)
+        return
+    print(
+        f"dora-rs lockstep, {args.scenario.name}, a node per agent: {lockstep(args.scenario, args.steps):.0f} steps/s"
+    )
+
+
+if __name__ == "__main__":
+    main()
