@@ -70,20 +70,14 @@ def link_path(sc: Scenario, src: int, dst: int, leaf: str | None = None) -> str:
 
 
 def message_links(sc: Scenario) -> list[tuple[int, int]]:
-    """The links messages flow on, ``(src, dst)``: the adjacency without leaders' in-edges
-    (a leader hears nobody; its error is its own), in receiver-major order."""
-    W = sc.graph.adjacency
-    return [
-        (int(j), int(i))
-        for i in range(sc.N)
-        for j in range(sc.N)
-        if i != j and W[i, j] > 0 and sc.agents[i].role != "leader"
-    ]
+    """The links messages flow on, ``(src, dst)``, in receiver-major order: every agent's
+    :func:`in_neighbours`."""
+    return [(j, i) for i in range(sc.N) for j in in_neighbours(sc, i)]
 
 
 def in_neighbours(sc: Scenario, i: int) -> list[int]:
-    """The agents whose messages agent ``i`` uses, in slot order (the senders of
-    :func:`message_links` into ``i``)."""
+    """The agents whose messages agent ``i`` uses, in slot order: its adjacency row, none for a
+    leader (a leader hears nobody; its error is its own)."""
     W = sc.graph.adjacency
     return [] if sc.agents[i].role == "leader" else [j for j in range(sc.N) if j != i and W[i, j] > 0]
 

@@ -80,16 +80,12 @@ class LiveRun:
         self.ids = [a.id for a in sc.agents]
         self.plant = build_plant(sc)
         self.layout = RecordLayout.of(sc, self.plant)
-        # each agent's in-neighbour slots in its records' held values: (slot, neighbour index)
-        self.held_slots = [
-            [(q, int(self.plant.nbr[i, q])) for q in range(self.layout.slots) if self.plant.nbr_w[i, q] > 0]
-            for i in range(N)
-        ]
+        # each agent's in-neighbour slots in its records' held values (the rest are padding)
+        self.held_slots = [[q for q in range(self.layout.slots) if self.plant.nbr_w[i, q] > 0] for i in range(N)]
         self.x = np.full((K, N, n), np.nan)
         self.seen = np.zeros((K, N), dtype=bool)
         self.latest = np.full(N, -1)  # each agent's latest telemetry step
         self.wall = np.full(K, np.nan)  # the earliest telemetry wall time of each step
-        self.index = {a: i for i, a in enumerate(self.ids)}
         self.batches: dict[tuple[str, ...], _Batch] = {}  # per process (its agents' ids)
         self.pending: list[tuple[int, str, str, dict[str, Any], float | None]] = []  # events: step, entity, kind
         self.jumps: list[dict[str, Any]] = []
@@ -164,7 +160,7 @@ class LiveRun:
         key = tuple(ids)
         batch = self.batches.get(key)
         if batch is None:
-            batch = self.batches[key] = _Batch([self.index[a] for a in ids])
+            batch = self.batches[key] = _Batch([self.sc.index(a) for a in ids])
         S = rows.shape[0]
         batch.steps.extend(range(first, first + S))
         batch.blocks.extend(rows)  # a view per step
@@ -314,7 +310,7 @@ class LiveRun:
             series[L.agent_path(a, "mode")] = f["mode"][:, q]
             if "P_hat" in f:
                 series[L.agent_path(a, "P_hat")] = f["P_hat"][:, q].reshape(len(st), -1)
-            slots = [s for s, _ in self.held_slots[i]]
+            slots = self.held_slots[i]
             if slots:  # the held values, and how old each is in steps (send step -1: the initial state)
                 series[L.agent_path(a, "held")] = f["held"][:, q, slots].reshape(len(st), -1)
                 series[L.agent_path(a, "held_age")] = st[:, None] - f["held_step"][:, q, slots]

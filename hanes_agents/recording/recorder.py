@@ -168,7 +168,7 @@ class Recorder:
             for src, dst, sent, delay in b.get("delays", ()):
                 live.delay(int(src), int(dst), int(sent), float(delay))
             return
-        if self._count(publisher, msg.seq, msg.wall):
+        if self._count(publisher, msg.seq, msg.wall) == 1:  # its one number was filed already: a duplicate
             return
         if topic == "event" and msg.kind in ("jump", "mode", "scheduled", "declined", "log"):
             live.event(msg.kind, msg.body, msg.wall)

@@ -163,7 +163,8 @@ class RunRecording:
         indexes, k = self._indexes(steps, sim_time_s, jump, wall_time_s)
         if k == 0 or not series:
             return
-        arrays = [t.as_arrow_array() for t in indexes]
+        index_arrays = [t.as_arrow_array() for t in indexes]
+        arrays = list(index_arrays)
         offsets: dict[int, pa.Array] = {}
         for path, values in series.items():
             vals = np.asarray(values, dtype=np.float64)
@@ -178,7 +179,7 @@ class RunRecording:
         key = (tuple(t.timeline_name() for t in indexes), tuple(series))
         schema = self._schemas.get(key)
         if schema is None:  # a flush writes the same entities each time: their schema is built once
-            fields = [pa.field(t.timeline_name(), a.type) for t, a in zip(indexes, arrays[: len(indexes)], strict=True)]
+            fields = [pa.field(t.timeline_name(), a.type) for t, a in zip(indexes, index_arrays, strict=True)]
             fields += [
                 pa.field(f"{path}:{_SCALARS.component}", pa.list_(pa.float64()), metadata=_scalar_meta(path))
                 for path in series
