@@ -195,9 +195,14 @@ class Decoder:
 
     def refuse(self, msg: Message, why: str) -> None:
         """Count ``msg`` as refused (``invalid``), also when a receiver refuses it after decoding."""
-        self.counts["invalid"] += 1
+        self.refuse_from(msg.sender, msg.kind, why)
+
+    def refuse_from(self, sender: str, kind: str, why: str, reason: str = "invalid") -> None:
+        """Count a refused message of ``sender`` and ``kind`` (one this codec did not decode,
+        e.g. a binary step message) under ``reason``, with its source and why."""
+        self.counts[reason] += 1
         # a sender is untrusted text here: bounded in length and in the number of entries kept
-        src = f"{msg.sender[:64]}/{msg.kind[:32]}"
+        src = f"{sender[:64]}/{kind[:32]}"
         if src not in self.invalid and len(self.invalid) >= self.MAX_SOURCES:
             src = "(others)"
         self.invalid[src] = self.invalid.get(src, 0) + 1

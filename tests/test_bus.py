@@ -19,6 +19,7 @@ from hanes_bus import faults
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.codec import SCHEMA_VERSION, CodecError, Decoder, decode, encode
 from hanes_bus.faults import FaultModel, LinkFault
+from hanes_bus.fifo import FifoInbox
 from hanes_bus.keys import TOPICS, RunKeys, new_run_id, validate_id
 from hanes_bus.link import LinkLayer
 from hanes_bus.liveliness import alive_now, declare_alive, watch_alive
@@ -626,3 +627,59 @@ def test_drain_survives_a_handler_that_raises(capsys):
     seen, errors = asyncio.run(main())
     assert seen == [b"\x00", b"\x01", b"\x03", b"\x04"] and errors == 1
     assert "KeyError: 't0'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- FIFO-channel inbox
+
+
+def test_fifo_inbox_takes_in_order_blocks_and_wakes(open_client):
+    """Samples wait in the channel until taken; a block returns with the next sample, or is woken
+    by its deadline, by poke() or by wake() from another thread; the wake-up never leaves the
+    session, and a refused or failing sample is counted, not raised."""
+    keys = RunKeys("fifo")
+    pub_s, sub_s, other = open_client(), open_client(), open_client()
+    poked = threading.Event()
+    inbox = FifoInbox(sub_s, capacity=10_000, accept=lambda b: not b.startswith(b"junk"), poke=poked.is_set)
+    try:
+        inbox.subscribe("3", keys.host("3"))
+        with pytest.raises(ValueError, match="wake_key"):
+            inbox.subscribe("*", "hanes/fifo/host/*/step")
+        spy = other.declare_subscriber(keys.host("3"), zenoh.handlers.FifoChannel(1000))
+        pub = pub_s.declare_publisher(keys.host("3"), congestion_control=zenoh.CongestionControl.BLOCK)
+        while not pub.matching_status.matching:
+            time.sleep(0.002)
+        time.sleep(0.2)  # the spy's subscription too
+        got: list[tuple[str, str, bytes]] = []
+        for k in range(200):
+            pub.put(k.to_bytes(4, "little"))
+        pub.put(b"junk")
+        pub.put(b"boom")
+        deadline = time.monotonic() + 5
+        while inbox.received < 202 and time.monotonic() < deadline:  # 200, junk and boom
+            inbox.take(lambda *a: got.append(a) if a[2] != b"boom" else 1 / 0)
+        assert [int.from_bytes(p, "little") for _, _, p in got[:200]] == list(range(200))
+        assert {(name, key) for name, key, _ in got} == {("3", keys.host("3"))}
+        assert inbox.refused == 1 and inbox.handler_errors == 1  # junk refused, boom raised
+        # nothing waiting: the deadline wakes the block (the watchdog looks every 20 ms)
+        t0 = time.monotonic()
+        assert inbox.block("3", 0.1, lambda *a: got.append(a)) is False
+        assert 0.09 <= time.monotonic() - t0 < 1.0
+        # a sample ends the block at once
+        threading.Timer(0.05, lambda: pub.put(b"late")).start()
+        assert inbox.block("3", 5.0, lambda *a: got.append(a)) is True and got[-1][2] == b"late"
+        # wake() from another thread, and poke()
+        threading.Timer(0.05, inbox.wake).start()
+        t0 = time.monotonic()
+        assert inbox.block("3", 5.0, lambda *a: got.append(a)) is False and time.monotonic() - t0 < 1.0
+        poked.set()
+        t0 = time.monotonic()
+        assert inbox.block("3", 5.0, lambda *a: got.append(a)) is False and time.monotonic() - t0 < 1.0
+        assert inbox.wakes >= 2
+        time.sleep(0.2)
+        seen = []
+        while (s := spy.try_recv()) is not None:
+            seen.append(bytes(s.payload.to_bytes()))
+        assert len(seen) == 203 and seen[-1] == b"late"  # the other session saw no wake-up
+        spy.undeclare()
+    finally:
+        inbox.close()

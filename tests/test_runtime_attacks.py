@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 from runtime_helpers import hanes, hosts_running, max_diff, stepping, wait_no_hosts
 
+from hanes_agents.runtime import step_message
 from hanes_bus.auth import load_credentials
 from hanes_bus.codec import encode
 from hanes_bus.keys import RunKeys
@@ -28,41 +29,32 @@ from hanes_bus.session import client_config, open_session
 SETS = ["--set", "t_final=8", "--set", "game.solver=decoupled", "--set", "emergency.stall=30"]
 
 
+def _step(seq: int, step: int, agents: list[int], x: list[float]) -> bytes:
+    """A step message (agent indices; every agent broadcasts; n = 1 unless ``x`` says otherwise)."""
+    G = len(agents)
+    return step_message.encode(
+        seq, step, 0.0, np.array(agents), np.ones(G, bool), np.zeros(G, int), np.array(x).reshape(G, -1)
+    )
+
+
 def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
     """What agent 4's process could send: on its own keys (the router passes them, the receivers
     must refuse them) and on others' keys (the router refuses them)."""
-    x = np.array([[9.0]])
     return [
         (k.control("start"), encode("start", "launcher", 1, 0, 0.0, {})),  # not its key: the router refuses
         (k.control("stop"), encode("stop", "4", 1, 0, 0.0, {})),
-        (
-            k.host("2"),
-            encode("step", "2", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x, "jc": [0]}),
-        ),  # the leader's key
+        (k.host("2"), _step(9, 300, [1], [9.0])),  # the leader's key
         (k.agent("2", "result"), encode("result", "2", 1, 801, 8.0, {"index": 1})),
         (k.host("4"), b"\x00garbage"),
-        (k.host("4"), encode("step", "4", 5, 5, 0.05, {})),  # no fields
-        (k.host("4"), encode("step", "4", 6, 6, 0.06, {"ids": ["4"], "bc": [True], "x": np.zeros((1, 3)), "jc": [0]})),
-        (
-            k.host("4"),
-            encode("step", "4", 7, 7, 0.07, {"ids": ["4"], "bc": [True, True], "x": x, "jc": [0]}),
-        ),  # bc vs ids
-        (
-            k.host("4"),
-            encode("step", "4", 8, 8, 0.08, {"ids": ["4"], "bc": [True], "x": np.array([[np.inf]]), "jc": [0]}),
-        ),
-        (
-            k.host("4"),
-            encode("step", "4", 9, 10**8, 1e6, {"ids": ["4"], "bc": [True], "x": x, "jc": [0]}),
-        ),  # far future
-        (
-            k.host("4"),
-            encode("step", "4", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x, "jc": [0]}),
-        ),  # 4 speaks for 2
-        (
-            k.host("4"),
-            encode("step", "2", 9, 300, 3.0, {"ids": ["2"], "bc": [True], "x": x, "jc": [0]}),
-        ),  # 2 on 4's key
+        (k.host("4"), _step(5, 5, [3], [0.0])[:40]),  # cut short
+        (k.host("4"), _step(6, 6, [3], [0.0, 0.0, 0.0])),  # a state of the wrong order
+        (k.host("4"), _step(7, 7, [3], [np.inf])),
+        (k.host("4"), _step(8, 8, [3], [np.nan])),
+        (k.host("4"), _step(9, 10**8, [3], [9.0])),  # far future
+        (k.host("4"), _step(10, 300, [1], [9.0])),  # 4 speaks for 2
+        (k.host("4"), _step(11, 300, [1, 3], [9.0, 9.0])),  # 4 speaks for 2 and itself
+        (k.host("4"), _step(12, 300, [3, 1], [9.0, 9.0])),  # not ascending
+        (k.host("4"), _step(0, 300, [3], [9.0])),  # sequence number 0
         (k.agent("4", "status"), encode("ready", "4", 3, 0, 0.0, {})),
         (
             k.agent("4", "status"),
@@ -185,5 +177,5 @@ def test_a_garbage_flood_does_not_starve_the_heartbeats(tmp_path):
     dropped = {a: r["codec"]["garbage"] + r["codec"]["malformed"] for a, r in m["agents"].items()}
     # none of the 100 k reached anyone; agent 3 alone hears agent 4's own key, and got those 2 560
     assert dropped == {"1": 0, "2": 0, "3": 2_560, "4": 0}, dropped
-    assert m["agents"]["3"]["codec"]["malformed"] == 10  # the 1 in 256 that start like a message
+    assert m["agents"]["3"]["codec"]["malformed"] == 2_560  # not one of them is a step message
     assert wait_no_hosts() == []

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from hanes_agents.runtime import RunSchema
 from hanes_agents.scenario import load_scenario
 from hanes_bus.codec import decode, encode
@@ -16,25 +14,6 @@ def _msg(kind, sender, step, body, seq=1):
 def test_what_the_agents_send_passes_and_forgeries_do_not():
     sc = load_scenario("scenarios/leader_follower.toml")
     s = RunSchema(sc)
-    x = np.ones((1, 1))
-    ok = {"ids": ["2"], "bc": [True], "x": x, "jc": [0]}
-    assert s.check("host", "2", "step", _msg("step", "2", 5, ok)) is None
-    assert (
-        s.check(
-            "host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [False], "x": np.zeros((0, 1)), "jc": []})
-        )
-        is None
-    )
-    assert "identity" in s.check("host", "4", "step", _msg("step", "2", 5, ok))
-    assert "outside the run" in s.check("host", "2", "step", _msg("step", "2", 10**8, ok))
-    assert "sequence" in s.check("host", "2", "step", _msg("step", "2", 5, ok, seq=10**9))
-    assert s.check(
-        "host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [True], "x": np.ones((1, 2)), "jc": [0]})
-    )
-    assert s.check("host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [True, True], "x": x, "jc": [0]}))
-    assert "jc" in s.check("host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [True], "x": x, "jc": []}))
-    assert s.check("host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [True], "x": x, "jc": [-1]}))
-    assert s.check("host", "2", "step", _msg("step", "2", 5, {"ids": ["2"], "bc": [True], "x": x * np.inf, "jc": [0]}))
     assert (
         s.check("agent", "3", "hello", _msg("hello", "3~r1", 0, {"host": "3", "heard": ["1"], "ready": True})) is None
     )

@@ -152,8 +152,12 @@ class Group:
         self._leader_snap: dict[tuple[int, int], tuple[int, np.ndarray, int, np.ndarray]] = {}
         self.rec_mode = np.zeros((K, G), dtype=np.int8)
 
-        self._jumping = np.zeros(G, dtype=bool)
+        self._no_jumps = np.zeros(G, dtype=bool)  # never written: who jumped, on most steps
+        self._jumping = self._no_jumps
         self._e_hat: np.ndarray | None = None
+        self._ref_k = -1
+        self._ref: tuple[np.ndarray, np.ndarray] = (np.zeros(n), np.zeros(n))
+        self._e_now = False  # _e_trig is the error of the current x and held values (nothing moved since)
         self._sets_need_values = any(c.kind == "value_budget" for c in sc.hybrid.constraints)
         # timing "crossing": the threshold jump sets act inside the flow (_cross), the rest per sample
         crossing = sc.hybrid.timing == "crossing"
@@ -170,6 +174,13 @@ class Group:
 
     # -- helpers -----------------------------------------------------------------------
 
+    def _reference(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x_0, x_0') at step k, computed once per step (three phases ask for it)."""
+        if self._ref_k != k:
+            self._ref_k = k
+            self._ref = reference(self.sc, k * self.sc.dt, self.n)
+        return self._ref
+
     def _critic_gains(self) -> None:
         self.P = critic_mod.P_from_theta(self.theta, self.n)
         self.K = self.s[:, None, None] * np.einsum("imn,ink->imk", self.Rinv_BT, self.P)
@@ -183,8 +194,10 @@ class Group:
         if self.zero_sum:
             return x.copy()
         e = self.s[:, None] * x
+        H = self.held[self.rows[:, None], self.nbr]  # (G, slots, n): one gather, then views
+        w = self.nbr_w
         for r in range(self.nbr.shape[1]):
-            e = e - self.nbr_w[:, r, None] * self.held[self.rows, self.nbr[:, r]]
+            e = e - w[:, r, None] * H[:, r]
         return e - self.g[:, None] * x_ref[None, :]
 
     def _views(self, x: np.ndarray, e: np.ndarray) -> np.ndarray | None:
@@ -224,7 +237,9 @@ class Group:
             return []
         lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
         out = []
-        for r in map(int, np.flatnonzero((lost != self.lost).any(axis=1))):
+        diff = lost != self.lost
+        changed = np.flatnonzero(diff.any(axis=1)) if diff.any() else ()  # most steps: nobody lost or back
+        for r in map(int, changed):
             newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
             for j in map(int, np.flatnonzero(newly & self.is_leader)):
                 self._leader_snap[(r, j)] = (
@@ -310,17 +325,16 @@ class Group:
     def jump(self, k: int) -> list[dict[str, Any]]:
         """Phase 1: scheduled events and jumps; returns this step's jump records."""
         self._predict(k)
-        sc, hy = self.sc, self.sc.hybrid
-        t = k * sc.dt
-        x_ref, _ = reference(sc, t, self.n)
-        forced = np.zeros(self.G, dtype=bool)
-        landing = np.full(self.G, np.nan)  # decision "choose": the chosen post-jump values
+        hy = self.sc.hybrid
+        x_ref, _ = self._reference(k)
         self._disturb(k)
+        forced = wants = must = None  # (G,) booleans, built only when they can be true
+        landing = None  # decision "choose": the chosen post-jump values
         for r, ev in self._sched.get(k, ()):
             if ev.kind != "disturbance":
+                forced = np.zeros(self.G, dtype=bool) if forced is None else forced
                 forced[r] = True
-        jumping = forced.copy()
-        reason = np.where(forced, "scheduled", "")
+        not_forced = True if forced is None else ~forced
         self._e_hat = None
         if hy.enabled:
             comp = hy.component
@@ -337,21 +351,32 @@ class Group:
                 values[0] if values else self._no_values,
                 comp,
             )
-            optional = in_C & in_D & (hy.priority == "jump") & ~forced
-            must = ~in_C & ~forced
+            optional = in_C & in_D & (hy.priority == "jump") & not_forced
             if optional.any():  # the decision costs more than the sets; most steps need none
                 V_now, vPv, vPe = values or self._value_terms(e_hat, self._views(self.x, e_hat))
                 pays, land = self._decision(slice(None), e_hat, V_now, vPv, vPe, self.x[:, comp])
                 wants = optional & pays
-                landing = np.where(wants, land, landing)
+                landing = np.where(wants, land, np.nan)
                 self.declined += optional & ~wants
                 for r in map(int, np.flatnonzero(optional & ~wants)):
                     self._declines(r, k * self.sc.dt, k, "in the jump set")
-                jumping |= wants
-                reason = np.where(wants, "jump set", reason)
-            jumping |= must
-            reason = np.where(must, "left flow set", reason)
-        out, self._jumping = self._land_jumps(k, jumping, reason, landing)
+            if not in_C.all():
+                must = ~in_C & not_forced
+        parts = [
+            (m, why)
+            for m, why in ((forced, "scheduled"), (wants, "jump set"), (must, "left flow set"))
+            if m is not None
+        ]
+        if any(m.any() for m, _ in parts):  # disjoint: forced rows are neither optional nor must
+            jumping = np.logical_or.reduce([m for m, _ in parts])
+            reason = np.full(self.G, "", dtype=object)
+            for m, why in parts:
+                reason[m] = why
+            if landing is None:
+                landing = np.full(self.G, np.nan)
+            out, self._jumping = self._land_jumps(k, jumping, reason, landing)
+        else:
+            out, self._jumping = [], self._no_jumps
         if self._flow_jumps:  # the jumps inside the flow into this step: broadcast and reported now
             out = self._flow_jumps + out
             self._jumping = self._jumping | self._flow_jumped
@@ -419,7 +444,8 @@ class Group:
         if self._e_hat is not None and not self._jumping.any():
             self._e_trig = self._e_hat  # same states, same held values
         else:
-            self._e_trig = self.local_errors(self.x, reference(self.sc, k * self.sc.dt, self.n)[0])
+            self._e_trig = self.local_errors(self.x, self._reference(k)[0])
+        self._e_now = True
         bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta) | self._jumping
         # time regularisation: no broadcast, a jump's included, sooner than miet after the last
         bc &= k - self.last_bc >= self.miet_steps
@@ -441,23 +467,36 @@ class Group:
     ) -> None:
         """Phase 3: messages arriving at step k; hosted row ``rows[q]`` gets ``values[q]`` from
         ``src[q]``, sent when the sender had jumped ``counts[q]`` times."""
-        if len(send_step) > 1:  # several copies from one sender at once: the newest must land last
+        if len(send_step) > 1 and (send_step[1:] < send_step[:-1]).any():
+            # several copies from one sender at once: the newest must land last
             o = np.argsort(send_step, kind="stable")
             rows, src, send_step, values, counts = rows[o], src[o], send_step[o], values[o], counts[o]
         newer = send_step > self.held_step[rows, src]
-        if self.predict and newer.any():  # a delayed value, moved on to now along its sender's drift
+        if not newer.all():  # older than what is held (late copies, duplicates): not used
+            self.stale += int((~newer).sum())
+            if not newer.any():
+                return
+            rows, src, send_step, values, counts = (
+                rows[newer],
+                src[newer],
+                send_step[newer],
+                values[newer],
+                counts[newer],
+            )
+        self._e_now = False  # a held value moves: the error is computed again
+        if self.predict:  # a delayed value, moved on to now along its sender's drift
             values = values.copy()
-            for q in np.flatnonzero(newer & (send_step < k)):
+            for q in np.flatnonzero(send_step < k):
                 values[q] = np.linalg.matrix_power(self._Phi_all[src[q]], int(k - send_step[q])) @ values[q]
-        r, s_ = rows[newer], src[newer]
         # the sender jumped since the value we held: this step's error moves by its jump (critic mask)
-        self._nbr_jumped[r[counts[newer] != self.held_jc[r, s_]]] = True
-        self.held_jc[r, s_] = counts[newer]
-        self.prev_held[r, s_] = self.held[r, s_]
-        self.prev_step[r, s_] = self.held_step[r, s_]
-        self.held[r, s_] = values[newer]
-        self.held_step[r, s_] = send_step[newer]
-        self.stale += int((~newer).sum())
+        jumped = counts != self.held_jc[rows, src]
+        if jumped.any():
+            self._nbr_jumped[rows[jumped]] = True
+            self.held_jc[rows, src] = counts
+        self.prev_held[rows, src] = self.held[rows, src]
+        self.prev_step[rows, src] = self.held_step[rows, src]
+        self.held[rows, src] = values
+        self.held_step[rows, src] = send_step
 
     def _disturb(self, k: int) -> None:
         """The scheduled disturbances of step k: they act on the plant, controller or not."""
@@ -488,7 +527,7 @@ class Group:
             forced[r] = ev.kind != "disturbance"
         if forced.any():
             self._land_jumps(k, forced, np.where(forced, "scheduled", ""), np.full(self.G, np.nan))
-        x_ref, _ = reference(self.sc, k * self.sc.dt, self.n)
+        x_ref, _ = self._reference(k)
         e = self.local_errors(self.x, x_ref)
         u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])
         self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
@@ -503,14 +542,18 @@ class Group:
         keep steps 0 .. k-1 (:func:`nonfinite_reason`); a NaN would otherwise spread to the
         neighbours and make every later figure meaningless.
         """
+        if np.isfinite(self.rec_u[k]).all() and np.isfinite(self.x).all():
+            return []
         ok = np.isfinite(self.rec_u[k]).all(axis=1) & np.isfinite(self.x).all(axis=1)
-        return [] if ok.all() else np.flatnonzero(~ok).tolist()
+        return np.flatnonzero(~ok).tolist()
 
     def control(self, k: int) -> None:
         """Phase 4: errors, critic, control, record, flow."""
         sc = self.sc
-        x_ref, dx_ref = reference(sc, k * sc.dt, self.n)
-        e = self.local_errors(self.x, x_ref)
+        x_ref, dx_ref = self._reference(k)
+        # the trigger's error, unless a delivery moved a held value since
+        e = self._e_trig if self._e_now else self.local_errors(self.x, x_ref)
+        self._e_now = False
         if self.use_critic:
             if k > 0:
                 # no Bellman sample across a discontinuity: the agent's own jump or disturbance, or a

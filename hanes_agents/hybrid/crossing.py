@@ -11,6 +11,8 @@ sign changes (a flow that touches mu without crossing it within one step is not 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hanes_agents.linear import zoh
@@ -37,7 +39,7 @@ def crossing_time(
     shrinking bracket (a step that would leave it bisects instead): quadratic near the root,
     never lost, and with no import of scipy.optimize (0.4 s, which a real-time tick cannot spare)."""
     f0, f1 = float(x[c]) - mu, float(x_end[c]) - mu
-    if not (np.isfinite(f0) and np.isfinite(f1)):
+    if not (math.isfinite(f0) and math.isfinite(f1)):
         return None  # a diverging step: the caller stops the run at it
     if f0 == 0.0 or ((f0 > 0) == (f1 > 0) and f1 != 0.0):
         return None  # starts on the threshold (it was handled there) or does not cross it

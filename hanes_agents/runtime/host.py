@@ -55,6 +55,7 @@ from hanes_agents.nash import (
     Strategy,
     solve,
 )
+from hanes_agents.runtime import step_message
 from hanes_agents.runtime.distributed_nash import DistributedNash
 from hanes_agents.runtime.loops import StepLoops
 from hanes_agents.runtime.messages import RunSchema
@@ -66,6 +67,7 @@ from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
 from hanes_bus.bridge import AsyncInbox, hand_over
+from hanes_bus.fifo import FifoInbox
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys
 from hanes_bus.link import LinkLayer
 from hanes_bus.liveliness import declare_alive, watch_alive
@@ -132,6 +134,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.sc, self.opts = sc, opts
         self.keys = RunKeys(opts.run_id)
         self.idx = sorted(sc.index(a) for a in ids)
+        self.idx_arr = np.array(self.idx, dtype=np.int32)
         self.ids = [sc.agents[i].id for i in self.idx]
         self.hosted = set(self.idx)
         self.plant = build_plant(sc)
@@ -148,6 +151,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.schema = RunSchema(sc)
         self.layout = RecordLayout.of(sc, self.plant)  # of its telemetry records
         self.owner_of: dict[str, str] = dict.fromkeys(self.ids, self.ids[0])  # agent -> its process (host id)
+        self.claims: dict[str, bytes] = {}  # process -> the agent list of its step messages last found its own
         self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
@@ -213,15 +217,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         ``jc``: their jump counts, so that receivers can tell a value from after a jump)."""
         self.host_seq += 1
         # only the states that were broadcast travel; the others' entries are heartbeats
-        data = codec.encode(
-            "step",
-            self.host_id,
-            self.host_seq,
-            step,
-            step * self.sc.dt,
-            {"ids": self.ids, "bc": bc.tolist(), "x": x[bc], "jc": jc[bc].tolist()},
-        )
-        self.step_pub.put(data)
+        self.step_pub.put(step_message.encode(self.host_seq, step, time.time(), self.idx_arr, bc, jc, x[bc]))
 
     @staticmethod
     def _cached(session: zenoh.Session, key: str, samples: int) -> zenoh.ext.AdvancedPublisher:
@@ -341,14 +337,6 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
         if msg is None:
             return
-        if kind == "host":
-            # a restarted process missed the hellos: a process then owns the agents it speaks for first
-            why = RunSchema.owns(msg.body["ids"], str(agent_id), self.owner_of, first_claim=bool(self.opts.rejoin))
-            if why is not None:
-                self.decoder.refuse(msg, why)
-                return
-            self._absorb_batch(msg)
-            return
         if agent_id not in self.peers:
             return
         peer = self.peers[agent_id]
@@ -356,21 +344,26 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             peer.nash[int(msg.body["round"])] = (msg.body["P"], float(msg.body["delta"]))
         elif topic == "hello":
             host = msg.body.get("host")
-            if not peer.hello and agent_id in self.remote_in and host is not None and host not in self.host_subs:
+            if not peer.hello and agent_id in self.remote_in and host is not None and host not in self.fifo:
                 # subscribe before we say we heard it: only then may it start stepping
-                self.host_subs[host] = self.session.declare_subscriber(self.keys.host(host), self.inbox.handler)
+                self.fifo.subscribe(host, self.keys.host(host))
             peer.hello = True
-            if host is not None:
+            if host is not None and self.owner_of.get(agent_id) != host:
                 self.owner_of[agent_id] = host  # the process that speaks for this agent from now on
+                self.claims.clear()
             peer.host = host
             peer.heard = set(msg.body.get("heard", ()))
             peer.ready = bool(msg.body.get("ready", False))
 
-    def _absorb_batch(self, msg: codec.Message) -> None:
+    def _absorb_batch(self, msg: step_message.StepMessage) -> None:
         """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
-        body = msg.body
-        row = np.cumsum(body["bc"]) - 1  # where agent q's state is in body["x"] (the broadcast ones only)
-        for q, a in enumerate(body["ids"]):
+        agents = self.sc.agents
+        bc, jc = msg.bc.tolist(), msg.jc.tolist()
+        row = -1  # where agent q's state is in msg.x (the broadcast ones only)
+        for q, j in enumerate(msg.agents.tolist()):
+            sent = bc[q]
+            row += sent
+            a = agents[j].id
             peer = self.peers.get(a)
             if peer is None or a not in self.remote_links:
                 continue
@@ -380,7 +373,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             if since is not None and msg.step < since:
                 continue  # from before we (re)joined
             peer.max_step = max(peer.max_step, msg.step)
-            peer.buffer.append((msg.step, (body["x"][row[q]], body["jc"][row[q]]) if body["bc"][q] else None))
+            peer.buffer.append((msg.step, (msg.x[row], jc[q]) if sent else None))
             if self.opts.mode == "realtime":
                 peer.walls.append(msg.wall)
             if a in self.gone and a not in self.dead and msg.step >= self.k_now - self.dmin.get(a, 0) - REJOIN_SLACK:
@@ -391,7 +384,37 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 self.gone_log.append({"agent": a, "step": self.k_now, "why": "back"})
 
     def _drain(self) -> None:
+        """Everything that waits: the control plane's inbox, then the step messages' channels."""
         self.inbox.drain(self._absorb)
+        self.fifo.take(self._absorb_step)
+
+    def _absorb_step(self, channel: str, key: str, data: bytes) -> None:
+        """One sample from a step channel (``channel``: the sender process; ``*``: any, from its key)."""
+        host: str | None = channel
+        if host == "*":
+            try:
+                _, host, _ = self.keys.parse(key)
+            except ValueError:
+                host = None
+        if host is None:
+            self.counts["foreign"] += 1
+            return
+        try:
+            msg = step_message.decode(data, self.sc.N, self.sc.n, self.sc.steps)
+        except step_message.StepError as err:
+            self.decoder.refuse_from(host, "step", str(err), err.reason)
+            return
+        claim = msg.agents.tobytes()
+        if self.claims.get(host) != claim:
+            # a restarted process missed the hellos: a process then owns the agents it speaks for first
+            ids = [self.sc.agents[j].id for j in msg.agents.tolist()]
+            why = RunSchema.owns(ids, host, self.owner_of, first_claim=bool(self.opts.rejoin))
+            if why is not None:
+                self.decoder.refuse_from(host, "step", why)
+                return
+            self.claims[host] = claim
+        self.decoder.ok += 1
+        self._absorb_batch(msg)
 
     async def _wait(
         self,
@@ -400,6 +423,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         timeout: float,
         missing: Callable[[], int] | None = None,
         blocking: Callable[[], Iterable[str]] | None = None,
+        channel: Callable[[], str | None] | None = None,
     ) -> None:
         """Process messages until ``ready()`` is true; PeerLost / TimeoutError otherwise.
 
@@ -407,6 +431,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         task once they are all there instead of once per message.  ``blocking()`` names
         the lost agents whose messages are still needed (default: every lost agent); a
         lost agent whose messages have all arrived (a leader that finished) is no failure.
+        ``channel()``, if given, names the step channel (a sender process) whose message is
+        awaited: the wait blocks on that channel, with the GIL released, instead of on the
+        inbox (a liveliness change, a control message or 0.5 s wake it up anyway).
         """
         deadline = time.monotonic() + timeout
         last = time.monotonic()
@@ -431,10 +458,16 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {what} within {timeout:g} s")
-            await self.inbox.wait(min(left, 0.5), max(1, missing()) if missing else 1)
+            name = channel() if channel is not None else None
+            if name is not None and name in self.fifo:
+                self.fifo.block(name, min(left, 0.5), self._absorb_step)
+                await asyncio.sleep(0)  # what the block held back: a liveliness change, SIGTERM
+            else:
+                await self.inbox.wait(min(left, 0.5), max(1, missing()) if missing else 1)
 
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         hand_over(self.loop, self._alive_changed, agent_id, alive)
+        self.fifo.wake()  # a barrier blocked on a channel: let the loop see it now
 
     def _alive_changed(self, agent_id: str, alive: bool) -> None:
         if agent_id == RECORDER_ID:
@@ -521,8 +554,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 "codec": {
                     **self.decoder.counts,
                     **self.counts,
-                    "garbage": self.inbox.refused,
-                    "handler_errors": self.inbox.handler_errors,
+                    "garbage": self.inbox.refused + self.fifo.refused,
+                    "handler_errors": self.inbox.handler_errors + self.fifo.handler_errors,
                     "rejected": dict(self.decoder.invalid),
                     "last_rejected": self.decoder.last_invalid,
                 },
@@ -607,6 +640,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         )
         subs: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
         tokens: list[zenoh.LivelinessToken] = []
+        # Step messages wait in FIFO channels until the step loop takes them: no Python
+        # callback per message interrupts the step's own work (docs/runtime.md, "Receiving").
+        # A channel bounds, not allocates; a full one would hold Zenoh's receiving thread back.
+        self.fifo = FifoInbox(
+            session,
+            capacity=4 * self.sc.steps + 100_000,
+            poke=lambda: self.inbox.qsize() > 0 or self.stop_requested,
+        )
         try:
             k = self.keys
             self.session = session
@@ -640,7 +681,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             subs.append(session.declare_queryable(k.host(self.host_id, "held"), self._on_held_query))
             if self.opts.rejoin:
                 # every process's step messages: we have missed the hellos that name them
-                subs.append(session.declare_subscriber(f"hanes/{k.run_id}/host/*/step", self.inbox.handler))
+                self.fifo.subscribe("*", f"hanes/{k.run_id}/host/*/step", wake_key=k.host("_wake"))
             tokens = [declare_alive(session, k, a) for a in self.ids]
             t0 = time.perf_counter()
             k0 = 0
@@ -709,5 +750,6 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 t.undeclare()
             for s in subs + list(self.host_subs.values()):
                 s.undeclare()
+            self.fifo.close()
             session.close()
         return None

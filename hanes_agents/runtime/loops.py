@@ -70,6 +70,14 @@ class StepLoops(HostState):
                 and self.peers[a].max_step < k - d
             ]
 
+        def channel_of(senders: list[str]) -> str | None:
+            """The step channel to block on for the first of ``senders`` (its process's, or the
+            one channel of every process's steps that a restarted process reads)."""
+            if not senders:
+                return None
+            host = self.peers[senders[0]].host
+            return host if host is not None and host in self.fifo else "*"
+
         async def barrier(k: int) -> None:
             """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""
             await self._wait(
@@ -80,6 +88,7 @@ class StepLoops(HostState):
                 stall if k > k0 else max(stall, self.opts.startup_timeout),
                 lambda: len({self.peers[a].host for a in waiting(k)}),
                 lambda: [a for a in waiting(k) if a in self.dead],
+                lambda: channel_of(waiting(k)),
             )
 
         k = k0 - 1
@@ -103,10 +112,10 @@ class StepLoops(HostState):
                 self._file(idx[q], k, (grp.x[q].copy(), int(grp.jump_count[q])) if bc[q] else None, arrivals, k)
             if remote:
                 t3 = clock()
-                while True:
+                self._drain()
+                while waiting(k):  # most steps at a fast pace: the messages are here already
                     try:
                         await barrier(k)
-                        break
                     except (TimeoutError, PeerLost) as exc:
                         if not (em.enabled or self.opts.on_peer_loss == "continue"):
                             raise
@@ -127,11 +136,13 @@ class StepLoops(HostState):
                 await asyncio.sleep(0)  # let the hello announcer finish its round
         if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
             last = sc.steps - 1
+
+            def behind() -> list[str]:
+                return [a for a in remote if a not in self.gone and self.peers[a].max_step < last]
+
             with contextlib.suppress(TimeoutError, PeerLost):
                 await self._wait(
-                    lambda: all(self.peers[a].max_step >= last for a in remote if a not in self.gone),
-                    "the last step messages",
-                    stall,
+                    lambda: not behind(), "the last step messages", stall, channel=lambda: channel_of(behind())
                 )
             for a in remote:
                 for s_, x in self.peers[a].buffer:

@@ -62,7 +62,6 @@ class RunSchema:
             ("control", "halt", "halt"): fields({"step": integer(0, K)}),
             ("agent", "hello", "hello"): fields({"host": aid, "heard": ids, "ready": boolean}),
             ("agent", "nash", "nash"): fields({"round": integer(1, rounds), "P": array((n, n)), "delta": number(0)}),
-            ("host", "step", "step"): self._step_body(ids, n, N),
             ("agent", "status", "ready"): fields({"agents": ids}),
             ("agent", "status", "stopped"): fields({"agents": ids, "reason": text(1000)}),
             ("agent", "status", "progress"): fields({"agents": ids, "sent": count, "dropped": count}),
@@ -113,22 +112,6 @@ class RunSchema:
                 {"t0": lambda v: None if v is None else number()(v)},
             ),
         }
-
-    @staticmethod
-    def _step_body(ids: Check, n: int, N: int) -> Check:
-        shape = fields({"ids": ids, "bc": list_of(boolean, N), "x": array((None, n)), "jc": list_of(integer(0), N)})
-
-        def check(body: object) -> str | None:
-            if (why := shape(body)) is not None:
-                return why
-            assert isinstance(body, dict)
-            if len(body["bc"]) != len(body["ids"]):
-                return "bc and ids differ in length"
-            if body["x"].shape[0] != sum(body["bc"]) or len(body["jc"]) != body["x"].shape[0]:
-                return "x and jc hold a row per broadcast agent"
-            return None
-
-        return check
 
     @staticmethod
     def _held(ids: set[str], n: int) -> Check:

@@ -119,11 +119,7 @@ class NetworkLayer(HostState):
         publishers and tokens work again, but the subscriptions to the other processes'
         step keys received nothing more; fresh declarations do.
         """
-        for key in list(self.host_subs):
-            old = self.host_subs[key]
-            ke = self.keys.host(key) if key != "_stop" else self.keys.control("stop")
-            self.host_subs[key] = self.session.declare_subscriber(ke, self.inbox.handler)
-            old.undeclare()
+        self.fifo.resubscribe()
         if "_stop" not in self.host_subs:
             self.host_subs["_stop"] = self.session.declare_subscriber(self.keys.control("stop"), self.inbox.handler)
 

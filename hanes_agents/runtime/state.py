@@ -26,6 +26,7 @@ from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.bridge import AsyncInbox
 from hanes_bus.faults import AgentFault
+from hanes_bus.fifo import FifoInbox
 from hanes_bus.keys import RunKeys
 from hanes_bus.link import LinkLayer
 
@@ -80,6 +81,7 @@ class HostState:
     # set when the run starts (Host.run)
     session: zenoh.Session
     inbox: AsyncInbox
+    fifo: FifoInbox  # the step messages' channels
     host_subs: dict[str, zenoh.Subscriber[None]]
 
     def _coast(self, grp: Group, k: int) -> None:
@@ -117,6 +119,7 @@ class HostState:
         timeout: float,
         missing: Callable[[], int] | None = None,
         blocking: Callable[[], Iterable[str]] | None = None,
+        channel: Callable[[], str | None] | None = None,
     ) -> None:
         raise NotImplementedError
 

@@ -1,0 +1,66 @@
+"""The binary step message: what a process sends comes back bit for bit; anything else is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hanes_agents.runtime import step_message as sm
+
+N, n, K = 6, 2, 100
+
+
+def _good(**kw):
+    args = {
+        "seq": 7,
+        "step": 5,
+        "wall": 1.25,
+        "agents": np.array([1, 3, 4]),
+        "bc": np.array([True, False, True]),
+        "jc": np.array([0, 2, 1]),
+        "x": np.array([[0.1, -2.0], [3.5, 1e-300]]),
+    }
+    return args | kw
+
+
+def test_a_step_message_round_trips_bit_for_bit():
+    a = _good()
+    msg = sm.decode(sm.encode(**a), N, n, K)
+    assert (msg.seq, msg.step, msg.wall) == (7, 5, 1.25)
+    assert msg.agents.tolist() == [1, 3, 4] and msg.bc.tolist() == [True, False, True]
+    assert msg.jc.tolist() == [0, 2, 1]
+    assert msg.x.tobytes() == a["x"].tobytes()
+    # heartbeats only: no state block at all
+    hb = sm.decode(sm.encode(**_good(bc=np.zeros(3, bool), x=np.zeros((0, n)))), N, n, K)
+    assert hb.x.shape == (0, n) and not hb.bc.any()
+
+
+@pytest.mark.parametrize(
+    ("data", "reason", "why"),
+    [
+        (b"\x00garbage", "malformed", "not a step message"),
+        (sm.encode(**_good())[:-8], "malformed", "bytes for 3 agents"),
+        (sm.encode(**_good()) + b"\x00" * 8, "malformed", "bytes for 3 agents"),
+        (sm.encode(**_good(bc=np.array([True, True, True]))), "malformed", "3 states"),  # x holds 2 rows
+        (sm.encode(**_good(step=K + 1)), "invalid", "outside the run"),
+        (sm.encode(**_good(seq=0)), "invalid", "sequence"),
+        (sm.encode(**_good(agents=np.array([1, 4, 3]))), "invalid", "ascending"),
+        (sm.encode(**_good(agents=np.array([1, 3, N]))), "invalid", "ascending"),
+        (sm.encode(**_good(agents=np.array([-1, 3, 4]))), "invalid", "ascending"),
+        (sm.encode(**_good(jc=np.array([0, -1, 0]))), "invalid", "jump count"),
+        (sm.encode(**_good(x=np.array([[0.1, np.inf], [0.0, 0.0]]))), "invalid", "not finite"),
+        (sm.encode(**_good(x=np.array([[0.1, 0.0], [np.nan, 0.0]]))), "invalid", "not finite"),
+    ],
+)
+def test_a_broken_or_forged_step_message_is_refused_with_its_reason(data, reason, why):
+    with pytest.raises(sm.StepError) as err:
+        sm.decode(data, N, n, K)
+    assert err.value.reason == reason and why in str(err.value)
+
+
+def test_a_bc_byte_other_than_0_or_1_is_refused():
+    data = bytearray(sm.encode(**_good()))
+    o_bc = sm.HEADER.size + 4 * 3
+    data[o_bc] = 2
+    with pytest.raises(sm.StepError, match="bc"):
+        sm.decode(bytes(data), N, n, K)
