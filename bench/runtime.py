@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -109,12 +110,24 @@ def main() -> None:
     else:
         print("dora-rs is not installed (pip install '.[bench]'): no dora-rs row")
     print()
-    for label, extra in (("normal priority", []), ("--rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"])):
+    # the CPU the agent processes need (cores, from each process's CPU time over its ticks) says
+    # whether a configuration can keep its deadlines on this machine at all
+    print(f"this machine: {os.cpu_count()} cores")
+    for label, extra, per in (
+        ("16 processes, normal priority", [], 1),
+        ("16 processes, --rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"], 1),
+        ("4 processes x 4 agents, normal priority", ["--agents-per-process", "4"], 4),
+    ):
         m = run(tmp / "rt16.toml", tmp / f"rt16{len(extra)}", "--mode", "realtime", *extra)
         rt = m["realtime"]
-        print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16 processes, {m['steps']} ticks each, {label}:")
+        timing = [a["timing"] for a in m["agents"].values()]
+        cores = sum(t["cpu_s"] / t["ticks_s"] for t in timing) / per  # each process's agents share one timing
+        tick_us = np.mean([t["cpu_s"] for t in timing]) / m["steps"] * 1e6
+        print(f"real time at {1 / rt['period_s']:.0f} Hz, N = 16, {label}, {m['steps']} ticks:")
         print(
-            f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms"
+            f"  deadline misses {100 * rt['miss_rate']:.2f} %   lateness p50 {1e3 * rt['lateness_p50_s']:.2f} ms   "
+            f"p99 {1e3 * rt['lateness_p99_s']:.2f} ms   max {1e3 * rt['lateness_max_s']:.2f} ms   "
+            f"CPU per process and tick {tick_us:.0f} us, {cores:.2f} cores in all"
         )
     print(f"(outputs in {tmp})")
 

@@ -3,7 +3,8 @@
     python bench/simulate.py [--repeat 3]
 
 For random graphs (``random_graph_scenario``) of N = 4 and N = 1024 agents (n = 2),
-times :func:`hanes_agents.simulate.simulate` (the solve excluded) and a plain loop over
+times :func:`hanes_agents.simulate.simulate` (the solve excluded; the whole call, and its step
+loop alone) and a plain loop over
 the same ZOH plant and gains: local errors from the held neighbour states (every agent
 broadcasting every step, perfect links), u = -K e, x' = Phi x + Gam u, and per-step
 records of x, u, e and V = e'Pe.  Interleaved, ``--repeat`` times; prints the medians and
@@ -67,19 +68,25 @@ def main() -> None:
         ("N=1024 random", load_scenario_text(random_graph_scenario(1024, seed=3, t_final=1.0), overrides=plain_sets)),
     ]
     print("simulate against a plain numpy loop of the same work (records included), steps per second, medians")
-    print(f"{'case':22s} {'steps':>6s} {'simulate':>9s} {'plain':>9s} {'ratio':>6s}  max |x_sim - x_plain|")
+    print("(whole: simulate()'s whole call, its set-up and e_true included; loop: its step loop alone)")
+    print(
+        f"{'case':22s} {'steps':>6s} {'whole':>9s} {'loop':>9s} {'plain':>9s} {'ratio':>6s} {'loop':>6s}"
+        "  max |x_sim - x_plain|"
+    )
     for name, sc in cases:
         strategy = solve(sc, eigenvalues=False)
-        t_sim, t_plain = [], []
+        t_sim, t_loop, t_plain = [], [], []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             res = simulate(sc, strategy)
             t_sim.append(time.perf_counter() - t0)
+            t_loop.append(res.loop_s)
             dt, xs = plain(sc, strategy)
             t_plain.append(dt)
         diff = float(np.nanmax(np.abs(res.x - xs)))
         s, p = sc.steps / statistics.median(t_sim), sc.steps / statistics.median(t_plain)
-        print(f"{name:22s} {sc.steps:6d} {s:9.0f} {p:9.0f} {s / p:6.2f}  {diff:.1e}")
+        lo = sc.steps / statistics.median(t_loop)
+        print(f"{name:22s} {sc.steps:6d} {s:9.0f} {lo:9.0f} {p:9.0f} {s / p:6.2f} {lo / p:6.2f}  {diff:.1e}")
 
 
 if __name__ == "__main__":

@@ -69,6 +69,13 @@ class LinkBlocks:
 
     def __init__(self, sc: Scenario, src: np.ndarray, dst: np.ndarray):
         self.links = [LinkFates(sc.seed, sc.faults, int(a), int(b)) for a, b in zip(src, dst, strict=True)]
+        # a perfect link without outages: every message arrives at once, without a draw (the
+        # same fast path as the runtime's hanes_bus.link.LinkLayer)
+        self.faulty = [
+            q
+            for q, lf in enumerate(self.links)
+            if not (lf.fault.is_perfect and not sc.faults.has_outage(lf.src, lf.dst))
+        ]
         self.block = -1
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -76,11 +83,19 @@ class LinkBlocks:
         b, i = divmod(k, BLOCK)
         if b != self.block:
             steps = np.arange(b * BLOCK, (b + 1) * BLOCK)
-            fs = [lf.fates(steps) for lf in self.links]
-            self.lost = np.array([f.lost for f in fs]).reshape(len(fs), BLOCK)
-            self.arrive = steps[None, :] + lockstep_steps(np.array([f.delay for f in fs]).reshape(len(fs), BLOCK))
-            cd = np.array([f.copy_delay for f in fs]).reshape(len(fs), BLOCK)
-            self.copy = np.where(np.isnan(cd), -1, steps[None, :] + lockstep_steps(np.nan_to_num(cd)))
+            L = len(self.links)
+            self.lost = np.zeros((L, BLOCK), dtype=bool)
+            self.arrive = np.tile(steps, (L, 1))
+            self.copy = np.full((L, BLOCK), -1, dtype=np.int64)
+            if self.faulty:
+                q = self.faulty
+                fs = [self.links[j].fates(steps) for j in q]
+                self.lost[q] = np.array([f.lost for f in fs]).reshape(len(fs), BLOCK)
+                self.arrive[q] = steps[None, :] + lockstep_steps(
+                    np.array([f.delay for f in fs]).reshape(len(fs), BLOCK)
+                )
+                cd = np.array([f.copy_delay for f in fs]).reshape(len(fs), BLOCK)
+                self.copy[q] = np.where(np.isnan(cd), -1, steps[None, :] + lockstep_steps(np.nan_to_num(cd)))
             self.block = b
         return self.lost[:, i], self.arrive[:, i], self.copy[:, i]
 
@@ -125,6 +140,7 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
     grp = Group(sc, strategy, range(N), plant)
     src, dst = links(plant)
     blocks = LinkBlocks(sc, src, dst)
+    every = np.arange(src.size)
     queue: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
     delivered = dropped_n = duplicated = 0
 
@@ -142,15 +158,20 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
                 dropped_n += int((lost & state).sum())
                 delivered += int((~lost & state & (arrive < K)).sum())
                 duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
-                for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
-                    for a in np.unique(when[ok]):
-                        sel = np.flatnonzero(ok & (when == a))
-                        queue[int(a)].append(
-                            (sel, np.full(sel.size, k), state[sel], grp.x[src[sel]].copy(), grp.jump_count[src[sel]])
-                        )
+                if not blocks.faulty:  # perfect links: every message arrives now, once
+                    queue[k].append((every, np.full(src.size, k), state, grp.x[src], grp.jump_count[src]))
+                else:
+                    for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
+                        for a in np.unique(when[ok]):
+                            sel = np.flatnonzero(ok & (when == a))
+                            queue[int(a)].append(
+                                (sel, np.full(sel.size, k), state[sel], grp.x[src[sel]], grp.jump_count[src[sel]])
+                            )
             for sel, sent, is_state, vals, jc in queue.pop(k, ()):
                 grp.hear(dst[sel], src[sel], k)
-                if is_state.any():
+                if is_state.all():
+                    grp.deliver(dst[sel], src[sel], sent, vals, jc, k)
+                elif is_state.any():
                     grp.deliver(dst[sel][is_state], src[sel][is_state], sent[is_state], vals[is_state], jc[is_state], k)
             grp.control(k)
             if bad := grp.nonfinite(k):

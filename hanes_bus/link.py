@@ -79,16 +79,31 @@ class LinkLayer:
         """The fewest whole steps any copy on this link takes (what a lockstep receiver waits for)."""
         return self.faults.link(src, dst).min_delay_steps()
 
-    def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
+    def is_trivial(self, src: int, dst: int) -> bool:
+        """A perfect link without outages: every copy arrives at once, no draw needed."""
         trivial = self._trivial.get((src, dst))
-        if trivial is None:  # a perfect link without outages: every copy arrives at once
+        if trivial is None:
             trivial = self._trivial[(src, dst)] = self.faults.link(src, dst).is_perfect and not self.faults.has_outage(
                 src, dst
             )
-        if trivial:
+        return trivial
+
+    def count_trivial(self, src: int, dst: int, send_step: int) -> None:
+        """Count a state on a trivial link (:meth:`is_trivial`) without building its :class:`Delivery`."""
+        st = self._stats.get((src, dst))
+        if st is None:
+            st = self._stats[(src, dst)] = LinkStats()
+        st.received += 1
+        if self.horizon is not None and send_step >= self.horizon:
+            st.in_flight += 1
+        else:
+            st.delivered += 1
+
+    def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
+        if self.is_trivial(src, dst):
             out = Delivery(False, _NO_DELAY, (send_step,))
             if count:
-                self._count(src, dst, send_step, out)
+                self.count_trivial(src, dst, send_step)
             return out
         f, q = self._block(src, dst, send_step)
         if f.lost[q]:

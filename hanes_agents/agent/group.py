@@ -142,6 +142,8 @@ class Group:
         self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
         self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone
         self.lost = np.zeros((G, N), dtype=bool)
+        self._links = np.nonzero(self.uses)  # (rows, sources) of the links in use
+        self._nbr_flat = self.rows[:, None] * N + self.nbr  # held.reshape(-1, n)[...]: each row's neighbour slots
         self.mode = np.zeros(G, dtype=np.int8)
         self.mode_switches: list[dict[str, Any]] = []
         self.is_leader = np.array([r == "leader" for r in self.roles_all])
@@ -194,7 +196,7 @@ class Group:
         if self.zero_sum:
             return x.copy()
         e = self.s[:, None] * x
-        H = self.held[self.rows[:, None], self.nbr]  # (G, slots, n): one gather, then views
+        H = self.held.reshape(-1, self.n)[self._nbr_flat]  # (G, slots, n): one gather, then views
         w = self.nbr_w
         for r in range(self.nbr.shape[1]):
             e = e - w[:, r, None] * H[:, r]
@@ -235,44 +237,48 @@ class Group:
         """Phase 0: lost in-neighbours and mode switches; returns this step's switches."""
         if not self.em.enabled:
             return []
-        lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
-        out = []
-        diff = lost != self.lost
-        changed = np.flatnonzero(diff.any(axis=1)) if diff.any() else ()  # most steps: nobody lost or back
-        for r in map(int, changed):
-            newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
-            for j in map(int, np.flatnonzero(newly & self.is_leader)):
-                self._leader_snap[(r, j)] = (
-                    int(self.held_step[r, j]),
-                    self.held[r, j].copy(),
-                    int(self.prev_step[r, j]),
-                    self.prev_held[r, j].copy(),
+        out: list[dict[str, Any]] = []
+        # on the links in use first (only they can be lost): most steps nobody is lost or back,
+        # and the (G, N) matrices below cost milliseconds at N = 1024
+        on_r, on_j = self._links
+        if (((k - self.heard_at[on_r, on_j] > self.silence_steps) | self.gone[on_j]) != self.lost[on_r, on_j]).any():
+            lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
+            diff = lost != self.lost
+            changed = np.flatnonzero(diff.any(axis=1))
+            for r in map(int, changed):
+                newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
+                for j in map(int, np.flatnonzero(newly & self.is_leader)):
+                    self._leader_snap[(r, j)] = (
+                        int(self.held_step[r, j]),
+                        self.held[r, j].copy(),
+                        int(self.prev_step[r, j]),
+                        self.prev_held[r, j].copy(),
+                    )
+                for j in map(int, np.flatnonzero(back)):
+                    self._leader_snap.pop((r, j), None)
+                self.lost[r] = lost[r]
+                policy = self._reconfigure(r)
+                before, after = int(self.mode[r]), int(lost[r].any())
+                self.mode[r] = after
+                ids = [a.id for a in self.sc.agents]
+                why = "gone" if (self.gone & newly).any() else "silent"
+                out.append(
+                    {
+                        "agent": ids[self.idx[r]],
+                        "t": k * self.sc.dt,
+                        "step": k,
+                        "kind": "mode",
+                        "mode_before": em_mod.MODE_NAMES[before],
+                        "mode_after": em_mod.MODE_NAMES[after],
+                        "lost": [ids[j] for j in np.flatnonzero(newly)],
+                        "rejoined": [ids[j] for j in np.flatnonzero(back)],
+                        "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])],
+                        "s": float(self.s[r]),
+                        "policy": policy,
+                        "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
+                        "x": self.x[r].tolist(),
+                    }
                 )
-            for j in map(int, np.flatnonzero(back)):
-                self._leader_snap.pop((r, j), None)
-            self.lost[r] = lost[r]
-            policy = self._reconfigure(r)
-            before, after = int(self.mode[r]), int(lost[r].any())
-            self.mode[r] = after
-            ids = [a.id for a in self.sc.agents]
-            why = "gone" if (self.gone & newly).any() else "silent"
-            out.append(
-                {
-                    "agent": ids[self.idx[r]],
-                    "t": k * self.sc.dt,
-                    "step": k,
-                    "kind": "mode",
-                    "mode_before": em_mod.MODE_NAMES[before],
-                    "mode_after": em_mod.MODE_NAMES[after],
-                    "lost": [ids[j] for j in np.flatnonzero(newly)],
-                    "rejoined": [ids[j] for j in np.flatnonzero(back)],
-                    "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])],
-                    "s": float(self.s[r]),
-                    "policy": policy,
-                    "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
-                    "x": self.x[r].tolist(),
-                }
-            )
         for (r, j), (ls, lv, ps, pv) in self._leader_snap.items():
             self.held[r, j] = em_mod.extrapolate(k, ls, lv, ps, pv, self.em.leader)
         self.mode_switches.extend(out)
@@ -443,9 +449,10 @@ class Group:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
         if self._e_hat is not None and not self._jumping.any():
             self._e_trig = self._e_hat  # same states, same held values
-        else:
+            self._e_now = True
+        elif self.sc.trigger.rule != "periodic":  # a periodic trigger needs no error
             self._e_trig = self.local_errors(self.x, self._reference(k)[0])
-        self._e_now = True
+            self._e_now = True
         bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta) | self._jumping
         # time regularisation: no broadcast, a jump's included, sooner than miet after the last
         bc &= k - self.last_bc >= self.miet_steps
@@ -471,32 +478,36 @@ class Group:
             # several copies from one sender at once: the newest must land last
             o = np.argsort(send_step, kind="stable")
             rows, src, send_step, values, counts = rows[o], src[o], send_step[o], values[o], counts[o]
-        newer = send_step > self.held_step[rows, src]
+        # flat (row, sender) indices into the (G, N) tables: cheaper than a pair of index arrays
+        # at thousands of links; every table is C-contiguous (built so in __init__, only ever
+        # written in place), so these reshapes are views
+        n = self.n
+        flat = rows * self.N + src
+        held_step = self.held_step.reshape(-1)
+        before = held_step[flat]
+        newer = send_step > before
         if not newer.all():  # older than what is held (late copies, duplicates): not used
             self.stale += int((~newer).sum())
             if not newer.any():
                 return
-            rows, src, send_step, values, counts = (
-                rows[newer],
-                src[newer],
-                send_step[newer],
-                values[newer],
-                counts[newer],
-            )
+            flat, rows, src, before = flat[newer], rows[newer], src[newer], before[newer]
+            send_step, values, counts = send_step[newer], values[newer], counts[newer]
         self._e_now = False  # a held value moves: the error is computed again
         if self.predict:  # a delayed value, moved on to now along its sender's drift
             values = values.copy()
             for q in np.flatnonzero(send_step < k):
                 values[q] = np.linalg.matrix_power(self._Phi_all[src[q]], int(k - send_step[q])) @ values[q]
         # the sender jumped since the value we held: this step's error moves by its jump (critic mask)
-        jumped = counts != self.held_jc[rows, src]
+        held_jc = self.held_jc.reshape(-1)
+        jumped = counts != held_jc[flat]
         if jumped.any():
             self._nbr_jumped[rows[jumped]] = True
-            self.held_jc[rows, src] = counts
-        self.prev_held[rows, src] = self.held[rows, src]
-        self.prev_step[rows, src] = self.held_step[rows, src]
-        self.held[rows, src] = values
-        self.held_step[rows, src] = send_step
+            held_jc[flat] = counts
+        held = self.held.reshape(-1, n)
+        self.prev_held.reshape(-1, n)[flat] = held[flat]
+        self.prev_step.reshape(-1)[flat] = before
+        held[flat] = values
+        held_step[flat] = send_step
 
     def _disturb(self, k: int) -> None:
         """The scheduled disturbances of step k: they act on the plant, controller or not."""

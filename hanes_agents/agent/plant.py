@@ -91,9 +91,20 @@ def true_errors(sc: Scenario, plant: Plant, x: np.ndarray, ref: np.ndarray, excl
     return out
 
 
+SPARSE_FROM = 256  # agents: from here a sparse graph's product is taken as a sparse matrix's
+
+
 def _apply(M: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(M kron I_n) applied to each step's stacked d (K, N, n): one matrix product per step
-    (an einsum here is unblocked, some 20x slower at N = 64)."""
+    (an einsum here is unblocked, some 20x slower at N = 64); for a large sparse graph one
+    sparse product over all steps (N = 1024, 101 steps: 0.12 s dense)."""
+    N = M.shape[0]
+    if N >= SPARSE_FROM and np.count_nonzero(M) < 0.05 * N * N:
+        from scipy.sparse import csr_matrix  # only here: scipy.sparse costs an import
+
+        K, _, n = d.shape
+        out = csr_matrix(M) @ d.transpose(1, 0, 2).reshape(N, K * n)
+        return np.ascontiguousarray(out.reshape(N, K, n).transpose(1, 0, 2))
     return np.matmul(M, d)
 
 

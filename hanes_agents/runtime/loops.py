@@ -184,6 +184,7 @@ class StepLoops(HostState):
         coast = np.zeros(sc.steps, dtype=bool)
         missed = coasted = 0
         last_status = 0.0
+        cpu0, wall0 = time.process_time(), time.time()
         for k in range(k0, sc.steps):
             self.k_now = k
             deadline = t0 + k * period
@@ -243,5 +244,9 @@ class StepLoops(HostState):
             "missed": int(missed),
             "coasted": int(coasted),
             "miss_rate": missed / n_ticks,
+            # CPU time of the whole process (Zenoh's threads included) over the ticks, and the
+            # ticks' wall time: their ratio is the share of a core the process needed
+            "cpu_s": time.process_time() - cpu0,
+            "ticks_s": time.time() - wall0,
             "lateness": late,  # per tick, s (0 before a restart's first step)
         }

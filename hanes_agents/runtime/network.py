@@ -70,8 +70,17 @@ class NetworkLayer(HostState):
         """Decide the fate of agent j's message sent at step s on each of its links to our agents
         (j remote, or hosted here: its hosted listeners get it through memory, same fates).
         ``x``: see :data:`~hanes_agents.runtime.state.StateCopy`."""
+        link = self.link
         for i in self.listeners[j]:
-            d = self.link.decide(j, i, s, count=x is not None)
+            if wall is None and link.is_trivial(j, i):  # lockstep on a perfect link: here, at once
+                if x is not None:
+                    link.count_trivial(j, i, s)
+                    self.delays.append([j, i, s, 0.0])
+                if s < k:
+                    self.late += 1
+                arrivals[s if s > k else k].append((self.row_of[i], j, s, x))
+                continue
+            d = link.decide(j, i, s, count=x is not None)
             if d.dropped:
                 if x is not None:
                     self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
@@ -91,17 +100,19 @@ class NetworkLayer(HostState):
         """Copies arriving at step k: every one is heard, the states are delivered."""
         if not items:
             return
-        rows = np.array([it[0] for it in items])
-        srcs = np.array([it[1] for it in items])
+        head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
+        rows, srcs = head[:, 0], head[:, 1]
         grp.hear(rows, srcs, k)
-        st = [it for it in items if it[3] is not None]
+        st = [q for q, it in enumerate(items) if it[3] is not None]
         if st:
+            if len(st) < len(items):
+                head = head[st]
             grp.deliver(
-                np.array([it[0] for it in st]),
-                np.array([it[1] for it in st]),
-                np.array([it[2] for it in st]),
-                np.array([it[3][0] for it in st]),  # the state
-                np.array([it[3][1] for it in st], dtype=np.int64),  # the sender's jump count with it
+                head[:, 0],
+                head[:, 1],
+                head[:, 2],
+                np.array([items[q][3][0] for q in st]),  # the state
+                np.array([items[q][3][1] for q in st], dtype=np.int64),  # the sender's jump count with it
                 k,
             )
 
