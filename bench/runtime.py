@@ -67,8 +67,13 @@ def profile(m: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--quick", action="store_true", help="shorter runs, one pair per case")
+    ap.add_argument(
+        "--repeat", type=int, default=None, help="pairs (HANES, reference) per case (default 3; 1 with --quick)"
+    )
     args = ap.parse_args()
+    if args.repeat is None:
+        args.repeat = 1 if args.quick else 3
     tmp = Path(tempfile.mkdtemp(prefix="hanes-bench-"))
     t16, t64, trt = (3.0, 2.0, 3.0) if args.quick else (10.0, 5.0, 10.0)
     (tmp / "r16.toml").write_text(random_graph_scenario(16, seed=3, t_final=t16))
@@ -89,23 +94,33 @@ def main() -> None:
     print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
     print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
     print("ref: bench/reference_zenoh.py (the least a Python program on Zenoh does per step), run right after,")
-    print("same graph, grouping and steps; ratio = HANES / ref")
+    print("same graph, grouping and steps; ratio = HANES / ref, the median of --repeat interleaved pairs")
     print(
         f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'ref':>7s} {'ratio':>6s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}"
     )
     for name, path, extra, per in cases:
-        m = run(path, tmp / "".join(ch for ch in name if ch.isalnum()), *extra)
-        ref = lockstep(path, m["steps"], per) if per is not None else None
+        # HANES and the reference in interleaved pairs: this shared VM's speed drifts by 2x
+        # within minutes, so only a pair's ratio means much; the row shows the median pair
+        pairs = []
+        for r in range(args.repeat if per is not None else 1):
+            m = run(path, tmp / f"{''.join(ch for ch in name if ch.isalnum())}{r}", *extra)
+            ref = lockstep(path, m["steps"], per) if per is not None else None
+            pairs.append((m["steps_per_s"] / ref if ref else 0.0, m, ref))
+        _, m, ref = sorted(pairs, key=lambda p: p[0])[len(pairs) // 2]
         refs = f"{ref:7.0f} {m['steps_per_s'] / ref:6.2f}" if ref else f"{'-':>7s} {'-':>6s}"
         print(
             f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {refs} {m['nash']['solve_s']:7.2f} {profile(m)}"
         )
     if shutil.which("dora"):  # the bench-only extra: pip install '.[bench]'
-        m = run(lf, tmp / "dora-pair")
-        rate = dora_lockstep(lf, m["steps"])
+        got = []
+        for r in range(args.repeat):
+            m = run(lf, tmp / f"dora-pair{r}")
+            got.append((m["steps_per_s"] / (rate := dora_lockstep(lf, m["steps"])), m["steps_per_s"], rate))
+        ratio, hanes_rate, rate = sorted(got)[len(got) // 2]
         print(
-            f"N=4 leader-follower against dora-rs 1.1 (a Python node per agent, bench/reference_dora.py), run right "
-            f"after: HANES {m['steps_per_s']:.0f}, dora-rs {rate:.0f} steps/s, ratio {m['steps_per_s'] / rate:.2f}"
+            f"N=4 leader-follower against dora-rs 1.1 (a Python node per agent, bench/reference_dora.py), "
+            f"{args.repeat} interleaved pairs, the median: HANES {hanes_rate:.0f}, dora-rs {rate:.0f} steps/s, "
+            f"ratio {ratio:.2f} (all: {', '.join(f'{g[0]:.2f}' for g in got)})"
         )
     else:
         print("dora-rs is not installed (pip install '.[bench]'): no dora-rs row")
@@ -117,8 +132,9 @@ def main() -> None:
         ("16 processes, normal priority", [], 1),
         ("16 processes, --rt-priority 10 (SCHED_FIFO)", ["--rt-priority", "10"], 1),
         ("4 processes x 4 agents, normal priority", ["--agents-per-process", "4"], 4),
+        ("4 processes x 4 agents, --rt-priority 10", ["--agents-per-process", "4", "--rt-priority", "10"], 4),
     ):
-        m = run(tmp / "rt16.toml", tmp / f"rt16{len(extra)}", "--mode", "realtime", *extra)
+        m = run(tmp / "rt16.toml", tmp / f"rt16-{len(extra)}-{per}", "--mode", "realtime", *extra)
         rt = m["realtime"]
         timing = [a["timing"] for a in m["agents"].values()]
         cores = sum(t["cpu_s"] / t["ticks_s"] for t in timing) / per  # each process's agents share one timing

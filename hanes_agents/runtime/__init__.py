@@ -4,14 +4,44 @@ message fates and lost neighbours, rejoin after a restart, the router, process g
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
 
-from hanes_agents.runtime.children import RunFailed
-from hanes_agents.runtime.host import Host, Options
-from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
-from hanes_agents.runtime.messages import RunSchema
-from hanes_agents.runtime.network import PeerLost
-from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
-from hanes_agents.runtime.router import run_router
-from hanes_agents.runtime.telemetry import RecordLayout
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hanes_agents.runtime.children import RunFailed
+    from hanes_agents.runtime.host import Host, Options
+    from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
+    from hanes_agents.runtime.messages import RunSchema
+    from hanes_agents.runtime.network import PeerLost
+    from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
+    from hanes_agents.runtime.router import run_router
+    from hanes_agents.runtime.telemetry import RecordLayout
+
+# Imported when first asked for: an agent process needs the host, not the launcher, and
+# `hanes --help` needs neither (each costs a good part of a second to import).
+_WHERE = {
+    "RunFailed": "children",
+    "Host": "host",
+    "Options": "host",
+    "EXIT_RUN_FAILED": "launcher",
+    "Launcher": "launcher",
+    "RunOptions": "launcher",
+    "RunSchema": "messages",
+    "PeerLost": "network",
+    "child_env": "procgroup",
+    "kill_group": "procgroup",
+    "signal_group": "procgroup",
+    "tie_to_parent": "procgroup",
+    "run_router": "router",
+    "RecordLayout": "telemetry",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
+
 
 __all__ = [
     "EXIT_RUN_FAILED",
