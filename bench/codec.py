@@ -1,10 +1,12 @@
-"""Codec cost: one step message encoded and decoded, per message.
+"""Codec cost: one message encoded and decoded, per message.
 
     python bench/codec.py [--messages 20000] [--repeats 5]
 
-Prints the best and median time per encode+decode of a step message (n = 4 state, the
-shape agents publish), and the same for msgpack alone on the equivalent plain dict, so
-the envelope's and the validation's share is visible as a ratio.
+Prints the best and median time per encode+decode of a message with an n = 4 state in the
+msgpack envelope (:mod:`hanes_bus.codec`, what every message but the step message uses),
+the same for msgpack alone on the equivalent plain dict, so the envelope's and the
+validation's share is visible as a ratio, and the binary step message
+(:mod:`hanes_agents.runtime.step_message`, one agent) that the lockstep loop reads.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hanes_agents.runtime import step_message
 from hanes_bus.codec import decode, encode
 
 
@@ -56,6 +59,16 @@ def main() -> None:
         f"plain msgpack (list, no checks): best {min(plain) * 1e6:.1f} us, median {statistics.median(plain) * 1e6:.1f} us"
     )
     print(f"ratio hanes / plain (best): {min(hanes) / min(plain):.2f}")
+    one, yes, none = np.array([2]), np.array([True]), np.array([0])
+    binary = _per_message(
+        lambda k: step_message.decode(step_message.encode(k + 1, k, 0.0, one, yes, none, x[None]), 8, 4, 10**9),
+        args.messages,
+        args.repeats,
+    )
+    print(
+        f"binary step message encode+decode: best {min(binary) * 1e6:.1f} us, "
+        f"median {statistics.median(binary) * 1e6:.1f} us"
+    )
 
 
 if __name__ == "__main__":

@@ -27,12 +27,12 @@ def test_a_step_message_round_trips_bit_for_bit():
     a = _good()
     msg = sm.decode(sm.encode(**a), N, n, K)
     assert (msg.seq, msg.step, msg.wall) == (7, 5, 1.25)
-    assert msg.agents.tolist() == [1, 3, 4] and msg.bc.tolist() == [True, False, True]
-    assert msg.jc.tolist() == [0, 2, 1]
+    assert msg.agents == (1, 3, 4) and list(msg.bc) == [1, 0, 1]
+    assert msg.jc == (0, 2, 1)
     assert msg.x.tobytes() == a["x"].tobytes()
     # heartbeats only: no state block at all
     hb = sm.decode(sm.encode(**_good(bc=np.zeros(3, bool), x=np.zeros((0, n)))), N, n, K)
-    assert hb.x.shape == (0, n) and not hb.bc.any()
+    assert hb.x.shape == (0, n) and hb.bc == bytes(3)
 
 
 @pytest.mark.parametrize(

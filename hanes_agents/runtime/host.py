@@ -151,7 +151,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.schema = RunSchema(sc)
         self.layout = RecordLayout.of(sc, self.plant)  # of its telemetry records
         self.owner_of: dict[str, str] = dict.fromkeys(self.ids, self.ids[0])  # agent -> its process (host id)
-        self.claims: dict[str, bytes] = {}  # process -> the agent list of its step messages last found its own
+        self.claims: dict[str, tuple[int, ...]] = {}  # process -> the agents of its step messages last found its own
         self.link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.seq: dict[tuple[str, str], int] = {}
         self.host_seq = 0
@@ -358,9 +358,9 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
     def _absorb_batch(self, msg: step_message.StepMessage) -> None:
         """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
         agents = self.sc.agents
-        bc, jc = msg.bc.tolist(), msg.jc.tolist()
+        bc, jc = msg.bc, msg.jc
         row = -1  # where agent q's state is in msg.x (the broadcast ones only)
-        for q, j in enumerate(msg.agents.tolist()):
+        for q, j in enumerate(msg.agents):
             sent = bc[q]
             row += sent
             a = agents[j].id
@@ -404,10 +404,10 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         except step_message.StepError as err:
             self.decoder.refuse_from(host, "step", str(err), err.reason)
             return
-        claim = msg.agents.tobytes()
+        claim = msg.agents
         if self.claims.get(host) != claim:
             # a restarted process missed the hellos: a process then owns the agents it speaks for first
-            ids = [self.sc.agents[j].id for j in msg.agents.tolist()]
+            ids = [self.sc.agents[j].id for j in claim]
             why = RunSchema.owns(ids, host, self.owner_of, first_claim=bool(self.opts.rejoin))
             if why is not None:
                 self.decoder.refuse_from(host, "step", why)

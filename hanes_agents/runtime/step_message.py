@@ -19,6 +19,8 @@ reason, anything that is not exactly this layout or whose values are outside the
 
 from __future__ import annotations
 
+import functools
+import itertools
 import struct
 from typing import NamedTuple
 
@@ -26,7 +28,7 @@ import numpy as np
 
 MAGIC = b"HST1"
 HEADER = struct.Struct("<4sHHqqd")
-_I32, _U8, _I64, _F64 = np.dtype("<i4"), np.dtype("u1"), np.dtype("<i8"), np.dtype("<f8")
+_I32, _U8, _I64, _F64 = np.dtype("<i4"), np.dtype("u1"), np.dtype("<i8"), np.dtype("<f8")  # for encode
 
 
 class StepError(ValueError):
@@ -41,10 +43,17 @@ class StepMessage(NamedTuple):
     seq: int
     step: int
     wall: float
-    agents: np.ndarray  # int32 (G,)
-    bc: np.ndarray  # bool (G,)
-    jc: np.ndarray  # int64 (G,)
-    x: np.ndarray  # float64 (B, n), B = bc.sum()
+    agents: tuple[int, ...]  # (G,) ascending
+    bc: bytes  # (G,) 1: broadcast, 0: heartbeat
+    jc: tuple[int, ...]  # (G,)
+    x: np.ndarray  # float64 (B, n), B = bc.count(1)
+
+
+@functools.cache
+def _ints(G: int, code: str) -> struct.Struct:
+    """G little-endian ints (``i``: int32, ``q``: int64): struct reads a few agents' fields
+    several times faster than numpy calls do."""
+    return struct.Struct(f"<{G}{code}")
 
 
 def _offsets(G: int) -> tuple[int, int, int]:
@@ -92,14 +101,13 @@ def decode(data: bytes, N: int, n: int, steps: int) -> StepMessage:
         raise StepError("invalid", f"step {step} outside the run (0..{steps})")
     if seq <= 0:
         raise StepError("invalid", f"sequence number {seq}")
-    agents = np.frombuffer(data, _I32, G, HEADER.size)
-    first, last = int(agents[0]), int(agents[-1])
-    if first < 0 or last >= N or (G > 1 and not (agents[1:] > agents[:-1]).all()):
+    agents = _ints(G, "i").unpack_from(data, HEADER.size)
+    if agents[0] < 0 or agents[-1] >= N or any(b <= a for a, b in itertools.pairwise(agents)):
         raise StepError("invalid", "agents: not ascending indices of the run's agents")
-    jc = np.frombuffer(data, _I64, G, o_jc)
-    if int(jc.min()) < 0:
+    jc = _ints(G, "q").unpack_from(data, o_jc)
+    if min(jc) < 0:
         raise StepError("invalid", "jc: a negative jump count")
     x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
     if B and not np.isfinite(x).all():
         raise StepError("invalid", "x: not finite")
-    return StepMessage(seq, step, wall, agents, np.frombuffer(flags, bool), jc, x)
+    return StepMessage(seq, step, wall, agents, flags, jc, x)
