@@ -153,14 +153,15 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
             grp.jump(k)
             bc = grp.broadcast(k)
             if src.size:
-                lost, arrive, copy = blocks.at(k)
                 state = bc[src]
-                dropped_n += int((lost & state).sum())
-                delivered += int((~lost & state & (arrive < K)).sum())
-                duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
                 if not blocks.faulty:  # perfect links: every message arrives now, once
+                    delivered += int(state.sum())
                     queue[k].append((every, np.full(src.size, k), state, grp.x[src], grp.jump_count[src]))
                 else:
+                    lost, arrive, copy = blocks.at(k)
+                    dropped_n += int((lost & state).sum())
+                    delivered += int((~lost & state & (arrive < K)).sum())
+                    duplicated += int((~lost & state & (copy >= 0) & (arrive < K)).sum())
                     for when, ok in ((arrive, ~lost), (copy, ~lost & (copy >= 0))):
                         for a in np.unique(when[ok]):
                             sel = np.flatnonzero(ok & (when == a))
@@ -168,11 +169,12 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
                                 (sel, np.full(sel.size, k), state[sel], grp.x[src[sel]], grp.jump_count[src[sel]])
                             )
             for sel, sent, is_state, vals, jc in queue.pop(k, ()):
-                grp.hear(dst[sel], src[sel], k)
+                to, frm = (dst, src) if sel is every else (dst[sel], src[sel])
+                grp.hear(to, frm, k)
                 if is_state.all():
-                    grp.deliver(dst[sel], src[sel], sent, vals, jc, k)
+                    grp.deliver(to, frm, sent, vals, jc, k)
                 elif is_state.any():
-                    grp.deliver(dst[sel][is_state], src[sel][is_state], sent[is_state], vals[is_state], jc[is_state], k)
+                    grp.deliver(to[is_state], frm[is_state], sent[is_state], vals[is_state], jc[is_state], k)
             grp.control(k)
             if bad := grp.nonfinite(k):
                 stop_at = (k, [sc.agents[i].id for i in bad])

@@ -78,7 +78,9 @@ class Group:
         self.s, self.g = plant.s[hosted].copy(), plant.g[hosted].copy()
         self.nbr, self.nbr_w, self.uses = plant.nbr[hosted], plant.nbr_w[hosted].copy(), plant.uses[hosted]
         self.pinned = self.g > 0
+        self._feedforward = sc.reference.feedforward and not self.zero_sum and bool(self.pinned.any())
         self.out_degree = plant.out_degree()[hosted]
+        self._out_total = int(self.out_degree.sum())
         self.K, self.P = strategy.K[hosted].copy(), strategy.P[hosted].copy()
         c = sc.hybrid.component
         if not self.local:
@@ -216,6 +218,12 @@ class Group:
         if z is None:
             return -np.einsum("imn,in->im", self.K, e)
         return -np.einsum("imk,ik->im", self.K, z)
+
+    def _value(self, e: np.ndarray, z: np.ndarray | None) -> np.ndarray:
+        """V of every hosted agent (the first of :meth:`_value_terms`, by the same operations)."""
+        if z is None:
+            return np.einsum("ia,ia->i", e, np.einsum("iab,ib->ia", self.P, e))
+        return np.einsum("ia,ia->i", z, np.einsum("iab,ib->ia", self.P, z))
 
     def _value_terms(self, e: np.ndarray, z: np.ndarray | None):
         """(V, vPv, vPe) of every hosted agent, for the jump decision and the record."""
@@ -453,13 +461,21 @@ class Group:
         elif self.sc.trigger.rule != "periodic":  # a periodic trigger needs no error
             self._e_trig = self.local_errors(self.x, self._reference(k)[0])
             self._e_now = True
-        bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta) | self._jumping
+        bc = fires(self.sc.trigger, k, self.x, self.x_hat, self._e_trig, self.eta)
+        if self._jumping is not self._no_jumps:
+            bc = bc | self._jumping
         # time regularisation: no broadcast, a jump's included, sooner than miet after the last
-        bc &= k - self.last_bc >= self.miet_steps
-        self.last_bc[bc] = k
-        self.x_hat[bc] = self.x[bc]
+        if self.miet_steps > 1:  # at 1 step it holds by construction (one broadcast per step)
+            bc &= k - self.last_bc >= self.miet_steps
+        if bc.all():  # a periodic trigger's step: everybody (no masks to apply)
+            self.last_bc[:] = k
+            self.x_hat[:] = self.x
+            self.links_sent += self._out_total
+        else:
+            self.last_bc[bc] = k
+            self.x_hat[bc] = self.x[bc]
+            self.links_sent += int(self.out_degree[bc].sum())
         self.broadcasts += bc
-        self.links_sent += int(self.out_degree[bc].sum())
         self.rec_bc[k] = bc
         return bc
 
@@ -542,7 +558,7 @@ class Group:
         e = self.local_errors(self.x, x_ref)
         u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])
         self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
-        self.rec_V[k] = self._value_terms(e, self._views(self.x, e))[0]
+        self.rec_V[k] = self._value(e, self._views(self.x, e))
         self.rec_mode[k] = self.mode
         self.x = np.einsum("inm,im->in", self.Phi, self.x) + np.einsum("inm,im->in", self.Gam, u)
 
@@ -579,7 +595,7 @@ class Group:
         z = self._views(self.x, e)
         u_fb = self._feedback(e, z)
         u = u_fb
-        if sc.reference.feedforward and not self.zero_sum and self.pinned.any():
+        if self._feedforward:
             u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
             u = u_fb + np.where(self.pinned[:, None], u_ff, 0.0)
         if self.use_critic:
@@ -589,7 +605,7 @@ class Group:
             self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
         self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
         self.rec_mode[k] = self.mode
-        self.rec_V[k] = self._value_terms(e, z)[0]
+        self.rec_V[k] = self._value(e, z)
         x_now = self.x
         self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)
         if self._cross_sets and sc.hybrid.enabled:
