@@ -13,7 +13,9 @@ same graph, grouping and steps, run right after, and the ratio; and for N = 4, d
 (bench/reference_dora.py) if it is installed (pip install '.[bench]').
 
 Steps per second = steps / loop time of the slowest agent (start-up, the distributed
-Nash phase and result collection excluded; they are printed separately).
+Nash phase and result collection excluded; they are printed separately).  The README's
+main command is also timed whole, beside its step loop, for the start-up and wrap-up
+around it.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +127,24 @@ def main() -> None:
         )
     else:
         print("dora-rs is not installed (pip install '.[bench]'): no dora-rs row")
+    # the README's main command (recorded, as a user runs it): its wall time beside its step loop
+    for r in range(args.repeat):
+        out = tmp / f"main{r}"
+        t0 = time.perf_counter()
+        p = subprocess.run(
+            [sys.executable, "-m", "hanes_agents.cli", "run", str(lf), "--out", str(out), "--quiet"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise SystemExit(f"the main command failed:\n{p.stderr}")
+        loop = json.loads((out / "metrics.json").read_text())["loop_s"]
+        print(
+            f"README main command (hanes run scenarios/leader_follower.toml, recorded): {wall:.1f} s in all, "
+            f"step loop {loop:.1f} s, {wall - loop:.1f} s around it (target 3 s)"
+        )
     print()
     # the CPU the agent processes need (cores, from each process's CPU time over its ticks) says
     # whether a configuration can keep its deadlines on this machine at all
