@@ -49,12 +49,22 @@ def _run_and_kill_router(tmp_path, restart_after: float | None, *extra: str):
         cmd += ["--router-grace", "8"]  # the agents' reconnect takes seconds on a loaded machine
         with open(err_path, "w") as err_file, open(tmp_path / "run.stdout", "w") as out_file:
             run = subprocess.Popen(cmd, stdout=out_file, stderr=err_file, text=True)
-        # the router goes once the agents are past step 100 (start-up and the Nash rounds take
-        # seconds, more on a loaded machine: no fixed sleep), a second into the run
+        # the router goes once the run is past step 100 and every agent process is past its
+        # handshake (start-up and the Nash rounds take seconds, more on a loaded machine: no
+        # fixed sleep).  The progress line shows the leader's step, and a leader alone runs
+        # thousands of steps a second: its step says nothing of the followers' handshakes.
         deadline = time.monotonic() + 60
-        while not stepping(err_path.read_text(), 100) and time.monotonic() < deadline and run.poll() is None:
-            time.sleep(0.1)
-        assert stepping(err_path.read_text(), 100), err_path.read_text()
+        logs = tmp_path / "run" / "logs"
+
+        def all_started() -> bool:
+            started = [f for f in logs.glob("host-*.log") if "strategy in" in f.read_text()]
+            return len(started) == 4
+
+        while not (stepping(err_path.read_text(), 100) and all_started()) and time.monotonic() < deadline:
+            if run.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert stepping(err_path.read_text(), 100) and all_started(), err_path.read_text()
         _kill(router)
         t_kill = time.monotonic()
         if restart_after is not None:
