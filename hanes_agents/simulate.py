@@ -69,13 +69,9 @@ class LinkBlocks:
 
     def __init__(self, sc: Scenario, src: np.ndarray, dst: np.ndarray):
         self.links = [LinkFates(sc.seed, sc.faults, int(a), int(b)) for a, b in zip(src, dst, strict=True)]
-        # a perfect link without outages: every message arrives at once, without a draw (the
-        # same fast path as the runtime's hanes_bus.link.LinkLayer)
-        self.faulty = [
-            q
-            for q, lf in enumerate(self.links)
-            if not (lf.fault.is_perfect and not sc.faults.has_outage(lf.src, lf.dst))
-        ]
+        # the links whose fates need draws; on the others every message arrives at once (the
+        # same rule as the runtime's hanes_bus.link.LinkLayer)
+        self.faulty = [q for q, lf in enumerate(self.links) if not sc.faults.is_trivial(lf.src, lf.dst)]
         self.block = -1
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

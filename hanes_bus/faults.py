@@ -193,6 +193,11 @@ class FaultModel:
     def has_outage(self, src: int, dst: int) -> bool:
         return any((src, dst) in o.links for o in self.outages)
 
+    def is_trivial(self, src: int, dst: int) -> bool:
+        """A perfect link without outages: every message on it arrives at once, exactly once,
+        whatever the seed (its fates need no draw)."""
+        return self.link(src, dst).is_perfect and not self.has_outage(src, dst)
+
     @property
     def is_perfect(self) -> bool:
         links = [self.default, *self.overrides.values()]

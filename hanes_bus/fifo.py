@@ -86,9 +86,6 @@ class FifoInbox:
     def __contains__(self, name: str) -> bool:
         return name in self._subs
 
-    def names(self) -> list[str]:
-        return list(self._subs)
-
     def _one(self, name: str, sample: zenoh.Sample, consume: Consume) -> bool:
         """Hand one sample over; False if it was a wake-up."""
         payload = sample.payload.to_bytes()

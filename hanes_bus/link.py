@@ -80,12 +80,10 @@ class LinkLayer:
         return self.faults.link(src, dst).min_delay_steps()
 
     def is_trivial(self, src: int, dst: int) -> bool:
-        """A perfect link without outages: every copy arrives at once, no draw needed."""
+        """:meth:`FaultModel.is_trivial`, cached per link: every copy arrives at once, no draw needed."""
         trivial = self._trivial.get((src, dst))
         if trivial is None:
-            trivial = self._trivial[(src, dst)] = self.faults.link(src, dst).is_perfect and not self.faults.has_outage(
-                src, dst
-            )
+            trivial = self._trivial[(src, dst)] = self.faults.is_trivial(src, dst)
         return trivial
 
     def count_trivial(self, src: int, dst: int, send_step: int) -> None:

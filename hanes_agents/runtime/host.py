@@ -646,7 +646,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         self.fifo = FifoInbox(
             session,
             capacity=4 * self.sc.steps + 100_000,
-            poke=lambda: self.inbox.qsize() > 0 or self.stop_requested,
+            poke=lambda: self.inbox.qsize() > 0,  # a control message: only the loop can take it
         )
         try:
             k = self.keys
