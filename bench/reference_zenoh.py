@@ -27,6 +27,16 @@ sys.path.insert(0, str(ROOT))
 HEADER = struct.Struct("<qi")  # step, sender process
 
 
+def linear_step(plant, K, x, mine: list[int]) -> None:
+    """One step of ``mine``'s agents, in place: u = -K e on the local error, x <- Phi x + Gam u.
+    Shared by the references (this one, bench/reference_zmq.py), so they do the same work."""
+    import numpy as np
+
+    e = plant.s[mine, None] * x[mine] - np.einsum("iq,iqn->in", plant.nbr_w[mine], x[plant.nbr[mine]])
+    u = -np.einsum("imn,in->im", K[mine], e)
+    x[mine] = np.einsum("inj,ij->in", plant.Phi[mine], x[mine]) + np.einsum("inm,im->in", plant.Gam[mine], u)
+
+
 def child(args: argparse.Namespace) -> None:
     import numpy as np
     import zenoh
@@ -63,9 +73,7 @@ def child(args: argparse.Namespace) -> None:
             step, g = HEADER.unpack_from(data)
             assert step == k, (step, k)
             x[groups[g]] = np.frombuffer(data, dtype=np.float64, offset=HEADER.size).reshape(len(groups[g]), n)
-        e = plant.s[mine, None] * x[mine] - np.einsum("iq,iqn->in", plant.nbr_w[mine], x[plant.nbr[mine]])
-        u = -np.einsum("imn,in->im", K[mine], e)
-        x[mine] = np.einsum("inj,ij->in", plant.Phi[mine], x[mine]) + np.einsum("inm,im->in", plant.Gam[mine], u)
+        linear_step(plant, K, x, mine)
     loop_s = time.perf_counter() - t0
     print(json.dumps({"loop_s": loop_s, "steps": args.steps}), flush=True)
     s.close()

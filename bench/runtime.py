@@ -10,7 +10,8 @@ barrier, the rest: control step, decoding, fault decisions), and for real time a
 100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.  Beside each
 lockstep case without delays: the minimal Zenoh program (bench/reference_zenoh.py) at the
 same graph, grouping and steps, run right after, and the ratio; and for N = 4, dora-rs
-(bench/reference_dora.py) if it is installed (pip install '.[bench]').
+(bench/reference_dora.py) and pyzmq PUB/SUB (bench/reference_zmq.py) if they are installed
+(pip install '.[bench]').
 
 Steps per second = steps / loop time of the slowest agent (start-up, the distributed
 Nash phase and result collection excluded; they are printed separately).  The README's
@@ -37,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from reference_dora import lockstep as dora_lockstep  # noqa: E402  (bench/, this script's directory)
 from reference_zenoh import lockstep  # noqa: E402
+from reference_zmq import lockstep as zmq_lockstep  # noqa: E402
 
 from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
@@ -127,6 +129,21 @@ def main() -> None:
         )
     else:
         print("dora-rs is not installed (pip install '.[bench]'): no dora-rs row")
+    try:
+        import zmq  # noqa: F401  (the bench-only extra)
+    except ImportError:
+        print("pyzmq is not installed (pip install '.[bench]'): no pyzmq row")
+    else:
+        got = []
+        for r in range(args.repeat):
+            m = run(lf, tmp / f"zmq-pair{r}")
+            got.append((m["steps_per_s"] / (rate := zmq_lockstep(lf, m["steps"], 1)), m["steps_per_s"], rate))
+        ratio, hanes_rate, rate = sorted(got)[len(got) // 2]
+        print(
+            f"N=4 leader-follower against pyzmq PUB/SUB (brokerless, bench/reference_zmq.py), "
+            f"{args.repeat} interleaved pairs, the median: HANES {hanes_rate:.0f}, pyzmq {rate:.0f} steps/s, "
+            f"ratio {ratio:.2f} (all: {', '.join(f'{g[0]:.2f}' for g in got)})"
+        )
     # the README's main command (recorded, as a user runs it): its wall time beside its step loop
     for r in range(args.repeat):
         out = tmp / f"main{r}"
