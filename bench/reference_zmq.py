@@ -152,7 +152,9 @@ def main() -> None:
         child(args)
         return
     rate = lockstep(args.scenario, args.steps, args.agents_per_process)
-    print(f"pyzmq reference lockstep, {args.scenario.name}, {args.agents_per_process} agents a process: {rate:.0f} steps/s")
+    print(
+        f"pyzmq reference lockstep, {args.scenario.name}, {args.agents_per_process} agents a process: {rate:.0f} steps/s"
+    )
 
 
 if __name__ == "__main__":
