@@ -236,7 +236,7 @@ def wait_alive(
 def hanes_procs(run: str) -> list[str]:
     """Command lines of hanes processes that mention ``run``."""
     out = subprocess.run(
-        ["pgrep", "-af", "hanes_agents.cli (host|record|router|run)"], capture_output=True, text=True
+        ["pgrep", "-af", "hanes_agents.(cli (host|record|router|run)|runtime.prestart)"], capture_output=True, text=True
     ).stdout
     return [line for line in out.splitlines() if run in line and "pgrep" not in line]
 

@@ -12,9 +12,13 @@ from pathlib import Path
 import numpy as np
 
 
-def hanes(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+def hanes(*args: str, timeout: float = 300, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hanes_agents.cli", *args], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "hanes_agents.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
     )
 
 
@@ -27,8 +31,9 @@ def ours(pid: int) -> bool:
         return False
 
 
-def hosts_running(tag: str = "hanes_agents.cli (host|record)") -> list[str]:
-    """``pgrep -af tag`` lines of the HANES processes this test session started and that still run."""
+def hosts_running(tag: str = "hanes_agents.(cli (host|record)|runtime.prestart)") -> list[str]:
+    """``pgrep -af tag`` lines of the HANES processes this test session started and that still run
+    (by default agent processes, recorders, and the launcher's fork server and warm recorder)."""
     out = subprocess.run(["pgrep", "-af", tag], capture_output=True, text=True).stdout
     return [line for line in out.splitlines() if "pgrep" not in line and ours(int(line.split()[0]))]
 

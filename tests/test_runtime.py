@@ -80,12 +80,19 @@ def test_lockstep_run_equals_simulate(tmp_path, case):
     sim = hanes("simulate", path, "--out", str(tmp_path / "sim"), *_sets(overrides))
     assert sim.returncode == 0, sim.stderr
     # --no-record: the recording is tests/test_recording_recorder.py's subject (it adds seconds here)
-    run = hanes("run", path, "--out", str(tmp_path / "run"), "--quiet", "--no-record", *_sets(overrides))
+    # the agent processes are forked from the fork server (runtime/prestart.py); one case exec's them
+    exec_ed = case == "pe"
+    env = {"HANES_PRESTART": "0"} if exec_ed else None
+    run = hanes("run", path, "--out", str(tmp_path / "run"), "--quiet", "--no-record", *_sets(overrides), env=env)
     assert run.returncode == 0, run.stderr + (tmp_path / "run" / "logs").as_posix()
     assert max_diff(tmp_path / "sim", tmp_path / "run") <= 1e-12
     ms = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     mr = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert mr["complete"] and mr["processes"] == len(load_scenario(path).agents)
+    assert mr["forked"] is not exec_ed
+    up = mr["startup"]  # the milestones, seconds since the launcher started, in their order
+    marks = [up[k] for k in ("run_s", "spawned_s", "loop_start_s", "loop_end_s", "written_s")]
+    assert up["recorder_up_s"] is None and marks == sorted(marks) and marks[0] > 0
     for key in ("t_conv", "e_final", "jumps"):
         assert mr[key] == ms[key]
     assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {

@@ -192,10 +192,21 @@ def cmd_host(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from hanes_agents.runtime.prestart import Prestarted
+
+    sc = _load(args)
+    # first: the fork server and the warm recorder import while this process validates
+    pre = Prestarted(hosts=args.spawn != "none", recorder=not args.no_record)
+    try:
+        return _run_with(args, sc, pre)
+    finally:
+        pre.close()
+
+
+def _run_with(args: argparse.Namespace, sc, pre) -> int:
     from hanes_agents.nash import solve
     from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
 
-    sc = _load(args)
     strategy = solve(sc, eigenvalues=False)  # once: for the network check and the run's summary
     central = not strategy.local and sc.game.type == "graphical" and sc.game.gain_source == "solver"
     if central and args.agents_per_process < sc.N:
@@ -253,7 +264,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if opts.spawn != "none" or not opts.connect:
         _replacing("run", args.out, clear_outputs(args.out, opts.record))
-    launcher = Launcher(sc, opts, strategy)
+    launcher = Launcher(sc, opts, strategy, pre)
     try:
         m = launcher.run()
     except RunFailed as err:  # before the run could start (e.g. no router at --connect)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hanes_agents.runtime.prestart import ForkedProcess
 from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group
 from hanes_agents.runtime.state import LauncherState
 from hanes_agents.scenario import Scenario
@@ -30,7 +31,7 @@ class RunFailed(RuntimeError):
 @dataclass
 class _Child:
     agents: list[str]
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProcess
     log: Path
     done: set[str] = field(default_factory=set)
 
@@ -87,15 +88,21 @@ class Children(LauncherState):
         for o in self.opts.overrides:
             cmd += ["--set", o]
         log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
-        with open(log, "wb") as fh:
-            proc = subprocess.Popen(
-                cmd,
-                stdout=fh,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,
-                env=child_env(),  # it ends with this launcher, even a killed one
-            )
+        # forked from the server that has imported the host already (seconds saved per run), or exec'd
+        forked = self.forks.spawn(cmd[3:], log) if self.forks is not None else None
+        proc: subprocess.Popen | ForkedProcess
+        if forked is not None:
+            proc = forked
+        else:
+            with open(log, "wb") as fh:
+                proc = subprocess.Popen(
+                    cmd,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                    env=child_env(),  # it ends with this launcher, even a killed one
+                )
         return _Child(g, proc, log)
 
     def _bus_args(self, cn: str) -> list[str]:
@@ -202,6 +209,11 @@ class Children(LauncherState):
         for o in self.opts.overrides:
             cmd += ["--set", o]
         log = logs / ("recorder.log" if not life else f"recorder-restart{life}.log")
+        # the first recorder has imported already (prestart.WarmProcess); a restarted one is exec'd
+        warm, self.warm_recorder = self.warm_recorder, None
+        self.recorder = warm.become(cmd[3:], log) if warm is not None else None
+        if self.recorder is not None:
+            return
         with open(log, "wb") as fh:
             self.recorder = subprocess.Popen(
                 cmd,

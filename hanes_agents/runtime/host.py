@@ -707,6 +707,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                         "recorder (--telemetry is for `hanes record`)",
                         self.opts.startup_timeout,
                     )
+            t_rec = time.perf_counter()  # the loop's time starts here, after any wait for the recorder
+            loop_start = time.time()
             self.grp = grp
             self.rows_from, self.done_to = k0, k0 - 1
             # Everything allocated so far (numpy, scipy, the scenario) lives for the whole run:
@@ -733,10 +735,20 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             t3 = time.perf_counter()
             self._log(
                 self.sc.steps - 1,
-                f"finished {self.sc.steps - k0} steps in {t3 - t2:.2f} s; {len(grp.jumps)} jumps, "
+                f"finished {self.sc.steps - k0} steps in {t3 - t_rec:.2f} s; {len(grp.jumps)} jumps, "
                 f"{len(grp.mode_switches)} mode switches",
             )
-            self._results(grp, strategy, {"hello_s": t1 - t0, "nash_s": t2 - t1, "loop_s": t3 - t2})
+            self._results(
+                grp,
+                strategy,
+                {
+                    "hello_s": t1 - t0,
+                    "nash_s": t2 - t1,
+                    "recorder_wait_s": t_rec - t2,
+                    "loop_s": t3 - t_rec,
+                    "loop_start": loop_start,
+                },
+            )
             await self._await_stop()
         except asyncio.CancelledError:
             return f"stopped by SIGTERM after step {self.done_to}"

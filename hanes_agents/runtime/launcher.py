@@ -40,7 +40,8 @@ from hanes_agents.runtime.assemble import assemble
 from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.runtime.children import Children, RunFailed, groups, zenoh_config_for
 from hanes_agents.runtime.messages import RunSchema
-from hanes_agents.runtime.procgroup import kill_group, signal_group
+from hanes_agents.runtime.prestart import Prestarted
+from hanes_agents.runtime.procgroup import kill_group, process_start, signal_group
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.acl import access_control
@@ -131,9 +132,13 @@ class _ExternalRouter:
 
 
 class Launcher(Children):
-    def __init__(self, sc: Scenario, opts: RunOptions, strategy: Strategy | None = None):
-        # strategy: the centrally solved profile for the summary, when the caller has it already
+    def __init__(self, sc: Scenario, opts: RunOptions, strategy: Strategy | None = None, pre: Prestarted | None = None):
+        # strategy: the centrally solved profile for the summary, when the caller has it already;
+        # pre: the fork server and warm recorder started early (they import while the caller
+        # validates); without them every process is exec'd
         self.sc, self.opts, self.strategy = sc, opts, strategy
+        self.forks = pre.hosts if pre is not None else None
+        self.warm_recorder = pre.recorder if pre is not None else None
         self.run_id = opts.run_id or new_run_id()
         self.keys = RunKeys(self.run_id)
         self.results = {}
@@ -163,6 +168,7 @@ class Launcher(Children):
         self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
         self.halt_deadline: float | None = None  # every process was told to halt; wait for their rows until then
         self.endpoint_for_respawn: str | None = None
+        self.marks = {"start": process_start()}  # epoch seconds of the start-up's milestones
 
     # -- bus ------------------------------------------------------------------------------
 
@@ -341,6 +347,7 @@ class Launcher(Children):
         self.loop.add_signal_handler(signal.SIGTERM, task.cancel)
         self.inbox = AsyncInbox(self.loop, accept=codec.plausible)  # garbage is counted, never queued
         bar = _Progress(self.sc.steps, self.opts.progress)
+        self.marks["run"] = time.time()
         reason = None
         t0 = time.perf_counter()
         if self.opts.connect:
@@ -382,8 +389,10 @@ class Launcher(Children):
                 if self.opts.record:
                     self._spawn_recorder()
                 self._spawn()
+                self.marks["spawned"] = time.time()
                 if self.opts.record:
                     await self._await_recorder()
+                    self.marks["recorder_up"] = time.time()
                 await self._collect(bar)
                 if self.losses:
                     reason = "; ".join(self.losses) + "; the others continued"
@@ -494,6 +503,8 @@ class Launcher(Children):
             }
         m["missing_agents"] = sorted({a.id for a in sc.agents} - set(self.results))
         m["processes"] = len(self.children)
+        m["forked"] = self.forks is not None and self.forks.refused is None and bool(self.children)
+        m["startup"] = self._startup()
         m["router"] = self.endpoint
         m["router_outages"] = self.router_outages
         if complete:  # what only the runtime sees, beside what the data shows (build_metrics)
@@ -510,6 +521,21 @@ class Launcher(Children):
         write_trajectory_npz(out / "trajectory.npz", res, [a.id for a in self.sc.agents], self.sc.hybrid.dwell)
         write_json(out / "metrics.json", m)
         return m
+
+    def _startup(self) -> dict[str, float | None]:
+        """Where a run's wall time outside its step loop went, in seconds since this process
+        started (``hanes run`` itself: the interpreter, imports, validation, the game's solve)."""
+        loops = [(r["wall"]["loop_start"], r["wall"]["loop_s"]) for r in self.results.values()]
+        first = max((s for s, _ in loops), default=None)  # the last process to start its loop
+        since = lambda t: None if t is None else round(t - self.marks["start"], 3)  # noqa: E731
+        return {
+            "run_s": since(self.marks.get("run")),
+            "spawned_s": since(self.marks.get("spawned")),
+            "recorder_up_s": since(self.marks.get("recorder_up")),
+            "loop_start_s": since(first),
+            "loop_end_s": since(max((s + d for s, d in loops), default=None)),
+            "written_s": since(time.time()),
+        }
 
     async def _await_recording(self, timeout: float) -> None:
         """Until the recorder has finished its file: it exits, or -- serving a viewer that

@@ -97,7 +97,15 @@ class RunSchema:
                     "delivered": count,
                     "dropped": count,
                     "nash": fields({"residual": number(0), "iterations": count, "distributed": boolean}),
-                    "wall": fields({"hello_s": number(0), "nash_s": number(0), "loop_s": number(0)}),
+                    "wall": fields(
+                        {
+                            "hello_s": number(0),
+                            "nash_s": number(0),
+                            "recorder_wait_s": number(0),
+                            "loop_s": number(0),
+                            "loop_start": number(0),
+                        }
+                    ),
                 },
                 {
                     "mode": array((K,), "iu"),

@@ -6,8 +6,10 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
-import subprocess
 import sys
+import time
+from pathlib import Path
+from typing import Protocol
 
 PARENT_ENV = "HANES_PARENT_PID"  # set by the launcher for the children it starts
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -51,7 +53,28 @@ def signal_group(pid: int, sig: int) -> bool:
         return False
 
 
-def kill_group(proc: subprocess.Popen) -> None:
+class Process(Protocol):
+    """What is used of a child process: a :class:`subprocess.Popen`, or a fork of the
+    launcher's fork server (:class:`~hanes_agents.runtime.prestart.ForkedProcess`)."""
+
+    pid: int
+
+    def poll(self) -> int | None: ...
+    def wait(self, timeout: float | None = None) -> int: ...
+
+
+def kill_group(proc: Process) -> None:
     """SIGKILL ``proc``'s group and reap ``proc``."""
     signal_group(proc.pid, signal.SIGKILL)
     proc.wait()
+
+
+def process_start() -> float:
+    """When this process started, in epoch seconds, to about 10 ms (Linux's /proc; else now)."""
+    try:
+        stat = Path("/proc/self/stat").read_text()
+        ticks = int(stat.rsplit(")", 1)[1].split()[19])  # field 22, starttime: clock ticks after boot
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return time.time() - uptime + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return time.time()

@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # these modules import this one (through their mixins): annot
     from hanes_agents.runtime.host import Options, _Peer
     from hanes_agents.runtime.launcher import RunOptions
     from hanes_agents.runtime.messages import RunSchema
+    from hanes_agents.runtime.prestart import ForkServer, WarmProcess
 
 # What a step message carries for one broadcasting agent: its state, and its jump count then
 # (so that a receiver can tell a value from after a jump); None for a heartbeat.
@@ -168,6 +169,8 @@ class LauncherState:
     endpoints: list[str]
     auth_dir: Path | None  # the embedded router's credentials for the children (None: external router)
     children: list[_Child]
+    forks: ForkServer | None  # the agent processes are forked from it (None: exec'd)
+    warm_recorder: WarmProcess | None  # the first recorder is this process (None: exec'd)
     recorder: subprocess.Popen[bytes] | None
     recorder_up: bool
     recorder_lives: list[dict[str, Any]]
