@@ -58,6 +58,11 @@ loss = 0.5
 """
 
 PURSUIT = (SCENARIOS / "pursuit_evasion.toml").read_text()
+EDGES_BASE_GRAPH = """[graph]
+adjacency = [[0, 0, 0],
+             [1, 0, 0],
+             [0, 1, 0]]
+"""
 
 
 def edit(text: str, old: str, new: str) -> str:
@@ -333,6 +338,43 @@ CASES = {
     "t_final below dt": (edit(BASE, "t_final = 1.0", "t_final = 0.05"), "t_final", "must be >= dt"),
     "critic rates length": (BASE + "[game.critic]\nrates = [0.5, 0.5]\n", "game.critic.rates", "wrong length"),
     "no agents": ("dt = 0.1\n", "agents", "required"),
+    # the sparse form of the graph: [listener, speaker, weight]
+    "edges and adjacency": (
+        edit(BASE, "[graph]\n", '[graph]\nedges = [["f1", "L"]]\n'),
+        "graph.edges",
+        "adjacency or as edges, not both",
+    ),
+    "edge to an unknown agent": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L"], ["f2", "f3"]]\n'),
+        "graph.edges",
+        "edges[1]: no agent with id 'f3'",
+    ),
+    "edge of three ids": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L", "f2"]]\n'),
+        "graph.edges[0][2]",
+        "expected a number, got string",
+    ),
+    "edge not a pair": (edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = ["f1"]\n'), "graph.edges", "edges[0]: expected"),
+    "edge twice": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L"], ["f2", "f1"], ["f1", "L", 2.0]]\n'),
+        "graph.edges",
+        "edges[2]: agent 'f1' hears 'L' twice (also edges[0])",
+    ),
+    "edge weight zero": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L", 0.0]]\n'),
+        "graph.edges",
+        "edges[0]: the weight must be > 0",
+    ),
+    "edge self-loop": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L"], ["f2", "f2"]]\n'),
+        "graph.edges",
+        "edges[1]: agent 'f2' hears itself",
+    ),
+    "edges leave an agent unreachable": (
+        edit(BASE, EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L"]]\n'),
+        "graph",
+        "agent 'f2' is unreachable",
+    ),
 }
 
 
@@ -418,3 +460,13 @@ def test_documented_minimal_example_loads():
     example = doc.split("## Minimal example")[1].split("```toml\n")[1].split("```")[0]
     s = load_scenario_text(example, "minimal.toml")
     assert (s.N, s.n, s.steps, s.name) == (2, 1, 501, "minimal")
+
+
+def test_edges_give_the_same_graph_as_the_adjacency_matrix():
+    dense = load_scenario_text(BASE)
+    sparse = load_scenario_text(BASE.replace(EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L"], ["f2", "f1", 1.0]]\n'))
+    assert np.array_equal(dense.graph.adjacency, sparse.graph.adjacency)
+    weighted = load_scenario_text(
+        BASE.replace(EDGES_BASE_GRAPH, '[graph]\nedges = [["f1", "L", 0.25], ["f2", "f1"]]\n')
+    )
+    assert weighted.graph.adjacency[1, 0] == 0.25 and weighted.graph.adjacency[2, 1] == 1.0

@@ -15,7 +15,8 @@ def random_graph_scenario(N: int = 16, seed: int = 3, t_final: float = 4.0) -> s
         i, j = int(rng.integers(1, N)), int(rng.integers(0, N))
         if i != j:
             adj[i, j] = round(float(rng.uniform(0.2, 1.0)), 3)
-    rows = ",\n  ".join("[" + ", ".join(f"{v:g}" for v in row) + "]" for row in adj)
+    # the sparse form: N x N numbers would not fit a scenario file at N = 1024 (1 MiB at most)
+    edges = ",\n  ".join(f'["a{i}", "a{j}", {adj[i, j]:g}]' for i, j in zip(*np.nonzero(adj), strict=True))
     agents = "".join(
         f'[[agents]]\nid = "a{i}"\nrole = "{"leader" if i == 0 else "follower"}"\nx0 = [{rng.uniform(-1, 1):.4f}, {rng.uniform(-1, 1):.4f}]\n\n'
         for i in range(N)
@@ -34,8 +35,8 @@ B = [[0.0], [1.0]]
 
 {agents}
 [graph]
-adjacency = [
-  {rows}]
+edges = [
+  {edges}]
 
 [reference]
 kind = "sinusoid"

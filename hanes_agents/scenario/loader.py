@@ -57,6 +57,7 @@ from hanes_agents.scenario.table import (
     _agent_ref,
     _choice,
     _describe,
+    _number,
     _unknown_id,
 )
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, id_problem
@@ -257,11 +258,50 @@ def _agents(top: Table, gtype: str) -> tuple[Agent, ...]:
 
 
 # -- graph, game, reference -------------------------------------------------------------
+def _edges(t: Table, ids: Sequence[str]) -> np.ndarray:
+    """The adjacency matrix from ``edges = [[LISTENER, SPEAKER, WEIGHT], ...]`` (weight 1 if
+    left out): the sparse form, for graphs whose N x N matrix would not fit a scenario file."""
+    v = t.raw("edges", REQUIRED)
+    if not isinstance(v, list) or not v:
+        raise t.error("edges", f"expected a nonempty array of [listener, speaker, weight], got {_describe(v)}")
+    adj = np.zeros((len(ids), len(ids)))
+    first: dict[tuple[int, int], int] = {}
+    for k, e in enumerate(v):
+        if not isinstance(e, list) or len(e) not in (2, 3):
+            raise t.error(
+                "edges",
+                f'edges[{k}]: expected [listener, speaker] or [listener, speaker, weight], e.g. ["a2", "a0", 0.5]; got {_describe(e)}',
+            )
+        ij = []
+        for x in e[:2]:
+            if isinstance(x, bool) or not isinstance(x, (str, int)):
+                raise t.error("edges", f"edges[{k}]: expected agent ids, got {_describe(x)}")
+            if str(x) not in ids:
+                raise t.error("edges", f"edges[{k}]: {_unknown_id(str(x), ids)}")
+            ij.append(ids.index(str(x)))
+        i, j = ij
+        w = _number(e[2], t.file, f"{t.field('edges')}[{k}][2]") if len(e) == 3 else 1.0
+        if w <= 0:
+            raise t.error("edges", f"edges[{k}]: the weight must be > 0 (leave the edge out for none), got {w:g}")
+        if i == j:
+            raise t.error("edges", f"edges[{k}]: agent '{ids[i]}' hears itself (no self-loops)")
+        if (i, j) in first:
+            raise t.error("edges", f"edges[{k}]: agent '{ids[i]}' hears '{ids[j]}' twice (also edges[{first[i, j]}])")
+        first[i, j] = k
+        adj[i, j] = w
+    return adj
+
+
 def _graph(t: Table, agents: tuple[Agent, ...], gtype: str) -> Graph:
-    t.check_keys(("adjacency", "pinning"))
+    t.check_keys(("adjacency", "edges", "pinning"))
     N, ids = len(agents), [a.id for a in agents]
     complete = np.ones((N, N)) - np.eye(N)
-    adj = t.matrix("adjacency", REQUIRED if gtype == "graphical" else complete, N, N, " (N x N)")
+    if "edges" in t and "adjacency" in t:
+        raise t.error("edges", "give the graph as adjacency or as edges, not both")
+    if "edges" in t:
+        adj = _edges(t, ids)
+    else:
+        adj = t.matrix("adjacency", REQUIRED if gtype == "graphical" else complete, N, N, " (N x N)")
     if (adj < 0).any():
         i, j = np.argwhere(adj < 0)[0]
         raise t.error("adjacency", f"entries must be >= 0, got adjacency[{i}][{j}] = {adj[i, j]:g}")
