@@ -42,7 +42,6 @@ from reference_zmq import lockstep as zmq_lockstep  # noqa: E402
 
 from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
-
 PARTS = ("lockstep", "references", "main", "realtime")
 
 

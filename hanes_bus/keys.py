@@ -79,6 +79,10 @@ class RunKeys:
         """A process's batched messages (its host id is its first agent's id)."""
         return f"{self._prefix}host/{validate_id(host_id, 'host id')}/{_topic(topic)}"
 
+    def hosts(self, topic: str) -> str:
+        """Wildcard over every process's batched ``topic``."""
+        return f"{self._prefix}host/*/{_topic(topic)}"
+
     def alive(self, agent_id: str) -> str:
         return f"{self._prefix}alive/{validate_id(agent_id, 'agent id')}"
 

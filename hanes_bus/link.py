@@ -10,7 +10,7 @@ Not thread-safe: use it from the agent's event loop only.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -152,11 +152,10 @@ class LinkLayer:
 
     def totals(self) -> dict[str, int]:
         """The counters summed over all links."""
-        out = asdict(LinkStats())
-        for st in self._stats.values():
-            for k, v in asdict(st).items():
-                out[k] += v
-        return out
+        # by attribute: asdict deep-copies, 85 ms a call for the 3 000 links of 256 agents
+        names = [f.name for f in fields(LinkStats)]
+        stats = self._stats.values()
+        return {k: sum(getattr(st, k) for st in stats) for k in names}
 
     def _emit(self, kind: str, src: int, dst: int, send_step: int, d: int) -> None:
         if self.on_event is not None:

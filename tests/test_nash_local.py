@@ -96,3 +96,16 @@ def test_local_nash_on_a_random_graph_with_two_states(tmp_path):
     dec = local_gaps(game, solve(sc, "decoupled").K)
     assert all(d["rel"] >= -1e-12 for d in dec) and max(d["rel"] for d in dec) >= st.residual
     assert np.isfinite(local_costs(game, st.K)).all()
+
+
+def test_local_nash_refuses_a_game_too_large_for_it():
+    """Its best responses hold an (N n) x (N n) cost matrix per agent: at N = 512, n = 2 that
+    is 4 GiB, so it says so and what to use, instead of running into the OOM killer."""
+    from hanes_agents.nash import SolverError, solve
+    from hanes_agents.scenario import load_scenario_text
+
+    sc = load_scenario_text(random_graph_scenario(512, t_final=0.1), overrides=["game.solver=local_nash"])
+    with pytest.raises(
+        SolverError, match=r"N = 512 cost matrices of size N n = 1024 \(4 GiB\).*'coupled' or 'decoupled'"
+    ):
+        solve(sc, eigenvalues=False)

@@ -64,6 +64,15 @@ def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
         (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 1})),  # agent 2's index
         (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 3, "x": np.full((801, 1), 7.0)})),
         (k.agent("4", "nash"), encode("nash", "4", 1, 0, 0.0, {"round": 1, "P": np.zeros((2, 2)), "delta": 0.0})),
+        # a round of the distributed Nash phase for agent 2; one with a P missing
+        (
+            k.host("4", "nash"),
+            encode("nash", "4", 1, 0, 0.0, {"round": 1, "ids": ["2"], "P": np.zeros((1, 2, 2)), "delta": 0.0}),
+        ),
+        (
+            k.host("4", "nash"),
+            encode("nash", "4", 2, 0, 0.0, {"round": 1, "ids": ["4"], "P": np.zeros((0, 2, 2)), "delta": 0.0}),
+        ),
         (k.agent("4", "hello"), encode("hello", "4", 1, 0, 0.0, {"host": "no-such-agent", "heard": [], "ready": True})),
         (k.host("4", "record"), encode("record", "4", 999_999_999, 5, 0.05, {"ids": ["4"]})),  # ledger poison
         (k.host("4", "rows"), encode("rows", "4", 1, 5, 0.05, {"ids": ["2"], "first": 0})),

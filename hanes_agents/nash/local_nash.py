@@ -32,13 +32,14 @@ import scipy.linalg as sla
 from hanes_agents.nash.decoupled import solve_decoupled
 from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
 from hanes_agents.nash.iteration import Monitor, NotConverged
-from hanes_agents.nash.riccati import NoStabilisingSolution
+from hanes_agents.nash.riccati import NoStabilisingSolution, SolverError
 from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["best_response_sweeps", "local_costs", "local_gaps", "pattern_gaps", "solve_local_nash"]
 
 _INNER_MAX = 500  # best-response steps per agent and sweep
 _ARMIJO = 1e-4
+MAX_COST_BYTES = 2 * 2**30  # the stacked cost matrices local / neighbour Nash may hold (at N = 1024, n = 2: 32 GiB)
 _FLAT = 1e-14  # a best response stops when its next step would gain less than this (relative to J_i)
 
 
@@ -50,6 +51,14 @@ class _Costs:
     def __init__(self, game: GraphicalGame, blocks: list[list[int]] | None = None):
         self.g = game
         self.N, self.n, self.m = game.N, game.n, game.m
+        need = self.N * (self.N * self.n) ** 2 * 8  # Qbar: an (N n) x (N n) cost matrix per agent
+        if need > MAX_COST_BYTES:
+            raise SolverError(
+                f"the best responses of the local and neighbour Nash solvers work on the whole stacked system: "
+                f"N = {self.N} cost matrices of size N n = {self.N * self.n} ({need / 2**30:.0f} GiB) and a Lyapunov "
+                f"equation of that size per cost; that is beyond {MAX_COST_BYTES / 2**30:.0f} GiB: use game.solver = "
+                "'coupled' or 'decoupled' for a game this large"
+            )
         self.Ab, self.Bb = game.global_system()
         self.Qbar = np.stack([game.cost_weights(i)[0] for i in range(game.N)])
         self.Ro = np.array(game.R_cross, dtype=float, copy=True)

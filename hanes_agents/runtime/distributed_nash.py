@@ -4,7 +4,9 @@ Mixed into :class:`hanes_agents.runtime.host.Host`.  Solvers that need only the 
 run locally in every process (all get the same gains).  The ``coupled`` solver iterates
 over the bus instead: each round, every process updates the Riccati solutions of its own
 agents from its neighbours' last ones (:func:`hanes_agents.nash.coupled_sweep`) and
-publishes them, until the largest change is below the tolerance.
+publishes them, all in one message on its host key, until the largest change is below the
+tolerance.  (One message per agent and round cost 4 processes of 256 agents a minute at
+N = 1024: each decoded 768 messages a round.)
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import zenoh
 
 from hanes_agents.nash import (
     Coupling,
@@ -25,6 +28,7 @@ from hanes_agents.nash import (
     solve,
 )
 from hanes_agents.runtime.state import HostState
+from hanes_bus import codec
 
 
 class DistributedNash(HostState):
@@ -44,6 +48,9 @@ class DistributedNash(HostState):
         P_ric = P.copy()
         needed = sorted({j for i in self.idx for j in self.in_nb[i]} - self.hosted)
         others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
+        nash_pub = self.session.declare_publisher(
+            self.keys.host(self.host_id, "nash"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         monitor = Monitor(
             "coupled iteration (distributed)",
             cfg.tol,
@@ -59,8 +66,8 @@ class DistributedNash(HostState):
         for r in range(1, cfg.max_iter + 1):
             P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
             P_ric[rows] = P_ric_rows
-            for q, i in enumerate(self.idx):
-                self._send(sc.agents[i].id, "nash", "nash", 0, {"round": r, "P": P_new[q], "delta": float(delta[q])})
+            body = {"round": r, "ids": self.ids, "P": P_new, "delta": float(delta.max(initial=0.0))}
+            nash_pub.put(codec.encode("nash", self.host_id, r, 0, 0.0, body))
             await await_round(r)
             P[rows] = P_new
             for j in needed:
@@ -71,7 +78,9 @@ class DistributedNash(HostState):
             if monitor.record(r, worst):
                 break
         else:
+            nash_pub.undeclare()
             raise monitor.not_converged(cfg.max_iter)
+        nash_pub.undeclare()
         K = local_gains(game, P)
         res = coupled_residuals(game, P)[rows]
         return Strategy(

@@ -6,9 +6,12 @@ reference simulator, so the trajectory is the same bit for bit).
 
 Phases of a run:
 
-1. **hello**: subscribe, then announce.  Each hello lists the agents this host has heard;
-   an agent starts once every neighbour (in or out) has said it hears it, so nobody
-   publishes before its listeners are subscribed.
+1. **hello**: subscribe, then announce.  A process's first agent's hello lists the agents
+   the process has heard; its other agents' hellos name only their process, and go out
+   every ``HELLO_FULL_EVERY``-th round while a process that hears the first lacks them (at
+   256 agents a process, every agent's hello every round swamped the processes); an agent
+   starts once every neighbour (in or out) has said it hears it, so nobody publishes
+   before its listeners are subscribed.
 2. **nash**: the gains.  ``coupled`` is computed distributedly, one Jacobi sweep per
    round: a host publishes its agents' ``P_i`` and update size, takes its in-neighbours'
    ``P_j`` of the same round and stops when every agent's update is below ``tol`` — the
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import itertools
 import os
 import signal
 import sys
@@ -74,6 +78,7 @@ from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
 
 HELLO_PERIOD_S = 0.05
+HELLO_FULL_EVERY = 4  # rounds: a process's other agents' hellos go out every 4th round only
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
 SWITCH_INTERVAL_S = 1e-4
 CHECKPOINT_S = 1.0  # how often the completed rows go to the launcher
@@ -337,12 +342,14 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
         if msg is None:
             return
+        if kind == "host":
+            if topic == "nash" and agent_id is not None and agent_id != self.host_id:
+                self._absorb_nash(agent_id, msg)
+            return
         if agent_id not in self.peers:
             return
         peer = self.peers[agent_id]
-        if topic == "nash":
-            peer.nash[int(msg.body["round"])] = (msg.body["P"], float(msg.body["delta"]))
-        elif topic == "hello":
+        if topic == "hello":
             host = msg.body.get("host")
             if not peer.hello and agent_id in self.remote_in and host is not None and host not in self.fifo:
                 # subscribe before we say we heard it: only then may it start stepping
@@ -352,8 +359,22 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                 self.owner_of[agent_id] = host  # the process that speaks for this agent from now on
                 self.claims.clear()
             peer.host = host
-            peer.heard = set(msg.body.get("heard", ()))
+            if "heard" in msg.body:  # its process's first agent: for the whole process
+                peer.heard = set(msg.body["heard"])
             peer.ready = bool(msg.body.get("ready", False))
+
+    def _absorb_nash(self, host: str, msg: codec.Message) -> None:
+        """A process's round of the distributed coupled iteration, for each of its agents: it
+        may speak for the agents its hellos named (``owner_of``), and no others."""
+        ids = list(msg.body["ids"])
+        stray = [a for a in ids if self.owner_of.get(a) != host]
+        if stray:
+            self.decoder.refuse(msg, f"identity: host {host} sends nash for {', '.join(stray[:5])}, not of its process")
+            return
+        r, delta = int(msg.body["round"]), float(msg.body["delta"])
+        for q, a in enumerate(ids):
+            if a in self.peers:
+                self.peers[a].nash[r] = (msg.body["P"][q], delta)
 
     def _absorb_batch(self, msg: step_message.StepMessage) -> None:
         """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
@@ -486,25 +507,56 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
     # -- phases ---------------------------------------------------------------------------
 
     async def _hello(self) -> None:
-        mine = set(self.ids)
+        mine, first = set(self.ids), self.ids[0]
+
+        def lead(p: _Peer) -> _Peer:  # the agent that speaks for p's process: its first
+            return self.peers.get(p.host, p) if p.host is not None else p
 
         def ready() -> bool:  # every other agent hears all of ours (so it has subscribed)
-            return all(p.hello and mine <= p.heard for p in self.peers.values())
+            # checked after every hello that arrives: one subset test per process, not per
+            # agent (at 4 x 256 agents, per agent was seconds a round)
+            leads: dict[int, _Peer] = {}
+            for p in self.peers.values():
+                if not p.hello:
+                    return False
+                q = lead(p)
+                leads[id(q)] = q
+            return all(mine <= q.heard for q in leads.values())
 
         async def announce() -> None:
             # Until every agent, us included, has finished its handshake: then nobody
             # needs our hellos any more, and they would only wake every process.
-            while True:
+            for rounds in itertools.count():
                 heard = [a for a, p in self.peers.items() if p.hello]
                 me_ready = ready()
-                for a in self.ids:
-                    self._send(a, "hello", "hello", 0, {"heard": heard, "ready": me_ready, "host": self.host_id})
-                if me_ready and all(p.ready for p in self.peers.values()):
+                self._send(self.ids[0], "hello", "hello", 0, {"heard": heard, "ready": me_ready, "host": self.host_id})
+                if rounds % HELLO_FULL_EVERY == 0:
+                    # Our other agents' hellos, on demand: while a process that hears our
+                    # first agent (so it is subscribed) lacks some of them, as its first
+                    # agent's hello says.  Sent every round to everyone, they cost every
+                    # process a decode each, 3 x 256 every 50 ms at 4 x 256 agents, and a
+                    # process still starting fell so far behind that the router dropped it.
+                    leads = [q for q in {id(q): q for q in map(lead, self.peers.values())}.values() if first in q.heard]
+                    for a in self.ids[1:]:
+                        if any(a not in q.heard for q in leads):
+                            self._send(a, "hello", "hello", 0, {"ready": me_ready, "host": self.host_id})
+                if me_ready and all(lead(p).ready for p in self.peers.values()):
                     return
                 await asyncio.sleep(HELLO_PERIOD_S)
 
         self._announcer = asyncio.ensure_future(announce())
-        await self._wait(ready, "hello from every agent", self.opts.startup_timeout)
+        try:
+            await self._wait(ready, "hello from every agent", self.opts.startup_timeout)
+        except TimeoutError as exc:  # say who is missing: a process that never came, or one slow to hear us
+            silent = sorted(a for a, p in self.peers.items() if not p.hello)
+            deaf = sorted({str(p.host) for p in self.peers.values() if p.hello and not mine <= lead(p).heard})
+            why = (
+                f"; no hello from {len(silent)} agents ({', '.join(silent[:8])}{', ...' if len(silent) > 8 else ''})"
+                if silent
+                else ""
+            )
+            why += f"; processes that have not heard all of ours: {', '.join(deaf)}" if deaf else ""
+            raise TimeoutError(f"{exc}{why}") from None
 
     def _status(self, grp: Group, k: int) -> None:
         """Progress for the launcher: this host's step and message counts so far."""
@@ -651,7 +703,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         try:
             k = self.keys
             self.session = session
-            subs.append(session.declare_subscriber(k.agents("nash"), self.inbox.handler))
+            subs.append(session.declare_subscriber(k.hosts("nash"), self.inbox.handler))
             subs.append(session.declare_subscriber(k.agents("hello"), self.inbox.handler))
             subs.append(session.declare_subscriber(k.control("stop"), self.inbox.handler))
             subs.append(session.declare_subscriber(k.control("start"), self.inbox.handler))

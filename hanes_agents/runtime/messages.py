@@ -60,8 +60,8 @@ class RunSchema:
             ("control", "start", "start"): fields({"t0": number()}),
             ("control", "stop", "stop"): fields({}),
             ("control", "halt", "halt"): fields({"step": integer(0, K)}),
-            ("agent", "hello", "hello"): fields({"host": aid, "heard": ids, "ready": boolean}),
-            ("agent", "nash", "nash"): fields({"round": integer(1, rounds), "P": array((n, n)), "delta": number(0)}),
+            # "heard": in the hello of a process's first agent only (for the whole process)
+            ("agent", "hello", "hello"): fields({"host": aid, "ready": boolean}, optional={"heard": ids}),
             ("agent", "status", "ready"): fields({"agents": ids}),
             ("agent", "status", "stopped"): fields({"agents": ids, "reason": text(1000)}),
             ("agent", "status", "progress"): fields({"agents": ids, "sent": count, "dropped": count}),
@@ -115,6 +115,7 @@ class RunSchema:
             ),
             ("host", "record", "record"): self._record_body(ids, RecordLayout.of(sc), K),
             ("host", "rows", "rows"): self._rows_body(ids, n, m, K),
+            ("host", "nash", "nash"): self._nash_body(ids, n, rounds),
             ("host", "held", "held"): fields(
                 {"step": integer(0, K), "held": self._held(set(self.ids), n)},
                 {"t0": lambda v: None if v is None else number()(v)},
@@ -163,6 +164,22 @@ class RunSchema:
                 return f"steps {body['first']}..{body['first'] + rows.shape[0] - 1} beyond the run's {K}"
             if not np.isfinite(rows[..., lo:hi]).all():
                 return "rows: non-finite x or u"
+            return None
+
+        return check
+
+    @staticmethod
+    def _nash_body(ids: Check, n: int, rounds: int) -> Check:
+        """One round of the distributed coupled iteration for a process's agents ``ids``: their
+        Riccati solutions (q, n, n) and the largest update among them."""
+        shape = fields({"round": integer(1, rounds), "ids": ids, "P": array((None, n, n)), "delta": number(0)})
+
+        def check(body: object) -> str | None:
+            if (why := shape(body)) is not None:
+                return why
+            assert isinstance(body, dict)
+            if body["P"].shape[0] != len(body["ids"]):
+                return f"{body['P'].shape[0]} solutions P for {len(body['ids'])} agents"
             return None
 
         return check
