@@ -79,6 +79,22 @@ def child(args: argparse.Namespace) -> None:
     s.close()
 
 
+def collect(kids: list[subprocess.Popen], timeout: float = 600.0) -> list[dict]:
+    """Each child's last stdout line as JSON; a child that fails ends the others at once
+    (they would wait for its messages until the timeout)."""
+    deadline = time.monotonic() + timeout
+    while any(k.poll() is None for k in kids):
+        failed = next((k for k in kids if k.poll() not in (None, 0)), None)
+        if failed is not None or time.monotonic() > deadline:
+            for k in kids:
+                k.kill()
+            raise SystemExit(
+                f"reference child {failed.args if failed else 'timeout'} failed: status {failed and failed.returncode}"
+            )
+        time.sleep(0.05)
+    return [json.loads(k.communicate()[0].strip().splitlines()[-1]) for k in kids]
+
+
 def lockstep(scenario: Path, steps: int, per: int) -> float:
     """Steps per second of the slowest process (the reference's lockstep over ``scenario``)."""
     import zenoh
@@ -111,7 +127,7 @@ def lockstep(scenario: Path, steps: int, per: int) -> float:
             time.sleep(0.3)  # every subscription through the router
             go = s.declare_publisher(f"ref/{run}/go", congestion_control=zenoh.CongestionControl.BLOCK)
             go.put(b"go")
-            outs = [json.loads(k.communicate(timeout=600)[0].strip().splitlines()[-1]) for k in kids]
+            outs = collect(kids)
         finally:
             for k in kids:
                 if k.poll() is None:

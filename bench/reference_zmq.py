@@ -65,14 +65,17 @@ def child(args: argparse.Namespace) -> None:
     for sock in (*subs, ctl):
         poller.register(sock, zmq.POLLIN)
     heard: set[int] = set()
+    early: list[list[bytes]] = [[] for _ in subs]  # step messages of senders that got "go" first
     said_ready = False
     while True:  # probes until every sender is heard, then "ready"; the start is the parent's "go"
         pub.send(HEADER.pack(-1, args.child))
         events = dict(poller.poll(20))
         for i, sub in enumerate(subs):
             while events.get(sub) and sub.poll(0):
-                sub.recv()
+                data = sub.recv()
                 heard.add(i)
+                if HEADER.unpack_from(data)[0] >= 0:
+                    early[i].append(data)
         if len(heard) == len(subs) and not said_ready:
             ctl.send_json({"ready": args.child})
             said_ready = True
@@ -83,9 +86,9 @@ def child(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     for k in range(args.steps):
         pub.send(HEADER.pack(k, args.child) + x[mine].tobytes())
-        for sub in subs:  # one message per sender and step, in order (one TCP connection each)
+        for i, sub in enumerate(subs):  # one message per sender and step, in order (one TCP connection each)
             while True:
-                data = sub.recv()
+                data = early[i].pop(0) if early[i] else sub.recv()
                 step, g = HEADER.unpack_from(data)
                 if step >= 0:  # the probes sent before "go" come first
                     break
@@ -100,6 +103,7 @@ def child(args: argparse.Namespace) -> None:
 def lockstep(scenario: Path, steps: int, per: int) -> float:
     """Steps per second of the slowest process (this reference's lockstep over ``scenario``)."""
     import zmq
+    from reference_zenoh import collect
 
     from hanes_agents.scenario import load_scenario
 
@@ -130,7 +134,7 @@ def lockstep(scenario: Path, steps: int, per: int) -> float:
             ready.add(json.loads(ctl.recv_multipart()[1])["ready"])
         for ident in peers.values():
             ctl.send_multipart([ident, b'{"go": true}'])
-        outs = [json.loads(k.communicate(timeout=600)[0].strip().splitlines()[-1]) for k in kids]
+        outs = collect(kids)
     finally:
         for k in kids:
             if k.poll() is None:
