@@ -192,7 +192,7 @@ def cmd_host(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hanes_agents.runtime.prestart import Prestarted
+    from hanes_agents.runtime import Prestarted
 
     sc = _load(args)
     # first: the fork server and the warm recorder import while this process validates

@@ -1,5 +1,6 @@
 """Agents as processes on Zenoh: the launcher (``hanes run``), the agent host and its loops,
-message fates and lost neighbours, rejoin after a restart, the router, process groups.
+message fates and lost neighbours, rejoin after a restart, the router, process groups, the
+processes started ahead (a fork server and a warm recorder).
 
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
@@ -13,6 +14,7 @@ if TYPE_CHECKING:
     from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
     from hanes_agents.runtime.messages import RunSchema
     from hanes_agents.runtime.network import PeerLost
+    from hanes_agents.runtime.prestart import Prestarted
     from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
     from hanes_agents.runtime.router import run_router
     from hanes_agents.runtime.telemetry import RecordLayout
@@ -28,6 +30,7 @@ _WHERE = {
     "RunOptions": "launcher",
     "RunSchema": "messages",
     "PeerLost": "network",
+    "Prestarted": "prestart",
     "child_env": "procgroup",
     "kill_group": "procgroup",
     "signal_group": "procgroup",
@@ -49,6 +52,7 @@ __all__ = [
     "Launcher",
     "Options",
     "PeerLost",
+    "Prestarted",
     "RecordLayout",
     "RunFailed",
     "RunOptions",

@@ -89,7 +89,7 @@ class Children(LauncherState):
             cmd += ["--set", o]
         log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
         # forked from the server that has imported the host already (seconds saved per run), or exec'd
-        forked = self.forks.spawn(cmd[3:], log) if self.forks is not None else None
+        forked = self.forks.spawn(cmd[1:], log) if self.forks is not None else None
         proc: subprocess.Popen | ForkedProcess
         if forked is not None:
             proc = forked
@@ -211,7 +211,7 @@ class Children(LauncherState):
         log = logs / ("recorder.log" if not life else f"recorder-restart{life}.log")
         # the first recorder has imported already (prestart.WarmProcess); a restarted one is exec'd
         warm, self.warm_recorder = self.warm_recorder, None
-        self.recorder = warm.become(cmd[3:], log) if warm is not None else None
+        self.recorder = warm.become(cmd[1:], log) if warm is not None else None
         if self.recorder is not None:
             return
         with open(log, "wb") as fh:

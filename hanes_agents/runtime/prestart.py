@@ -17,8 +17,8 @@ and the recorder 2–3 s (rerun), so on two cores they put seconds before the fi
 
 ``HANES_PRESTART=0`` turns both off (every process is exec'd when it is needed).
 
-Protocol, JSON lines on the helper's stdin: ``{"argv": [...], "log": PATH}`` (the
-arguments of ``hanes``).  The fork server answers on its stdout ``{"pid": PID}`` or
+Protocol, JSON lines on the helper's stdin: ``{"argv": ["-m", MODULE, ARGS...], "log":
+PATH}``, the command line the process would have been exec'd with, less the interpreter.  The fork server answers on its stdout ``{"pid": PID}`` or
 ``{"error": WHY}`` for each request, and ``{"exit": PID, "code": RC}`` when a child ends
 (RC as :attr:`subprocess.Popen.returncode`: negative for a signal); at end of input it
 waits for its children and exits.  A warm recorder reads one request; at end of input
@@ -34,6 +34,7 @@ import importlib
 import json
 import os
 import queue
+import runpy
 import select
 import signal
 import subprocess
@@ -93,7 +94,7 @@ def _retitle(argv: list[str]) -> None:
 
 
 def _become(req: dict, inherited: list[int], ack: int | None) -> None:
-    """Become ``hanes ARGV`` with its output in the request's log; never returns.  A fork
+    """Become ``python ARGV`` with its output in the request's log; never returns.  A fork
     (``ack``: the pipe its server waits on) also leads a new session, like
     ``start_new_session``, so that signals to its group reach it alone."""
     fork = ack is not None
@@ -112,13 +113,15 @@ def _become(req: dict, inherited: list[int], ack: int | None) -> None:
         os.close(null)
         if fork:
             os.environ[PARENT_ENV] = str(os.getppid())  # tied to the server, which is tied to the launcher
-        sys.argv = ["hanes", *req["argv"]]
-        _retitle([sys.executable, "-m", "hanes_agents.cli", *req["argv"]])
+        flag, module, *args = req["argv"]  # what `python -m MODULE ARGS` would have run
+        if flag != "-m":
+            raise ValueError(f"a request runs `-m MODULE ARGS`, not {req['argv'][:2]}")
+        _retitle([sys.executable, *req["argv"]])
         if ack is not None:
             os.close(ack)  # the launcher may signal our group and find us by command line now
-        from hanes_agents.cli import main
-
-        code = main(req["argv"])
+        sys.argv = [module, *args]  # runpy puts the module's path first, as `python -m` does
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+        code = 0
     except SystemExit as exc:
         if isinstance(exc.code, str):
             print(exc.code, file=sys.stderr)
@@ -263,8 +266,8 @@ class ForkServer:
             return -signal.SIGTERM  # its parent-death signal
 
     def spawn(self, argv: list[str], log: Path, timeout: float = 120.0) -> ForkedProcess | None:
-        """``hanes ARGV`` forked from the server, its output in ``log``; None if the server
-        does not fork (:attr:`refused` says why): start the process the usual way then."""
+        """``python ARGV`` (``-m MODULE ARGS``) forked from the server, its output in ``log``;
+        None if the server does not fork (:attr:`refused` says why): exec it then."""
         if self.refused is not None:
             return None
         assert self.proc.stdin is not None
@@ -312,8 +315,8 @@ class WarmProcess:
         )
 
     def become(self, argv: list[str], log: Path) -> subprocess.Popen[bytes] | None:
-        """The process, now ``hanes ARGV`` with its output in ``log``; None if it is used up
-        or gone (start one the usual way then)."""
+        """The process, now ``python ARGV`` (``-m MODULE ARGS``) with its output in ``log``;
+        None if it is used up or gone (exec it then)."""
         proc, self.proc = self.proc, None
         if proc is None or proc.poll() is not None:
             return None
