@@ -14,9 +14,11 @@ same graph, grouping and steps, run right after, and the ratio; and for N = 4, d
 (pip install '.[bench]').
 
 Steps per second = steps / loop time of the slowest agent (start-up, the distributed
-Nash phase and result collection excluded; they are printed separately).  The README's
-main command is also timed whole, beside its step loop, for the start-up and wrap-up
-around it.
+Nash phase and result collection excluded; they are printed separately, and the whole
+run's wall time beside the reference's).  The README's main command is also timed whole,
+beside its step loop, with and without the start-up helpers (HANES_PRESTART), and
+bench/simulate.py prints `hanes simulate` against a plain numpy loop.  ``--only PART``
+runs a part alone.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from reference_zmq import lockstep as zmq_lockstep  # noqa: E402
 
 from hanes_agents.scenario import random_graph_scenario  # noqa: E402
 
-PARTS = ("lockstep", "references", "main", "realtime")
+PARTS = ("lockstep", "references", "main", "simulate", "realtime")
 
 
 def run(scenario: Path, out: Path, *extra: str) -> dict:
@@ -59,10 +61,12 @@ def run(scenario: Path, out: Path, *extra: str) -> dict:
         "--no-record",
         *extra,
     ]
+    t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"run failed: {' '.join(cmd)}\n{p.stderr}")
-    return json.loads((out / "metrics.json").read_text())
+    return {**json.loads((out / "metrics.json").read_text()), "bench_wall_s": wall}
 
 
 def profile(m: dict) -> str:
@@ -83,7 +87,8 @@ def main() -> None:
         action="append",
         choices=PARTS,
         help="run only this part (repeatable): lockstep cases and their zenoh reference, the dora-rs and "
-        "pyzmq references, the README's main command, real time",
+        "pyzmq references, the README's main command, hanes simulate against a plain loop (bench/simulate.py), "
+        "real time",
     )
     args = ap.parse_args()
     parts = set(args.only or PARTS)
@@ -110,9 +115,10 @@ def main() -> None:
         print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
         print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
         print("ref: bench/reference_zenoh.py (the least a Python program on Zenoh does per step), run right after,")
-        print("same graph, grouping and steps; ratio = HANES / ref, the median of --repeat interleaved pairs")
+        print("same graph, grouping and steps; ratio = HANES / ref, the median of --repeat interleaved pairs;")
+        print("wall: the whole `hanes run` (start-up, Nash phase, results) / the reference's whole run")
         print(
-            f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'ref':>7s} {'ratio':>6s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s}"
+            f"{'case':30s} {'procs':>5s} {'steps':>6s} {'loop s':>7s} {'steps/s':>8s} {'ref':>7s} {'ratio':>6s} {'nash s':>7s} {'compute':>8s} {'publish':>8s} {'wait':>8s} {'cpu':>8s} {'wall s':>12s}"
         )
         for name, path, extra, per in cases:
             # HANES and the reference in interleaved pairs: this shared VM's speed drifts by 2x
@@ -120,12 +126,15 @@ def main() -> None:
             pairs = []
             for r in range(args.repeat if per is not None else 1):
                 m = run(path, tmp / f"{''.join(ch for ch in name if ch.isalnum())}{r}", *extra)
+                t0 = time.perf_counter()
                 ref = lockstep(path, m["steps"], per) if per is not None else None
-                pairs.append((m["steps_per_s"] / ref if ref else 0.0, m, ref))
-            _, m, ref = sorted(pairs, key=lambda p: p[0])[len(pairs) // 2]
+                ref_wall = time.perf_counter() - t0
+                pairs.append((m["steps_per_s"] / ref if ref else 0.0, m, ref, ref_wall))
+            _, m, ref, ref_wall = sorted(pairs, key=lambda p: p[0])[len(pairs) // 2]
             refs = f"{ref:7.0f} {m['steps_per_s'] / ref:6.2f}" if ref else f"{'-':>7s} {'-':>6s}"
+            walls = f"{m['bench_wall_s']:5.1f} / {ref_wall:4.1f}" if ref else f"{m['bench_wall_s']:5.1f} /    -"
             print(
-                f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {refs} {m['nash']['solve_s']:7.2f} {profile(m)}"
+                f"{name:30s} {m['processes']:5d} {m['steps']:6d} {m['loop_s']:7.2f} {m['steps_per_s']:8.0f} {refs} {m['nash']['solve_s']:7.2f} {profile(m)} {walls:>12s}"
             )
     if "references" in parts:
         if shutil.which("dora"):  # the bench-only extra: pip install '.[bench]'
@@ -185,6 +194,14 @@ def main() -> None:
                     f"written {up['written_s']:.2f}"
                 )
     print()
+    if "simulate" in parts:  # the issue's simulate row: bench/simulate.py, as it prints it
+        print()
+        sim = subprocess.run(
+            [sys.executable, str(ROOT / "bench/simulate.py"), "--repeat", str(args.repeat)], text=True, cwd=ROOT
+        )
+        if sim.returncode != 0:
+            raise SystemExit("bench/simulate.py failed")
+        print()
     if "realtime" in parts:
         # the CPU the agent processes need (cores, from each process's CPU time over its ticks) says
         # whether a configuration can keep its deadlines on this machine at all

@@ -47,6 +47,8 @@ NOT_IN_RECORDING = (
     "realtime",
     "reason",
     "missing_agents",
+    "forked",  # how the launcher started its processes, and when its start-up milestones came
+    "startup",
 )
 
 
