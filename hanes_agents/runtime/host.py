@@ -535,7 +535,7 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
                     # first agent (so it is subscribed) lacks some of them, as its first
                     # agent's hello says.  Sent every round to everyone, they cost every
                     # process a decode each, 3 x 256 every 50 ms at 4 x 256 agents, and a
-                    # process still starting fell so far behind that the router dropped it.
+                    # process fell so far behind that its session was dropped (its agents "disappeared").
                     leads = [q for q in {id(q): q for q in map(lead, self.peers.values())}.values() if first in q.heard]
                     for a in self.ids[1:]:
                         if any(a not in q.heard for q in leads):
