@@ -225,3 +225,14 @@ def test_held_values_are_what_each_agent_used_of_its_neighbours(run):
     assert of_leader[back - 2] > 400 and of_leader[back - 1] <= 2
     views = rec.blueprint_views()
     assert "Held values x_hat_ij (what i uses of j)" in views and "Age of held values (steps)" in views
+
+
+def test_a_recorded_run_says_how_its_processes_started_and_when(run):
+    """Forked from the fork server, and the start-up milestones in their order: the agents
+    take no step before the recorder's token is up (seen by the launcher's own session, so
+    within a few ms of the agents' sessions)."""
+    _sc, _rec, m = run
+    up = m["startup"]
+    assert m["forked"] is True
+    assert 0 < up["run_s"] <= up["spawned_s"] <= up["loop_start_s"] <= up["loop_end_s"] <= up["written_s"]
+    assert up["run_s"] <= up["recorder_up_s"] <= up["loop_start_s"] + 0.05

@@ -228,6 +228,8 @@ class Launcher(Children):
     def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if agent_id == RECORDER_ID:
             self.recorder_up = alive
+            if alive:  # when its token came, as the agents see it (the wait below polls)
+                self.marks.setdefault("recorder_up", time.time())
         elif agent_id == LAUNCHER_ID:
             pass
         elif not alive:
@@ -392,7 +394,6 @@ class Launcher(Children):
                 self.marks["spawned"] = time.time()
                 if self.opts.record:
                     await self._await_recorder()
-                    self.marks["recorder_up"] = time.time()
                 await self._collect(bar)
                 if self.losses:
                     reason = "; ".join(self.losses) + "; the others continued"
