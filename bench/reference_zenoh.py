@@ -37,29 +37,39 @@ def linear_step(plant, K, x, mine: list[int]) -> None:
     x[mine] = np.einsum("inj,ij->in", plant.Phi[mine], x[mine]) + np.einsum("inm,im->in", plant.Gam[mine], u)
 
 
+def setup(scenario: Path, per: int, child: int) -> tuple:
+    """A reference process's view of the run: the scenario and plant, the groups of ``per``
+    agents, its own (``mine``), the processes it hears (``senders``), every agent's state as
+    it knows it (``x``, from x0) and the fixed feedback ``K``.  Shared by the references."""
+    import numpy as np
+
+    from hanes_agents.agent import build_plant
+    from hanes_agents.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    plant = build_plant(sc)
+    groups = [list(range(g, min(sc.N, g + per))) for g in range(0, sc.N, per)]
+    mine = groups[child]
+    where = {i: g for g, grp in enumerate(groups) for i in grp}
+    senders = sorted({where[int(j)] for i in mine for j in plant.in_links(i)} - {child})
+    x = np.array([a.x0 for a in sc.agents], dtype=float)
+    K = np.array([0.5 * np.ones((sc.m, sc.n)) for _ in range(sc.N)])  # a fixed feedback: the work, not its value
+    return sc, plant, groups, mine, senders, x, K
+
+
 def child(args: argparse.Namespace) -> None:
     import numpy as np
     import zenoh
 
-    from hanes_agents.agent import build_plant
-    from hanes_agents.scenario import load_scenario
     from hanes_bus.session import client_config, open_session
 
-    sc = load_scenario(args.scenario)
-    plant = build_plant(sc)
-    N, n = sc.N, sc.n
-    per = args.agents_per_process
-    groups = [list(range(g, min(N, g + per))) for g in range(0, N, per)]
-    mine = groups[args.child]
-    where = {i: g for g, grp in enumerate(groups) for i in grp}
-    senders = sorted({where[int(j)] for i in mine for j in plant.in_links(i)} - {args.child})
+    sc, plant, groups, mine, senders, x, K = setup(args.scenario, args.agents_per_process, args.child)
+    n = sc.n
     s = open_session(client_config([args.connect]))
     pub = s.declare_publisher(f"ref/{args.run}/{args.child}", congestion_control=zenoh.CongestionControl.BLOCK)
     subs = [s.declare_subscriber(f"ref/{args.run}/{g}", zenoh.handlers.FifoChannel(args.steps + 16)) for g in senders]
     ready = s.declare_publisher(f"ref/{args.run}/ready/{args.child}")
     go = s.declare_subscriber(f"ref/{args.run}/go", zenoh.handlers.FifoChannel(4))
-    x = np.array([a.x0 for a in sc.agents], dtype=float)  # what this process knows of every agent
-    K = np.array([0.5 * np.ones((sc.m, n)) for _ in range(N)])  # a fixed feedback: the work, not its value
     while True:  # the start: every process subscribed
         ready.put(b"r")
         if go.try_recv() is not None:

@@ -33,19 +33,10 @@ HEADER = struct.Struct("<qi")  # step (-1: a probe before the start), sender pro
 def child(args: argparse.Namespace) -> None:
     import numpy as np
     import zmq
-    from reference_zenoh import linear_step
+    from reference_zenoh import linear_step, setup
 
-    from hanes_agents.agent import build_plant
-    from hanes_agents.scenario import load_scenario
-
-    sc = load_scenario(args.scenario)
-    plant = build_plant(sc)
-    N, n = sc.N, sc.n
-    per = args.agents_per_process
-    groups = [list(range(g, min(N, g + per))) for g in range(0, N, per)]
-    mine = groups[args.child]
-    where = {i: g for g, grp in enumerate(groups) for i in grp}
-    senders = sorted({where[int(j)] for i in mine for j in plant.in_links(i)} - {args.child})
+    sc, plant, groups, mine, senders, x, K = setup(args.scenario, args.agents_per_process, args.child)
+    n = sc.n
     ctx = zmq.Context()
     pub = ctx.socket(zmq.PUB)
     pub.setsockopt(zmq.SNDHWM, 0)  # lockstep bounds what is in flight; never drop
@@ -81,8 +72,6 @@ def child(args: argparse.Namespace) -> None:
             said_ready = True
         if events.get(ctl) and ctl.recv_json().get("go"):
             break
-    x = np.array([a.x0 for a in sc.agents], dtype=float)
-    K = np.array([0.5 * np.ones((sc.m, n)) for _ in range(N)])  # a fixed feedback: the work, not its value
     t0 = time.perf_counter()
     for k in range(args.steps):
         pub.send(HEADER.pack(k, args.child) + x[mine].tobytes())
