@@ -63,24 +63,25 @@ class DistributedNash(HostState):
                 lambda: all(r in self.peers[a].nash for a in others), f"nash round {r}", self.opts.startup_timeout
             )
 
-        for r in range(1, cfg.max_iter + 1):
-            P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
-            P_ric[rows] = P_ric_rows
-            body = {"round": r, "ids": self.ids, "P": P_new, "delta": float(delta.max(initial=0.0))}
-            nash_pub.put(codec.encode("nash", self.host_id, r, 0, 0.0, body))
-            await await_round(r)
-            P[rows] = P_new
-            for j in needed:
-                P[j] = self.peers[sc.agents[j].id].nash[r][0]
-            worst = max([float(delta.max(initial=0.0))] + [self.peers[a].nash[r][1] for a in others])
-            for a in others:  # keep memory flat over hundreds of rounds
-                self.peers[a].nash.pop(r - 1, None)
-            if monitor.record(r, worst):
-                break
-        else:
+        try:
+            for r in range(1, cfg.max_iter + 1):
+                P_new, P_ric_rows, delta, _ = coupled_sweep(game, coupling, P, P_ric, rows, cfg.relaxation)
+                P_ric[rows] = P_ric_rows
+                body = {"round": r, "ids": self.ids, "P": P_new, "delta": float(delta.max(initial=0.0))}
+                nash_pub.put(codec.encode("nash", self.host_id, r, 0, 0.0, body))
+                await await_round(r)
+                P[rows] = P_new
+                for j in needed:
+                    P[j] = self.peers[sc.agents[j].id].nash[r][0]
+                worst = max([float(delta.max(initial=0.0))] + [self.peers[a].nash[r][1] for a in others])
+                for a in others:  # keep memory flat over hundreds of rounds
+                    self.peers[a].nash.pop(r - 1, None)
+                if monitor.record(r, worst):
+                    break
+            else:
+                raise monitor.not_converged(cfg.max_iter)
+        finally:
             nash_pub.undeclare()
-            raise monitor.not_converged(cfg.max_iter)
-        nash_pub.undeclare()
         K = local_gains(game, P)
         res = coupled_residuals(game, P)[rows]
         return Strategy(

@@ -367,9 +367,8 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         """A process's round of the distributed coupled iteration, for each of its agents: it
         may speak for the agents its hellos named (``owner_of``), and no others."""
         ids = list(msg.body["ids"])
-        stray = [a for a in ids if self.owner_of.get(a) != host]
-        if stray:
-            self.decoder.refuse(msg, f"identity: host {host} sends nash for {', '.join(stray[:5])}, not of its process")
+        if (why := RunSchema.owns(ids, host, self.owner_of)) is not None:
+            self.decoder.refuse(msg, why)
             return
         r, delta = int(msg.body["round"]), float(msg.body["delta"])
         for q, a in enumerate(ids):
@@ -512,16 +511,13 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
         def lead(p: _Peer) -> _Peer:  # the agent that speaks for p's process: its first
             return self.peers.get(p.host, p) if p.host is not None else p
 
+        def leads() -> list[_Peer]:  # one per process heard from (and the agents not heard yet)
+            return list({id(q): q for q in map(lead, self.peers.values())}.values())
+
         def ready() -> bool:  # every other agent hears all of ours (so it has subscribed)
             # checked after every hello that arrives: one subset test per process, not per
             # agent (at 4 x 256 agents, per agent was seconds a round)
-            leads: dict[int, _Peer] = {}
-            for p in self.peers.values():
-                if not p.hello:
-                    return False
-                q = lead(p)
-                leads[id(q)] = q
-            return all(mine <= q.heard for q in leads.values())
+            return all(p.hello for p in self.peers.values()) and all(mine <= q.heard for q in leads())
 
         async def announce() -> None:
             # Until every agent, us included, has finished its handshake: then nobody
@@ -529,16 +525,16 @@ class Host(NetworkLayer, StepLoops, Rejoin, DistributedNash):
             for rounds in itertools.count():
                 heard = [a for a, p in self.peers.items() if p.hello]
                 me_ready = ready()
-                self._send(self.ids[0], "hello", "hello", 0, {"heard": heard, "ready": me_ready, "host": self.host_id})
+                self._send(first, "hello", "hello", 0, {"heard": heard, "ready": me_ready, "host": self.host_id})
                 if rounds % HELLO_FULL_EVERY == 0:
                     # Our other agents' hellos, on demand: while a process that hears our
                     # first agent (so it is subscribed) lacks some of them, as its first
                     # agent's hello says.  Sent every round to everyone, they cost every
                     # process a decode each, 3 x 256 every 50 ms at 4 x 256 agents, and a
                     # process fell so far behind that its session was dropped (its agents "disappeared").
-                    leads = [q for q in {id(q): q for q in map(lead, self.peers.values())}.values() if first in q.heard]
+                    hearing = [q for q in leads() if first in q.heard]
                     for a in self.ids[1:]:
-                        if any(a not in q.heard for q in leads):
+                        if any(a not in q.heard for q in hearing):
                             self._send(a, "hello", "hello", 0, {"ready": me_ready, "host": self.host_id})
                 if me_ready and all(lead(p).ready for p in self.peers.values()):
                     return

@@ -185,6 +185,18 @@ def wait_and_become() -> None:
 # -- the launcher's side --------------------------------------------------------------------
 
 
+def _end_input(proc: subprocess.Popen[bytes], timeout: float) -> None:
+    """Close a helper's input, at whose end it leaves; killed if it has not after ``timeout``."""
+    with contextlib.suppress(BrokenPipeError, OSError):
+        assert proc.stdin is not None
+        proc.stdin.close()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 class ForkedProcess:
     """A forked ``hanes`` process, with what the launcher uses of :class:`subprocess.Popen`."""
 
@@ -284,14 +296,7 @@ class ForkServer:
 
     def close(self, timeout: float = 10.0) -> None:
         """End the server: it leaves once its children have; killed after ``timeout``."""
-        with contextlib.suppress(BrokenPipeError, OSError):
-            assert self.proc.stdin is not None
-            self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        _end_input(self.proc, timeout)
 
 
 if __name__ == "__main__":
@@ -334,14 +339,7 @@ class WarmProcess:
         """Not needed after all: it leaves at end of input."""
         proc, self.proc = self.proc, None
         if proc is not None:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                assert proc.stdin is not None
-                proc.stdin.close()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _end_input(proc, 10.0)
 
 
 class Prestarted:
