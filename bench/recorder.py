@@ -41,7 +41,7 @@ from hanes_bus.keys import RECORDER_ID, RunKeys
 from hanes_bus.liveliness import alive_now
 from hanes_bus.session import client_config, open_session
 from hanes_agents.runtime.telemetry import RecordLayout
-from hanes_agents.scenario.loader import load_scenario
+from hanes_agents.scenario import load_scenario
 ep, run, steps, rate, scen, batch = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), sys.argv[5], int(sys.argv[6])
 keys = RunKeys(run)
 layout = RecordLayout.of(load_scenario(scen))
@@ -56,9 +56,11 @@ for k0 in range(0, steps, batch):
     S = min(batch, steps - k0)
     out = []
     for ids in hosts:
-        rows = np.stack([layout.pack(rng.normal(size=(16, 2)), rng.normal(size=(16, 1)), rng.normal(size=(16, 2)),
-                                     rng.random(16), np.zeros(16), rng.random(16) < 0.2, np.full(16, 1.7e9 + k * 1e-3),
-                                     rng.normal(size=(16, D, 2)), np.full((16, D), k - 1)) for k in range(k0, k0 + S)])
+        rows = np.stack([layout.pack({"x": rng.normal(size=(16, 2)), "u": rng.normal(size=(16, 1)),
+                                      "e": rng.normal(size=(16, 2)), "V": rng.random(16), "mode": np.zeros(16),
+                                      "broadcast": rng.random(16) < 0.2, "wall": np.full(16, 1.7e9 + k * 1e-3),
+                                      "held": rng.normal(size=(16, D, 2)), "held_step": np.full((16, D), k - 1)})
+                         for k in range(k0, k0 + S)])
         body = {"ids": ids, "first": k0, "rows": rows, "drops": [], "delays": []}
         out.append(codec.encode("record", ids[0], k0 + 1, k0 + S - 1, (k0 + S - 1) * 0.01, body))
     records.append((k0 + S - 1, out))
@@ -91,8 +93,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="recorder and raw runs, interleaved (default 3)")
     args = ap.parse_args()
     from hanes_agents.recording import layout as L
-    from hanes_agents.scenario import random_graph_scenario
-    from hanes_agents.scenario.loader import load_scenario
+    from hanes_agents.scenario import load_scenario, random_graph_scenario
 
     steps = int(args.seconds * 1000)
     tmp = Path(tempfile.mkdtemp(prefix="hanes-bench-rec-"))

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import Group, Plant, build_plant, nonfinite_reason, reference, true_errors
+from hanes_agents.agent import Group, Plant, StepRecord, build_plant, nonfinite_reason, reference, true_errors
 from hanes_agents.nash import Strategy
 from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, lockstep_steps
@@ -22,22 +22,17 @@ from hanes_bus.link import BLOCK
 
 
 @dataclass
-class SimResult:
-    """Arrays over K samples plus the run's discrete records."""
+class SimResult(StepRecord):
+    """The record of every agent over K samples (:class:`~hanes_agents.agent.StepRecord`: x, u,
+    e, V, mode, broadcast, P_hat, each (K, N, ...)), the signals derived from it, and the
+    run's discrete records."""
 
     t: np.ndarray  # (K,)
-    x: np.ndarray  # (K, N, n) state after the step's jumps
-    u: np.ndarray  # (K, N, m)
-    e: np.ndarray  # (K, N, n) local errors as each agent computed them (held neighbour values)
     e_true: np.ndarray  # (K, N, n) local errors from the true states
     j: np.ndarray  # (K,) hybrid jump counter after step k
-    V: np.ndarray  # (K, N) each agent's value V_i at its error
     ref: np.ndarray  # (K, n) reference x_0(t)
-    broadcast: np.ndarray  # (K, N) bool
-    P_hat: np.ndarray | None  # (K, N, n, n) critic estimate, when the critic runs
     jumps: list[dict[str, Any]] = field(default_factory=list)
     mode_switches: list[dict[str, Any]] = field(default_factory=list)
-    mode: np.ndarray | None = None  # (K, N) 0 normal, 1 emergency
     events: list[dict[str, Any]] = field(default_factory=list)
     messages: dict[str, Any] = field(default_factory=dict)
     declined: np.ndarray | None = None  # (N,) jump decisions that chose to flow
@@ -47,14 +42,13 @@ class SimResult:
     last_step: int | None = None  # the last step every agent completed (None: all of them)
 
     def keep_to(self, last: int) -> None:
-        """Rows after ``last`` hold no data (the run ended early): NaN, not broadcast, normal mode."""
+        """Rows after ``last`` hold no data (the run ended early): each record field's fill (NaN,
+        not broadcast, normal mode), and NaN in the derived ones."""
         k = last + 1
-        for a in (self.x, self.u, self.e, self.e_true, self.V, self.P_hat, self.lateness):
+        self.blank_from(k)
+        for a in (self.e_true, self.lateness):
             if a is not None:
                 a[k:] = np.nan
-        self.broadcast[k:] = False
-        if self.mode is not None:
-            self.mode[k:] = 0
         self.last_step = last
 
 
@@ -181,19 +175,13 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
     jumps, switches = number_jumps(grp.jumps, grp.mode_switches, {a.id: i for i, a in enumerate(sc.agents)})
     res = SimResult(
+        **grp.rec.arrays(),
         t=t,
-        x=grp.rec_x,
-        u=grp.rec_u,
-        e=grp.rec_e,
-        e_true=true_errors(sc, plant, grp.rec_x, ref),
+        e_true=true_errors(sc, plant, grp.rec.x, ref),
         j=jump_counter(jumps, K),
-        V=grp.rec_V,
         ref=ref,
-        broadcast=grp.rec_bc,
-        P_hat=grp.rec_P_hat,
         jumps=jumps,
         mode_switches=switches,
-        mode=grp.rec_mode,
         events=grp.events,
         messages={
             "sent": grp.links_sent,

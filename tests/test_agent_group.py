@@ -54,7 +54,7 @@ def partitioned(sc, parts):
     x = np.zeros((sc.steps, sc.N, sc.n))
     u = np.zeros((sc.steps, sc.N, sc.m))
     for g in groups:
-        x[:, g.idx], u[:, g.idx] = g.rec_x, g.rec_u
+        x[:, g.idx], u[:, g.idx] = g.rec.x, g.rec.u
     return x, u
 
 
@@ -120,10 +120,10 @@ def test_a_coasted_step_still_takes_its_scheduled_disturbance():
     x_before = g.x.copy()
     g.coast(k)
     assert [(e["step"], e["agent"], e["kind"]) for e in g.events] == [(k, "3", "disturbance")]
-    assert g.rec_x[k][2] == pytest.approx(x_before[2] + 0.25, abs=1e-15)  # recorded after the kick
-    u = g.rec_u[k][2]
+    assert g.rec.x[k][2] == pytest.approx(x_before[2] + 0.25, abs=1e-15)  # recorded after the kick
+    u = g.rec.u[k][2]
     assert g.x[2] == pytest.approx(plant.Phi[2] @ (x_before[2] + 0.25) + plant.Gam[2] @ u, abs=1e-15)
-    assert g.x[0] == pytest.approx(plant.Phi[0] @ x_before[0] + plant.Gam[0] @ g.rec_u[k][0], abs=1e-15)
+    assert g.x[0] == pytest.approx(plant.Phi[0] @ x_before[0] + plant.Gam[0] @ g.rec.u[k][0], abs=1e-15)
     for s in range(k + 1, 251):  # the scenario's scheduled jump of the leader at 2.5 s happens too
         g.coast(s)
     assert [(j["agent"], j["step"], j["reason"]) for j in g.jumps] == [("2", 250, "scheduled")]

@@ -26,15 +26,17 @@ def _rows(layout: RecordLayout, first: int, S: int, q: int = 1) -> np.ndarray:
     for k in range(first, first + S):
         out.append(
             layout.pack(
-                np.full((q, layout.n), float(k)),
-                rng.normal(size=(q, layout.m)),
-                rng.normal(size=(q, layout.n)),
-                rng.random(q),
-                np.zeros(q),
-                np.ones(q),
-                np.full(q, 1.7e9 + k),
-                rng.normal(size=(q, layout.slots, layout.n)),
-                np.full((q, layout.slots), k - 1),
+                {
+                    "x": np.full((q, layout.n), float(k)),
+                    "u": rng.normal(size=(q, layout.m)),
+                    "e": rng.normal(size=(q, layout.n)),
+                    "V": rng.random(q),
+                    "mode": np.zeros(q),
+                    "broadcast": np.ones(q),
+                    "wall": np.full(q, 1.7e9 + k),
+                    "held": rng.normal(size=(q, layout.slots, layout.n)),
+                    "held_step": np.full((q, layout.slots), k - 1),
+                }
             )
         )
     return np.stack(out)
@@ -52,12 +54,12 @@ def test_layout_round_trips_and_its_slots_are_the_message_links():
         "e": rng.normal(size=(q, sc.n)),
         "V": rng.random(q),
         "mode": np.array([0, 1, 0]),
-        "bc": np.array([True, False, True]),
+        "broadcast": np.array([True, False, True]),
         "wall": np.full(q, 1.7e9 + 0.25),
         "held": rng.normal(size=(q, lay.slots, sc.n)),
         "held_step": np.array([[3, -1], [0, 7], [5, 5]])[:, : lay.slots],
     }
-    block = lay.pack(*parts.values())
+    block = lay.pack(parts)
     assert block.shape == (q, lay.width)
     back = lay.unpack(np.stack([block, block]))  # leading axes are kept
     for name, v in parts.items():

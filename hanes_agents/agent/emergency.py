@@ -43,3 +43,23 @@ def extrapolate(k: int, last_step: int, last: np.ndarray, prev_step: int, prev: 
     if policy == "hold" or prev_step < 0 or last_step <= prev_step:
         return last.copy()
     return last + (last - prev) * ((k - last_step) / (last_step - prev_step))
+
+
+def reconfigured(
+    base_w: np.ndarray, base_s: float, g: float, lost: np.ndarray, leader: np.ndarray, leader_policy: str
+) -> tuple[np.ndarray, float, str]:
+    """Agent i's in-neighbour weights and s_i' when the slots ``lost`` are lost (``leader``: the
+    slots that hold a leader; ``base_w``, ``base_s``, ``g``: its weights, s_i and pinning with
+    nobody lost), and the policy's name: lost followers dropped, a lost leader held or
+    extrapolated (``leader_policy``), every lost neighbour held when nothing would be left."""
+    follower = lost & ~leader
+    w = np.where(follower, 0.0, base_w)
+    s_new = float(w.sum() + g)
+    parts = []
+    if follower.any():
+        parts.append("drop")
+    if s_new <= 1e-12:  # nothing would be left: hold every lost neighbour instead
+        w, s_new, parts = base_w.copy(), float(base_s), ["hold"]
+    if (lost & leader).any():
+        parts.append(f"{leader_policy} leader")
+    return w, s_new, "+".join(parts) or "normal"

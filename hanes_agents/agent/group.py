@@ -13,17 +13,18 @@ Step k (t_k = k dt), for every agent i of the group:
                      arrived for ``emergency.silence``) are lost; a change is a mode
                      switch (normal <-> emergency, a jump of the hybrid automaton) that
                      drops lost followers and recomputes the local gain
-                     (:mod:`hanes_agents.agent.emergency`);
+                     (:mod:`.network_phase`, :mod:`.emergency`);
 1. ``jump(k)``       scheduled disturbances are added to x_i; then, with its own x_i and
                      the neighbour values held at the end of step k-1, the agent checks
                      C_i / D_i and the jump decision (or a scheduled jump); a jump resets
-                     x_i[c] to a seeded draw in [sigma, sigma_bar];
+                     x_i[c] to a seeded draw in [sigma, sigma_bar] (:mod:`.jump_phase`);
 2. ``broadcast(k)``  the trigger rule (or a jump) decides whether x_i is published;
 3. ``deliver(...)``  the caller hands over the states that arrive at step k (each
                      message's fate from :mod:`hanes_bus.faults`); newest by send step
                      wins; ``hear(...)`` notes every arrival, heartbeats included;
 4. ``control(k)``    e_i from x_i and the held values, u_i = -K_i e_i (+ leader
-                     feed-forward), the critic's update, the record, and the flow
+                     feed-forward), the critic's update, the record (``rec``, a
+                     :class:`~hanes_agents.agent.record.StepRecord`), and the flow
                      x_i <- Phi_i x_i + Gamma_i u_i (exact zero-order hold).
 
 Before step 0 every agent holds its neighbours' initial states (read from the scenario,
@@ -33,16 +34,18 @@ which every agent process has).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from hanes_agents.agent import critic as critic_mod
 from hanes_agents.agent import emergency as em_mod
+from hanes_agents.agent.jump_phase import JumpPhase
+from hanes_agents.agent.network_phase import NetworkPhase
 from hanes_agents.agent.plant import Plant, build_plant, reference
-from hanes_agents.hybrid import advance_eta, crossing_time, fires, flow_and_jump_sets, flow_for
-from hanes_agents.hybrid import jump as jump_mod
+from hanes_agents.agent.record import StepRecord
+from hanes_agents.hybrid import advance_eta, fires
 from hanes_agents.nash import Strategy
 from hanes_agents.scenario import Scenario
 
@@ -54,7 +57,7 @@ class Group:
         self.sc, self.strategy = sc, strategy
         self.plant = plant = build_plant(sc) if plant is None else plant
         self.idx = hosted = np.asarray(sorted(idx), dtype=np.int64)
-        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+        N, n, K = sc.N, sc.n, sc.steps
         G = len(hosted)
         self.G, self.N, self.n = G, N, n
         self.rows = np.arange(G)
@@ -67,10 +70,6 @@ class Group:
             )
         self.zero_sum = sc.game.type == "zero_sum"
         agents = [sc.agents[i] for i in hosted]
-        self.roles_all = [a.role for a in sc.agents]
-        self.roles = [a.role for a in agents]
-        self.sign = np.array([a.sign for a in agents])
-        self.w_jump = np.array([a.jump_weight for a in agents])
         self.Q = np.array([a.Q for a in agents])
         self.R = np.array([a.R for a in agents])
         self.A = np.array([a.A for a in agents])
@@ -107,9 +106,7 @@ class Group:
         self.x = x0_all[hosted].copy()
         self.held = np.tile(x0_all[None], (G, 1, 1))  # held[r, j]: what hosted agent r holds of agent j
         self.held_step = np.full((G, N), -1, dtype=np.int64)
-        # jump counts: each hosted agent's own, and the sender's count with each value held
-        self.jump_count = np.zeros(G, dtype=np.int64)
-        self.held_jc = np.zeros((G, N), dtype=np.int64)
+        self.held_jc = np.zeros((G, N), dtype=np.int64)  # the sender's jump count with each value held
         self._nbr_jumped = np.zeros(G, dtype=bool)  # a value delivered this step is from after a jump
         self.x_hat = self.x.copy()
         self.last_bc = np.full(G, np.iinfo(np.int64).min // 2, dtype=np.int64)  # step of the last broadcast
@@ -117,60 +114,32 @@ class Group:
         self.predict = sc.trigger.predict == "model"
         self._Phi_all = plant.Phi  # (N, n, n): every agent's one-step drift, for the model prediction
         self.eta = np.full(G, sc.trigger.eta0)
-        self.last_jump = np.full(G, -np.inf)
-        self.declined = np.zeros(G, dtype=np.int64)
-        self.declines: list[dict[str, Any]] = []  # each declined decision, for the recording (taken by the host)
         self.broadcasts = np.zeros(G, dtype=np.int64)
         self.links_sent = 0
         self.stale = 0  # states that arrived older than the value held (late copies, duplicates)
-        self.jumps: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
-        self._sched: dict[int, list] = {}
+        self._disturbances: dict[int, list] = {}  # step: (hosted row, event) of its scheduled disturbances
         where = {int(i): r for r, i in enumerate(hosted)}
         for ev in sc.events:
-            if ev.agent in where:
-                self._sched.setdefault(round(ev.t / sc.dt), []).append((where[ev.agent], ev))
+            if ev.agent in where and ev.kind == "disturbance":
+                self._disturbances.setdefault(round(ev.t / sc.dt), []).append((where[ev.agent], ev))
+        self.rec = StepRecord.allocate(sc, K, G, blank=False)  # every step it computes is written
+        self.jumper = JumpPhase(sc, hosted, self.uses)
 
-        self.rec_x = np.zeros((K, G, n))
-        self.rec_u = np.zeros((K, G, m))
-        self.rec_e = np.zeros((K, G, n))
-        self.rec_V = np.zeros((K, G))
-        self.rec_bc = np.zeros((K, G), dtype=bool)
-        self.rec_P_hat = np.zeros((K, G, n, n)) if self.use_critic else None
-
-        # network layer (emergency mode)
-        self.em = sc.emergency
-        self.silence_steps = round(self.em.silence / sc.dt)
-        self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
-        self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone
-        self.lost = np.zeros((G, N), dtype=bool)
-        self._links = np.nonzero(self.uses)  # (rows, sources) of the links in use
         self._nbr_flat = self.rows[:, None] * N + self.nbr  # held.reshape(-1, n)[...]: each row's neighbour slots
-        self.mode = np.zeros(G, dtype=np.int8)
-        self.mode_switches: list[dict[str, Any]] = []
-        self.is_leader = np.array([r == "leader" for r in self.roles_all])
+        # the network layer (emergency mode), and what a mode switch returns to
+        self.net = NetworkPhase(sc, hosted, self.uses)
         self._base = (self.nbr_w.copy(), self.s.copy(), self.K.copy(), self.P.copy())
         self._gain_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
-        self.prev_held = self.held.copy()
+        self.prev_held = self.held.copy()  # the held values before the latest (a lost leader's line)
         self.prev_step = np.full((G, N), -1, dtype=np.int64)
-        self._leader_snap: dict[tuple[int, int], tuple[int, np.ndarray, int, np.ndarray]] = {}
-        self.rec_mode = np.zeros((K, G), dtype=np.int8)
 
-        self._no_jumps = np.zeros(G, dtype=bool)  # never written: who jumped, on most steps
+        self._no_jumps = self.jumper.no_jumps  # who jumped, on most steps (never written)
         self._jumping = self._no_jumps
         self._e_hat: np.ndarray | None = None
         self._ref_k = -1
         self._ref: tuple[np.ndarray, np.ndarray] = (np.zeros(n), np.zeros(n))
         self._e_now = False  # _e_trig is the error of the current x and held values (nothing moved since)
-        self._sets_need_values = any(c.kind == "value_budget" for c in sc.hybrid.constraints)
-        # timing "crossing": the threshold jump sets act inside the flow (_cross), the rest per sample
-        crossing = sc.hybrid.timing == "crossing"
-        cross = [c for c in sc.hybrid.constraints if crossing and c.kind == "threshold" and c.set == "jump"]
-        self._cross_sets = [(c, np.array([r in c.roles for r in self.roles])) for c in cross]
-        self._sampled_sets = tuple(c for c in sc.hybrid.constraints if all(c is not x for x in cross))
-        self._flow_jumps: list[dict[str, Any]] = []  # jumped inside the last flow: reported at the next step
-        self._flow_jumped = np.zeros(G, dtype=bool)
-        self._no_values = np.zeros(G)
         self._disturbed = np.zeros(G, dtype=bool)
         self._e_trig = np.zeros((G, n))
         self._e_prev = np.zeros((G, n))
@@ -239,77 +208,34 @@ class Group:
 
     def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
         """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
-        self.heard_at[rows, src] = k
+        self.net.hear(rows, src, k)
 
     def network(self, k: int) -> list[dict[str, Any]]:
-        """Phase 0: lost in-neighbours and mode switches; returns this step's switches."""
-        if not self.em.enabled:
-            return []
-        out: list[dict[str, Any]] = []
-        # on the links in use first (only they can be lost): most steps nobody is lost or back,
-        # and the (G, N) matrices below cost milliseconds at N = 1024
-        on_r, on_j = self._links
-        if (((k - self.heard_at[on_r, on_j] > self.silence_steps) | self.gone[on_j]) != self.lost[on_r, on_j]).any():
-            lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
-            diff = lost != self.lost
-            changed = np.flatnonzero(diff.any(axis=1))
-            for r in map(int, changed):
-                newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
-                for j in map(int, np.flatnonzero(newly & self.is_leader)):
-                    self._leader_snap[(r, j)] = (
-                        int(self.held_step[r, j]),
-                        self.held[r, j].copy(),
-                        int(self.prev_step[r, j]),
-                        self.prev_held[r, j].copy(),
-                    )
-                for j in map(int, np.flatnonzero(back)):
-                    self._leader_snap.pop((r, j), None)
-                self.lost[r] = lost[r]
-                policy = self._reconfigure(r)
-                before, after = int(self.mode[r]), int(lost[r].any())
-                self.mode[r] = after
-                ids = [a.id for a in self.sc.agents]
-                why = "gone" if (self.gone & newly).any() else "silent"
-                out.append(
-                    {
-                        "agent": ids[self.idx[r]],
-                        "t": k * self.sc.dt,
-                        "step": k,
-                        "kind": "mode",
-                        "mode_before": em_mod.MODE_NAMES[before],
-                        "mode_after": em_mod.MODE_NAMES[after],
-                        "lost": [ids[j] for j in np.flatnonzero(newly)],
-                        "rejoined": [ids[j] for j in np.flatnonzero(back)],
-                        "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])],
-                        "s": float(self.s[r]),
-                        "policy": policy,
-                        "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
-                        "x": self.x[r].tolist(),
-                    }
-                )
-        for (r, j), (ls, lv, ps, pv) in self._leader_snap.items():
-            self.held[r, j] = em_mod.extrapolate(k, ls, lv, ps, pv, self.em.leader)
-        self.mode_switches.extend(out)
-        return out
+        """Phase 0: lost in-neighbours and mode switches
+        (:class:`~hanes_agents.agent.network_phase.NetworkPhase`); returns this step's switches."""
+        held = (self.held, self.held_step, self.prev_held, self.prev_step)
+        return self.net.step(k, self.x, self.s, *held, self._reconfigure)
 
-    def _reconfigure(self, r: int) -> str:
-        """Weights and gain of hosted row r for its current lost set; returns the policy used."""
+    @property
+    def mode(self) -> np.ndarray:
+        """(G,) each hosted agent's mode: 0 normal, 1 emergency."""
+        return self.net.mode
+
+    @property
+    def mode_switches(self) -> list[dict[str, Any]]:
+        return self.net.mode_switches
+
+    def _reconfigure(self, r: int, lost: np.ndarray) -> str:
+        """Weights and gain of hosted row r for its lost set ``lost`` (N,); returns the policy used."""
         base_w, base_s, base_K, base_P = self._base
         if self.zero_sum or not self.local:
             return "hold"  # global strategies act on held values; nothing to drop
-        lost_slot = self.lost[r, self.nbr[r]] & (base_w[r] > 0)
-        leader_slot = self.is_leader[self.nbr[r]]
-        w = np.where(lost_slot & ~leader_slot, 0.0, base_w[r])
-        s_new = float(w.sum() + self.g[r])
-        parts = []
-        if (lost_slot & ~leader_slot).any():
-            parts.append("drop")
-        if s_new <= 1e-12:  # nothing would be left: hold every lost neighbour instead
-            w, s_new, parts = base_w[r].copy(), float(base_s[r]), ["hold"]
-        if (lost_slot & leader_slot).any():
-            parts.append(f"{self.em.leader} leader")
+        lost_slot = lost[self.nbr[r]] & (base_w[r] > 0)
+        leader_slot = self.net.is_leader[self.nbr[r]]
+        w, s_new, policy = em_mod.reconfigured(
+            base_w[r], base_s[r], self.g[r], lost_slot, leader_slot, self.sc.emergency.leader
+        )
         self.nbr_w[r] = w
-        policy = "+".join(parts) or "normal"
         if abs(s_new - base_s[r]) <= 1e-12 * max(1.0, base_s[r]):
             self.s[r], self.K[r], self.P[r] = base_s[r], base_K[r], base_P[r]
         else:
@@ -331,127 +257,42 @@ class Group:
         exact over dt).  A neighbour handled by emergency mode (lost) keeps its own extrapolation."""
         if not self.predict or k == 0:
             return
-        live = self.uses & ~self.lost
+        live = self.uses & ~self.net.lost
         r, j = np.nonzero(live)
         self.held[r, j] = np.einsum("qab,qb->qa", self._Phi_all[j], self.held[r, j])
         self.x_hat = np.einsum("iab,ib->ia", self.Phi, self.x_hat)
 
     def jump(self, k: int) -> list[dict[str, Any]]:
-        """Phase 1: scheduled events and jumps; returns this step's jump records."""
+        """Phase 1: scheduled events and jumps (:class:`~hanes_agents.agent.jump_phase.JumpPhase`);
+        returns this step's jump records."""
         self._predict(k)
-        hy = self.sc.hybrid
         x_ref, _ = self._reference(k)
         self._disturb(k)
-        forced = wants = must = None  # (G,) booleans, built only when they can be true
-        landing = None  # decision "choose": the chosen post-jump values
-        for r, ev in self._sched.get(k, ()):
-            if ev.kind != "disturbance":
-                forced = np.zeros(self.G, dtype=bool) if forced is None else forced
-                forced[r] = True
-        not_forced = True if forced is None else ~forced
-        self._e_hat = None
-        if hy.enabled:
-            comp = hy.component
-            e_hat = self._e_hat = self.local_errors(self.x, x_ref)
-            values = None
-            if self._sets_need_values:
-                values = self._value_terms(e_hat, self._views(self.x, e_hat))
-            in_C, in_D = flow_and_jump_sets(
-                self._sampled_sets,
-                self.roles,
-                self.x,
-                self.held,
-                self.uses,
-                values[0] if values else self._no_values,
-                comp,
-            )
-            optional = in_C & in_D & (hy.priority == "jump") & not_forced
-            if optional.any():  # the decision costs more than the sets; most steps need none
-                V_now, vPv, vPe = values or self._value_terms(e_hat, self._views(self.x, e_hat))
-                pays, land = self._decision(slice(None), e_hat, V_now, vPv, vPe, self.x[:, comp])
-                wants = optional & pays
-                landing = np.where(wants, land, np.nan)
-                self.declined += optional & ~wants
-                for r in map(int, np.flatnonzero(optional & ~wants)):
-                    self._declines(r, k * self.sc.dt, k, "in the jump set")
-            if not in_C.all():
-                must = ~in_C & not_forced
-        parts = [
-            (m, why)
-            for m, why in ((forced, "scheduled"), (wants, "jump set"), (must, "left flow set"))
-            if m is not None
-        ]
-        if any(m.any() for m, _ in parts):  # disjoint: forced rows are neither optional nor must
-            jumping = np.logical_or.reduce([m for m, _ in parts])
-            reason = np.full(self.G, "", dtype=object)
-            for m, why in parts:
-                reason[m] = why
-            if landing is None:
-                landing = np.full(self.G, np.nan)
-            out, self._jumping = self._land_jumps(k, jumping, reason, landing)
-        else:
-            out, self._jumping = [], self._no_jumps
-        if self._flow_jumps:  # the jumps inside the flow into this step: broadcast and reported now
-            out = self._flow_jumps + out
-            self._jumping = self._jumping | self._flow_jumped
-            self._flow_jumps, self._flow_jumped = [], np.zeros(self.G, dtype=bool)
+        out, self._jumping, self._e_hat = self.jumper.at_sample(
+            k, self.x, x_ref, self.held, self.s, self.local_errors, self._terms
+        )
         return out
 
-    def _decision(
-        self, rows: slice, e: np.ndarray, V: np.ndarray, vPv: np.ndarray, vPe: np.ndarray, xc: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (17) for the hosted ``rows`` (``e``, the value terms and ``xc`` = x[c] already taken
-        at those rows): (whether jumping pays, the chosen landing point with ``decision =
-        "choose"``, else NaN: a seeded draw).  The sampled jump set and the crossing both use it."""
-        hy = self.sc.hybrid
-        c = hy.component
-        alpha, beta, gamma = jump_mod.jump_quadratic(
-            self.s[rows], self.w_jump[rows], e[:, c], np.sum(e**2, axis=1), vPv, vPe, V
-        )
-        J = jump_mod.jump_value(alpha, beta, gamma, xc, *hy.post_jump, self.sign[rows], hy.decision)
-        pays = jump_mod.decide(J, V, self.sign[rows], hy.decision)
-        if hy.decision == "choose":
-            return pays, jump_mod.choose_landing(alpha, beta, gamma, xc, *hy.post_jump, self.sign[rows])
-        return pays, np.full(np.shape(xc), np.nan)
+    def _terms(self, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(V, vPv, vPe) at states ``x`` and their errors ``e``: what the jump decision needs."""
+        return self._value_terms(e, self._views(x, e))
 
-    def _declines(self, r: int, t: float, step: int, where: str) -> None:
-        """Hosted row r decided not to jump (eq. 17: flowing on costs no more)."""
-        self.declines.append({"agent": self.sc.agents[self.idx[r]].id, "t": t, "step": step, "reason": where})
+    # what the jumps keep, for the callers (the simulator, the agent process, the tests)
+    @property
+    def jumps(self) -> list[dict[str, Any]]:
+        return self.jumper.jumps
 
-    def _jumped(
-        self, r: int, t: float, step: int, before: np.ndarray, after: np.ndarray, reason: str
-    ) -> dict[str, Any]:
-        """Book hosted row r's jump at time t, from ``before`` to ``after``: the dwell timer, the
-        jump count its messages carry, and the record, which is returned."""
-        self.last_jump[r] = t
-        self.jump_count[r] += 1
-        rec = {
-            "agent": self.sc.agents[self.idx[r]].id,
-            "t": t,
-            "step": step,
-            "x_before": before.tolist(),
-            "x_after": after.tolist(),
-            "reason": reason,
-        }
-        self.jumps.append(rec)
-        return rec
+    @property
+    def declines(self) -> list[dict[str, Any]]:
+        return self.jumper.declines
 
-    def _land_jumps(
-        self, k: int, jumping: np.ndarray, reason: np.ndarray, landing: np.ndarray
-    ) -> tuple[list[dict[str, Any]], np.ndarray]:
-        """Carry out the jumps of step k (those past their dwell): the landing point (chosen,
-        else a seeded draw), the record; returns (the records, who jumped)."""
-        sc, hy = self.sc, self.sc.hybrid
-        t = k * sc.dt
-        jumping = jumping & ((t - self.last_jump) >= hy.dwell - 1e-12)
-        out = []
-        for r in map(int, np.flatnonzero(jumping)):
-            before = self.x[r].copy()
-            chosen = landing[r]
-            drawn = jump_mod.draw(sc.seed, int(self.idx[r]), k, *hy.post_jump) if np.isnan(chosen) else chosen
-            self.x[r, hy.component] = drawn
-            out.append(self._jumped(r, t, k, before, self.x[r], str(reason[r])))
-        return out, jumping
+    @property
+    def declined(self) -> np.ndarray:
+        return self.jumper.declined
+
+    @property
+    def jump_count(self) -> np.ndarray:
+        return self.jumper.jump_count
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
@@ -476,7 +317,7 @@ class Group:
             self.x_hat[bc] = self.x[bc]
             self.links_sent += int(self.out_degree[bc].sum())
         self.broadcasts += bc
-        self.rec_bc[k] = bc
+        self.rec.broadcast[k] = bc
         return bc
 
     def deliver(
@@ -528,19 +369,18 @@ class Group:
     def _disturb(self, k: int) -> None:
         """The scheduled disturbances of step k: they act on the plant, controller or not."""
         self._disturbed[:] = False
-        for r, ev in self._sched.get(k, ()):
-            if ev.kind == "disturbance":
-                self.x[r] = self.x[r] + ev.dx
-                self._disturbed[r] = True
-                self.events.append(
-                    {
-                        "t": k * self.sc.dt,
-                        "step": k,
-                        "kind": "disturbance",
-                        "agent": self.sc.agents[self.idx[r]].id,
-                        "dx": ev.dx.tolist(),
-                    }
-                )
+        for r, ev in self._disturbances.get(k, ()):
+            self.x[r] = self.x[r] + ev.dx
+            self._disturbed[r] = True
+            self.events.append(
+                {
+                    "t": k * self.sc.dt,
+                    "step": k,
+                    "kind": "disturbance",
+                    "agent": self.sc.agents[self.idx[r]].id,
+                    "dx": ev.dx.tolist(),
+                }
+            )
 
     def coast(self, k: int) -> None:
         """A step the controller missed (its process was paused): the plant flows with the
@@ -549,17 +389,14 @@ class Group:
         the controller's); the jump decisions of the jump set are the controller's: none."""
         self._predict(k)
         self._disturb(k)
-        forced = np.zeros(self.G, dtype=bool)
-        for r, ev in self._sched.get(k, ()):
-            forced[r] = ev.kind != "disturbance"
-        if forced.any():
-            self._land_jumps(k, forced, np.where(forced, "scheduled", ""), np.full(self.G, np.nan))
+        self.jumper.coast(k, self.x)
         x_ref, _ = self._reference(k)
         e = self.local_errors(self.x, x_ref)
-        u = self.rec_u[k - 1] if k > 0 else np.zeros_like(self.rec_u[0])
-        self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
-        self.rec_V[k] = self._value(e, self._views(self.x, e))
-        self.rec_mode[k] = self.mode
+        rec = self.rec
+        u = rec.u[k - 1] if k > 0 else np.zeros_like(rec.u[0])
+        rec.x[k], rec.u[k], rec.e[k] = self.x, u, e
+        rec.V[k] = self._value(e, self._views(self.x, e))
+        rec.mode[k] = self.mode
         self.x = np.einsum("inm,im->in", self.Phi, self.x) + np.einsum("inm,im->in", self.Gam, u)
 
     def nonfinite(self, k: int) -> list[int]:
@@ -569,9 +406,10 @@ class Group:
         keep steps 0 .. k-1 (:func:`nonfinite_reason`); a NaN would otherwise spread to the
         neighbours and make every later figure meaningless.
         """
-        if np.isfinite(self.rec_u[k]).all() and np.isfinite(self.x).all():
+        u = self.rec.u[k]
+        if np.isfinite(u).all() and np.isfinite(self.x).all():
             return []
-        ok = np.isfinite(self.rec_u[k]).all(axis=1) & np.isfinite(self.x).all(axis=1)
+        ok = np.isfinite(u).all(axis=1) & np.isfinite(self.x).all(axis=1)
         return np.flatnonzero(~ok).tolist()
 
     def control(self, k: int) -> None:
@@ -598,62 +436,57 @@ class Group:
         if self._feedforward:
             u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
             u = u_fb + np.where(self.pinned[:, None], u_ff, 0.0)
+        rec = self.rec
         if self.use_critic:
-            assert self.rec_P_hat is not None  # allocated with the critic
-            self.rec_P_hat[k] = self.P
+            assert rec.P_hat is not None  # allocated with the critic
+            rec.P_hat[k] = self.P
             self._e_prev = e
             self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
-        self.rec_x[k], self.rec_u[k], self.rec_e[k] = self.x, u, e
-        self.rec_mode[k] = self.mode
-        self.rec_V[k] = self._value(e, z)
+        rec.x[k], rec.u[k], rec.e[k] = self.x, u, e
+        rec.mode[k] = self.mode
+        rec.V[k] = self._value(e, z)
         x_now = self.x
         self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)
-        if self._cross_sets and sc.hybrid.enabled:
-            self._cross(k, x_now, u)
+        if self.jumper.crosses:
+            self.jumper.cross(k, x_now, u, self.x, self.held, self.s, self.local_errors, self._terms)
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
 
-    def _cross(self, k: int, x_now: np.ndarray, u: np.ndarray) -> None:
-        """Threshold jumps at the instant the flow of step k reaches mu (``hybrid.timing =
-        "crossing"``): locate it on the exact flow, decide there with the error at that instant
-        (own state then, held neighbour values, the reference then), land, and flow the rest
-        of the step from the landing point with the same control.  Records carry the exact
-        time, the pre-jump point x(t, j) and the post-jump point x(t, j + 1)."""
-        sc, hy = self.sc, self.sc.hybrid
-        c, dt = hy.component, sc.dt
-        for con, applies in self._cross_sets:
-            mu = float(con.params["mu"])
-            for r in map(int, np.flatnonzero(applies & ~self._flow_jumped)):
-                agent = sc.agents[self.idx[r]]
-                tau = crossing_time(agent.A, agent.B, x_now[r], u[r], c, mu, dt, self.x[r])
-                if tau is None:
-                    continue
-                t = k * dt + tau
-                if t - self.last_jump[r] < hy.dwell - 1e-12:
-                    continue
-                X = x_now.copy()
-                X[r] = flow_for(agent.A, agent.B, x_now[r], u[r], tau)
-                X[r, c] = mu  # on the set by definition (the root's rounding removed)
-                e = self.local_errors(X, reference(sc, t, self.n)[0])
-                V, vPv, vPe = self._value_terms(e, self._views(X, e))
-                in_C, _ = flow_and_jump_sets(self._sampled_sets, self.roles, X, self.held, self.uses, V, c)
-                if not in_C[r] or hy.priority != "jump":
-                    continue  # outside C a jump is forced at the next sample; "flow" keeps flowing
-                q = slice(r, r + 1)
-                pays, land = self._decision(q, e[q], V[q], vPv[q], vPe[q], X[q, c])
-                if not pays[0]:
-                    self.declined[r] += 1
-                    self._declines(r, t, k + 1, "at the threshold crossing")
-                    continue
-                g = (
-                    float(jump_mod.draw(sc.seed, int(self.idx[r]), k + 1, *hy.post_jump))
-                    if np.isnan(land[0])
-                    else land[0]
-                )
-                after = X[r].copy()
-                after[c] = g
-                self.x[r] = flow_for(agent.A, agent.B, after, u[r], dt - tau)
-                self._flow_jumped[r] = True
-                self._flow_jumps.append(self._jumped(r, t, k + 1, X[r], after, "crossing"))
+    # -- what the agent process tells the group, and asks of it ---------------------------
+
+    def set_gone(self, agents: Iterable[int]) -> None:
+        """The agents (global indices) the runtime has written off, for phase 0 (:meth:`network`);
+        called every step, so an empty set after an empty set costs nothing."""
+        self.net.set_gone(agents)
+
+    def mark_heard(self, k: int) -> None:
+        """Every in-link counts as heard at step k (nobody was silent: it was us who stopped)."""
+        self.net.mark_heard(k)
+
+    def resume_from(self, own: Mapping[int, np.ndarray], held: Mapping[int, tuple[int, np.ndarray]], k0: int) -> None:
+        """A restarted process joins at step ``k0``: hosted row q restarts from state ``own[q]``
+        (and has published it), every hosted agent holds ``held[j] = (send step, value)`` of agent
+        j, and every in-link counts as heard at ``k0``."""
+        for q, x in own.items():
+            self.x[q] = x
+            self.x_hat[q] = x
+        for j, (step, x) in held.items():
+            self.held[:, j] = x
+            self.held_step[:, j] = step
+        self.mark_heard(k0)
+
+    def held_snapshot(self) -> dict[int, tuple[int, np.ndarray]]:
+        """For every agent j, the freshest value any hosted agent holds of it: (send step, value)."""
+        out = {}
+        for j in range(self.N):
+            q = int(np.argmax(self.held_step[:, j])) if self.G else 0
+            out[j] = (int(self.held_step[q, j]), self.held[q, j].copy())
+        return out
+
+    def held_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """What step k's errors were made of: each hosted agent's held value and its send step
+        per in-neighbour slot (``Plant.nbr``), (G, D, n) and (G, D)."""
+        sel = (self.rows[:, None], self.nbr)
+        return self.held[sel], self.held_step[sel]
 
 
 def nonfinite_reason(agents: Sequence[str], k: int, dt: float) -> str:

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from hanes_agents.agent import fields_of
 from hanes_agents.recording import layout as L
 from hanes_agents.scenario import Scenario
+
+# the record fields with a view of their own below (e, the error an agent runs on, is in the
+# recording without one: the true error's norm is what the views show); any other field of a
+# run gets a tab of its own beside the critic's
+PLACED = {"x", "u", "e", "V", "mode", "broadcast", "P_hat"}
 
 
 def _series(**kw) -> rrb.TimeSeriesView:
@@ -45,6 +51,11 @@ def default_blueprint(sc: Scenario) -> rrb.Blueprint:
         _series(name="Value functions V_i", origin="/", contents=L.agent_paths(sc, "V")),
     )
     events = [*L.agent_paths(sc, "events"), L.FAULTS_PATH]
+    others = [
+        _series(name=f"{f.name}: {f.doc}", origin="/", contents=[L.field_path(a.id, f) for a in sc.agents])
+        for f in fields_of(sc)
+        if f.name not in PLACED
+    ]
     side = rrb.Vertical(
         rrb.GraphView(name="Communication graph (red: emergency mode)", origin=L.GRAPH_PATH),
         rrb.TextLogView(name="Events", origin="/", contents=events),
@@ -71,6 +82,7 @@ def default_blueprint(sc: Scenario) -> rrb.Blueprint:
                 if sc.game.gain_source == "critic"
                 else []
             ),
+            *others,
         ),
         row_shares=[3, 2, 1, 1, 1],
     )

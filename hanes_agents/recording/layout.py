@@ -2,7 +2,8 @@
 
 Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
 
-    /agents/<id>/x, u, e, V, mode     the agent's telemetry (e: the error it runs on)
+    /agents/<id>/x, u, e, V, mode     the agent's telemetry, a series per record field
+                                      (hanes_agents/agent/record.py; e: the error it runs on)
     /agents/<id>/e_true, e_norm       its true local error, from every agent's state
     /agents/<id>/jumps                x before (star) and after (circle) each jump
     /agents/<id>/broadcasts           a mark at each step it broadcast its state (at height i + 1)
@@ -37,9 +38,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rerun as rr
 
 from hanes_agents import __version__
+from hanes_agents.agent import FIELDS, Field
 from hanes_agents.results import GUIDE, agent_colour, agent_label
 from hanes_agents.scenario import Scenario
 
@@ -57,6 +60,22 @@ LINK_STATES = "0 up, 1 lossy, 2 down"
 
 def agent_path(agent_id: str, leaf: str) -> str:
     return f"/agents/{agent_id}/{leaf}"
+
+
+# A record field is drawn under /agents/<id>/<its name> as a series (in the agent's colour,
+# a line per component of the agent's own part, steps if it is piecewise constant), except a
+# boolean field: a mark at each step where it is true (at height i + 1), under the leaf named here.
+MARK_LEAVES = {"broadcast": "broadcasts"}
+
+
+def is_marks(f: Field) -> bool:
+    """Whether record field ``f`` is drawn as marks (a boolean), not as a series."""
+    return f.dtype is np.bool_
+
+
+def field_path(agent_id: str, f: Field) -> str:
+    """The entity of agent ``agent_id``'s record field ``f``."""
+    return agent_path(agent_id, MARK_LEAVES.get(f.name, f.name) if is_marks(f) else f.name)
 
 
 def link_name(sc: Scenario, src: int, dst: int) -> str:
@@ -142,17 +161,16 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
     n, c = sc.n, sc.hybrid.component
     for i, a in enumerate(sc.agents):
         col, lab = agent_colour(i), agent_label(a)
-        for leaf, sym, d, step in (
-            ("x", "x", n, False),
-            ("u", "u", a.m_own, True),  # a zero-order hold: constant over each step
-            ("e", "e", n, False),
-            ("e_true", "e", n, False),
-            ("e_norm", "|e|", 1, False),
-            ("V", "V", 1, False),
-            ("mode", "mode", 1, True),
-        ):
-            out.append((agent_path(a.id, leaf), _lines(lab, sym, d, col, step)))
-        out.append((agent_path(a.id, "P_hat"), _lines(lab, "P_hat", n * n, col, False)))
+        for f in FIELDS:  # every declared field (a critic's P_hat too: a style without data is harmless)
+            if is_marks(f):
+                style: rr.AsComponents = rr.SeriesPoints(
+                    names=[lab], colors=[col], markers=["circle"], marker_sizes=[1.5]
+                )
+            else:
+                style = _lines(lab, f.name, math.prod(f.own_dims(a)), col, f.piecewise)
+            out.append((field_path(a.id, f), style))
+        out.append((agent_path(a.id, "e_true"), _lines(lab, "e", n, col, False)))
+        out.append((agent_path(a.id, "e_norm"), _lines(lab, "|e|", 1, col, False)))
         nbrs = [sc.agents[j] for j in in_neighbours(sc, i)]
         if nbrs:  # a held value changes when a message lands: steps, in the sender's colour
             out.append(
@@ -179,12 +197,6 @@ def series_styles(sc: Scenario) -> list[tuple[str, rr.AsComponents]]:
                     ),
                 )
             )
-        out.append(
-            (
-                agent_path(a.id, "broadcasts"),
-                rr.SeriesPoints(names=[lab], colors=[col], markers=["circle"], marker_sizes=[1.5]),
-            )
-        )
         out.append(
             (
                 agent_path(a.id, "jumps"),

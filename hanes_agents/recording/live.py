@@ -82,6 +82,14 @@ class LiveRun:
         self.layout = RecordLayout.of(sc, self.plant)
         # each agent's in-neighbour slots in its records' held values (the rest are padding)
         self.held_slots = [[q for q in range(self.layout.slots) if self.plant.nbr_w[i, q] > 0] for i in range(N)]
+        # the record fields drawn as series, and per agent each one's entity and own part (an
+        # agent's padded inputs are 0: not shown); the boolean ones are drawn as marks
+        self.series_fields = [f for f in self.layout.fields if not L.is_marks(f)]
+        self.mark_fields = [f for f in self.layout.fields if L.is_marks(f)]
+        self.own_part = [
+            [(L.field_path(a.id, f), (slice(None), *(slice(0, d) for d in f.own_dims(a)))) for f in self.series_fields]
+            for a in sc.agents
+        ]
         self.x = np.full((K, N, n), np.nan)
         self.seen = np.zeros((K, N), dtype=bool)
         self.latest = np.full(N, -1)  # each agent's latest telemetry step
@@ -298,28 +306,26 @@ class LiveRun:
 
     def _agent_rows(self, cols: list[int], st: np.ndarray, wall: np.ndarray, blocks: np.ndarray) -> None:
         """One process's records of steps ``st`` (blocks (S, q, width)): every series of its
-        agents in one table, and the broadcast marks."""
+        agents in one table (a record field's agent part (S, *shape), (S, -1) if it is more than
+        one column), and the marks (the broadcasts)."""
         f = self.layout.unpack(blocks)
+        S = len(st)
         series: dict[str, np.ndarray] = {}
         for q, i in enumerate(cols):
             a = self.ids[i]
-            series[L.agent_path(a, "x")] = f["x"][:, q]
-            series[L.agent_path(a, "u")] = f["u"][:, q, : self.sc.agents[i].m_own]  # padded inputs are 0: not shown
-            series[L.agent_path(a, "e")] = f["e"][:, q]
-            series[L.agent_path(a, "V")] = f["V"][:, q]
-            series[L.agent_path(a, "mode")] = f["mode"][:, q]
-            if "P_hat" in f:
-                series[L.agent_path(a, "P_hat")] = f["P_hat"][:, q].reshape(len(st), -1)
+            for fld, (path, own) in zip(self.series_fields, self.own_part[i], strict=True):
+                v = f[fld.name][:, q][own]
+                series[path] = v.reshape(S, -1) if v.ndim > 1 else v
             slots = self.held_slots[i]
             if slots:  # the held values, and how old each is in steps (send step -1: the initial state)
                 series[L.agent_path(a, "held")] = f["held"][:, q, slots].reshape(len(st), -1)
                 series[L.agent_path(a, "held_age")] = st[:, None] - f["held_step"][:, q, slots]
         self.rec.scalar_table(st, st * self.sc.dt, self._j(st), series, wall_time_s=wall)
-        for q, i in enumerate(cols):
-            hit = np.flatnonzero(f["bc"][:, q])  # the broadcast instants: one mark each, at height i + 1
-            if len(hit):
-                a = self.ids[i]
-                self._scalars(L.agent_path(a, "broadcasts"), st[hit], np.full(len(hit), float(i + 1)), wall[hit])
+        for fld in self.mark_fields:
+            for q, i in enumerate(cols):
+                hit = np.flatnonzero(f[fld.name][:, q])  # e.g. the broadcast instants: one mark each, at height i + 1
+                if len(hit):
+                    self._scalars(L.field_path(self.ids[i], fld), st[hit], np.full(len(hit), float(i + 1)), wall[hit])
 
     def _events(self, upto: int, final: bool) -> None:
         now = [p for p in self.pending if final or p[0] <= upto]

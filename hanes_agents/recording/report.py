@@ -10,13 +10,15 @@ ledger (``/run/recorder``), each document's data beside it as a component.  From
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import build_plant, fault_schedule, reference, true_errors
+from hanes_agents.agent import StepRecord, build_plant, fault_schedule, fields_of, reference, true_errors
 from hanes_agents.nash import solve
+from hanes_agents.recording import layout as L
 from hanes_agents.recording.reader import NotARecording, read_rrd
 from hanes_agents.results import build_metrics, nash_summary, partial_metrics
 from hanes_agents.scenario import load_scenario_text
@@ -72,30 +74,23 @@ def rebuild(rec) -> tuple[Any, SimResult, dict[str, Any]]:
             "a recording HANES did not write, or one from an older HANES; record the run again"
         ) from None
     sc = load_scenario_text(str(run["text"]), str(run["file"]), json.loads(str(run["overrides"])))
-    K, N, n, m = sc.steps, sc.N, sc.n, sc.m
-    x, e = np.full((K, N, n), np.nan), np.full((K, N, n), np.nan)
-    u, V = np.full((K, N, m), np.nan), np.full((K, N), np.nan)
-    mode, bc = np.zeros((K, N), dtype=np.int8), np.zeros((K, N), dtype=bool)
-    P_hat = np.full((K, N, n, n), np.nan) if sc.game.gain_source == "critic" else None
+    K, N, n = sc.steps, sc.N, sc.n
+    run_rec = StepRecord.allocate(sc, K, N, blank=True)  # what is not in the file holds no data
     samples = {}
     for i, a in enumerate(sc.agents):
-        steps, values = _series(rec, f"/agents/{a.id}/x", (n,))
-        x[steps, i] = values
-        samples[a.id] = len(steps)
-        steps, values = _series(rec, f"/agents/{a.id}/u", (a.m_own,))
-        u[steps, i] = 0.0  # an agent's padded inputs are zero; its own m_i are recorded
-        u[steps, i, : values.shape[1]] = values
-        steps, values = _series(rec, f"/agents/{a.id}/e", (n,))
-        e[steps, i] = values
-        steps, values = _series(rec, f"/agents/{a.id}/V", (1,))
-        V[steps, i] = values[:, 0]
-        steps, values = _series(rec, f"/agents/{a.id}/mode", (1,))
-        mode[steps, i] = values[:, 0].astype(np.int8)
-        steps, _ = _series(rec, f"/agents/{a.id}/broadcasts", (1,))
-        bc[steps, i] = True
-        if P_hat is not None:
-            steps, values = _series(rec, f"/agents/{a.id}/P_hat", (n * n,))
-            P_hat[steps, i] = values.reshape(-1, n, n)
+        for f in fields_of(sc):  # each record field from its entity (recording/layout.py)
+            arr, path = getattr(run_rec, f.name), L.field_path(a.id, f)
+            if L.is_marks(f):  # a mark at each step where it is true
+                steps, _ = _series(rec, path, (1,))
+                arr[steps, i] = True
+                continue
+            own = f.own_dims(a)
+            steps, values = _series(rec, path, (math.prod(own),))
+            if own != f.dims(sc):
+                arr[steps, i] = 0  # an agent's padded inputs are zero; its own m_i are recorded
+            arr[(steps, i, *(slice(0, d) for d in own))] = values.reshape(-1, *own)
+            if f.name == "x":
+                samples[a.id] = len(steps)  # the steps recorded of the agent: its states'
     events = sorted(
         (ev for entity in rec.event_entities() for ev in rec.events(entity)), key=lambda ev: (ev["step"], ev["kind"])
     )
@@ -109,9 +104,17 @@ def rebuild(rec) -> tuple[Any, SimResult, dict[str, Any]]:
     crashed = sorted({a for f in executed if f["what"] == "crash" for a in f["agents"]})
     t = np.arange(K) * sc.dt
     ref = np.array([reference(sc, tk, n)[0] for tk in t])
-    e_true = true_errors(sc, build_plant(sc), x, ref, exclude=[sc.index(a) for a in crashed])
-    res = SimResult(t, x, u, e, e_true, jump_counter(jumps, K), V, ref, bc, P_hat, jumps, switches, mode)
-    res.events = [ev["data"] for ev in events if ev["kind"] == "scheduled"]
+    e_true = true_errors(sc, build_plant(sc), run_rec.x, ref, exclude=[sc.index(a) for a in crashed])
+    res = SimResult(
+        **run_rec.arrays(),
+        t=t,
+        e_true=e_true,
+        j=jump_counter(jumps, K),
+        ref=ref,
+        jumps=jumps,
+        mode_switches=switches,
+        events=[ev["data"] for ev in events if ev["kind"] == "scheduled"],
+    )
     res.declined = np.array(
         [sum(ev["kind"] == "declined" and ev["data"]["agent"] == a.id for ev in events) for a in sc.agents]
     )

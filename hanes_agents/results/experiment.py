@@ -155,8 +155,6 @@ def degraded(sc: Scenario, res: SimResult) -> list[str]:
     a crash, or every message lost to a router outage).  The runtime adds what only it sees
     (router outages, agents lost, a recorder that died); an empty list is an undisturbed run.
     """
-    if res.mode is None:
-        return []
     last = np.flatnonzero(res.mode[-1] != 0)
     if not last.size:
         return []
@@ -223,8 +221,9 @@ def write_trajectory_npz(path: Path, res: SimResult, ids: Sequence[str], dwell: 
     }
     if res.P_hat is not None:
         arrays["P_hat"] = res.P_hat
-    if res.mode is not None:
-        arrays["mode"] = res.mode
+    arrays["mode"] = res.mode
+    # the keys in the order the file has always had them; a record field declared since follows
+    arrays.update({k: v for k, v in res.series().items() if k not in arrays})
     if res.lateness is not None:
         arrays["lateness"] = res.lateness
     arrays.update(hybrid_arc(res, ids, dwell))

@@ -9,11 +9,9 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hanes_agents.runtime.children import RunFailed
-    from hanes_agents.runtime.host import Host, Options
-    from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunOptions
+    from hanes_agents.runtime.host import Host, Options, PeerLost
+    from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
     from hanes_agents.runtime.messages import RunSchema
-    from hanes_agents.runtime.network import PeerLost
     from hanes_agents.runtime.prestart import Prestarted
     from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
     from hanes_agents.runtime.router import run_router
@@ -22,14 +20,14 @@ if TYPE_CHECKING:
 # Imported when first asked for: an agent process needs the host, not the launcher, and
 # `hanes --help` needs neither (each costs a good part of a second to import).
 _WHERE = {
-    "RunFailed": "children",
+    "RunFailed": "launcher",
     "Host": "host",
     "Options": "host",
     "EXIT_RUN_FAILED": "launcher",
     "Launcher": "launcher",
     "RunOptions": "launcher",
     "RunSchema": "messages",
-    "PeerLost": "network",
+    "PeerLost": "host",
     "Prestarted": "prestart",
     "child_env": "procgroup",
     "kill_group": "procgroup",

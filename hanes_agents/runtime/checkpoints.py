@@ -10,23 +10,16 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
+from hanes_agents.agent import StepRecord
 from hanes_agents.scenario import Scenario
 
 
 class Checkpoints:
-    """Rows (K, N, ...) of x, u, e, V, mode and broadcast, NaN (or 0) where nothing arrived."""
+    """Every record field over (K, N), each field's fill where nothing arrived."""
 
     def __init__(self, sc: Scenario):
-        K, N, n, m = sc.steps, sc.N, sc.n, sc.m
         self.sc = sc
-        self.x = np.full((K, N, n), np.nan)
-        self.u = np.full((K, N, m), np.nan)
-        self.e = np.full((K, N, n), np.nan)
-        self.V = np.full((K, N), np.nan)
-        self.mode = np.zeros((K, N), dtype=np.int8)
-        self.bc = np.zeros((K, N), dtype=bool)
+        self.rec = StepRecord.allocate(sc, sc.steps, sc.N, blank=True)
         self.upto: dict[str, int] = {}  # agent -> the last step it sent (-1: none)
         self.final: set[str] = set()  # agents whose process sent its last batch (it is stopping)
 
@@ -34,11 +27,9 @@ class Checkpoints:
         """One batch: ``first`` and rows ``first ..`` of every agent in ``ids`` (checked by the schema)."""
         s0 = int(body["first"])
         r = body["x"].shape[0]
+        sl = slice(s0, s0 + r)
         for q, a in enumerate(body["ids"]):
-            i = self.sc.index(a)
-            sl = slice(s0, s0 + r)
-            self.x[sl, i], self.u[sl, i], self.e[sl, i] = body["x"][:, q], body["u"][:, q], body["e"][:, q]
-            self.V[sl, i], self.mode[sl, i], self.bc[sl, i] = body["V"][:, q], body["mode"][:, q], body["bc"][:, q]
+            self.rec.put(sl, self.sc.index(a), body, q)
             self.upto[a] = max(self.upto.get(a, -1), s0 + r - 1)
             if body["final"]:
                 self.final.add(a)

@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from hanes_agents.agent import Field, fields_of
 from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus.codec import Message
@@ -36,11 +37,17 @@ def _dicts(max_len: int) -> Check:
     return list_of(lambda v: None if type(v) is dict else "not a map", max_len)
 
 
+def _field_array(f: Field, shape: tuple[int | None, ...]) -> Check:
+    """A record field's array of ``shape``: its dtype kind, finite if the field must be (e may be
+    NaN while a needed neighbour is unknown, V infinite when a run diverges)."""
+    return array(shape, f.kind, finite=f.finite)
+
+
 class RunSchema:
     """The checks for one run's messages (built once from the scenario)."""
 
     def __init__(self, sc: Scenario, max_rounds: int | None = None):
-        N, n, m, K = sc.N, sc.n, sc.m, sc.steps
+        N, n, K = sc.N, sc.n, sc.steps
         self.ids = [a.id for a in sc.agents]
         self.steps = K
         # a publisher numbers its messages from 1; none sends more than a few per step
@@ -49,13 +56,8 @@ class RunSchema:
         ids = ids_of(set(self.ids), N)
         count = integer(0)
         rounds = max_rounds if max_rounds is not None else max(1, sc.game.coupled.max_iter)
-        series = {  # per step of the run
-            "x": array((K, n)),
-            "u": array((K, m)),
-            "e": array((K, n), finite=False),  # NaN while a needed neighbour is unknown
-            "V": array((K,), finite=False),
-            "broadcast": array((K,), "b"),
-        }
+        record = fields_of(sc)
+        series = {f.name: _field_array(f, (K, *f.dims(sc))) for f in record}  # per step of the run
         self._bodies: dict[tuple[str, str, str], Check] = {
             ("control", "start", "start"): fields({"t0": number()}),
             ("control", "stop", "stop"): fields({}),
@@ -107,14 +109,10 @@ class RunSchema:
                         }
                     ),
                 },
-                {
-                    "mode": array((K,), "iu"),
-                    "mode_switches": _dicts(K * N + 1),
-                    "P_hat": array((K, n, n), finite=False),
-                },
+                {"mode_switches": _dicts(K * N + 1)},
             ),
             ("host", "record", "record"): self._record_body(ids, RecordLayout.of(sc), K),
-            ("host", "rows", "rows"): self._rows_body(ids, n, m, K),
+            ("host", "rows", "rows"): self._rows_body(ids, sc, record, K),
             ("host", "nash", "nash"): self._nash_body(ids, n, rounds),
             ("host", "held", "held"): fields(
                 {"step": integer(0, K), "held": self._held(set(self.ids), n)},
@@ -151,7 +149,8 @@ class RunSchema:
                 "delays": list_of(list_of(number(0), 4, exact=4), 100_000),  # [src, dst, sent, delay]
             },
         )
-        lo, hi = layout.finite
+        finite = layout.finite
+        what = " or ".join(f.name for f in layout.fields if f.finite)
 
         def check(body: object) -> str | None:
             if (why := shape(body)) is not None:
@@ -162,8 +161,8 @@ class RunSchema:
                 return "a row per agent in ids, at one step or more"
             if body["first"] + rows.shape[0] > K:
                 return f"steps {body['first']}..{body['first'] + rows.shape[0] - 1} beyond the run's {K}"
-            if not np.isfinite(rows[..., lo:hi]).all():
-                return "rows: non-finite x or u"
+            if not all(np.isfinite(rows[..., a:b]).all() for a, b in finite):
+                return f"rows: non-finite {what}"
             return None
 
         return check
@@ -185,28 +184,25 @@ class RunSchema:
         return check
 
     @staticmethod
-    def _rows_body(ids: Check, n: int, m: int, K: int) -> Check:
-        """A batch of rows ``first ..`` (r rows) for the q agents in ``ids``: arrays (r, q, ...)."""
+    def _rows_body(ids: Check, sc: Scenario, record: tuple[Field, ...], K: int) -> Check:
+        """A batch of rows ``first ..`` (r rows) for the q agents in ``ids``: every record field,
+        arrays (r, q, *shape)."""
         shape = fields(
             {
                 "ids": ids,
                 "first": integer(0, K - 1),
                 "final": boolean,
-                "x": array((None, None, n)),
-                "u": array((None, None, m)),
-                "e": array((None, None, n), finite=False),
-                "V": array((None, None), finite=False),
-                "mode": array((None, None), "iu"),
-                "bc": array((None, None), "b"),
+                **{f.name: _field_array(f, (None, None, *f.dims(sc))) for f in record},
             }
         )
+        names = [f.name for f in record]
 
         def check(body: object) -> str | None:
             if (why := shape(body)) is not None:
                 return why
             assert isinstance(body, dict)
-            r, q = body["x"].shape[:2]
-            if any(body[k].shape[:2] != (r, q) for k in ("u", "e", "V", "mode", "bc")) or q != len(body["ids"]):
+            r, q = body[names[0]].shape[:2]
+            if any(body[name].shape[:2] != (r, q) for name in names) or q != len(body["ids"]):
                 return "rows differ in length, or not a column per agent in ids"
             if body["first"] + r > K:
                 return f"rows {body['first']}..{body['first'] + r - 1} beyond the run's {K} steps"

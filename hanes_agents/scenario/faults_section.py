@@ -9,9 +9,9 @@ from hanes_agents.scenario.model import LEADER_POLICIES, Emergency
 from hanes_agents.scenario.table import (
     REQUIRED,
     Table,
-    _agent_ref,
-    _describe,
-    _id_index,
+    agent_ref,
+    describe,
+    id_index,
 )
 from hanes_bus.faults import (
     AGENT_FAULT_KINDS,
@@ -107,8 +107,8 @@ def _outage(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final:
         both = t.get_bool("bidirectional", True)
         for q, pair in enumerate(pairs):
             if not (isinstance(pair, list) and len(pair) == 2):
-                raise t.error(f"links[{q}]", f"must be a [from, to] pair of agent ids, got {_describe(pair)}")
-            a, b = (_id_index(t, f"links[{q}]", str(v), ids) for v in pair)
+                raise t.error(f"links[{q}]", f"must be a [from, to] pair of agent ids, got {describe(pair)}")
+            a, b = (id_index(t, f"links[{q}]", str(v), ids) for v in pair)
             want = [(a, b), (b, a)] if both else [(a, b)]
             hit = [lk for lk in want if lk in graph_links]
             if not hit:
@@ -123,7 +123,7 @@ def _outage(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final:
         side: dict[int, int] = {}
         for gq, group in enumerate(groups):
             for q, v in enumerate(group):
-                i = _id_index(t, f"groups[{gq}][{q}]", str(v), ids)
+                i = id_index(t, f"groups[{gq}][{q}]", str(v), ids)
                 if i in side:
                     raise t.error(f"groups[{gq}][{q}]", f"agent '{ids[i]}' is in two groups")
                 side[i] = gq
@@ -146,7 +146,7 @@ def _agent_fault(t: Table, ids: list[str], t_final: float) -> AgentFault:
         duration = 0.0
     else:
         duration = t.get_float("duration", REQUIRED, gt=0)
-    return AgentFault(agent=_agent_ref(t, "agent", ids), kind=kind, t=at, duration=duration)
+    return AgentFault(agent=agent_ref(t, "agent", ids), kind=kind, t=at, duration=duration)
 
 
 def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t_final: float) -> FaultModel:
@@ -159,7 +159,7 @@ def faults_section(t: Table, ids: list[str], adjacency: np.ndarray, dt: float, t
     seen: dict[tuple[int, int], str] = {}
     for link in t.tables("links"):
         link.check_keys(("from", "to", *LINK_KEYS))
-        src, dst = _agent_ref(link, "from", ids), _agent_ref(link, "to", ids)
+        src, dst = agent_ref(link, "from", ids), agent_ref(link, "to", ids)
         if adjacency[dst, src] <= 0:
             raise link.error(
                 None,

@@ -1,0 +1,126 @@
+"""Phase 0 of a step: the network layer of a group's hosted agents (docs/formulation.md, section 7).
+
+A :class:`NetworkPhase` keeps, for some agents, when each in-link was last heard (a state
+or a heartbeat), which agents the runtime has written off, which in-neighbours are lost,
+and each agent's mode (normal, emergency).  At each step (:meth:`NetworkPhase.step`) an
+in-neighbour that is gone or silent for ``emergency.silence`` is lost; a change of an
+agent's lost set is a mode switch (a jump of the hybrid automaton's mode, not of x), which
+the group carries out by reconfiguring the agent's weights and gain (``reconfigure``,
+:func:`hanes_agents.agent.emergency.reconfigured`).  A lost leader's value is held or
+extrapolated in the group's held values from then on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from hanes_agents.agent import emergency as em_mod
+from hanes_agents.scenario import Scenario
+
+Reconfigure = Callable[[int, np.ndarray], str]  # (hosted row, its lost set (N,)) -> the policy used
+
+
+class NetworkPhase:
+    """The network layer of the hosted agents ``idx`` (global indices, ascending) whose links in
+    use are ``uses`` (G, N)."""
+
+    def __init__(self, sc: Scenario, idx: np.ndarray, uses: np.ndarray):
+        self.sc, self.idx, self.uses = sc, idx, uses
+        G, N = len(idx), sc.N
+        self.em = sc.emergency
+        self.silence_steps = round(self.em.silence / sc.dt)
+        self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
+        self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone (set_gone)
+        self._any_gone = False
+        self.lost = np.zeros((G, N), dtype=bool)
+        self._links = np.nonzero(uses)  # (rows, sources) of the links in use
+        self.mode = np.zeros(G, dtype=np.int8)
+        self.mode_switches: list[dict[str, Any]] = []
+        self.is_leader = np.array([a.role == "leader" for a in sc.agents])
+        # (row, lost leader j): its last two values held (step, value, previous step, previous value)
+        self._leader_snap: dict[tuple[int, int], tuple[int, np.ndarray, int, np.ndarray]] = {}
+
+    def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
+        """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
+        self.heard_at[rows, src] = k
+
+    def set_gone(self, agents: Iterable[int]) -> None:
+        """The agents (global indices) the runtime has written off; an empty set after an empty
+        set costs nothing (it is told every step)."""
+        gone = tuple(agents)
+        if not gone and not self._any_gone:
+            return
+        self.gone[:] = False
+        self.gone[list(gone)] = True
+        self._any_gone = bool(gone)
+
+    def mark_heard(self, k: int) -> None:
+        """Every in-link counts as heard at step k."""
+        self.heard_at[:] = k
+
+    def step(
+        self,
+        k: int,
+        x: np.ndarray,
+        s: np.ndarray,
+        held: np.ndarray,
+        held_step: np.ndarray,
+        prev_held: np.ndarray,
+        prev_step: np.ndarray,
+        reconfigure: Reconfigure,
+    ) -> list[dict[str, Any]]:
+        """Lost in-neighbours and mode switches at step k, given the group's states ``x``, its
+        in-degrees ``s`` (as ``reconfigure`` leaves them), and its held values with their send
+        steps, the latest and the one before (a lost leader's are extrapolated in ``held``, in
+        place); returns this step's switches."""
+        if not self.em.enabled:
+            return []
+        out: list[dict[str, Any]] = []
+        # on the links in use first (only they can be lost): most steps nobody is lost or back,
+        # and the (G, N) matrices below cost milliseconds at N = 1024
+        on_r, on_j = self._links
+        if (((k - self.heard_at[on_r, on_j] > self.silence_steps) | self.gone[on_j]) != self.lost[on_r, on_j]).any():
+            lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
+            diff = lost != self.lost
+            changed = np.flatnonzero(diff.any(axis=1))
+            for r in map(int, changed):
+                newly, back = lost[r] & ~self.lost[r], ~lost[r] & self.lost[r]
+                for j in map(int, np.flatnonzero(newly & self.is_leader)):
+                    self._leader_snap[(r, j)] = (
+                        int(held_step[r, j]),
+                        held[r, j].copy(),
+                        int(prev_step[r, j]),
+                        prev_held[r, j].copy(),
+                    )
+                for j in map(int, np.flatnonzero(back)):
+                    self._leader_snap.pop((r, j), None)
+                self.lost[r] = lost[r]
+                policy = reconfigure(r, self.lost[r])
+                before, after = int(self.mode[r]), int(lost[r].any())
+                self.mode[r] = after
+                ids = [a.id for a in self.sc.agents]
+                why = "gone" if (self.gone & newly).any() else "silent"
+                out.append(
+                    {
+                        "agent": ids[self.idx[r]],
+                        "t": k * self.sc.dt,
+                        "step": k,
+                        "kind": "mode",
+                        "mode_before": em_mod.MODE_NAMES[before],
+                        "mode_after": em_mod.MODE_NAMES[after],
+                        "lost": [ids[j] for j in np.flatnonzero(newly)],
+                        "rejoined": [ids[j] for j in np.flatnonzero(back)],
+                        "neighbours_lost": [ids[j] for j in np.flatnonzero(lost[r])],
+                        "s": float(s[r]),
+                        "policy": policy,
+                        "reason": (f"neighbour {why}" if newly.any() else "neighbour back"),
+                        "x": x[r].tolist(),
+                    }
+                )
+        for (r, j), (ls, lv, ps, pv) in self._leader_snap.items():
+            held[r, j] = em_mod.extrapolate(k, ls, lv, ps, pv, self.em.leader)
+        self.mode_switches.extend(out)
+        return out

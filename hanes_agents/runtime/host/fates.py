@@ -1,0 +1,89 @@
+"""Message fates in an agent process: file each received copy for its step, land those due.
+
+Whether a copy is lost, delayed or duplicated is the shared seeded decision of
+:mod:`hanes_bus.link`, so the simulator and every process decide each message alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hanes_agents.agent import Group
+from hanes_agents.runtime.host.peers import StateCopy
+from hanes_agents.runtime.host.topology import Topology
+from hanes_bus.link import LinkLayer
+
+
+class MessageFates:
+    """Decides and files copies; keeps what the recording reports of them."""
+
+    def __init__(self, topo: Topology, link: LinkLayer, period: float):
+        self.topo, self.link, self.period = topo, link, period
+        self.drops: list[list[int]] = []  # (src, dst, send step) of the states dropped since the last record
+        self.delays: list[list[float]] = []  # [src, dst, sent step, delay in steps] of the states delivered
+        self.late = 0  # copies that arrived after their step (from a sender that fell behind)
+
+    def file(
+        self,
+        j: int,
+        s: int,
+        x: StateCopy,
+        arrivals: dict[int | None, list],
+        k: int,
+        wall: float | None = None,
+    ) -> None:
+        """Decide the fate of agent j's message sent at step s on each of its links to our agents
+        (j remote, or hosted here: its hosted listeners get it through memory, same fates).
+        Lockstep files the copies by arrival step; real time (``wall``: when it was sent) by
+        release time, under ``None``."""
+        link, row_of = self.link, self.topo.row_of
+        for i in self.topo.listeners[j]:
+            if wall is None and link.is_trivial(j, i):  # lockstep on a perfect link: here, at once
+                if x is not None:
+                    link.count_trivial(j, i, s)
+                    self.delays.append([j, i, s, 0.0])
+                if s < k:
+                    self.late += 1
+                arrivals[s if s > k else k].append((row_of[i], j, s, x))
+                continue
+            d = link.decide(j, i, s, count=x is not None)
+            if d.dropped:
+                if x is not None:
+                    self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
+                continue
+            if x is not None:  # for the recording: how long each state took on this link
+                self.delays.extend([j, i, s, float(dl)] for dl in d.delays)
+            for when, delay in zip(d.arrivals, d.delays, strict=True):  # one arrival and one delay per copy
+                if wall is None:  # lockstep: at a step (a copy that is already late lands now)
+                    if when < k:
+                        self.late += 1
+                    arrivals[max(when, k)].append((row_of[i], j, s, x))
+                else:  # real time: released delay * period after it was sent
+                    arrivals.setdefault(None, []).append((wall + delay * self.period, row_of[i], j, s, x))
+
+    @staticmethod
+    def land(grp: Group, items: list, k: int) -> None:
+        """Copies arriving at step k: every one is heard, the states are delivered."""
+        if not items:
+            return
+        head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
+        rows, srcs = head[:, 0], head[:, 1]
+        grp.hear(rows, srcs, k)
+        st = [q for q, it in enumerate(items) if it[3] is not None]
+        if st:
+            if len(st) < len(items):
+                head = head[st]
+            grp.deliver(
+                head[:, 0],
+                head[:, 1],
+                head[:, 2],
+                np.array([items[q][3][0] for q in st]),  # the state
+                np.array([items[q][3][1] for q in st], dtype=np.int64),  # the sender's jump count with it
+                k,
+            )
+
+    def take_reports(self) -> tuple[list[list[int]], list[list[float]]]:
+        """The drops and delays since the last call (for a telemetry record), then forget them."""
+        out = self.drops, self.delays
+        self.drops, self.delays = [], []
+        return out

@@ -1,0 +1,196 @@
+"""The lockstep loop of an agent process: a conservative barrier on every remote in-neighbour.
+
+Step k needs sender a's message of step ``k - dmin_a`` (``dmin_a``: the fewest steps any
+copy takes on a's links to us); every message is decided as soon as it is here and waits
+in ``arrivals`` for its step.  A sender that is gone (down, or the barrier stalled on it
+for ``emergency.stall`` s) is not waited for until a message of it arrives that is
+current again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections import defaultdict
+from typing import Any
+
+from hanes_agents.agent import Group
+from hanes_agents.runtime.host import phases
+from hanes_agents.runtime.host.errors import PeerLost
+from hanes_agents.runtime.host.options import Options
+from hanes_agents.runtime.host.parts import LoopParts
+from hanes_agents.scenario import Scenario
+from hanes_bus.liveliness import alive_now
+
+PROGRESS_PERIOD_S = 0.2
+RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
+
+
+class LockstepLoop:
+    def __init__(self, sc: Scenario, opts: Options, parts: LoopParts):
+        self.sc, self.opts, self.parts = sc, opts, parts
+
+    async def run(self, grp: Group, k0: int = 0) -> dict[str, Any]:
+        """Steps k0 .. K-1; returns where the loop's time went."""
+        sc, p = self.sc, self.parts
+        topo, peers, fates, outbox, clock, bus = p.topo, p.peers, p.fates, p.outbox, p.clock, p.bus
+        idx, em = topo.idx, sc.emergency
+        remote = topo.remote_links
+        peers.fix_delays()
+        local = topo.local_senders
+        arrivals: dict[int | None, list] = defaultdict(list)
+        last_progress = 0.0
+        perf = time.perf_counter
+        t_pub = t_wait = 0.0
+        t_start, cpu_start = perf(), time.process_time()
+        stall = em.stall if em.enabled else self.opts.step_timeout
+        tolerate = em.enabled or self.opts.on_peer_loss == "continue"
+        waiting, of, id_index = peers.waiting, peers.of, topo.id_index
+        file, drain = fates.file, self.parts.receiver.drain
+
+        k = k0 - 1
+        while k + 1 < sc.steps:
+            k += 1
+            clock.k = k
+            self.parts.faults.carry_out(grp, k)
+            if clock.frozen and remote:
+                k = await self._catch_up(grp, k)
+                if k >= sc.steps:
+                    break
+                clock.k = k
+            phases.network(grp, k, peers, topo, bus)
+            phases.jump(grp, k, bus)
+            bc = grp.broadcast(k)
+            t1 = perf()
+            bus.send_step(k, bc, grp.x, grp.jump_count)  # states, and heartbeats for those that did not broadcast
+            t2 = perf()
+            t_pub += t2 - t1
+            for q in local:
+                file(idx[q], k, (grp.x[q].copy(), int(grp.jump_count[q])) if bc[q] else None, arrivals, k)
+            if remote:
+                t3 = perf()
+                drain()
+                while waiting(k):  # most steps at a fast pace: the messages are here already
+                    try:
+                        await self._barrier(k, k0, stall)
+                    except (TimeoutError, PeerLost) as exc:
+                        if not tolerate:
+                            raise
+                        peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
+                t_wait += perf() - t3
+                for a in remote:
+                    peer = of[a]
+                    for s_, x in peer.buffer:
+                        file(id_index[a], s_, x, arrivals, k)
+                    peer.buffer.clear()
+            fates.land(grp, arrivals.pop(k, []), k)
+            grp.control(k)
+            outbox.step_done(grp, k)
+            now = time.monotonic()
+            if now - last_progress > PROGRESS_PERIOD_S:
+                last_progress = now
+                outbox.status(grp, k)
+                self.parts.rejoin.answer()
+                await asyncio.sleep(0)  # let the hello announcer finish its round
+        if remote:  # the last dmin steps' messages are due after the end: decide them too (in flight or lost)
+            await self._last_messages(arrivals, stall)
+        total = perf() - t_start
+        # where the loop's time went: publishing, waiting at the barrier, everything else
+        # (the control step, decoding and filing messages, the fault decisions)
+        # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
+        return {
+            "loop_s": total,
+            "publish_s": t_pub,
+            "wait_s": t_wait,
+            "compute_s": total - t_pub - t_wait,
+            "cpu_s": time.process_time() - cpu_start,
+        }
+
+    def _channel_of(self, senders: list[str]) -> str | None:
+        """The step channel to block on for the first of ``senders`` (its process's, or the
+        one channel of every process's steps that a restarted process reads)."""
+        if not senders:
+            return None
+        host = self.parts.peers.host_of(senders[0])
+        return host if host is not None and host in self.parts.bus.fifo else "*"
+
+    async def _barrier(self, k: int, k0: int, stall: float) -> None:
+        """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""
+        peers = self.parts.peers
+        await self.parts.waiter.wait(
+            lambda: not peers.waiting(k),
+            f"step {k} from in-neighbours",
+            # the first step also waits for the neighbours' start-up (a local Nash solve
+            # takes a different time in each process): that is not a stall
+            stall if k > k0 else max(stall, self.opts.startup_timeout),
+            lambda: len({peers.host_of(a) for a in peers.waiting(k)}),
+            lambda: [a for a in peers.waiting(k) if a in peers.down],
+            lambda: self._channel_of(peers.waiting(k)),
+        )
+
+    async def _last_messages(self, arrivals: dict[int | None, list], stall: float) -> None:
+        sc, peers, remote = self.sc, self.parts.peers, self.parts.topo.remote_links
+        last = sc.steps - 1
+
+        def behind() -> list[str]:
+            return [a for a in remote if a not in peers.gone and peers.of[a].max_step < last]
+
+        with contextlib.suppress(TimeoutError, PeerLost):
+            await self.parts.waiter.wait(
+                lambda: not behind(), "the last step messages", stall, channel=lambda: self._channel_of(behind())
+            )
+        for a in remote:
+            for s_, x in peers.of[a].buffer:
+                self.parts.fates.file(self.parts.topo.id_index[a], s_, x, arrivals, sc.steps)
+            peers.of[a].buffer.clear()
+
+    async def _catch_up(self, grp: Group, k: int) -> int:
+        """After this process was stopped: the others went on without us.
+
+        The plant does not stop with its controller: coast (last control held, nothing
+        sent) up to the step the in-neighbours are at now, then rejoin from there.
+        """
+        peers, bus = self.parts.peers, self.parts.bus
+        self.parts.clock.frozen = False
+        bus.resubscribe()
+        # After a stop longer than the lease the router has dropped our session: Zenoh
+        # reconnects by itself, which takes a moment; wait for fresh steps from a neighbour.
+        t_resume = time.monotonic()
+        deadline = t_resume + RECONNECT_S
+        refreshed = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() - refreshed > 0.5:
+                # our own lease ran out while we were stopped, so our session may have reported
+                # everyone's token as gone; ask who is alive now
+                alive = alive_now(bus.session, bus.keys, timeout=0.5)
+                peers.down = {a for a in self.parts.topo.remote_ids if a not in alive}
+                refreshed = time.monotonic()
+            self.parts.receiver.drain()
+            ahead = peers.live_max_steps()
+            # every live in-neighbour's messages reach us up to where we stand (they may be
+            # waiting for us) or beyond: the backlog is in
+            if ahead and min(ahead) >= k - 1 and time.monotonic() - t_resume > 0.3:
+                break
+            await bus.inbox.wait(0.1)
+        ahead = peers.live_max_steps()
+        target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
+        for s_ in range(k, target):
+            phases.coast(grp, s_, bus)
+            self.parts.outbox.step_done(grp, s_)
+        for a, peer in peers.of.items():
+            if a in self.parts.topo.remote_links:
+                peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - peers.dmin.get(a, 0)]
+                if a not in peers.down:
+                    peers.gone.discard(a)
+                    peers.since[a] = target - peers.dmin.get(a, 0)
+        grp.mark_heard(target)
+        peers.gone_log.append(
+            {
+                "agent": ",".join(self.parts.topo.ids),
+                "step": target,
+                "why": f"resumed: coasted steps {k}..{target - 1}",
+                "reconnect_s": time.monotonic() - t_resume,
+            }
+        )
+        return target

@@ -1,0 +1,26 @@
+"""What ``hanes host`` is told on its command line."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class Options:
+    connect: Sequence[str]
+    run_id: str
+    startup_timeout: float = 30.0
+    step_timeout: float = 10.0  # silence from a needed neighbour that counts as lost
+    stop_timeout: float = 3600.0  # after the result: wait for stop, or for the launcher's token to vanish
+    on_peer_loss: str = "stop"  # stop | continue (hold its last value, treat its messages as lost)
+    lease_ms: int | None = None
+    mode: str = "lockstep"  # lockstep | realtime
+    time_scale: float = 1.0  # realtime: wall seconds per simulated second
+    rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
+    telemetry: bool = False  # publish every step's record for a recorder
+    rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way
+    zenoh_config: Path | None = None  # base Zenoh config file (TLS, access control)
+    launcher_grace: float = 15.0  # after the result: how long the launcher's token may be gone (router away)
+    auth_file: Path | None = None  # credentials for a run's embedded router (hanes_bus.auth)

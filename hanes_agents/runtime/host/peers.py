@@ -1,0 +1,165 @@
+"""What an agent process knows of every other agent: heard, down, gone, since when.
+
+The words for a missing agent (docs/runtime.md, "Absence"): an agent is **down** while its
+liveliness token is gone (a fact of the bus; it may come back), and **gone** once this
+process no longer waits for it (down, or the barrier stalled on it).  A gone agent is
+**back** when a message of it arrives that is current again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hanes_agents.runtime import step_message
+from hanes_agents.runtime.host.topology import Topology
+from hanes_agents.runtime.messages import RunSchema
+from hanes_agents.scenario import Scenario
+from hanes_bus.link import LinkLayer
+
+REJOIN_SLACK = 50  # steps: a gone sender this close behind is waited for again
+
+# What a step message carries for one broadcasting agent: its state, and its jump count then
+# (so that a receiver can tell a value from after a jump); None for a heartbeat.
+StateCopy = tuple[np.ndarray, int] | None
+
+
+@dataclass
+class Peer:
+    """What this process knows about one other agent."""
+
+    buffer: list[tuple[int, StateCopy]] = field(default_factory=list)  # (send step, state), not yet filed
+    walls: list[float] = field(default_factory=list)  # real time: wall time each buffered message was sent
+    max_step: int = -1  # newest send step received (a publisher's messages arrive in order)
+    heard: set[str] = field(default_factory=set)  # the agents its process hears (its process's first agent)
+    hello: bool = False
+    ready: bool = False  # its handshake is done
+    host: str | None = None  # host id of the process that publishes its steps
+    nash: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # round -> (P, delta)
+
+
+class Peers:
+    """Every agent not hosted here, and the barrier's view of them."""
+
+    def __init__(self, sc: Scenario, topo: Topology, link: LinkLayer, realtime: bool):
+        self.topo, self.link, self.realtime = topo, link, realtime
+        self.of = {sc.agents[j].id: Peer() for j in range(sc.N) if j not in topo.hosted}
+        self.owner_of: dict[str, str] = dict.fromkeys(topo.ids, topo.host_id)  # agent -> its process (host id)
+        self.claims: dict[str, tuple[int, ...]] = {}  # process -> the agents of its step messages last found its own
+        self.since: dict[str, int | None] = dict.fromkeys(topo.remote_links, 0)  # first send step waited for
+        self.dmin: dict[str, int] = {}
+        self.down: set[str] = set()  # remote agents whose liveliness token is gone
+        self.gone: set[str] = set()  # remote agents not waited for (down, or the barrier stalled on them)
+        self.gone_log: list[dict[str, Any]] = []  # gone and back, as this process saw them
+
+    def dmin_of(self, a: str) -> int:
+        """The fewest whole steps any copy takes on remote sender a's links to our agents."""
+        return min(self.link.min_delay(j, i) for j, i in self.topo.remote_links[a])
+
+    def fix_delays(self) -> None:
+        self.dmin = {a: self.dmin_of(a) for a in self.topo.remote_links}
+
+    # -- what arrives ----------------------------------------------------------------------
+
+    def absorb_hello(self, agent_id: str, body: dict[str, Any]) -> None:
+        peer = self.of[agent_id]
+        host = body.get("host")
+        peer.hello = True
+        if host is not None and self.owner_of.get(agent_id) != host:
+            self.owner_of[agent_id] = host  # the process that speaks for this agent from now on
+            self.claims.clear()
+        peer.host = host
+        if "heard" in body:  # its process's first agent: for the whole process
+            peer.heard = set(body["heard"])
+        peer.ready = bool(body.get("ready", False))
+
+    def absorb_nash(self, host: str, body: dict[str, Any]) -> str | None:
+        """A process's round of the distributed coupled iteration, for each of its agents: it
+        may speak for the agents its hellos named (``owner_of``), and no others (else: why not)."""
+        ids = list(body["ids"])
+        if (why := RunSchema.owns(ids, host, self.owner_of)) is not None:
+            return why
+        r, delta = int(body["round"]), float(body["delta"])
+        for q, a in enumerate(ids):
+            if a in self.of:
+                self.of[a].nash[r] = (body["P"][q], delta)
+        return None
+
+    def claim(self, host: str, agents: tuple[int, ...], names: Sequence[str], first_claim: bool) -> str | None:
+        """Why process ``host`` may not speak for its step message's ``agents`` (indices into
+        ``names``); None if it may."""
+        if self.claims.get(host) == agents:
+            return None
+        # a restarted process missed the hellos: a process then owns the agents it speaks for first
+        why = RunSchema.owns([names[j] for j in agents], host, self.owner_of, first_claim=first_claim)
+        if why is None:
+            self.claims[host] = agents
+        return why
+
+    def absorb_step(self, msg: step_message.StepMessage, agents: Sequence[str], k_now: int) -> None:
+        """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
+        bc, jc = msg.bc, msg.jc
+        remote = self.topo.remote_links
+        row = -1  # where agent q's state is in msg.x (the broadcast ones only)
+        for q, j in enumerate(msg.agents):
+            sent = bc[q]
+            row += sent
+            a = agents[j]
+            peer = self.of.get(a)
+            if peer is None or a not in remote:
+                continue
+            if msg.step <= peer.max_step and a not in self.gone:
+                continue  # an old copy (e.g. a restarted sender's first messages overlap)
+            since = self.since.get(a)
+            if since is not None and msg.step < since:
+                continue  # from before we (re)joined
+            peer.max_step = max(peer.max_step, msg.step)
+            peer.buffer.append((msg.step, (msg.x[row], jc[q]) if sent else None))
+            if self.realtime:
+                peer.walls.append(msg.wall)
+            if a in self.gone and a not in self.down and msg.step >= k_now - self.dmin.get(a, 0) - REJOIN_SLACK:
+                # back (resumed, restarted, reconnected): wait for it from our next step on;
+                # it is at most REJOIN_SLACK steps behind and needs nothing we have not sent
+                self.gone.discard(a)
+                self.since[a] = max(msg.step, k_now + 1 - self.dmin.get(a, 0))
+                self.gone_log.append({"agent": a, "step": k_now, "why": "back"})
+
+    # -- absence -------------------------------------------------------------------------
+
+    def set_down(self, agent_id: str, down: bool, k: int) -> None:
+        if not down:
+            self.down.discard(agent_id)
+            return
+        self.down.add(agent_id)
+        self.mark_gone([agent_id], "liveliness", k)
+
+    def mark_gone(self, agents: Sequence[str], why: str, k: int) -> None:
+        for a in agents:
+            if a not in self.gone:
+                self.gone.add(a)
+                self.since[a] = None
+                self.gone_log.append({"agent": a, "step": k, "why": why, "wall": time.time()})
+
+    # -- the barrier's view --------------------------------------------------------------
+
+    def waiting(self, k: int) -> list[str]:
+        """The remote senders whose message step k needs and has not arrived (not the gone ones)."""
+        return [
+            a
+            for a, d in self.dmin.items()
+            if a not in self.gone
+            and (since := self.since[a]) is not None
+            and k - d >= since
+            and self.of[a].max_step < k - d
+        ]
+
+    def host_of(self, a: str) -> str | None:
+        return self.of[a].host
+
+    def live_max_steps(self) -> list[int]:
+        """The newest send step of every remote in-neighbour that is not down."""
+        return [p.max_step for a, p in self.of.items() if a in self.topo.remote_links and a not in self.down]

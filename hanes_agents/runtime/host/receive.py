@@ -1,0 +1,126 @@
+"""What arrives at an agent process: each sample decoded, checked and handed to its owner.
+
+Control messages go to the launcher's orders, hellos and Nash rounds to the peers, step
+messages (after the identity check of the process that sends them) to the peers' buffers.
+Liveliness changes come on Zenoh's thread and are handed over to the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from hanes_agents.runtime import step_message
+from hanes_agents.runtime.host.bus import HostBus
+from hanes_agents.runtime.host.clock import StepClock
+from hanes_agents.runtime.host.orders import LauncherOrders
+from hanes_agents.runtime.host.peers import Peers
+from hanes_agents.runtime.host.topology import Topology
+from hanes_agents.runtime.messages import RunSchema
+from hanes_agents.scenario import Scenario
+from hanes_bus import codec
+from hanes_bus.bridge import hand_over
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys
+
+
+class Receiver:
+    """Decodes and routes every sample; counts what it refuses."""
+
+    def __init__(
+        self,
+        sc: Scenario,
+        topo: Topology,
+        keys: RunKeys,
+        bus: HostBus,
+        peers: Peers,
+        orders: LauncherOrders,
+        clock: StepClock,
+        first_claim: bool,
+    ):
+        self.sc, self.topo, self.keys, self.bus = sc, topo, keys, bus
+        self.peers, self.orders, self.clock = peers, orders, clock
+        self.first_claim = first_claim  # a restarted process missed the hellos (RunSchema.owns)
+        self.decoder = codec.Decoder()
+        self.schema = RunSchema(sc)
+        self.foreign = 0  # samples outside the key schema
+        self.names = [a.id for a in sc.agents]
+        self.loop: asyncio.AbstractEventLoop | None = None  # set once the event loop runs (on_alive)
+
+    def drain(self) -> None:
+        """Everything that waits: the control plane's inbox, then the step messages' channels."""
+        self.bus.drain(self.absorb, self.absorb_step)
+
+    def absorb(self, item: tuple[str, bytes]) -> None:
+        """File one control-plane sample (a handler error is counted by the inbox)."""
+        key, data = item
+        try:
+            kind, agent_id, topic = self.keys.parse(key)
+        except ValueError:
+            self.foreign += 1
+            return
+        msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
+        if msg is None:
+            return
+        if kind == "control":
+            if self.orders.absorb(topic, msg):
+                self.bus.inbox.wake()  # a barrier waiting for a stopped process gives up now
+            return
+        if kind == "host":
+            nash = topic == "nash" and agent_id is not None and agent_id != self.topo.host_id
+            if nash and (why := self.peers.absorb_nash(str(agent_id), msg.body)) is not None:
+                self.decoder.refuse(msg, why)
+            return
+        if agent_id not in self.peers.of or topic != "hello":
+            return
+        host = msg.body.get("host")
+        fifo = self.bus.fifo
+        if (
+            not self.peers.of[agent_id].hello
+            and agent_id in self.topo.remote_in
+            and host is not None
+            and host not in fifo
+        ):
+            # subscribe before we say we heard it: only then may it start stepping
+            fifo.subscribe(host, self.keys.host(host))
+        self.peers.absorb_hello(agent_id, msg.body)
+
+    def absorb_step(self, channel: str, key: str, data: bytes) -> None:
+        """One sample from a step channel (``channel``: the sender process; ``*``: any, from its key)."""
+        host: str | None = channel
+        if host == "*":
+            try:
+                _, host, _ = self.keys.parse(key)
+            except ValueError:
+                host = None
+        if host is None:
+            self.foreign += 1
+            return
+        sc = self.sc
+        try:
+            msg = step_message.decode(data, sc.N, sc.n, sc.steps)
+        except step_message.StepError as err:
+            self.decoder.refuse_from(host, "step", str(err), err.reason)
+            return
+        names = self.names
+        why = self.peers.claim(host, msg.agents, names, self.first_claim)
+        if why is not None:
+            self.decoder.refuse_from(host, "step", why)
+            return
+        self.decoder.ok += 1
+        self.peers.absorb_step(msg, names, self.clock.k)
+
+    def on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
+        if self.loop is not None:
+            hand_over(self.loop, self.alive_changed, agent_id, alive)
+        self.bus.fifo.wake()  # a barrier blocked on a channel: let the loop see it now
+
+    def alive_changed(self, agent_id: str, alive: bool) -> None:
+        orders = self.orders
+        if agent_id == RECORDER_ID:
+            orders.recorder_seen = orders.recorder_seen or alive
+        elif agent_id == LAUNCHER_ID:
+            orders.launcher_gone = not alive
+            orders.launcher_seen = orders.launcher_seen or alive
+        elif agent_id in self.topo.remote_ids:
+            self.peers.set_down(agent_id, not alive, self.clock.k)
+            if not alive:
+                self.bus.inbox.wake()  # a barrier waiting for it must not sleep on until its next timeout

@@ -1,0 +1,92 @@
+"""What the launcher receives: results, row batches, statuses, each checked before it is filed."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from hanes_agents.runtime.agent_result import AgentResult
+from hanes_agents.runtime.checkpoints import Checkpoints
+from hanes_agents.runtime.messages import RunSchema
+from hanes_agents.scenario import Scenario
+from hanes_bus import codec
+from hanes_bus.keys import RunKeys
+
+
+class Collector:
+    """Every agent's result and rows so far, the run's progress, and the processes that stopped."""
+
+    def __init__(
+        self,
+        sc: Scenario,
+        keys: RunKeys,
+        agents_of: Callable[[str], list[str] | None],
+        on_fault: Callable[[dict, int], None],
+    ):
+        self.sc, self.keys = sc, keys
+        self.agents_of = agents_of  # the agents a process this launcher started was started with
+        self.on_fault = on_fault
+        self.decoder = codec.Decoder()
+        self.schema = RunSchema(sc)
+        self.results: dict[str, AgentResult] = {}
+        self.rows = Checkpoints(sc)  # every agent's rows so far, for a run that ends early
+        self.progress_step = -1
+        self.counts: dict[str, tuple[int, int]] = {}  # per process: (sent, dropped) so far
+        self.ready: set[str] = set()
+        self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
+
+    def absorb(self, item: tuple[str, bytes]) -> None:
+        """File one received sample (a handler error is counted by the inbox)."""
+        key, data = item
+        try:
+            kind, agent_id, topic = self.keys.parse(key)
+        except ValueError:
+            return
+        if agent_id is None:
+            return  # a control key: none is subscribed to here
+        msg = self.decoder.try_decode(data, self.schema.checker(kind, agent_id, topic))
+        if msg is None:
+            return
+        if (why := self._speaks_for(kind, agent_id, topic, msg)) is not None:
+            self.decoder.refuse(msg, why)
+            return
+        if topic == "result":
+            self.results[agent_id] = AgentResult.from_body(self.sc, msg.body)
+        elif topic == "rows":
+            self.rows.file(msg.body)
+        elif topic == "status":
+            if msg.kind == "fault":
+                self.on_fault(msg.body, msg.step)
+            elif msg.kind == "ready":
+                self.ready.update(msg.body["agents"])
+            elif msg.kind == "stopped":
+                self.stops.append((msg.step, list(msg.body["agents"])))
+            else:
+                self.progress_step = max(self.progress_step, msg.step)
+                self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
+
+    def _speaks_for(self, kind: str, agent_id: str, topic: str | None, msg: codec.Message) -> str | None:
+        """Whether the publisher of this message may speak for the agents it names.
+
+        A process this launcher started speaks for the agents it was started with; a result
+        is its own agent's.  (Processes started elsewhere are checked by their key alone:
+        the launcher cannot signal them anyway.)
+        """
+        if topic == "result":
+            if msg.body["index"] != self.sc.index(agent_id):
+                return f"identity: agent {agent_id!r} reports the result of index {msg.body['index']}"
+            return None
+        if kind == "host" and topic == "rows":
+            named = list(msg.body["ids"])
+        elif topic == "status":
+            named = list(msg.body["agents"])
+        else:
+            return None
+        mine = self.agents_of(agent_id)
+        stray = [a for a in named if mine is not None and a not in mine]
+        if stray:
+            return f"identity: {kind}/{agent_id} speaks for {', '.join(stray)}, not of its process"
+        return None
+
+    def messages(self) -> tuple[int, int]:
+        """(sent, dropped) over every process so far."""
+        return sum(c[0] for c in self.counts.values()), sum(c[1] for c in self.counts.values())

@@ -1,0 +1,325 @@
+"""``hanes run``: the embedded router, one process per agent (or host group), the results.
+
+The launcher starts a Zenoh router inside its own process on a free loopback port,
+starts the agent processes as clients of it, follows their progress and liveliness,
+and gathers every agent's trajectory into the same ``trajectory.npz`` / ``metrics.json``
+as ``hanes simulate``.  A crashed agent, Ctrl-C or the timeout ends the run cleanly:
+every child is stopped, what arrived is written and marked incomplete, and the exit
+status says why.
+
+:class:`Launcher` composes its parts: :class:`~.children.Children` (the agent processes
+and their faults), :class:`~.recorder_supervisor.RecorderSupervisor`,
+:class:`~.collector.Collector` (results, rows, statuses), :class:`~.absence.Absence` (who
+is down or gone) and, on an external router, :class:`~.routers.RouterWatch`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import shutil
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from hanes_agents.agent import nonfinite_reason
+from hanes_agents.nash import Strategy, solve
+from hanes_agents.results import nash_summary, write_json, write_trajectory_npz
+from hanes_agents.runtime.assemble import assemble
+from hanes_agents.runtime.launcher.absence import Absence
+from hanes_agents.runtime.launcher.children import BusArgs, Children, groups, identity
+from hanes_agents.runtime.launcher.collector import Collector
+from hanes_agents.runtime.launcher.options import RunFailed, RunOptions
+from hanes_agents.runtime.launcher.progress import ProgressLine
+from hanes_agents.runtime.launcher.recorder_supervisor import RecorderSupervisor
+from hanes_agents.runtime.launcher.routers import ExternalRouter, RouterWatch
+from hanes_agents.runtime.prestart import Prestarted
+from hanes_agents.runtime.procgroup import process_start
+from hanes_agents.runtime.run_metrics import RunOutcome, run_metrics, startup_milestones
+from hanes_agents.scenario import Scenario
+from hanes_bus import codec
+from hanes_bus.acl import access_control
+from hanes_bus.auth import DICTIONARY, new_credentials
+from hanes_bus.bridge import AsyncInbox, hand_over
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
+from hanes_bus.liveliness import declare_alive, watch_alive
+from hanes_bus.session import EmbeddedRouter
+
+
+class Launcher:
+    def __init__(self, sc: Scenario, opts: RunOptions, strategy: Strategy | None = None, pre: Prestarted | None = None):
+        # strategy: the centrally solved profile for the summary, when the caller has it already;
+        # pre: the fork server and warm recorder started early (they import while the caller
+        # validates); without them every process is exec'd
+        self.sc, self.opts, self.strategy, self.pre = sc, opts, strategy, pre
+        self.run_id = opts.run_id or new_run_id()
+        self.keys = RunKeys(self.run_id)
+        self.absence = Absence()
+        self.faulty = {sc.agents[f.agent].id for f in sc.faults.agent_faults}
+        self.started = False
+        self.endpoint: str | None = None
+        self.halt_deadline: float | None = None  # every process was told to halt; wait for their rows until then
+        self.marks = {"start": process_start()}  # epoch seconds of the start-up's milestones
+        self.recorder: RecorderSupervisor | None = None
+        self.children: Children | None = None
+        self.watch: RouterWatch | None = None
+
+    # -- the run --------------------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        return asyncio.run(self._run())
+
+    def linger(self) -> None:
+        """After the run: keep the recorder's web viewer up (``--linger``), then stop it."""
+        if self.recorder is not None:
+            self.recorder.linger()
+
+    async def _run(self) -> dict[str, Any]:
+        sc, opts = self.sc, self.opts
+        self.loop = loop = asyncio.get_running_loop()
+        # SIGTERM (e.g. from a job scheduler) ends the run like Ctrl-C: children stopped, partial results
+        task = asyncio.current_task()
+        assert task is not None  # asyncio.run runs this coroutine as a task
+        loop.add_signal_handler(signal.SIGTERM, task.cancel)
+        self.inbox = AsyncInbox(loop, accept=codec.plausible)  # garbage is counted, never queued
+        bar = ProgressLine(sc.steps, opts.progress)
+        self.marks["run"] = time.time()
+        reason = None
+        t0 = time.perf_counter()
+        auth_dir: Path | None = None
+        router_cm: ExternalRouter | EmbeddedRouter
+        if opts.connect:
+            router_cm = ExternalRouter(opts, self.run_id)
+        else:
+            # the embedded router admits only this run's processes, each under its own name and
+            # with its own password (a private file each), and lets each speak only on its keys
+            hosts = {g[0]: g for g in groups(sc, opts.agents_per_process) if len(g) > 1}  # host-<g[0]>
+            ids = [identity(g) for g in groups(sc, opts.agents_per_process)]
+            auth_dir = new_credentials(self.run_id, [*ids, RECORDER_ID])
+            acl = access_control([a.id for a in sc.agents], [], hosts, by="usernames")
+            router_cm = EmbeddedRouter(lease_ms=opts.lease_ms, users=auth_dir / DICTIONARY, acl=acl)
+        with contextlib.ExitStack() as cleanup, router_cm as router:
+            if auth_dir is not None:
+                cleanup.callback(shutil.rmtree, auth_dir, True)
+            s = router.session
+            assert s is not None  # the router's session is open once entered
+            self.endpoint = router.endpoint
+            bus_args = BusArgs(self.run_id, list(opts.connect) or [router.endpoint], opts.zenoh_config, auth_dir)
+            self.children = children = Children(
+                sc, opts, bus_args, self.absence, loop, self.pre.hosts if self.pre is not None else None
+            )
+            self.collector = col = Collector(sc, self.keys, children.agents_of, children.on_fault)
+            if opts.record:
+                self.recorder = RecorderSupervisor(opts, bus_args, self.pre.recorder if self.pre is not None else None)
+            if opts.connect:
+                self.watch = RouterWatch(s, self.keys, router.endpoint, opts.router_grace)
+            # results through an advanced subscriber: a result published while the router was
+            # away is fetched from the agent's cache when the connection comes back
+            hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+            subs: list[zenoh.ext.AdvancedSubscriber[None] | zenoh.Subscriber[None]] = [
+                zenoh.ext.declare_advanced_subscriber(
+                    s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True
+                ),
+                s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
+                watch_alive(s, self.keys, self._on_alive),
+                s.declare_subscriber(f"hanes/{self.run_id}/host/*/rows", self.inbox.handler),
+            ]
+            stop_pub = s.declare_publisher(self.keys.control("stop"))
+            # agents that finished wait for stop, or leave when this token vanishes (launcher killed)
+            token = declare_alive(s, self.keys, LAUNCHER_ID)
+            self.start_pub = s.declare_publisher(self.keys.control("start"))
+            self.halt_pub = s.declare_publisher(self.keys.control("halt"))
+            try:
+                # the recorder and the agents start side by side (each takes seconds to import);
+                # the agents take no step before the recorder's token is up
+                if self.recorder is not None:
+                    self.recorder.spawn()
+                children.spawn()
+                self.marks["spawned"] = time.time()
+                if self.recorder is not None:
+                    await self.recorder.await_up()
+                await self._collect(bar)
+                if self.absence.losses:
+                    reason = "; ".join(self.absence.losses) + "; the others continued"
+            except RunFailed as exc:
+                reason = str(exc)
+            except (KeyboardInterrupt, asyncio.CancelledError):
+                reason = "interrupted (signal)"
+            finally:
+                bar.close()
+                if reason is not None:
+                    # Halt every process where it stands and take its last rows *before* anyone
+                    # leaves: a process that saw another's token vanish would step on in
+                    # emergency mode, and those rows would not be the run's.
+                    if self.halt_deadline is None:
+                        self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, 0, 0.0, {"step": 0}))
+                    await self._await_last_rows(3.0)
+                    if col.stops:  # the others may have stopped at the same step meanwhile
+                        reason = self._stop_reason()
+                stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {}))
+                if reason is not None:
+                    children.terminate()
+                children.stop()
+                if reason is not None:
+                    self._drain()  # the last rows of processes that did not halt (SIGTERM sends them)
+                if self.recorder is not None:
+                    # no results will come after a failure: it finishes the file with what arrived
+                    await self.recorder.await_finish(failed=reason is not None)
+                for sub in subs:
+                    sub.undeclare()
+                token.undeclare()
+        return self._write(reason, time.perf_counter() - t0)
+
+    def _on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
+        if agent_id == RECORDER_ID:
+            if self.recorder is not None:
+                self.recorder.on_alive(alive)
+                if alive:
+                    self.marks.setdefault("recorder_up", time.time())
+        elif agent_id == LAUNCHER_ID:
+            pass
+        elif not alive:
+            hand_over(self.loop, self.absence.down.append, agent_id)
+
+    def _drain(self) -> None:
+        self.inbox.drain(self.collector.absorb)
+
+    async def _collect(self, bar: ProgressLine) -> None:
+        sc, opts, col, absence = self.sc, self.opts, self.collector, self.absence
+        assert self.children is not None  # set by _run
+        N = sc.N
+        timeout = opts.timeout if opts.timeout is not None else 60.0 + sc.steps * sc.N / 500.0
+        deadline = time.monotonic() + timeout
+        while len(col.results) + len(absence.gone - set(col.results)) < N:
+            await self.inbox.wait(0.1)
+            self._drain()
+            recording = self.recorder is None or self.recorder.up
+            if opts.mode == "realtime" and not self.started and len(col.ready) == N and recording:
+                # a common start time, a little ahead so every host is sleeping when it comes
+                self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
+                self.started = True
+            sent, dropped = col.messages()
+            bar.show(max(col.progress_step, 0), len(col.results), N, sent, dropped)
+            if col.stops and self._halted():
+                raise RunFailed(self._stop_reason())
+            self.children.check(col.results)
+            if self.recorder is not None:
+                self.recorder.check(col.progress_step + 1)
+            if self.watch is not None and self.watch.down(absence, col.results, col.progress_step):
+                continue  # every token vanishes with the router: not the agents' fault
+            for a in [a for a in absence.down if absence.expected.get(a) == "crash"]:
+                absence.gone.add(a)  # planned crash: its rows up to the crash came before it
+            if absence.unexplained(col.results):
+                await asyncio.sleep(0.2)  # its result may still be in flight
+                self._drain()
+                lost = sorted({a for a in absence.unexplained(col.results) if a not in absence.expected})
+                if lost:
+                    why = f"agent {', '.join(lost)} disappeared (liveliness lost) at about step {col.progress_step + 1} before finishing"
+                    if opts.on_agent_loss != "continue":
+                        raise RunFailed(why)
+                    absence.gone |= set(lost)
+                    absence.losses.append(why)
+            if time.monotonic() > deadline:
+                raise RunFailed(f"timeout: {len(col.results)}/{N} agents finished within {timeout:.0f} s")
+
+    # -- a halted run ---------------------------------------------------------------------
+
+    def _halted(self, timeout: float = 10.0) -> bool:
+        """A process stopped at step k (non-finite): halt every process at k, then wait (at most
+        ``timeout`` s) for their last rows, so the data of all agents ends where a simulation's does."""
+        if self.halt_deadline is None:
+            k = min(s for s, _ in self.collector.stops)
+            self.halt_pub.put(codec.encode("halt", LAUNCHER_ID, 1, k, k * self.sc.dt, {"step": k}))
+            self.halt_deadline = time.monotonic() + timeout
+        return not self._awaiting_rows() or time.monotonic() > self.halt_deadline
+
+    def _awaiting_rows(self) -> set[str]:
+        """Agents whose process may still send its last batch of rows: no result, no final
+        batch, not gone, and its (latest) process alive."""
+        assert self.children is not None
+        col, absence = self.collector, self.absence
+        waiting = {a.id for a in self.sc.agents} - set(col.results) - absence.gone - col.rows.final
+        return waiting - set(absence.down) - self.children.exited()
+
+    def _stop_reason(self) -> str:
+        """The earliest non-finite stop, with every agent that stopped at that step (as simulate says it)."""
+        stops = self.collector.stops
+        k = min(s for s, _ in stops)
+        who = {a for s, agents in stops if s == k for a in agents}
+        return nonfinite_reason(sorted(who, key=self.sc.index), k, self.sc.dt)
+
+    async def _await_last_rows(self, timeout: float) -> None:
+        """After a halt: until every unfinished agent's last batch of rows is here (or ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self._drain()
+            if not self._awaiting_rows() or time.monotonic() > deadline:
+                return
+            await self.inbox.wait(0.1)
+
+    # -- results --------------------------------------------------------------------------
+
+    def _write(self, reason: str | None, wall_s: float) -> dict[str, Any]:
+        sc, out, col, absence = self.sc, self.opts.out_dir, self.collector, self.absence
+        children = self.children
+        assert children is not None
+        out.mkdir(parents=True, exist_ok=True)
+        res = assemble(sc, col.results, col.rows, absence.gone)
+        planned_down = absence.gone & {a for a, kd in absence.expected.items() if kd == "crash"}
+        complete = reason is None and len(col.results) + len(planned_down - set(col.results)) == sc.N
+        expected_data = {a.id for a in sc.agents} - planned_down
+        if not complete:  # the data is what every agent completed, as in a simulation that stopped
+            res.keep_to(col.rows.complete_to(expected_data, set(col.results)))
+            res.stopped = reason
+        done_to = {a.id: sc.steps - 1 if a.id in col.results else col.rows.upto.get(a.id, -1) for a in sc.agents}
+        t0 = time.perf_counter()
+        nash: dict[str, Any] = (
+            nash_summary(sc, solve(sc, eigenvalues=False) if self.strategy is None else self.strategy, 0.0)
+            if complete
+            else {"solver": sc.game.solver}
+        )
+        agents_nash = {a: r.nash for a, r in col.results.items()}
+        if agents_nash:
+            nash["residual"] = max(v["residual"] for v in agents_nash.values())
+            nash["iterations"] = max(v["iterations"] for v in agents_nash.values())
+            nash["distributed"] = all(v["distributed"] for v in agents_nash.values())
+            nash["solve_s"] = max(r.wall["nash_s"] for r in col.results.values())
+        nash["gap_s"] = time.perf_counter() - t0
+        forks = self.pre.hosts if self.pre is not None else None
+        ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
+        outcome = RunOutcome(
+            sc=sc,
+            mode=self.opts.mode,
+            run_id=self.run_id,
+            res=res,
+            nash=nash,
+            results=col.results,
+            complete=complete,
+            reason=reason,
+            wall_s=wall_s,
+            agent_steps=done_to,
+            gone=absence.gone,
+            faulty=self.faulty,
+            executed=children.executed,
+            processes=len(children.all),
+            forked=forks is not None and forks.refused is None and bool(children.all),
+            startup=startup_milestones(self.marks, col.results, time.time()),
+            router=self.endpoint,
+            router_outages=self.watch.outages if self.watch is not None else [],
+            losses=absence.losses,
+            recorder_deaths=self.recorder.deaths if self.recorder is not None else [],
+            launcher_codec={**col.decoder.counts, "garbage": self.inbox.refused},
+            launcher_rejected={"by_source": dict(col.decoder.invalid), "last": col.decoder.last_invalid},
+            launcher_handler_errors=self.inbox.handler_errors,
+            record=str(self.opts.record) if self.opts.record else None,
+            recorder_ledger=json.loads(ledger.read_text()) if ledger is not None and ledger.exists() else None,
+        )
+        m = run_metrics(outcome)
+        write_trajectory_npz(out / "trajectory.npz", res, [a.id for a in sc.agents], sc.hybrid.dwell)
+        write_json(out / "metrics.json", m)
+        return m
