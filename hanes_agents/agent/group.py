@@ -282,9 +282,9 @@ class Group:
     def jumps(self) -> list[dict[str, Any]]:
         return self.jumper.jumps
 
-    @property
-    def declines(self) -> list[dict[str, Any]]:
-        return self.jumper.declines
+    def take_declines(self) -> list[dict[str, Any]]:
+        """The jump decisions that chose to flow since the last call (and forget them)."""
+        return self.jumper.take_declines()
 
     @property
     def declined(self) -> np.ndarray:

@@ -160,6 +160,11 @@ class JumpPhase:
             return pays, jump_mod.choose_landing(alpha, beta, gamma, xc, *hy.post_jump, self.sign[rows])
         return pays, np.full(np.shape(xc), np.nan)
 
+    def take_declines(self) -> list[dict[str, Any]]:
+        """The declined decisions since the last call (and forget them)."""
+        out, self.declines = self.declines, []
+        return out
+
     def _declines(self, r: int, t: float, step: int, where: str) -> None:
         """Hosted row r decided not to jump (eq. 17: flowing on costs no more)."""
         self.declines.append({"agent": self.sc.agents[self.idx[r]].id, "t": t, "step": step, "reason": where})

@@ -46,7 +46,7 @@ class LockstepLoop:
         t_start, cpu_start = perf(), time.process_time()
         stall = em.stall if em.enabled else self.opts.step_timeout
         tolerate = em.enabled or self.opts.on_peer_loss == "continue"
-        waiting, of, id_index = peers.waiting, peers.of, topo.id_index
+        waiting, take, id_index = peers.waiting, peers.take, topo.id_index
         file, drain = fates.file, self.parts.receiver.drain
 
         k = k0 - 1
@@ -80,10 +80,8 @@ class LockstepLoop:
                         peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
                 t_wait += perf() - t3
                 for a in remote:
-                    peer = of[a]
-                    for s_, x in peer.buffer:
+                    for s_, x in take(a):
                         file(id_index[a], s_, x, arrivals, k)
-                    peer.buffer.clear()
             fates.land(grp, arrivals.pop(k, []), k)
             grp.control(k)
             outbox.step_done(grp, k)
@@ -141,9 +139,8 @@ class LockstepLoop:
                 lambda: not behind(), "the last step messages", stall, channel=lambda: self._channel_of(behind())
             )
         for a in remote:
-            for s_, x in peers.of[a].buffer:
+            for s_, x in peers.take(a):
                 self.parts.fates.file(self.parts.topo.id_index[a], s_, x, arrivals, sc.steps)
-            peers.of[a].buffer.clear()
 
     async def _catch_up(self, grp: Group, k: int) -> int:
         """After this process was stopped: the others went on without us.
@@ -164,7 +161,7 @@ class LockstepLoop:
                 # our own lease ran out while we were stopped, so our session may have reported
                 # everyone's token as gone; ask who is alive now
                 alive = alive_now(bus.session, bus.keys, timeout=0.5)
-                peers.down = {a for a in self.parts.topo.remote_ids if a not in alive}
+                peers.refresh_down(alive)
                 refreshed = time.monotonic()
             self.parts.receiver.drain()
             ahead = peers.live_max_steps()
@@ -178,14 +175,9 @@ class LockstepLoop:
         for s_ in range(k, target):
             phases.coast(grp, s_, bus)
             self.parts.outbox.step_done(grp, s_)
-        for a, peer in peers.of.items():
-            if a in self.parts.topo.remote_links:
-                peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - peers.dmin.get(a, 0)]
-                if a not in peers.down:
-                    peers.gone.discard(a)
-                    peers.since[a] = target - peers.dmin.get(a, 0)
+        peers.resume_at(target)
         grp.mark_heard(target)
-        peers.gone_log.append(
+        peers.note(
             {
                 "agent": ",".join(self.parts.topo.ids),
                 "step": target,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hanes_bus.codec import Message
+from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID
 
 
 @dataclass
@@ -26,3 +27,19 @@ class LauncherOrders:
             self.halt_at = int(msg.body["step"])
             return True
         return False
+
+    def presence(self, who: str, alive: bool) -> None:
+        """The launcher's or the recorder's liveliness token came or went."""
+        if who == RECORDER_ID:
+            self.recorder_seen = self.recorder_seen or alive
+        elif who == LAUNCHER_ID:
+            self.launcher_gone = not alive
+            self.launcher_seen = self.launcher_seen or alive
+
+    def adopt_start(self, t0: float) -> None:
+        """A restarted process joins a real-time run: the start its peers were given."""
+        self.start_at = t0
+
+    def clear_halt(self) -> None:
+        """The halt is carried out: from now on only a stop matters."""
+        self.halt_at = None

@@ -9,7 +9,7 @@ process no longer waits for it (down, or the barrier stalled on it).  A gone age
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -144,7 +144,46 @@ class Peers:
                 self.since[a] = None
                 self.gone_log.append({"agent": a, "step": k, "why": why, "wall": time.time()})
 
+    def note(self, entry: dict[str, Any]) -> None:
+        """An entry of the log that is not about one peer (this process resumed, rejoined)."""
+        self.gone_log.append(entry)
+
+    def refresh_down(self, alive: Collection[str]) -> None:
+        """After our own lease ran out (we were stopped): the remote agents down now."""
+        self.down = {a for a in self.topo.remote_ids if a not in alive}
+
+    def resume_at(self, target: int) -> None:
+        """We were stopped and coasted up to step ``target``: drop the buffered messages it no
+        longer needs, and wait again for every remote in-neighbour that is not down."""
+        for a, peer in self.of.items():
+            if a in self.topo.remote_links:
+                d = self.dmin.get(a, 0)
+                peer.buffer = [(s_, x) for s_, x in peer.buffer if s_ >= target - d]
+                if a not in self.down:
+                    self.gone.discard(a)
+                    self.since[a] = target - d
+
+    def rejoin_at(self, k0: int) -> None:
+        """A restarted process starts at step ``k0``: each sender's messages from then on count."""
+        for a in self.since:
+            self.since[a] = k0 - self.dmin_of(a)
+
     # -- the barrier's view --------------------------------------------------------------
+
+    def take(self, a: str) -> list[tuple[int, StateCopy]]:
+        """Sender ``a``'s messages received and not yet filed (and forget them)."""
+        peer = self.of[a]
+        out = peer.buffer
+        if out:
+            peer.buffer = []
+        return out
+
+    def take_timed(self, a: str) -> list[tuple[tuple[int, StateCopy], float]]:
+        """Real time: the same, each with the wall time it was sent."""
+        peer = self.of[a]
+        out = list(zip(peer.buffer, peer.walls, strict=True))  # appended and cleared together
+        peer.buffer, peer.walls = [], []
+        return out
 
     def waiting(self, k: int) -> list[str]:
         """The remote senders whose message step k needs and has not arrived (not the gone ones)."""

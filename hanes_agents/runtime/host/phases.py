@@ -31,9 +31,8 @@ def jump(grp: Group, k: int, bus: HostBus) -> None:
 
 def declines(grp: Group, bus: HostBus) -> None:
     """The jump decisions that chose to flow since the last call, for the recording."""
-    for d in grp.declines:
+    for d in grp.take_declines():
         bus.send(d["agent"], "event", "declined", int(d["step"]), d)
-    grp.declines.clear()
 
 
 def coast(grp: Group, k: int, bus: HostBus) -> None:

@@ -116,7 +116,7 @@ class Host:
         task = asyncio.current_task()
         assert task is not None  # asyncio.run runs this coroutine as a task
         loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        self.receiver.loop = loop
+        self.receiver.attach(loop)
         with contextlib.ExitStack() as stack:
             bus.open(stack, loop, self.receiver.on_alive)
             stack.callback(self.handshake.close)
@@ -177,7 +177,7 @@ class Host:
                 # rows, and then has every status
                 bus.send(topo.ids[0], "status", "stopped", exc.step, {"agents": exc.agents, "reason": str(exc)})
             outbox.checkpoint(grp, final=True)
-            self.orders.halt_at = None  # done: now only wait for stop
+            self.orders.clear_halt()  # done: now only wait for stop
             await self._await_stop()
             return str(exc)
         t3 = time.perf_counter()

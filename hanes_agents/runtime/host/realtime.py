@@ -80,11 +80,9 @@ class RealtimeLoop:
             for q in local:
                 fates.file(idx[q], k, (grp.x[q].copy(), int(grp.jump_count[q])) if bc[q] else None, got, k, wall=start)
             self.parts.receiver.drain()
-            for a, peer in peers.of.items():
-                for (s_, x), w in zip(peer.buffer, peer.walls, strict=True):  # appended and cleared together
+            for a in peers.of:
+                for (s_, x), w in peers.take_timed(a):
                     fates.file(topo.id_index[a], s_, x, got, k, wall=w)
-                peer.buffer.clear()
-                peer.walls.clear()
             pending += got.get(None, [])
             now = time.time()
             due = sorted((p for p in pending if p[0] <= now), key=lambda p: p[3])

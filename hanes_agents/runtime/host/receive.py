@@ -43,7 +43,10 @@ class Receiver:
         self.schema = RunSchema(sc)
         self.foreign = 0  # samples outside the key schema
         self.names = [a.id for a in sc.agents]
-        self.loop: asyncio.AbstractEventLoop | None = None  # set once the event loop runs (on_alive)
+        self.loop: asyncio.AbstractEventLoop | None = None  # the event loop liveliness changes go to
+
+    def attach(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
 
     def drain(self) -> None:
         """Everything that waits: the control plane's inbox, then the step messages' channels."""
@@ -114,12 +117,8 @@ class Receiver:
         self.bus.fifo.wake()  # a barrier blocked on a channel: let the loop see it now
 
     def alive_changed(self, agent_id: str, alive: bool) -> None:
-        orders = self.orders
-        if agent_id == RECORDER_ID:
-            orders.recorder_seen = orders.recorder_seen or alive
-        elif agent_id == LAUNCHER_ID:
-            orders.launcher_gone = not alive
-            orders.launcher_seen = orders.launcher_seen or alive
+        if agent_id in (RECORDER_ID, LAUNCHER_ID):
+            self.orders.presence(agent_id, alive)
         elif agent_id in self.topo.remote_ids:
             self.peers.set_down(agent_id, not alive, self.clock.k)
             if not alive:

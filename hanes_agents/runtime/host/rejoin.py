@@ -112,15 +112,12 @@ class Rejoin:
         if realtime:
             if t0 is None:
                 raise TimeoutError("the running processes did not report the run's start time")
-            self.orders.start_at = t0
+            self.orders.adopt_start(t0)
             k0 = min(math.ceil((time.time() - t0) / period) + 2, sc.steps - 1)
         own = {q: best[a][1] for q, a in enumerate(self.topo.ids) if a in best}
         held = {j: best[a.id] for j, a in enumerate(sc.agents) if a.id in best}
         grp.resume_from(own, held, k0)
-        for a in self.peers.since:
-            self.peers.since[a] = k0 - self.peers.dmin_of(a)
+        self.peers.rejoin_at(k0)
         self.clock.first = k0
-        self.peers.gone_log.append(
-            {"agent": ",".join(self.topo.ids), "step": k0, "why": f"rejoined (restart {restart})"}
-        )
+        self.peers.note({"agent": ",".join(self.topo.ids), "step": k0, "why": f"rejoined (restart {restart})"})
         return k0
