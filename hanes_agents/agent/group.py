@@ -34,7 +34,7 @@ which every agent process has).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -144,6 +144,14 @@ class Group:
         self._e_trig = np.zeros((G, n))
         self._e_prev = np.zeros((G, n))
         self._cost_prev = np.zeros(G)
+        # The phases' own arrays and methods, read and called by the simulator and the runtime
+        # (aliases, not wrappers: a step calls them for every agent group, and the arrays are
+        # only ever updated in place by their phase).
+        self.jump_count = self.jumper.jump_count  # (G,) each hosted agent's jumps so far
+        self.mode = self.net.mode  # (G,) 0 normal, 1 emergency
+        self.hear = self.net.hear  # arrivals at a step: (rows, senders, k)
+        self.set_gone = self.net.set_gone  # the agents (global indices) the runtime has written off
+        self.take_declines = self.jumper.take_declines  # the declined decisions since the last call
 
     # -- helpers -----------------------------------------------------------------------
 
@@ -206,20 +214,11 @@ class Group:
 
     # -- phases --------------------------------------------------------------------------
 
-    def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
-        """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
-        self.net.hear(rows, src, k)
-
     def network(self, k: int) -> list[dict[str, Any]]:
         """Phase 0: lost in-neighbours and mode switches
         (:class:`~hanes_agents.agent.network_phase.NetworkPhase`); returns this step's switches."""
         held = (self.held, self.held_step, self.prev_held, self.prev_step)
         return self.net.step(k, self.x, self.s, *held, self._reconfigure)
-
-    @property
-    def mode(self) -> np.ndarray:
-        """(G,) each hosted agent's mode: 0 normal, 1 emergency."""
-        return self.net.mode
 
     @property
     def mode_switches(self) -> list[dict[str, Any]]:
@@ -282,17 +281,9 @@ class Group:
     def jumps(self) -> list[dict[str, Any]]:
         return self.jumper.jumps
 
-    def take_declines(self) -> list[dict[str, Any]]:
-        """The jump decisions that chose to flow since the last call (and forget them)."""
-        return self.jumper.take_declines()
-
     @property
     def declined(self) -> np.ndarray:
         return self.jumper.declined
-
-    @property
-    def jump_count(self) -> np.ndarray:
-        return self.jumper.jump_count
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
@@ -452,11 +443,6 @@ class Group:
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
 
     # -- what the agent process tells the group, and asks of it ---------------------------
-
-    def set_gone(self, agents: Iterable[int]) -> None:
-        """The agents (global indices) the runtime has written off, for phase 0 (:meth:`network`);
-        called every step, so an empty set after an empty set costs nothing."""
-        self.net.set_gone(agents)
 
     def mark_heard(self, k: int) -> None:
         """Every in-link counts as heard at step k (nobody was silent: it was us who stopped)."""

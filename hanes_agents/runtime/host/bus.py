@@ -138,13 +138,6 @@ class HostBus:
         a = self.topo.ids[0]
         self.send(a, "event", "log", step, {"step": step, "agent": a, "level": level, "text": text[:1000]})
 
-    def drain(
-        self, absorb: Callable[[tuple[str, bytes]], None], absorb_step: Callable[[str, str, bytes], None]
-    ) -> None:
-        """Everything that waits: the control plane's inbox, then the step messages' channels."""
-        self.inbox.drain(absorb)
-        self.fifo.take(absorb_step)
-
     def resubscribe(self) -> None:
         """Declare the step and stop subscriptions again after this process was stopped.
 

@@ -17,8 +17,9 @@ from hanes_bus.link import LinkLayer
 class MessageFates:
     """Decides and files copies; keeps what the recording reports of them."""
 
-    def __init__(self, topo: Topology, link: LinkLayer, period: float):
+    def __init__(self, topo: Topology, link: LinkLayer, period: float, report: bool):
         self.topo, self.link, self.period = topo, link, period
+        self.report = report  # keep the drops and delays for telemetry (nobody reads them otherwise)
         self.drops: list[list[int]] = []  # (src, dst, send step) of the states dropped since the last record
         self.delays: list[list[float]] = []  # [src, dst, sent step, delay in steps] of the states delivered
         self.late = 0  # copies that arrived after their step (from a sender that fell behind)
@@ -36,22 +37,23 @@ class MessageFates:
         (j remote, or hosted here: its hosted listeners get it through memory, same fates).
         Lockstep files the copies by arrival step; real time (``wall``: when it was sent) by
         release time, under ``None``."""
-        link, row_of = self.link, self.topo.row_of
+        link, row_of, report = self.link, self.topo.row_of, self.report
         for i in self.topo.listeners[j]:
             if wall is None and link.is_trivial(j, i):  # lockstep on a perfect link: here, at once
                 if x is not None:
                     link.count_trivial(j, i, s)
-                    self.delays.append([j, i, s, 0.0])
+                    if report:
+                        self.delays.append([j, i, s, 0.0])
                 if s < k:
                     self.late += 1
                 arrivals[s if s > k else k].append((row_of[i], j, s, x))
                 continue
             d = link.decide(j, i, s, count=x is not None)
             if d.dropped:
-                if x is not None:
+                if x is not None and report:
                     self.drops.append([j, i, s])  # reported with this step's telemetry, keyed by send step
                 continue
-            if x is not None:  # for the recording: how long each state took on this link
+            if x is not None and report:  # for the recording: how long each state took on this link
                 self.delays.extend([j, i, s, float(dl)] for dl in d.delays)
             for when, delay in zip(d.arrivals, d.delays, strict=True):  # one arrival and one delay per copy
                 if wall is None:  # lockstep: at a step (a copy that is already late lands now)

@@ -60,7 +60,8 @@ class Outbox:
         if bad := grp.nonfinite(k):
             raise NonFinite([self.topo.ids[q] for q in bad], k, self.sc.dt)
         self.clock.done_to = k
-        self.record(grp, k)
+        if self.telemetry:
+            self.record(grp, k)
         halt = self.orders.halt_at
         if halt is not None and k >= halt:
             raise Halted(f"halted by the launcher after step {k} (another agent stopped the run at step {halt})")
@@ -70,9 +71,6 @@ class Outbox:
     def record(self, grp: Group, k: int) -> None:
         """Step k's row of every hosted agent, for ``hanes record``: kept, and sent with the
         rows before it every ``TELEMETRY_PERIOD_S``."""
-        if not self.telemetry:
-            self.fates.take_reports()
-            return
         if self.tel_rows and k != self.tel_first + len(self.tel_rows):  # not the next step: a record holds a run
             self.send_telemetry()
         if not self.tel_rows:

@@ -91,9 +91,8 @@ class Peers:
 
     def claim(self, host: str, agents: tuple[int, ...], names: Sequence[str], first_claim: bool) -> str | None:
         """Why process ``host`` may not speak for its step message's ``agents`` (indices into
-        ``names``); None if it may."""
-        if self.claims.get(host) == agents:
-            return None
+        ``names``); None if it may, and they are its claim from then on (``claims``: the
+        receiver asks only when a message names other agents than the last claim)."""
         # a restarted process missed the hellos: a process then owns the agents it speaks for first
         why = RunSchema.owns([names[j] for j in agents], host, self.owner_of, first_claim=first_claim)
         if why is None:

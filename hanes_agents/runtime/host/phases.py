@@ -26,12 +26,7 @@ def jump(grp: Group, k: int, bus: HostBus) -> None:
         bus.send(jp["agent"], "event", "jump", k, jp)
     for ev in grp.events[n_ev:]:
         bus.send(ev["agent"], "event", "scheduled", k, ev)
-    declines(grp, bus)
-
-
-def declines(grp: Group, bus: HostBus) -> None:
-    """The jump decisions that chose to flow since the last call, for the recording."""
-    for d in grp.take_declines():
+    for d in grp.take_declines():  # the jump decisions that chose to flow since the last step
         bus.send(d["agent"], "event", "declined", int(d["step"]), d)
 
 

@@ -76,7 +76,7 @@ class Host:
         self.orders = orders = LauncherOrders()
         keys = RunKeys(opts.run_id)
         link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
-        self.fates = fates = MessageFates(topo, link, self.period)
+        self.fates = fates = MessageFates(topo, link, self.period, report=opts.telemetry)
         self.peers = peers = Peers(sc, topo, link, realtime)
         self.bus = bus = HostBus(sc, topo, keys, opts)
         self.receiver = receiver = Receiver(sc, topo, keys, bus, peers, orders, clock, first_claim=bool(opts.rejoin))

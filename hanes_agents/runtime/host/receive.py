@@ -50,7 +50,9 @@ class Receiver:
 
     def drain(self) -> None:
         """Everything that waits: the control plane's inbox, then the step messages' channels."""
-        self.bus.drain(self.absorb, self.absorb_step)
+        bus = self.bus
+        bus.inbox.drain(self.absorb)
+        bus.fifo.take(self.absorb_step)
 
     def absorb(self, item: tuple[str, bytes]) -> None:
         """File one control-plane sample (a handler error is counted by the inbox)."""
@@ -103,11 +105,12 @@ class Receiver:
         except step_message.StepError as err:
             self.decoder.refuse_from(host, "step", str(err), err.reason)
             return
-        names = self.names
-        why = self.peers.claim(host, msg.agents, names, self.first_claim)
-        if why is not None:
-            self.decoder.refuse_from(host, "step", why)
-            return
+        names, peers = self.names, self.peers
+        if peers.claims.get(host) != msg.agents:  # not the agents this process was last found to own
+            why = peers.claim(host, msg.agents, names, self.first_claim)
+            if why is not None:
+                self.decoder.refuse_from(host, "step", why)
+                return
         self.decoder.ok += 1
         self.peers.absorb_step(msg, names, self.clock.k)
 

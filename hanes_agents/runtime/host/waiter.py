@@ -55,11 +55,14 @@ class Waiter:
         clock, orders = self.clock, self.orders
         deadline = time.monotonic() + timeout
         last = time.monotonic()
+        looks = 0
         while True:
             self.receiver.drain()
             if ready():
                 return
-            self.between()
+            if looks:  # a wait that lasts: meanwhile answer what else waits (most waits need one look)
+                self.between()
+            looks += 1
             now = time.monotonic()
             if now - last > FROZEN_S:  # we were stopped (SIGSTOP) or starved: that time was not spent waiting
                 deadline += now - last
