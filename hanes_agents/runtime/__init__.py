@@ -1,6 +1,7 @@
-"""Agents as processes on Zenoh: the launcher (``hanes run``), the agent host and its loops,
-message fates and lost neighbours, rejoin after a restart, the router, process groups, the
-processes started ahead (a fork server and a warm recorder).
+"""Agents as processes on Zenoh: an agent process (``host/``, one module per part), the
+launcher of ``hanes run`` (``launcher/``, likewise), an agent's result and the run's metrics,
+the message schema and the binary step message, telemetry records, the router, process
+groups, the processes started ahead (a fork server and a warm recorder).
 
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
