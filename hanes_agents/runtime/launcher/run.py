@@ -161,6 +161,11 @@ class Launcher:
                     await self._await_last_rows(3.0)
                     if col.stops:  # the others may have stopped at the same step meanwhile
                         reason = self._stop_reason()
+                elif self.recorder is not None and not self.absence.gone:
+                    # Every result is in.  A recorder started again mid-run may still be importing
+                    # or fetching the history from the agents' caches, which go with the agents:
+                    # they are told to stop once it has every result too (it then finishes).
+                    await self.recorder.await_finish(failed=False)
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {}))
                 if reason is not None:
                     children.terminate()
