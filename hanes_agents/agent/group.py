@@ -152,6 +152,10 @@ class Group:
         self.hear = self.net.hear  # arrivals at a step: (rows, senders, k)
         self.set_gone = self.net.set_gone  # the agents (global indices) the runtime has written off
         self.take_declines = self.jumper.take_declines  # the declined decisions since the last call
+        self.mark_heard = self.net.mark_heard  # every in-link counts as heard at a step
+        self.jumps = self.jumper.jumps  # every jump so far (records)
+        self.declined = self.jumper.declined  # (G,) jump decisions that chose to flow
+        self.mode_switches = self.net.mode_switches  # every mode switch so far (records)
 
     # -- helpers -----------------------------------------------------------------------
 
@@ -220,10 +224,6 @@ class Group:
         held = (self.held, self.held_step, self.prev_held, self.prev_step)
         return self.net.step(k, self.x, self.s, *held, self._reconfigure)
 
-    @property
-    def mode_switches(self) -> list[dict[str, Any]]:
-        return self.net.mode_switches
-
     def _reconfigure(self, r: int, lost: np.ndarray) -> str:
         """Weights and gain of hosted row r for its lost set ``lost`` (N,); returns the policy used."""
         base_w, base_s, base_K, base_P = self._base
@@ -275,15 +275,6 @@ class Group:
     def _terms(self, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(V, vPv, vPe) at states ``x`` and their errors ``e``: what the jump decision needs."""
         return self._value_terms(e, self._views(x, e))
-
-    # what the jumps keep, for the callers (the simulator, the agent process, the tests)
-    @property
-    def jumps(self) -> list[dict[str, Any]]:
-        return self.jumper.jumps
-
-    @property
-    def declined(self) -> np.ndarray:
-        return self.jumper.declined
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
@@ -443,10 +434,6 @@ class Group:
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
 
     # -- what the agent process tells the group, and asks of it ---------------------------
-
-    def mark_heard(self, k: int) -> None:
-        """Every in-link counts as heard at step k (nobody was silent: it was us who stopped)."""
-        self.net.mark_heard(k)
 
     def resume_from(self, own: Mapping[int, np.ndarray], held: Mapping[int, tuple[int, np.ndarray]], k0: int) -> None:
         """A restarted process joins at step ``k0``: hosted row q restarts from state ``own[q]``

@@ -146,7 +146,6 @@ def _declared(f: dataclasses.Field) -> Field:
 
 # the record's fields, in declaration order (a subclass such as SimResult adds fields that are not the record's)
 FIELDS: tuple[Field, ...] = tuple(_declared(f) for f in dataclasses.fields(StepRecord))
-FIELD = {f.name: f for f in FIELDS}
 
 
 def fields_of(sc: Scenario) -> tuple[Field, ...]:

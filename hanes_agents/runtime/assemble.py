@@ -12,7 +12,7 @@ import copy
 
 import numpy as np
 
-from hanes_agents.agent import FIELDS, build_plant, reference, true_errors
+from hanes_agents.agent import build_plant, reference, true_errors
 from hanes_agents.runtime.agent_result import AgentResult
 from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.scenario import Scenario
@@ -46,7 +46,7 @@ def assemble(sc: Scenario, results: dict[str, AgentResult], rows: Checkpoints, g
     jumps, switches = number_jumps(jumps, switches, {a.id: i for i, a in enumerate(sc.agents)})
     crashed = sorted(sc.index(a) for a in gone)  # their states end at the crash: errors of the others only
     res = SimResult(
-        **{f.name: getattr(rec, f.name) for f in FIELDS},
+        **rec.arrays(),
         t=t,
         e_true=true_errors(sc, plant, rec.x, ref, exclude=crashed),
         j=jump_counter(jumps, K),

@@ -180,6 +180,8 @@ class Peers:
     def take_timed(self, a: str) -> list[tuple[tuple[int, StateCopy], float]]:
         """Real time: the same, each with the wall time it was sent."""
         peer = self.of[a]
+        if not peer.buffer:
+            return []
         out = list(zip(peer.buffer, peer.walls, strict=True))  # appended and cleared together
         peer.buffer, peer.walls = [], []
         return out

@@ -42,7 +42,6 @@ class Receiver:
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
         self.foreign = 0  # samples outside the key schema
-        self.names = [a.id for a in sc.agents]
         self.loop: asyncio.AbstractEventLoop | None = None  # the event loop liveliness changes go to
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -105,7 +104,7 @@ class Receiver:
         except step_message.StepError as err:
             self.decoder.refuse_from(host, "step", str(err), err.reason)
             return
-        names, peers = self.names, self.peers
+        names, peers = self.topo.names, self.peers
         if peers.claims.get(host) != msg.agents:  # not the agents this process was last found to own
             why = peers.claim(host, msg.agents, names, self.first_claim)
             if why is not None:

@@ -47,10 +47,7 @@ class Rejoin:
 
     def answer(self) -> None:
         """Reply to the held-value queries waiting (none before the loop has a group)."""
-        queries = getattr(self.bus, "held_queries", None)
-        if queries is None:
-            return
-        while (query := queries.try_recv()) is not None:
+        while (query := self.bus.held_queries.try_recv()) is not None:
             if self.grp is None:
                 continue  # nothing held yet: the query ends unanswered, as it is dropped
             try:
@@ -60,7 +57,7 @@ class Rejoin:
 
     def _reply(self, query: zenoh.Query, grp: Group) -> None:
         """This process's step and what it holds of every agent (its own included)."""
-        k_now, names = int(self.clock.k), [a.id for a in self.sc.agents]
+        k_now, names = int(self.clock.k), self.topo.names
         held: dict[str, list] = {names[j]: [s, x] for j, (s, x) in grp.held_snapshot().items()}
         for q, a in enumerate(self.topo.ids):
             held[a] = [k_now, grp.x[q].copy()]

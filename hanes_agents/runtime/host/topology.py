@@ -27,7 +27,8 @@ class Topology:
         self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}  # neighbours in other processes
         self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
         self.others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
-        self.id_index = {a.id: i for i, a in enumerate(sc.agents)}
+        self.names = [a.id for a in sc.agents]  # every agent's id, in index order
+        self.id_index = {a: i for i, a in enumerate(self.names)}
         self.row_of = {i: q for q, i in enumerate(self.idx)}  # agent index -> its row in the group
         self.listeners = {j: [i for i in self.idx if j in self.in_nb[i]] for j in range(sc.N)}
         # remote sender -> its (j, i) links to our agents

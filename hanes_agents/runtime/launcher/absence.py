@@ -8,6 +8,7 @@ planned crash, or lost with ``--on-agent-loss continue``).  A fault under way is
 
 from __future__ import annotations
 
+from collections.abc import Container
 from dataclasses import dataclass, field
 
 
@@ -24,6 +25,6 @@ class Absence:
             self.expected.pop(a, None)
         self.down = [a for a in self.down if a not in agents]
 
-    def unexplained(self, results: set[str] | dict) -> list[str]:
+    def unexplained(self, results: Container[str]) -> list[str]:
         """Down agents without a result that are neither gone nor expected to be away."""
         return [a for a in self.down if a not in results and a not in self.gone and a not in self.expected]

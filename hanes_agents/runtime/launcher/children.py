@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Container
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,6 @@ class Child:
     agents: list[str]
     proc: subprocess.Popen | ForkedProcess
     log: Path
-    done: set[str] = field(default_factory=set)
 
 
 def groups(sc: Scenario, per_process: int) -> list[list[str]]:
@@ -68,12 +67,9 @@ class BusArgs:
         return out + (["--auth-file", str(credentials_file(self.auth_dir, cn))] if self.auth_dir is not None else [])
 
 
-def spawn_logged(cmd: list[str], log: Path, forks: ForkServer | None = None) -> subprocess.Popen | ForkedProcess:
-    """``cmd`` with its output in ``log``: forked from ``forks`` when it can, else exec'd; in its
-    own session, ending with this launcher (even a killed one)."""
-    forked = forks.spawn(cmd[1:], log) if forks is not None else None
-    if forked is not None:
-        return forked
+def exec_logged(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
+    """``cmd`` exec'd with its output in ``log``, in its own session, ending with this launcher
+    (even a killed one)."""
     with open(log, "wb") as fh:
         return subprocess.Popen(
             cmd,
@@ -130,7 +126,9 @@ class Children:
         for o in opts.overrides:
             cmd += ["--set", o]
         log = logs / (f"host-{g[0]}.log" if not rejoin else f"host-{g[0]}-restart{rejoin}.log")
-        return Child(g, spawn_logged(cmd, log, self.forks), log)
+        # forked from the server that has imported the host already (seconds saved), or exec'd
+        forked = self.forks.spawn(cmd[1:], log) if self.forks is not None else None
+        return Child(g, forked if forked is not None else exec_logged(cmd, log), log)
 
     def identities(self) -> list[str]:
         """The identity (user name, certificate CN) of each agent process, as :mod:`hanes_bus.acl` names them."""

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hanes_agents.runtime.launcher.children import BusArgs, spawn_logged
+from hanes_agents.runtime.launcher.children import BusArgs, exec_logged
 from hanes_agents.runtime.launcher.options import RunFailed, RunOptions
 from hanes_agents.runtime.prestart import WarmProcess
 from hanes_agents.runtime.procgroup import kill_group, signal_group
@@ -27,13 +27,10 @@ class RecorderSupervisor:
         self.warm = warm  # the first recorder is this process, which has imported already (None: exec'd)
         self.proc: subprocess.Popen[bytes] | None = None
         self.up = False  # its liveliness token is there: its subscriptions are up
-        self.up_at: float | None = None  # when its token first came (epoch seconds)
         self.deaths: list[dict[str, Any]] = []  # its deaths mid-run, and what was done
 
     def on_alive(self, alive: bool) -> None:  # Zenoh thread
         self.up = alive
-        if alive and self.up_at is None:  # when its token came, as the agents see it (the wait below polls)
-            self.up_at = time.time()
 
     def spawn(self, life: int = 0) -> None:
         opts = self.opts
@@ -49,7 +46,7 @@ class RecorderSupervisor:
         # the first recorder has imported already (prestart.WarmProcess); a restarted one is exec'd
         warm, self.warm = self.warm, None
         proc = warm.become(cmd[1:], log) if warm is not None else None
-        self.proc = proc if proc is not None else spawn_logged(cmd, log)  # type: ignore[assignment]
+        self.proc = proc if proc is not None else exec_logged(cmd, log)
 
     def check(self, step: int) -> None:
         """A recorder that died mid-run (``step``: about where the run is) is started again."""
