@@ -1,6 +1,6 @@
 """The reference for HANES's lockstep runtime: the least a Python program on Zenoh does per step.
 
-    python bench/reference_zenoh.py SCENARIO [--steps 2000] [--agents-per-process 1]
+    python bench/reference_zenoh.py SCENARIO [--steps 2000] [--agents-per-process 1] [--plain]
 
 The scenario's graph and linear agents (x' = Phi x + Gam u with a fixed feedback on the
 local error, no hybrid logic, no faults), one process per group of agents, all clients of
@@ -8,7 +8,11 @@ one router on 127.0.0.1.  Each step a process publishes its agents' states (a st
 header and a float64 block) on one key, then takes its in-neighbours' messages of that
 step from a FIFO channel with a blocking ``recv()`` (no callbacks, no asyncio), and
 steps.  Prints the steps per second of the slowest process's loop (start-up excluded),
-as ``bench/runtime.py`` does for HANES.
+as ``bench/runtime.py`` does for HANES, and the CPU time per process and step.
+
+``--plain``: the least work at all, the step in plain Python floats (no numpy: a struct
+unpack into floats, the local error, u = -K e and the flow as sums of products), so the
+figure is what Zenoh, the router and one Python loop per process cost.
 """
 
 from __future__ import annotations
@@ -35,6 +39,32 @@ def linear_step(plant, K, x, mine: list[int]) -> None:
     e = plant.s[mine, None] * x[mine] - np.einsum("iq,iqn->in", plant.nbr_w[mine], x[plant.nbr[mine]])
     u = -np.einsum("imn,in->im", K[mine], e)
     x[mine] = np.einsum("inj,ij->in", plant.Phi[mine], x[mine]) + np.einsum("inm,im->in", plant.Gam[mine], u)
+
+
+def plain_step(coef: dict[int, tuple], xs: dict[int, list[float]], mine: list[int]) -> None:
+    """``linear_step`` in plain floats, in place on ``xs`` (agent -> its state as a list);
+    ``coef`` from :func:`plain_coefficients`."""
+    for i in mine:
+        s_i, nbrs, Phi, Gam, K = coef[i]
+        xi = xs[i]
+        e = [s_i * v for v in xi]
+        for j, w in nbrs:
+            xj = xs[j]
+            e = [a - w * b for a, b in zip(e, xj, strict=True)]
+        u = [-sum(kr * ea for kr, ea in zip(row, e, strict=True)) for row in K]
+        xs[i] = [
+            sum(p * v for p, v in zip(prow, xi, strict=True)) + sum(g * uu for g, uu in zip(grow, u, strict=True))
+            for prow, grow in zip(Phi, Gam, strict=True)
+        ]
+
+
+def plain_coefficients(plant, K, mine: list[int]) -> dict[int, tuple]:
+    """Per agent of ``mine``: (s_i, [(neighbour, weight)], Phi_i, Gam_i, K_i) as Python floats and lists."""
+    out = {}
+    for i in mine:
+        nbrs = [(int(j), float(w)) for j, w in zip(plant.nbr[i], plant.nbr_w[i], strict=True) if w != 0.0]
+        out[i] = (float(plant.s[i]), nbrs, plant.Phi[i].tolist(), plant.Gam[i].tolist(), K[i].tolist())
+    return out
 
 
 def setup(scenario: Path, per: int, child: int) -> tuple:
@@ -75,17 +105,33 @@ def child(args: argparse.Namespace) -> None:
         if go.try_recv() is not None:
             break
         time.sleep(0.02)
-    t0 = time.perf_counter()
-    for k in range(args.steps):
-        pub.put(HEADER.pack(k, args.child) + x[mine].tobytes())
-        for sub in subs:  # one message per sender and step, in order (FIFO, one router)
-            data = bytes(sub.recv().payload.to_bytes())
-            step, g = HEADER.unpack_from(data)
-            assert step == k, (step, k)
-            x[groups[g]] = np.frombuffer(data, dtype=np.float64, offset=HEADER.size).reshape(len(groups[g]), n)
-        linear_step(plant, K, x, mine)
-    loop_s = time.perf_counter() - t0
-    print(json.dumps({"loop_s": loop_s, "steps": args.steps}), flush=True)
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    if args.plain:
+        coef = plain_coefficients(plant, K, mine)
+        xs = {j: [float(v) for v in x[j]] for j in range(sc.N)}
+        mine_floats = struct.Struct(f"<{len(mine) * n}d")
+        floats = {g: struct.Struct(f"<{len(groups[g]) * n}d") for g in senders}
+        for k in range(args.steps):
+            pub.put(HEADER.pack(k, args.child) + mine_floats.pack(*(v for i in mine for v in xs[i])))
+            for g, sub in zip(senders, subs, strict=True):
+                data = sub.recv().payload.to_bytes()
+                step, _ = HEADER.unpack_from(data)
+                assert step == k, (step, k)
+                vals = floats[g].unpack_from(data, HEADER.size)
+                for q, j in enumerate(groups[g]):
+                    xs[j] = list(vals[q * n : (q + 1) * n])
+            plain_step(coef, xs, mine)
+    else:
+        for k in range(args.steps):
+            pub.put(HEADER.pack(k, args.child) + x[mine].tobytes())
+            for sub in subs:  # one message per sender and step, in order (FIFO, one router)
+                data = bytes(sub.recv().payload.to_bytes())
+                step, g = HEADER.unpack_from(data)
+                assert step == k, (step, k)
+                x[groups[g]] = np.frombuffer(data, dtype=np.float64, offset=HEADER.size).reshape(len(groups[g]), n)
+            linear_step(plant, K, x, mine)
+    loop_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
+    print(json.dumps({"loop_s": loop_s, "cpu_s": cpu_s, "steps": args.steps}), flush=True)
     s.close()
 
 
@@ -105,8 +151,9 @@ def collect(kids: list[subprocess.Popen], timeout: float = 600.0) -> list[dict]:
     return [json.loads(k.communicate()[0].strip().splitlines()[-1]) for k in kids]
 
 
-def lockstep(scenario: Path, steps: int, per: int) -> float:
-    """Steps per second of the slowest process (the reference's lockstep over ``scenario``)."""
+def lockstep(scenario: Path, steps: int, per: int, plain: bool = False, cpu: list[float] | None = None) -> float:
+    """Steps per second of the slowest process (the reference's lockstep over ``scenario``;
+    ``plain``: the step in plain floats); ``cpu``, if given, gets each process's CPU seconds per step."""
     import zenoh
 
     from hanes_agents.scenario import load_scenario
@@ -121,6 +168,7 @@ def lockstep(scenario: Path, steps: int, per: int) -> float:
         seen: set[str] = set()
         sub = s.declare_subscriber(f"ref/{run}/ready/*", lambda smp: seen.add(str(smp.key_expr)))
         argv = [sys.executable, __file__, str(scenario), "--steps", str(steps), "--agents-per-process", str(per)]
+        argv += ["--plain"] if plain else []
         kids = [
             subprocess.Popen(
                 [*argv, "--child", str(g), "--connect", router.endpoint, "--run", run],
@@ -145,6 +193,8 @@ def lockstep(scenario: Path, steps: int, per: int) -> float:
                     k.wait()
             sub.undeclare()
             s.close()
+    if cpu is not None:
+        cpu.extend(o["cpu_s"] / steps for o in outs)
     return steps / max(o["loop_s"] for o in outs)
 
 
@@ -153,6 +203,7 @@ def main() -> None:
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--agents-per-process", type=int, default=1)
+    ap.add_argument("--plain", action="store_true", help="the step in plain Python floats (the least work)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--connect", help=argparse.SUPPRESS)
     ap.add_argument("--run", help=argparse.SUPPRESS)
@@ -160,8 +211,13 @@ def main() -> None:
     if args.child is not None:
         child(args)
         return
-    rate = lockstep(args.scenario, args.steps, args.agents_per_process)
-    print(f"reference lockstep, {args.scenario.name}, {args.agents_per_process} agents a process: {rate:.0f} steps/s")
+    cpu: list[float] = []
+    rate = lockstep(args.scenario, args.steps, args.agents_per_process, args.plain, cpu)
+    what = "plain floats" if args.plain else "numpy step"
+    print(
+        f"reference lockstep ({what}), {args.scenario.name}, {args.agents_per_process} agents a process: "
+        f"{rate:.0f} steps/s, {max(cpu) * 1e6:.0f} us CPU per process and step (the most)"
+    )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ per agent, and two processes of two agents), N = 16 (random graph, one process p
 4 processes x 16 agents), where each loop's time goes (publishing, waiting at the
 barrier, the rest: control step, decoding, fault decisions), and for real time at
 100 Hz with N = 16 processes the deadline-miss rate and p50/p99 lateness.  Beside each
-lockstep case without delays: the minimal Zenoh program (bench/reference_zenoh.py) at the
+lockstep case without delays: the minimal Zenoh program (bench/reference_zenoh.py --plain) at the
 same graph, grouping and steps, run right after, and the ratio; and for N = 4, dora-rs
 (bench/reference_dora.py) and pyzmq PUB/SUB (bench/reference_zmq.py) if they are installed
 (pip install '.[bench]').
@@ -114,7 +114,8 @@ def main() -> None:
         print("lockstep (per agent and step, mean over agents, microseconds of wall time: compute / publish / wait at")
         print("the barrier; cpu = CPU time of the agent's whole process, Zenoh threads included)")
         print("d=1: every link delayed by one step, so an agent needs its neighbours' previous step only")
-        print("ref: bench/reference_zenoh.py (the least a Python program on Zenoh does per step), run right after,")
+        print("ref: bench/reference_zenoh.py --plain (the least a Python program on Zenoh does per step: plain floats,")
+        print("no numpy, FIFO recv), run right after,")
         print("same graph, grouping and steps; ratio = HANES / ref, the median of --repeat interleaved pairs;")
         print("wall: the whole `hanes run` (start-up, Nash phase, results) / the reference's whole run")
         print(
@@ -127,7 +128,7 @@ def main() -> None:
             for r in range(args.repeat if per is not None else 1):
                 m = run(path, tmp / f"{''.join(ch for ch in name if ch.isalnum())}{r}", *extra)
                 t0 = time.perf_counter()
-                ref = lockstep(path, m["steps"], per) if per is not None else None
+                ref = lockstep(path, m["steps"], per, plain=True) if per is not None else None
                 ref_wall = time.perf_counter() - t0
                 pairs.append((m["steps_per_s"] / ref if ref else 0.0, m, ref, ref_wall))
             _, m, ref, ref_wall = sorted(pairs, key=lambda p: p[0])[len(pairs) // 2]

@@ -7,6 +7,7 @@
     hanes/<run>/host/<id>/record     the same agents' telemetry (x, u, e, V) for the recorder
     hanes/<run>/host/<id>/rows       the same agents' rows so far, in batches (the launcher's checkpoint)
     hanes/<run>/host/<id>/held       queryable: what the process holds of every agent (a restart's state)
+    hanes/<run>/host/<id>/pace       the newest step the process has published, every few steps (lead windows)
     hanes/<run>/alive/<id>           liveliness token of agent <id>
     hanes/<run>/control/<name>       launcher -> agents (e.g. "stop")
 
@@ -24,7 +25,7 @@ ROOT = "hanes"
 # Liveliness ids of the two processes that are not agents: hanes/<run>/alive/launcher, .../recorder.
 LAUNCHER_ID = "launcher"
 RECORDER_ID = "recorder"
-TOPICS = ("hello", "nash", "step", "record", "rows", "event", "status", "result", "held")
+TOPICS = ("hello", "nash", "step", "record", "rows", "event", "status", "result", "held", "pace")
 
 ID_MAX_LEN = 64  # ids end up in file names (logs/host-<id>.log) and command lines
 _ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")

@@ -243,3 +243,18 @@ def test_leftover_check_counts_only_this_sessions_processes():
         for p in (theirs, mine):
             p.kill()
             p.wait()
+
+
+def test_lead_window_bounds_how_far_a_leader_runs_ahead(tmp_path):
+    """The leader waits for nobody's values; with --lead-window W no message of it reaches a
+    listener more than W steps ahead of that listener, and the run is still simulate's."""
+    path = "scenarios/leader_follower.toml"
+    sets = _sets(["t_final=20", "emergency.stall=30"])
+    assert hanes("simulate", path, "--out", str(tmp_path / "sim"), *sets).returncode == 0
+    run = hanes("run", path, "--out", str(tmp_path / "run"), "--quiet", "--no-record", "--lead-window", "16", *sets)
+    assert run.returncode == 0, run.stderr
+    assert max_diff(tmp_path / "sim", tmp_path / "run") <= 1e-12
+    agents = json.loads((tmp_path / "run" / "metrics.json").read_text())["agents"]
+    ahead = {a: r["profile"]["max_ahead"] for a, r in agents.items() if a != "2"}  # agent 2 leads, hears nobody
+    assert ahead and all(0 <= v <= 16 for v in ahead.values()), ahead
+    assert wait_no_hosts() == []

@@ -64,3 +64,28 @@ def test_a_bc_byte_other_than_0_or_1_is_refused():
     data[o_bc] = 2
     with pytest.raises(sm.StepError, match="bc"):
         sm.decode(bytes(data), N, n, K)
+
+
+def test_encoder_writes_what_encode_writes():
+    agents, jc = np.array([2, 5]), np.array([0, 3])
+    x = np.array([[1.0, 2.0], [3.0, 4.0]])
+    enc = sm.Encoder(agents)
+    for bc in (np.array([True, False]), np.array([True, True]), np.array([False, False])):
+        assert enc.encode(7, 11, 1.5, bc, jc, x) == sm.encode(7, 11, 1.5, agents, bc, jc, x[bc])
+
+
+def test_few_states_checked_in_floats_refuse_non_finite_and_keep_large_finite():
+    one, yes, none = np.array([1]), np.array([True]), np.array([0])
+    for bad in (np.inf, -np.inf, np.nan):
+        with pytest.raises(sm.StepError, match="not finite"):
+            sm.decode(sm.encode(1, 0, 0.0, one, yes, none, np.array([[1.0, bad]])), 4, 2, 10)
+    big = np.array([[1e308, 1e308]])  # their sum overflows; each is finite
+    assert (sm.decode(sm.encode(1, 0, 0.0, one, yes, none, big), 4, 2, 10).x == big).all()
+
+
+def test_pace_message_round_trip_and_refusals():
+    assert sm.pace_of(sm.pace(41), 100) == 41
+    with pytest.raises(sm.StepError, match="not a pace message"):
+        sm.pace_of(b"HPC1" + bytes(3), 100)
+    with pytest.raises(sm.StepError, match="outside the run"):
+        sm.pace_of(sm.pace(100), 100)

@@ -78,6 +78,7 @@ class Group:
         self.nbr, self.nbr_w, self.uses = plant.nbr[hosted], plant.nbr_w[hosted].copy(), plant.uses[hosted]
         self.pinned = self.g > 0
         self._feedforward = sc.reference.feedforward and not self.zero_sum and bool(self.pinned.any())
+        self._all_pinned = bool(self.pinned.all())
         self.out_degree = plant.out_degree()[hosted]
         self._out_total = int(self.out_degree.sum())
         self.K, self.P = strategy.K[hosted].copy(), strategy.P[hosted].copy()
@@ -111,6 +112,9 @@ class Group:
         self.x_hat = self.x.copy()
         self.last_bc = np.full(G, np.iinfo(np.int64).min // 2, dtype=np.int64)  # step of the last broadcast
         self.miet_steps = sc.trigger.miet_steps(sc.dt)
+        # a periodic trigger that no minimum inter-event time thins: who broadcasts follows from k
+        self._periodic_plain = sc.trigger.rule == "periodic" and self.miet_steps <= 1
+        self._everybody, self._nobody = np.ones(G, dtype=bool), np.zeros(G, dtype=bool)  # never written
         self.predict = sc.trigger.predict == "model"
         self._Phi_all = plant.Phi  # (N, n, n): every agent's one-step drift, for the model prediction
         self.eta = np.full(G, sc.trigger.eta0)
@@ -278,6 +282,12 @@ class Group:
 
     def broadcast(self, k: int) -> np.ndarray:
         """Phase 2: (G,) which hosted agents publish x_i at step k (a jump always does)."""
+        if self._periodic_plain and self._jumping is self._no_jumps:
+            # a periodic trigger without a jump: everybody or nobody, by the step alone
+            if k % self.sc.trigger.period:
+                self.rec.broadcast[k] = False
+                return self._nobody
+            return self._all_broadcast(k)
         if self._e_hat is not None and not self._jumping.any():
             self._e_trig = self._e_hat  # same states, same held values
             self._e_now = True
@@ -291,9 +301,7 @@ class Group:
         if self.miet_steps > 1:  # at 1 step it holds by construction (one broadcast per step)
             bc &= k - self.last_bc >= self.miet_steps
         if bc.all():  # a periodic trigger's step: everybody (no masks to apply)
-            self.last_bc[:] = k
-            self.x_hat[:] = self.x
-            self.links_sent += self._out_total
+            return self._all_broadcast(k)
         else:
             self.last_bc[bc] = k
             self.x_hat[bc] = self.x[bc]
@@ -301,6 +309,15 @@ class Group:
         self.broadcasts += bc
         self.rec.broadcast[k] = bc
         return bc
+
+    def _all_broadcast(self, k: int) -> np.ndarray:
+        """Every hosted agent broadcasts at step k."""
+        self.last_bc[:] = k
+        self.x_hat[:] = self.x
+        self.links_sent += self._out_total
+        self.broadcasts += 1
+        self.rec.broadcast[k] = True
+        return self._everybody
 
     def deliver(
         self,
@@ -389,7 +406,7 @@ class Group:
         neighbours and make every later figure meaningless.
         """
         u = self.rec.u[k]
-        if np.isfinite(u).all() and np.isfinite(self.x).all():
+        if math.isfinite(u.sum() + self.x.sum()):  # NaN and inf reach the sums (an overflowing sum: look closer)
             return []
         ok = np.isfinite(u).all(axis=1) & np.isfinite(self.x).all(axis=1)
         return np.flatnonzero(~ok).tolist()
@@ -417,7 +434,7 @@ class Group:
         u = u_fb
         if self._feedforward:
             u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
-            u = u_fb + np.where(self.pinned[:, None], u_ff, 0.0)
+            u = u_fb + (u_ff if self._all_pinned else np.where(self.pinned[:, None], u_ff, 0.0))
         rec = self.rec
         if self.use_critic:
             assert rec.P_hat is not None  # allocated with the critic

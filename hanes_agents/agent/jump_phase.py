@@ -58,6 +58,9 @@ class JumpPhase:
         cross = [c for c in sc.hybrid.constraints if crossing and c.kind == "threshold" and c.set == "jump"]
         self._cross_sets = [(c, np.array([r in c.roles for r in self.roles])) for c in cross]
         self._sampled_sets = tuple(c for c in sc.hybrid.constraints if all(c is not x for x in cross))
+        # with no set checked at samples, only a scheduled jump or one found inside the last flow
+        # happens at a sample
+        self._sampled = sc.hybrid.enabled and bool(self._sampled_sets)
         self.crosses = bool(self._cross_sets) and sc.hybrid.enabled  # cross() has work to do
         self._flow_jumps: list[dict[str, Any]] = []  # jumped inside the last flow: reported at the next step
         self._flow_jumped = np.zeros(G, dtype=bool)
@@ -71,6 +74,8 @@ class JumpPhase:
         if nobody; the error e_hat the sets were checked at, before the jumps, None without
         hybrid logic)."""
         hy = self.sc.hybrid
+        if not (self._sampled or self._flow_jumps or k in self._scheduled):
+            return [], self.no_jumps, None  # nothing can jump at this sample (docs/formulation.md, "Quiet steps")
         G = len(self.idx)
         forced = wants = must = None  # (G,) booleans, built only when they can be true
         landing = None  # decision "choose": the chosen post-jump values
@@ -226,7 +231,12 @@ class JumpPhase:
         c, dt = hy.component, sc.dt
         for con, applies in self._cross_sets:
             mu = float(con.params["mu"])
-            for r in map(int, np.flatnonzero(applies & ~self._flow_jumped)):
+            # the rows whose step may reach mu, for every row at once: the ends on both sides of it or
+            # on it (crossing_time decides; a non-finite end, which it turns down, is left out here)
+            may = (x_now[:, c] - mu) * (x[:, c] - mu) <= 0.0
+            if not may.any():
+                continue
+            for r in map(int, np.flatnonzero(may & applies & ~self._flow_jumped)):
                 agent = sc.agents[self.idx[r]]
                 tau = crossing_time(agent.A, agent.B, x_now[r], u[r], c, mu, dt, x[r])
                 if tau is None:

@@ -37,6 +37,8 @@ class NetworkPhase:
         self._any_gone = False
         self.lost = np.zeros((G, N), dtype=bool)
         self._links = np.nonzero(uses)  # (rows, sources) of the links in use
+        self._link_flat = self._links[0] * N + self._links[1]  # the same, into the flattened (G, N) tables
+        self._any_lost = False
         self.mode = np.zeros(G, dtype=np.int8)
         self.mode_switches: list[dict[str, Any]] = []
         self.is_leader = np.array([a.role == "leader" for a in sc.agents])
@@ -82,7 +84,16 @@ class NetworkPhase:
         # on the links in use first (only they can be lost): most steps nobody is lost or back,
         # and the (G, N) matrices below cost milliseconds at N = 1024
         on_r, on_j = self._links
-        if (((k - self.heard_at[on_r, on_j] > self.silence_steps) | self.gone[on_j]) != self.lost[on_r, on_j]).any():
+        if not (self._any_gone or self._any_lost):
+            # nobody gone or lost (most steps): a change needs a link silent for too long
+            changes = bool(on_r.size) and k - int(self.heard_at.reshape(-1)[self._link_flat].min()) > self.silence_steps
+        else:
+            changes = bool(
+                (
+                    ((k - self.heard_at[on_r, on_j] > self.silence_steps) | self.gone[on_j]) != self.lost[on_r, on_j]
+                ).any()
+            )
+        if changes:
             lost = self.uses & ((k - self.heard_at > self.silence_steps) | self.gone[None, :])
             diff = lost != self.lost
             changed = np.flatnonzero(diff.any(axis=1))
@@ -98,6 +109,7 @@ class NetworkPhase:
                 for j in map(int, np.flatnonzero(back)):
                     self._leader_snap.pop((r, j), None)
                 self.lost[r] = lost[r]
+                self._any_lost = bool(self.lost.any())
                 policy = reconfigure(r, self.lost[r])
                 before, after = int(self.mode[r]), int(lost[r].any())
                 self.mode[r] = after

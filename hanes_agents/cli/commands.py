@@ -167,6 +167,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         on_peer_loss=args.on_peer_loss,
         mode=args.mode,
         time_scale=args.time_scale,
+        lead_window=args.lead_window,
         rt_priority=args.rt_priority,
         telemetry=args.telemetry,
         rejoin=args.rejoin,
@@ -177,9 +178,14 @@ def cmd_host(args: argparse.Namespace) -> int:
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
             import cProfile
+            import time
 
+            # CPU time of the loop's thread: on a busy machine wall time lands on whatever ran
+            # when the process was descheduled
             out = Path(os.environ["HANES_PROFILE_DIR"]) / f"host-{ids[0]}.prof"
-            cProfile.runctx("asyncio.run(Host(sc, ids, opts).run())", globals(), locals(), str(out))
+            prof = cProfile.Profile(time.thread_time)
+            prof.runctx("asyncio.run(Host(sc, ids, opts).run())", globals(), locals())
+            prof.dump_stats(str(out))
         else:
             stopped = asyncio.run(Host(sc, ids, opts).run())
             if stopped is not None:
@@ -229,6 +235,7 @@ def _run_with(args: argparse.Namespace, sc, pre) -> int:
         lease_ms=args.lease_ms,
         progress=not args.quiet,
         time_scale=args.time_scale,
+        lead_window=args.lead_window,
         on_agent_loss=args.on_agent_loss,
         rt_priority=args.rt_priority,
         record=None if args.no_record else (args.record or args.out / "run.rrd"),

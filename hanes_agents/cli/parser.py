@@ -13,6 +13,8 @@ from hanes_agents import sweep
 from hanes_agents.cli import argtypes, commands
 from hanes_agents.cli.argtypes import Parser
 
+LEAD_WINDOW = 64  # steps (--lead-window): the Options of the launcher and of an agent process default to it too
+
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", type=Path, help="scenario file (TOML), e.g. scenarios/leader_follower.toml")
@@ -130,6 +132,14 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
         default=1.0,
         metavar="X",
         help="realtime: wall seconds per simulated second (default 1)",
+    )
+    p.add_argument(
+        "--lead-window",
+        type=argtypes.positive_int,
+        default=LEAD_WINDOW,
+        metavar="W",
+        help=f"lockstep: an agent runs at most W steps ahead of the slowest agent that listens to it (default {LEAD_WINDOW}); "
+        "a larger W lets a leader that waits for nobody run further ahead, the steps in between wait in the listeners' queues",
     )
     p.add_argument(
         "--rt-priority",

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import struct
 from typing import NamedTuple
 
 import numpy as np
 
 MAGIC = b"HST1"
+FEW = 32  # numbers: up to this many states' entries are checked in plain floats
 HEADER = struct.Struct("<4sHHqqd")
 _I32, _U8, _I64, _F64 = np.dtype("<i4"), np.dtype("u1"), np.dtype("<i8"), np.dtype("<f8")  # for encode
 
@@ -51,11 +53,12 @@ class StepMessage(NamedTuple):
 
 @functools.cache
 def _ints(G: int, code: str) -> struct.Struct:
-    """G little-endian ints (``i``: int32, ``q``: int64): struct reads a few agents' fields
-    several times faster than numpy calls do."""
+    """G little-endian numbers (``i``: int32, ``q``: int64, ``d``: float64): struct reads a
+    few agents' fields several times faster than numpy calls do."""
     return struct.Struct(f"<{G}{code}")
 
 
+@functools.cache
 def _offsets(G: int) -> tuple[int, int, int]:
     """Where bc, jc and x start, for G agents."""
     o_bc = HEADER.size + 4 * G
@@ -82,6 +85,57 @@ def encode(
     )
 
 
+PACE = struct.Struct("<4sq")  # magic "HPC1" | step: int64 (``host/<id>/pace``)
+PACE_MAGIC = b"HPC1"
+
+
+def pace(step: int) -> bytes:
+    """A pace message: the process has published its step messages up to ``step``."""
+    return PACE.pack(PACE_MAGIC, step)
+
+
+def pace_of(data: bytes, steps: int) -> int:
+    """The step of a pace message; :class:`StepError` if it is not one."""
+    if len(data) != PACE.size or data[:4] != PACE_MAGIC:
+        raise StepError("malformed", "not a pace message")
+    step = PACE.unpack(data)[1]
+    if not 0 <= step < steps:
+        raise StepError("invalid", f"step {step} outside the run (0..{steps - 1})")
+    return step
+
+
+class Encoder:
+    """:func:`encode` for one process's agents, with what does not change between its
+    messages (the agents' block, the padding) made once: a step's message is built thousands
+    of times a second."""
+
+    def __init__(self, agents: np.ndarray):
+        G = len(agents)
+        o_bc, o_jc, _ = _offsets(G)
+        self.G = G
+        self.agents = np.asarray(agents, dtype=_I32).tobytes()
+        self.pad = bytes(o_jc - o_bc - G)
+        self.jc = _ints(G, "q")
+
+    def encode(self, seq: int, step: int, wall: float, bc: np.ndarray, jc: np.ndarray, x: np.ndarray) -> bytes:
+        """The message: ``bc`` (G,) bool, ``jc`` (G,) int, ``x`` (G, n) every agent's state (only
+        the broadcast rows travel)."""
+        states = x if bc.all() else x[bc]
+        return b"".join(
+            (
+                HEADER.pack(MAGIC, self.G, 0, seq, step, wall),
+                self.agents,
+                bc.astype(_U8).tobytes(),
+                self.pad,
+                self.jc.pack(*jc.tolist()),
+                np.ascontiguousarray(states, dtype=_F64).tobytes(),
+            )
+        )
+
+
+_checked: dict[tuple[bytes, int], tuple[int, ...]] = {}  # agents blocks already found valid, by run size N
+
+
 def decode(data: bytes, N: int, n: int, steps: int) -> StepMessage:
     """Read a step message of a run with ``N`` agents of order ``n`` and ``steps`` steps;
     :class:`StepError` if it must be dropped."""
@@ -101,13 +155,24 @@ def decode(data: bytes, N: int, n: int, steps: int) -> StepMessage:
         raise StepError("invalid", f"step {step} outside the run (0..{steps})")
     if seq <= 0:
         raise StepError("invalid", f"sequence number {seq}")
-    agents = _ints(G, "i").unpack_from(data, HEADER.size)
-    if agents[0] < 0 or agents[-1] >= N or any(b <= a for a, b in itertools.pairwise(agents)):
-        raise StepError("invalid", "agents: not ascending indices of the run's agents")
+    block = data[HEADER.size : o_bc]
+    agents = _checked.get((block, N))  # a sender names the same agents in every message
+    if agents is None:
+        agents = _ints(G, "i").unpack_from(data, HEADER.size)
+        if agents[0] < 0 or agents[-1] >= N or any(b <= a for a, b in itertools.pairwise(agents)):
+            raise StepError("invalid", "agents: not ascending indices of the run's agents")
+        if len(_checked) < 4096:  # bounded: garbage cannot grow it without end
+            _checked[(block, N)] = agents
     jc = _ints(G, "q").unpack_from(data, o_jc)
     if min(jc) < 0:
         raise StepError("invalid", "jc: a negative jump count")
     x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
-    if B and not np.isfinite(x).all():
+    if B * n <= FEW:  # a few states: struct and math are several times cheaper than numpy here
+        vals = _ints(B * n, "d").unpack_from(data, o_x)
+        # a finite sum means every value is; an infinite one may be an overflow: look at each
+        finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
+    else:
+        finite = bool(np.isfinite(x).all())
+    if not finite:
         raise StepError("invalid", "x: not finite")
     return StepMessage(seq, step, wall, agents, flags, jc, x)

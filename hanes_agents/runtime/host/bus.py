@@ -54,6 +54,7 @@ class HostBus:
         self.life = f"~r{opts.rejoin}" if opts.rejoin else ""
         self.seq: dict[tuple[str, str], int] = {}
         self.step_seq = 0
+        self.step_encoder = step_message.Encoder(topo.idx_arr)
         self.resubscribed: dict[str, zenoh.Subscriber[None]] = {}
 
     def open(
@@ -107,6 +108,7 @@ class HostBus:
         host = self.topo.host_id
         self.step_pub = session.declare_publisher(k.host(host), congestion_control=block)
         self.rows_pub = session.declare_publisher(k.host(host, "rows"), congestion_control=block)
+        self.pace_pub = session.declare_publisher(k.host(host, "pace"), congestion_control=block)
         self.record_pub = _cached(session, k.host(host, "record"), sc.steps) if opts.telemetry else None
         # held-value queries wait here for the event loop (Rejoin.answer): no Python on Zenoh's thread
         self.held_queries = session.declare_queryable(k.host(host, "held"), zenoh.handlers.FifoChannel(HELD_QUERIES))
@@ -128,7 +130,11 @@ class HostBus:
         ``jc``: their jump counts, so that receivers can tell a value from after a jump)."""
         self.step_seq += 1
         # only the states that were broadcast travel; the others' entries are heartbeats
-        self.step_pub.put(step_message.encode(self.step_seq, step, time.time(), self.topo.idx_arr, bc, jc, x[bc]))
+        self.step_pub.put(self.step_encoder.encode(self.step_seq, step, time.time(), bc, jc, x))
+
+    def send_pace(self, step: int) -> None:
+        """Tell the processes that pace on ours (a lead window) that we are at ``step``."""
+        self.pace_pub.put(step_message.pace(step))
 
     def log(self, step: int, text: str, level: str = "INFO") -> None:
         """A line of this process's log: to its stderr (``logs/host-<id>.log``) and, as an event

@@ -5,6 +5,11 @@ copy takes on a's links to us); every message is decided as soon as it is here a
 in ``arrivals`` for its step.  A sender that is gone (down, or the barrier stalled on it
 for ``emergency.stall`` s) is not waited for until a message of it arrives that is
 current again.
+
+The lead window: a process publishes step k only once every remote agent that listens to
+its agents has published step k - W (``--lead-window``).  A leader waits for nobody's
+values, and without it would run ahead by the whole run, its lead waiting in the
+listeners' queues (memory, and a progress line that says done while they are not).
 """
 
 from __future__ import annotations
@@ -43,11 +48,14 @@ class LockstepLoop:
         last_progress = 0.0
         perf = time.perf_counter
         t_pub = t_wait = 0.0
-        t_start, cpu_start = perf(), time.process_time()
+        t_start, cpu_start, main_start = perf(), time.process_time(), time.thread_time()
         stall = em.stall if em.enabled else self.opts.step_timeout
         tolerate = em.enabled or self.opts.on_peer_loss == "continue"
         waiting, take, id_index = peers.waiting, peers.take, topo.id_index
         file, drain = fates.file, self.parts.receiver.drain
+        window = self.opts.lead_window
+        window_to = -1 if peers.listeners else 1 << 62  # the last step we may publish, as last found
+        pace_every = max(1, window // 8)
 
         k = k0 - 1
         while k + 1 < sc.steps:
@@ -62,6 +70,10 @@ class LockstepLoop:
             phases.network(grp, k, peers, topo, bus)
             phases.jump(grp, k, bus)
             bc = grp.broadcast(k)
+            if k > window_to:
+                t3 = perf()
+                window_to = await self._window(k, window, stall)
+                t_wait += perf() - t3
             t1 = perf()
             bus.send_step(k, bc, grp.x, grp.jump_count)  # states, and heartbeats for those that did not broadcast
             t2 = perf()
@@ -85,6 +97,8 @@ class LockstepLoop:
             fates.land(grp, arrivals.pop(k, []), k)
             grp.control(k)
             outbox.step_done(grp, k)
+            if remote and (k % pace_every == 0 or k == sc.steps - 1):
+                bus.send_pace(k)  # for the senders that keep within their lead window of us
             now = time.monotonic()
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
@@ -96,22 +110,29 @@ class LockstepLoop:
         total = perf() - t_start
         # where the loop's time went: publishing, waiting at the barrier, everything else
         # (the control step, decoding and filing messages, the fault decisions)
-        # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop
+        # cpu_s: CPU time of the whole process (Zenoh's threads included) during the loop;
+        # cpu_main_s: of the loop's own thread
         return {
             "loop_s": total,
             "publish_s": t_pub,
             "wait_s": t_wait,
             "compute_s": total - t_pub - t_wait,
             "cpu_s": time.process_time() - cpu_start,
+            "cpu_main_s": time.thread_time() - main_start,
+            "max_ahead": float(peers.max_ahead),  # steps: how far ahead a sender's message came (its lead)
         }
 
     def _channel_of(self, senders: list[str]) -> str | None:
-        """The step channel to block on for the first of ``senders`` (its process's, or the
-        one channel of every process's steps that a restarted process reads)."""
+        """The step channel to block on for the first of ``senders`` (its process's, its pace
+        for a process that only listens to ours, or the one channel of every process's steps
+        that a restarted process reads)."""
         if not senders:
             return None
         host = self.parts.peers.host_of(senders[0])
-        return host if host is not None and host in self.parts.bus.fifo else "*"
+        fifo = self.parts.bus.fifo
+        if host is not None and host in fifo:
+            return host
+        return f"{host}/pace" if host is not None and f"{host}/pace" in fifo else "*"
 
     async def _barrier(self, k: int, k0: int, stall: float) -> None:
         """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""
@@ -126,6 +147,28 @@ class LockstepLoop:
             lambda: [a for a in peers.waiting(k) if a in peers.down],
             lambda: self._channel_of(peers.waiting(k)),
         )
+
+    async def _window(self, k: int, window: int, stall: float) -> int:
+        """Until step k is within ``window`` of every live remote listener; returns the last step
+        we may publish then.  Once it waits, it waits until half the window is free again
+        (one wait per half window, not one per step).  A listener that stalls for ``stall`` s
+        is not waited for any more (it needs nothing of ours that it does not have); this
+        wait never fails the run."""
+        peers = self.parts.peers
+        self.parts.receiver.drain()
+        if k <= (to := peers.window_to(window)):
+            return to
+        with contextlib.suppress(TimeoutError, PeerLost):
+            await self.parts.waiter.wait(
+                lambda: k + window // 2 <= peers.window_to(window),
+                f"the listeners of step {k - window}",
+                stall,
+                blocking=list,
+                channel=lambda: self._channel_of(peers.behind(k - window // 2)),
+            )
+        if k > peers.window_to(window):
+            peers.mark_gone(peers.behind(k - window), "stall", k)
+        return peers.window_to(window)
 
     async def _last_messages(self, arrivals: dict[int | None, list], stall: float) -> None:
         sc, peers, remote = self.sc, self.parts.peers, self.parts.topo.remote_links

@@ -18,6 +18,7 @@ class Options:
     lease_ms: int | None = None
     mode: str = "lockstep"  # lockstep | realtime
     time_scale: float = 1.0  # realtime: wall seconds per simulated second
+    lead_window: int = 64  # lockstep: steps an agent may run ahead of its slowest remote listener
     rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
     telemetry: bool = False  # publish every step's record for a recorder
     rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way

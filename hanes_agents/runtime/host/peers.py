@@ -55,6 +55,9 @@ class Peers:
         self.down: set[str] = set()  # remote agents whose liveliness token is gone
         self.gone: set[str] = set()  # remote agents not waited for (down, or the barrier stalled on them)
         self.gone_log: list[dict[str, Any]] = []  # gone and back, as this process saw them
+        self.listeners = sorted(topo.remote_out)  # remote agents that listen to ours
+        self.host_step: dict[str, int] = {}  # process -> newest step read from a process we only pace on
+        self.max_ahead = 0  # the most steps a step message was ahead of this process when it arrived
 
     def dmin_of(self, a: str) -> int:
         """The fewest whole steps any copy takes on remote sender a's links to our agents."""
@@ -103,13 +106,18 @@ class Peers:
         """One process's step message: every hosted agent's state, or a tick where it did not broadcast."""
         bc, jc = msg.bc, msg.jc
         remote = self.topo.remote_links
+        if msg.step - k_now > self.max_ahead:
+            self.max_ahead = msg.step - k_now
         row = -1  # where agent q's state is in msg.x (the broadcast ones only)
         for q, j in enumerate(msg.agents):
             sent = bc[q]
             row += sent
             a = agents[j]
             peer = self.of.get(a)
-            if peer is None or a not in remote:
+            if peer is None:
+                continue
+            if a not in remote:  # a listener's step, for the lead window
+                peer.max_step = max(peer.max_step, msg.step)
                 continue
             if msg.step <= peer.max_step and a not in self.gone:
                 continue  # an old copy (e.g. a restarted sender's first messages overlap)
@@ -196,6 +204,25 @@ class Peers:
             and k - d >= since
             and self.of[a].max_step < k - d
         ]
+
+    def paced(self, host: str, step: int) -> None:
+        """Process ``host``, which we only pace on, has published ``step``."""
+        if step > self.host_step.get(host, -1):
+            self.host_step[host] = step
+
+    def progress_of(self, a: str) -> int:
+        """The newest step we know remote agent ``a`` has published."""
+        p = self.of[a]
+        return max(p.max_step, self.host_step.get(p.host, -1)) if p.host is not None else p.max_step
+
+    def behind(self, step: int) -> list[str]:
+        """The remote listeners, neither down nor gone, that have not yet published ``step``."""
+        return [a for a in self.listeners if a not in self.gone and a not in self.down and self.progress_of(a) < step]
+
+    def window_to(self, window: int) -> int:
+        """The last step this process may publish now: ``window`` past its slowest listener."""
+        steps = [self.progress_of(a) for a in self.listeners if a not in self.gone and a not in self.down]
+        return min(steps) + window if steps else 1 << 62
 
     def host_of(self, a: str) -> str | None:
         return self.of[a].host

@@ -77,18 +77,30 @@ class Receiver:
             return
         host = msg.body.get("host")
         fifo = self.bus.fifo
+        paces = agent_id in self.topo.remote_out and not self.peers.realtime
         if (
             not self.peers.of[agent_id].hello
-            and agent_id in self.topo.remote_in
+            and (agent_id in self.topo.remote_in or paces)
             and host is not None
             and host not in fifo
         ):
-            # subscribe before we say we heard it: only then may it start stepping
-            fifo.subscribe(host, self.keys.host(host))
+            # subscribe before we say we heard it: only then may it start stepping; a process
+            # that only listens to ours: its pace (the lead window), not its step messages
+            if agent_id in self.topo.remote_in:
+                fifo.subscribe(host, self.keys.host(host))
+            elif f"{host}/pace" not in fifo:
+                fifo.subscribe(f"{host}/pace", self.keys.host(host, "pace"))
         self.peers.absorb_hello(agent_id, msg.body)
 
     def absorb_step(self, channel: str, key: str, data: bytes) -> None:
         """One sample from a step channel (``channel``: the sender process; ``*``: any, from its key)."""
+        if channel.endswith("/pace"):
+            paced = channel[: -len("/pace")]
+            try:
+                self.peers.paced(paced, step_message.pace_of(data, self.sc.steps))
+            except step_message.StepError as err:
+                self.decoder.refuse_from(paced, "pace", str(err), err.reason)
+            return
         host: str | None = channel
         if host == "*":
             try:

@@ -26,6 +26,8 @@ class Topology:
         remote = {j for i in self.idx for j in self.in_nb[i] + self.out_nb[i]} - self.hosted
         self.remote_ids = {sc.agents[j].id: j for j in sorted(remote)}  # neighbours in other processes
         self.remote_in = {sc.agents[j].id for i in self.idx for j in self.in_nb[i]} - set(self.ids)
+        # the remote agents that listen to ours (a lockstep process keeps at most its lead window ahead of them)
+        self.remote_out = {sc.agents[j].id for i in self.idx for j in self.out_nb[i]} - set(self.ids)
         self.others = [sc.agents[j].id for j in range(sc.N) if j not in self.hosted]
         self.names = [a.id for a in sc.agents]  # every agent's id, in index order
         self.id_index = {a: i for i, a in enumerate(self.names)}

@@ -14,6 +14,7 @@ from hanes_agents.runtime.host.peers import Peers
 from hanes_agents.runtime.host.receive import Receiver
 
 FROZEN_S = 1.5  # a gap this long between two looks at the inbox (which wakes every 0.5 s): we were stopped
+YIELD_S = 0.05  # a wait that blocks on step channels gives the event loop a turn at least this often
 
 
 class Waiter:
@@ -56,6 +57,7 @@ class Waiter:
         deadline = time.monotonic() + timeout
         last = time.monotonic()
         looks = 0
+        yielded = last
         while True:
             self.receiver.drain()
             if ready():
@@ -83,7 +85,10 @@ class Waiter:
             name = channel() if channel is not None else None
             fifo = self.bus.fifo
             if name is not None and name in fifo:
-                fifo.block(name, min(left, 0.5), self.receiver.absorb_step)
-                await asyncio.sleep(0)  # what the block held back: a liveliness change, SIGTERM
+                if not fifo.block(name, min(left, 0.5), self.receiver.absorb_step) or now - yielded > YIELD_S:
+                    # woken without a sample (a liveliness change, a control message, the deadline),
+                    # or a while without: let the event loop run what the block held back (SIGTERM)
+                    yielded = now
+                    await asyncio.sleep(0)
             else:
                 await self.bus.inbox.wait(min(left, 0.5), max(1, missing()) if missing else 1)

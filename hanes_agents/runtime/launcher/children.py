@@ -119,6 +119,7 @@ class Children:
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(opts.scenario_path), "--agents", ",".join(g)]
         cmd += ["--run", self.bus_args.run_id, *self.bus_args.of(identity(g)), "--lease-ms", str(opts.lease_ms)]
         cmd += ["--mode", opts.mode, "--time-scale", repr(opts.time_scale), "--on-peer-loss", opts.on_agent_loss]
+        cmd += ["--lead-window", str(opts.lead_window)]
         cmd += ["--rt-priority", str(opts.rt_priority)] + (["--telemetry"] if opts.record else [])
         cmd += ["--rejoin", str(rejoin)] if rejoin else []
         # the embedded router dies with this launcher: then there is nothing to wait for

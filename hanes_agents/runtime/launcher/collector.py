@@ -29,7 +29,8 @@ class Collector:
         self.schema = RunSchema(sc)
         self.results: dict[str, AgentResult] = {}
         self.rows = Checkpoints(sc)  # every agent's rows so far, for a run that ends early
-        self.progress_step = -1
+        self.progress_step = -1  # the furthest step any process has reported
+        self.agent_step: dict[str, int] = {}  # agent -> the last step its process reported
         self.counts: dict[str, tuple[int, int]] = {}  # per process: (sent, dropped) so far
         self.ready: set[str] = set()
         self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
@@ -62,6 +63,8 @@ class Collector:
                 self.stops.append((msg.step, list(msg.body["agents"])))
             else:
                 self.progress_step = max(self.progress_step, msg.step)
+                for a in msg.body["agents"]:
+                    self.agent_step[a] = max(self.agent_step.get(a, -1), msg.step)
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
 
     def _speaks_for(self, kind: str, agent_id: str, topic: str | None, msg: codec.Message) -> str | None:
@@ -86,6 +89,16 @@ class Collector:
         if stray:
             return f"identity: {kind}/{agent_id} speaks for {', '.join(stray)}, not of its process"
         return None
+
+    def slowest(self, gone: set[str]) -> tuple[int, str | None]:
+        """(step, agent) of the agent furthest behind: not finished (no result) and not gone;
+        (the last step, None) when there is none."""
+        behind = [
+            (self.agent_step.get(a.id, -1), a.id)
+            for a in self.sc.agents
+            if a.id not in self.results and a.id not in gone
+        ]
+        return min(behind) if behind else (self.sc.steps - 1, None)
 
     def messages(self) -> tuple[int, int]:
         """(sent, dropped) over every process so far."""

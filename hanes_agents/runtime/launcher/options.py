@@ -24,6 +24,7 @@ class RunOptions:
     lease_ms: int = 10_000
     progress: bool = True
     time_scale: float = 1.0
+    lead_window: int = 64  # lockstep: steps an agent may run ahead of its slowest remote listener
     rt_priority: int = 0
     record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on

@@ -18,12 +18,14 @@ class ProgressLine:
         self.last_decile = -1
         self.t0 = self.last_line = time.monotonic()
 
-    def show(self, step: int, results: int, n_agents: int, sent: int, dropped: int) -> None:
+    def show(self, step: int, slowest: str | None, results: int, n_agents: int, sent: int, dropped: int) -> None:
+        """``step``: where the slowest unfinished agent ``slowest`` is (the run is as far as it)."""
         if not self.enabled:
             return
         frac = step / max(1, self.total - 1)
+        who = f", slowest agent {slowest}" if slowest is not None and results < n_agents else ""
         line = (
-            f"hanes run: step {step + 1}/{self.total} ({100 * frac:3.0f} %), messages {sent} sent, {dropped} dropped, "
+            f"hanes run: step {step + 1}/{self.total} ({100 * frac:3.0f} %{who}), messages {sent} sent, {dropped} dropped, "
             f"results {results}/{n_agents}, {time.monotonic() - self.t0:5.1f} s"
         )
         if self.tty:

@@ -209,7 +209,8 @@ class Launcher:
                 self.start_pub.put(codec.encode("start", "launcher", 1, 0, 0.0, {"t0": time.time() + 0.3}))
                 self.started = True
             sent, dropped = col.messages()
-            bar.show(max(col.progress_step, 0), len(col.results), N, sent, dropped)
+            step, who = col.slowest(absence.gone)
+            bar.show(max(step, 0), who, len(col.results), N, sent, dropped)
             if col.stops and self._halted():
                 raise RunFailed(self._stop_reason())
             self.children.check(col.results)
