@@ -215,13 +215,17 @@ class Peers:
         p = self.of[a]
         return max(p.max_step, self.host_step.get(p.host, -1)) if p.host is not None else p.max_step
 
+    def _live_listeners(self) -> list[str]:
+        """The remote listeners a lead window waits for: neither down nor gone."""
+        return [a for a in self.listeners if a not in self.gone and a not in self.down]
+
     def behind(self, step: int) -> list[str]:
-        """The remote listeners, neither down nor gone, that have not yet published ``step``."""
-        return [a for a in self.listeners if a not in self.gone and a not in self.down and self.progress_of(a) < step]
+        """The live remote listeners that have not yet published ``step``."""
+        return [a for a in self._live_listeners() if self.progress_of(a) < step]
 
     def window_to(self, window: int) -> int:
-        """The last step this process may publish now: ``window`` past its slowest listener."""
-        steps = [self.progress_of(a) for a in self.listeners if a not in self.gone and a not in self.down]
+        """The last step this process may publish now: ``window`` past its slowest live listener."""
+        steps = [self.progress_of(a) for a in self._live_listeners()]
         return min(steps) + window if steps else 1 << 62
 
     def host_of(self, a: str) -> str | None:
