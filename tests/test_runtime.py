@@ -23,6 +23,7 @@ from runtime_helpers import (
     wait_no_hosts,
 )
 
+from hanes_agents.agent import build_plant
 from hanes_agents.scenario import load_scenario
 
 CASES = {
@@ -95,6 +96,13 @@ def test_lockstep_run_equals_simulate(tmp_path, case):
     assert up["recorder_up_s"] is None and marks == sorted(marks) and marks[0] > 0
     for key in ("t_conv", "e_final", "jumps"):
         assert mr[key] == ms[key]
+    # perfect links: every listening process read its neighbours' messages by a fast lane; faulty: none
+    sc = load_scenario(path)
+    plant = build_plant(sc)
+    hears = {a.id for i, a in enumerate(sc.agents) if len(plant.in_links(i))}
+    lanes = [r["profile"]["lane_messages"] for a, r in mr["agents"].items() if a in hears]
+    faulty = any(o.startswith("faults.") for o in overrides)
+    assert lanes and all((v == 0) if faulty else (v > 0) for v in lanes), lanes
     assert {k: mr["messages"][k] for k in ("sent", "delivered", "dropped")} == {
         k: ms["messages"][k] for k in ("sent", "delivered", "dropped")
     }

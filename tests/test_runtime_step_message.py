@@ -89,3 +89,44 @@ def test_pace_message_round_trip_and_refusals():
         sm.pace_of(b"HPC1" + bytes(3), 100)
     with pytest.raises(sm.StepError, match="outside the run"):
         sm.pace_of(sm.pace(100), 100)
+
+
+def _known_cases() -> list[bytes]:
+    """Valid and broken messages, of the agents (1, 3, 4) and of others."""
+    good = sm.encode(**_good())
+    flipped = bytearray(good)
+    flipped[sm.HEADER.size + 4 * 3] = 2  # a bc byte other than 0 or 1
+    return [
+        good,
+        sm.encode(**_good(bc=np.ones(3, bool), x=np.arange(6.0).reshape(3, 2))),
+        sm.encode(**_good(bc=np.zeros(3, bool), x=np.zeros((0, n)))),
+        sm.encode(**_good(x=np.array([[1e308, 1e308], [0.0, 0.0]]))),
+        bytes(flipped),
+        b"\x00garbage",
+        good[:-8],
+        good + bytes(8),
+        sm.encode(**_good(bc=np.array([True, True, True]))),
+        sm.encode(**_good(step=K + 1)),
+        sm.encode(**_good(seq=0)),
+        sm.encode(**_good(agents=np.array([1, 3, 5]))),  # valid, but other agents
+        sm.encode(**_good(agents=np.array([1, 3]), bc=np.array([True, True]), jc=np.array([0, 0]))),
+        sm.encode(**_good(jc=np.array([0, -1, 0]))),
+        sm.encode(**_good(x=np.array([[0.1, np.inf], [0.0, 0.0]]))),
+        sm.encode(**_good(x=np.array([[0.1, 0.0], [np.nan, 0.0]]))),
+    ]
+
+
+def test_a_known_senders_reader_accepts_exactly_what_decode_accepts_of_those_agents():
+    reader = sm.KnownSender((1, 3, 4), n, K)
+    for data in _known_cases():
+        try:
+            msg = sm.decode(data, N, n, K)
+        except sm.StepError:
+            msg = None
+        got = reader.read(data)
+        if msg is None or msg.agents != (1, 3, 4):
+            assert got is None, data
+            continue
+        assert got is not None, data
+        step, bc, jc, x = got
+        assert (step, bc, jc) == (msg.step, msg.bc, msg.jc) and x.tobytes() == msg.x.tobytes()

@@ -12,8 +12,7 @@ from pathlib import Path
 from hanes_agents import sweep
 from hanes_agents.cli import argtypes, commands
 from hanes_agents.cli.argtypes import Parser
-
-LEAD_WINDOW = 64  # steps (--lead-window): the Options of the launcher and of an agent process default to it too
+from hanes_agents.runtime.host.options import LEAD_WINDOW
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:

@@ -176,3 +176,48 @@ def decode(data: bytes, N: int, n: int, steps: int) -> StepMessage:
     if not finite:
         raise StepError("invalid", "x: not finite")
     return StepMessage(seq, step, wall, agents, flags, jc, x)
+
+
+class KnownSender:
+    """Reads the step messages of a sender whose agents are known (they passed :func:`decode`
+    once): the agents block is compared as bytes, the fields are read with structs made once,
+    and no :class:`StepMessage` is built.  It accepts exactly what :func:`decode` accepts with
+    these agents; anything else is ``None``, and :func:`decode` then says why."""
+
+    def __init__(self, agents: tuple[int, ...], n: int, steps: int):
+        G = len(agents)
+        self.agents, self.G, self.n, self.steps = agents, G, n, steps
+        self.o_bc, self.o_jc, self.o_x = _offsets(G)
+        self.block = _ints(G, "i").pack(*agents)
+        self.all_sent = b"\x01" * G
+        self.full = self.o_x + 8 * G * n  # the size of a message in which every agent broadcast
+        self.jc = _ints(G, "q")
+
+    def read(self, data: bytes) -> tuple[int, bytes, tuple[int, ...], np.ndarray] | None:
+        """(step, bc, jc, x) of a valid message of these agents (``x``: the B broadcast states,
+        (B, n), a view of ``data``); None for anything else."""
+        o_bc, o_x, G, n = self.o_bc, self.o_x, self.G, self.n
+        if data[:4] != MAGIC or data[HEADER.size : o_bc] != self.block:
+            return None
+        _, g, _, seq, step, _ = HEADER.unpack_from(data)
+        if g != G or seq <= 0 or not 0 <= step <= self.steps:
+            return None
+        flags = data[o_bc : o_bc + G]
+        if flags == self.all_sent:
+            if len(data) != self.full:
+                return None
+            B = G
+        else:
+            B = flags.count(1)
+            if B + flags.count(0) != G or len(data) != o_x + 8 * B * n:
+                return None
+        jc = self.jc.unpack_from(data, self.o_jc)
+        if min(jc) < 0:
+            return None
+        x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
+        if B * n <= FEW:  # as decode: struct and math for a few states
+            vals = _ints(B * n, "d").unpack_from(data, o_x)
+            finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
+        else:
+            finite = bool(np.isfinite(x).all())
+        return (step, flags, jc, x) if finite else None

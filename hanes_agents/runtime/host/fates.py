@@ -6,12 +6,34 @@ Whether a copy is lost, delayed or duplicated is the shared seeded decision of
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from hanes_agents.agent import Group
 from hanes_agents.runtime.host.peers import StateCopy
 from hanes_agents.runtime.host.topology import Topology
 from hanes_bus.link import LinkLayer
+
+
+@dataclass
+class Arrivals:
+    """Copies landing at one step: every one is heard (``hear_rows``, ``hear_srcs``); the states
+    among them (``rows``, ``srcs``, ``steps``, ``values``, ``counts``) are delivered."""
+
+    hear_rows: np.ndarray
+    hear_srcs: np.ndarray
+    rows: np.ndarray
+    srcs: np.ndarray
+    steps: np.ndarray
+    values: np.ndarray
+    counts: np.ndarray
+
+    @staticmethod
+    def join(parts: list[Arrivals]) -> Arrivals:
+        if len(parts) == 1:
+            return parts[0]
+        return Arrivals(*(np.concatenate([getattr(p, f) for p in parts]) for f in Arrivals.__dataclass_fields__))
 
 
 class MessageFates:
@@ -64,25 +86,32 @@ class MessageFates:
                     arrivals.setdefault(None, []).append((wall + delay * self.period, row_of[i], j, s, x))
 
     @staticmethod
-    def land(grp: Group, items: list, k: int) -> None:
-        """Copies arriving at step k: every one is heard, the states are delivered."""
+    def land(grp: Group, items: list, k: int, lanes: Arrivals | None = None) -> None:
+        """Copies arriving at step k: every one is heard, the states are delivered, in one
+        delivery with the fast lanes' (:mod:`.lanes`) copies of the step."""
         if not items:
+            if lanes is not None:
+                grp.hear(lanes.hear_rows, lanes.hear_srcs, k)
+                if len(lanes.rows):
+                    grp.deliver(lanes.rows, lanes.srcs, lanes.steps, lanes.values, lanes.counts, k)
             return
         head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
         rows, srcs = head[:, 0], head[:, 1]
         grp.hear(rows, srcs, k)
+        if lanes is not None:
+            grp.hear(lanes.hear_rows, lanes.hear_srcs, k)
         st = [q for q, it in enumerate(items) if it[3] is not None]
-        if st:
+        if st or (lanes is not None and len(lanes.rows)):
             if len(st) < len(items):
                 head = head[st]
-            grp.deliver(
-                head[:, 0],
-                head[:, 1],
-                head[:, 2],
-                np.array([items[q][3][0] for q in st]),  # the state
-                np.array([items[q][3][1] for q in st], dtype=np.int64),  # the sender's jump count with it
-                k,
-            )
+            rows, srcs, sent = head[:, 0], head[:, 1], head[:, 2]
+            values = np.array([items[q][3][0] for q in st]).reshape(len(st), grp.n)  # the state
+            counts = np.array([items[q][3][1] for q in st], dtype=np.int64)  # the sender's jump count with it
+            if lanes is not None:
+                rows, srcs = np.concatenate((rows, lanes.rows)), np.concatenate((srcs, lanes.srcs))
+                sent, counts = np.concatenate((sent, lanes.steps)), np.concatenate((counts, lanes.counts))
+                values = np.concatenate((values, lanes.values))
+            grp.deliver(rows, srcs, sent, values, counts, k)
 
     def take_reports(self) -> tuple[list[list[int]], list[list[float]]]:
         """The drops and delays since the last call (for a telemetry record), then forget them."""

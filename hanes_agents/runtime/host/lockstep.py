@@ -52,7 +52,7 @@ class LockstepLoop:
         stall = em.stall if em.enabled else self.opts.step_timeout
         tolerate = em.enabled or self.opts.on_peer_loss == "continue"
         waiting, take, id_index = peers.waiting, peers.take, topo.id_index
-        file, drain = fates.file, self.parts.receiver.drain
+        file, drain, lanes = fates.file, self.parts.receiver.drain, p.lanes
         window = self.opts.lead_window
         window_to = -1 if peers.listeners else 1 << 62  # the last step we may publish, as last found
         pace_every = max(1, window // 8)
@@ -94,7 +94,7 @@ class LockstepLoop:
                 for a in remote:
                     for s_, x in take(a):
                         file(id_index[a], s_, x, arrivals, k)
-            fates.land(grp, arrivals.pop(k, []), k)
+            fates.land(grp, arrivals.pop(k, []), k, lanes.due(k))
             grp.control(k)
             outbox.step_done(grp, k)
             if remote and (k % pace_every == 0 or k == sc.steps - 1):
@@ -120,6 +120,7 @@ class LockstepLoop:
             "cpu_s": time.process_time() - cpu_start,
             "cpu_main_s": time.thread_time() - main_start,
             "max_ahead": float(peers.max_ahead),  # steps: how far ahead a sender's message came (its lead)
+            "lane_messages": float(p.lanes.taken),  # step messages read by a fast lane (perfect links)
         }
 
     def _channel_of(self, senders: list[str]) -> str | None:
@@ -181,6 +182,7 @@ class LockstepLoop:
             await self.parts.waiter.wait(
                 lambda: not behind(), "the last step messages", stall, channel=lambda: self._channel_of(behind())
             )
+        self.parts.lanes.flush()  # what the lanes keep is past the end: decided the general way
         for a in remote:
             for s_, x in peers.take(a):
                 self.parts.fates.file(self.parts.topo.id_index[a], s_, x, arrivals, sc.steps)
@@ -215,6 +217,7 @@ class LockstepLoop:
             await bus.inbox.wait(0.1)
         ahead = peers.live_max_steps()
         target = min(max(min(ahead) + 1, k) if ahead else k, self.sc.steps)
+        self.parts.lanes.flush()  # resume_at drops from the buffers what the coasted steps no longer need
         for s_ in range(k, target):
             phases.coast(grp, s_, bus)
             self.parts.outbox.step_done(grp, s_)

@@ -6,6 +6,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+# steps (--lead-window): a lockstep process publishes step k once its remote listeners have
+# published k - W; the launcher's options and the command line default to it too
+LEAD_WINDOW = 1024
+
 
 @dataclass
 class Options:
@@ -18,7 +22,7 @@ class Options:
     lease_ms: int | None = None
     mode: str = "lockstep"  # lockstep | realtime
     time_scale: float = 1.0  # realtime: wall seconds per simulated second
-    lead_window: int = 64  # lockstep: steps an agent may run ahead of its slowest remote listener
+    lead_window: int = LEAD_WINDOW  # lockstep: steps an agent may run ahead of its slowest remote listener
     rt_priority: int = 0  # realtime: SCHED_FIFO priority for this process (0 = leave as is)
     telemetry: bool = False  # publish every step's record for a recorder
     rejoin: int = 0  # > 0: this is the n-th restart of these agents, joining a run under way

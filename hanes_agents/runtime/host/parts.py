@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from hanes_agents.runtime.host.bus import HostBus
 from hanes_agents.runtime.host.clock import StepClock
 from hanes_agents.runtime.host.fates import MessageFates
+from hanes_agents.runtime.host.lanes import Lanes
 from hanes_agents.runtime.host.orders import LauncherOrders
 from hanes_agents.runtime.host.outbox import Outbox
 from hanes_agents.runtime.host.peers import Peers
@@ -23,6 +24,7 @@ class LoopParts:
     bus: HostBus
     receiver: Receiver
     peers: Peers
+    lanes: Lanes
     fates: MessageFates
     outbox: Outbox
     waiter: Waiter

@@ -45,6 +45,7 @@ from hanes_agents.runtime.host.coupled_rounds import CoupledRounds
 from hanes_agents.runtime.host.errors import Halted, NonFinite
 from hanes_agents.runtime.host.fates import MessageFates
 from hanes_agents.runtime.host.handshake import Handshake
+from hanes_agents.runtime.host.lanes import Lanes
 from hanes_agents.runtime.host.lockstep import LockstepLoop
 from hanes_agents.runtime.host.options import Options
 from hanes_agents.runtime.host.orders import LauncherOrders
@@ -78,8 +79,11 @@ class Host:
         link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.fates = fates = MessageFates(topo, link, self.period, report=opts.telemetry)
         self.peers = peers = Peers(sc, topo, link, realtime)
+        self.lanes = lanes = Lanes(sc, topo, peers, fates, enabled=not realtime)
         self.bus = bus = HostBus(sc, topo, keys, opts)
-        self.receiver = receiver = Receiver(sc, topo, keys, bus, peers, orders, clock, first_claim=bool(opts.rejoin))
+        self.receiver = receiver = Receiver(
+            sc, topo, keys, bus, peers, lanes, orders, clock, first_claim=bool(opts.rejoin)
+        )
         self.outbox = outbox = Outbox(sc, topo, bus, fates, orders, clock, opts.telemetry)
         self.rejoin = rejoin = Rejoin(sc, topo, bus, receiver, peers, orders, clock)
         self.waiter = waiter = Waiter(
@@ -88,7 +92,7 @@ class Host:
         self.faults = faults = SelfFaults(sc, topo, bus, outbox, clock)
         self.handshake = Handshake(topo, bus, peers, waiter)
         self.nash = CoupledRounds(sc, topo, bus, peers, waiter)
-        parts = LoopParts(topo, bus, receiver, peers, fates, outbox, waiter, faults, rejoin, orders, clock)
+        parts = LoopParts(topo, bus, receiver, peers, lanes, fates, outbox, waiter, faults, rejoin, orders, clock)
         self.loop: LockstepLoop | RealtimeLoop
         if realtime:
             self.loop = RealtimeLoop(sc, self.period, opts.startup_timeout, parts)

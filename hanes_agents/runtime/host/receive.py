@@ -12,6 +12,7 @@ import asyncio
 from hanes_agents.runtime import step_message
 from hanes_agents.runtime.host.bus import HostBus
 from hanes_agents.runtime.host.clock import StepClock
+from hanes_agents.runtime.host.lanes import Lanes
 from hanes_agents.runtime.host.orders import LauncherOrders
 from hanes_agents.runtime.host.peers import Peers
 from hanes_agents.runtime.host.topology import Topology
@@ -32,12 +33,13 @@ class Receiver:
         keys: RunKeys,
         bus: HostBus,
         peers: Peers,
+        lanes: Lanes,
         orders: LauncherOrders,
         clock: StepClock,
         first_claim: bool,
     ):
         self.sc, self.topo, self.keys, self.bus = sc, topo, keys, bus
-        self.peers, self.orders, self.clock = peers, orders, clock
+        self.peers, self.lanes, self.orders, self.clock = peers, lanes, orders, clock
         self.first_claim = first_claim  # a restarted process missed the hellos (RunSchema.owns)
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
@@ -110,6 +112,12 @@ class Receiver:
         if host is None:
             self.foreign += 1
             return
+        lane = self.lanes.of.get(host)
+        if lane is not None:
+            if self.peers.claims.get(host) == lane.agents and lane.absorb(data, self.clock.k):
+                self.decoder.ok += 1
+                return
+            lane.flush()  # the general way from here: what the lane keeps goes first
         sc = self.sc
         try:
             msg = step_message.decode(data, sc.N, sc.n, sc.steps)
@@ -124,6 +132,8 @@ class Receiver:
                 return
         self.decoder.ok += 1
         self.peers.absorb_step(msg, names, self.clock.k)
+        if lane is None:
+            self.lanes.open(host, msg.agents)  # its next messages, if its links to us are perfect
 
     def on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if self.loop is not None:

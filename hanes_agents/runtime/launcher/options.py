@@ -6,6 +6,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hanes_agents.runtime.host.options import LEAD_WINDOW
+
 EXIT_RUN_FAILED = 1
 
 
@@ -24,7 +26,7 @@ class RunOptions:
     lease_ms: int = 10_000
     progress: bool = True
     time_scale: float = 1.0
-    lead_window: int = 64  # lockstep: steps an agent may run ahead of its slowest remote listener
+    lead_window: int = LEAD_WINDOW  # lockstep: steps an agent may run ahead of its slowest remote listener
     rt_priority: int = 0
     record: Path | None = None  # start `hanes record` writing this .rrd before the agents
     on_agent_loss: str = "stop"  # stop: end the run; continue: the others hold its last value and go on

@@ -1,0 +1,178 @@
+"""The fast lane of a lockstep receiver: the step messages of a sender process whose every link
+to our agents is perfect (no loss, delay or duplicate: each copy lands at once).
+
+Such a sender's messages need no fate decisions, so they need not travel as one Python tuple
+per message and link through :class:`~.peers.Peers` and :class:`~.fates.MessageFates`.  A
+lane reads each with :class:`~hanes_agents.runtime.step_message.KnownSender`, keeps it as
+(step, bc, jc, states), and at its step hands the group arrays gathered once per lane: the
+rows and senders of its links are fixed (``Arrivals``).  The same copies land at the same
+steps as by the general way, in the same single delivery of the step, so the run's values
+do not change (``tests/test_runtime.py`` compares lockstep with simulate).
+
+A message that is not ordinary (an old copy, a sender gone or back, before we rejoined, not
+valid) goes the general way, after the lane has handed what it keeps to the peers' buffers,
+in order; so does everything before :meth:`Lanes.flush` (a catch-up, the last messages).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from hanes_agents.runtime.host.fates import Arrivals, MessageFates
+from hanes_agents.runtime.host.peers import Peer, Peers
+from hanes_agents.runtime.host.topology import Topology
+from hanes_agents.runtime.step_message import KnownSender
+from hanes_agents.scenario import Scenario
+
+Kept = tuple[int, bytes, tuple[int, ...], np.ndarray]  # (step, bc, jc, x): one message
+
+
+class StepLane:
+    """One sender process's ordinary step messages, from arrival to their step."""
+
+    def __init__(self, agents: tuple[int, ...], sc: Scenario, topo: Topology, peers: Peers, fates: MessageFates):
+        self.agents = agents
+        self.reader = KnownSender(agents, sc.n, sc.steps)
+        self.all_sent = self.reader.all_sent
+        self.peers, self.fates = peers, fates
+        names = topo.names
+        # each link of the sender's agents to ours: the sender's position q, our row, the sender j, our agent i
+        links = [(q, topo.row_of[i], j, i) for q, j in enumerate(agents) for i in topo.listeners[j]]
+        self.pairs = [(j, i) for _, _, j, i in links]
+        self.cols = np.array([q for q, _, _, _ in links], dtype=np.int64)
+        self.rows = np.array([r for _, r, _, _ in links], dtype=np.int64)
+        self.srcs = np.array([j for _, _, j, _ in links], dtype=np.int64)
+        # the peers the lane keeps current: its agents we wait for, and those that only listen to ours
+        self.senders: list[tuple[int, str, Peer]] = [
+            (q, names[j], peers.of[names[j]]) for q, j in enumerate(agents) if names[j] in topo.remote_links
+        ]
+        self.listening = [
+            peers.of[names[j]] for j in agents if names[j] in peers.of and names[j] not in topo.remote_links
+        ]
+        self.kept: deque[Kept] = deque()
+        self.taken = 0  # messages it has kept (the profile's ``lane_messages``)
+
+    def absorb(self, data: bytes, k: int) -> bool:
+        """Keep an ordinary message (True); False for anything else, for the general way."""
+        got = self.reader.read(data)
+        if got is None:
+            return False
+        step = got[0]
+        peers = self.peers
+        gone, since = peers.gone, peers.since
+        for _, a, peer in self.senders:
+            first = since[a]
+            if step <= peer.max_step or a in gone or first is None or step < first:
+                return False
+        if step - k > peers.max_ahead:
+            peers.max_ahead = step - k
+        for _, _, peer in self.senders:
+            peer.max_step = step
+        for peer in self.listening:
+            if step > peer.max_step:
+                peer.max_step = step
+        self.kept.append(got)
+        self.taken += 1
+        return True
+
+    def flush(self) -> None:
+        """Hand every kept message to the peers' buffers, as the general way files them."""
+        for step, bc, jc, x in self.kept:
+            rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
+            for q, _, peer in self.senders:
+                peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
+        self.kept.clear()
+
+    def count(self, pairs: list[tuple[int, int]], step: int, k: int) -> None:
+        """The link statistics of a message of ``step`` landing at step k (``pairs``: its links that carry a state)."""
+        fates = self.fates
+        if step < k:
+            fates.late += len(self.pairs)
+        count, delays = fates.link.count_trivial, fates.delays if fates.report else None
+        for j, i in pairs:
+            count(j, i, step)
+            if delays is not None:
+                delays.append([j, i, step, 0.0])
+
+    def due(self, k: int) -> Arrivals | None:
+        """The copies landing at step k (every kept message of step k or before), counted."""
+        kept, cols = self.kept, self.cols
+        parts = []
+        while kept and kept[0][0] <= k:
+            step, bc, jc, x = kept.popleft()
+            if bc == self.all_sent:  # every agent broadcast: every link carries a state
+                sent: slice | np.ndarray = slice(None)
+                values, pairs = x[cols], self.pairs
+            else:
+                flags = np.frombuffer(bc, np.uint8).astype(bool)
+                sent = flags[cols]
+                values = x[(np.cumsum(flags) - 1)[cols][sent]]
+                pairs = [p for p, ok in zip(self.pairs, sent.tolist(), strict=True) if ok]
+            self.count(pairs, step, k)
+            rows = self.rows[sent]
+            counts = np.array(jc, dtype=np.int64)[cols][sent]
+            parts.append(
+                Arrivals(self.rows, self.srcs, rows, self.srcs[sent], np.full(len(rows), step), values, counts)
+            )
+        return Arrivals.join(parts) if parts else None
+
+
+class Lanes:
+    """The fast lanes of a lockstep process, one per sender process that qualifies."""
+
+    def __init__(self, sc: Scenario, topo: Topology, peers: Peers, fates: MessageFates, enabled: bool):
+        self.sc, self.topo, self.peers, self.fates = sc, topo, peers, fates
+        self.enabled = enabled  # lockstep only: real time releases copies by wall time
+        self.of: dict[str, StepLane] = {}
+        self._lanes: list[StepLane] = []
+        self._gather = np.zeros(0, dtype=np.int64)  # the lanes' links as rows of their states stacked
+        self._hear: tuple[np.ndarray, np.ndarray] = (self._gather, self._gather)
+
+    def open(self, host: str, agents: tuple[int, ...]) -> None:
+        """A lane for process ``host`` (its claim: ``agents``), if every link of those agents to
+        ours is perfect."""
+        if not self.enabled or host in self.of:
+            return
+        link, listeners = self.fates.link, self.topo.listeners
+        if not all(link.is_trivial(j, i) for j in agents for i in listeners[j]):
+            return
+        self.of[host] = lane = StepLane(agents, self.sc, self.topo, self.peers, self.fates)
+        self._lanes.append(lane)
+        offsets = np.cumsum([0] + [len(ln.agents) for ln in self._lanes])
+        self._gather = np.concatenate([ln.cols + o for ln, o in zip(self._lanes, offsets, strict=False)])
+        self._hear = (np.concatenate([ln.rows for ln in self._lanes]), np.concatenate([ln.srcs for ln in self._lanes]))
+        self._pairs = [p for ln in self._lanes for p in ln.pairs]
+
+    @property
+    def taken(self) -> int:
+        """Step messages that came through a lane."""
+        return sum(lane.taken for lane in self._lanes)
+
+    def flush(self) -> None:
+        for lane in self._lanes:
+            lane.flush()
+
+    def due(self, k: int) -> Arrivals | None:
+        """What every lane lands at step k."""
+        lanes = self._lanes
+        if not lanes:
+            return None
+        # most steps: one message of step k from every lane, in which every agent broadcast
+        for lane in lanes:
+            kept = lane.kept
+            if not kept or kept[0][0] != k or kept[0][1] != lane.all_sent:
+                parts = [a for ln in lanes if (a := ln.due(k)) is not None]
+                return Arrivals.join(parts) if parts else None
+        got = [lane.kept.popleft() for lane in lanes]
+        if len(got) == 1:
+            x, jc = got[0][3], got[0][2]
+        else:
+            x, jc = np.concatenate([m[3] for m in got]), sum((m[2] for m in got), ())
+        for lane in lanes:
+            lane.count(lane.pairs, k, k)
+        rows, srcs = self._hear
+        gather = self._gather
+        counts = np.array(jc, dtype=np.int64)[gather]
+        return Arrivals(rows, srcs, rows, srcs, np.full(len(rows), k), x[gather], counts)
