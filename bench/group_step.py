@@ -25,7 +25,7 @@ from hanes_agents.agent import Group, build_plant  # noqa: E402
 from hanes_agents.nash.solvers import solve  # noqa: E402
 from hanes_agents.scenario import load_scenario  # noqa: E402
 
-PHASES = ("network", "jump", "broadcast", "hear", "deliver", "control", "nonfinite")
+PHASES = ("before send", "hear", "deliver", "control", "nonfinite")  # before send: network, jump, broadcast
 
 
 def phases_once(sc, strategy, plant, who: int) -> np.ndarray:
@@ -36,25 +36,26 @@ def phases_once(sc, strategy, plant, who: int) -> np.ndarray:
     jc = np.zeros(len(nb), dtype=np.int64)
     T = np.zeros(len(PHASES))
     clock = time.thread_time
+    quiet = getattr(grp, "quiet_phases", lambda _k: None)  # a baseline checkout may have no quiet path
     with np.errstate(all="ignore"):
         for k in range(sc.steps):
             t0 = clock()
-            grp.set_gone(())
-            grp.network(k)
+            if quiet(k) is None:  # as the engines do: the phases before the send, or their quiet path
+                grp.set_gone(())
+                grp.network(k)
+                grp.jump(k)
+                grp.take_declines()
+                grp.broadcast(k)
             t1 = clock()
-            grp.jump(k)
-            t2 = clock()
-            grp.broadcast(k)
-            t3 = clock()
             grp.hear(rows, nb, k)
-            t4 = clock()
+            t2 = clock()
             grp.deliver(rows, nb, np.full(len(nb), k), x0, jc, k)
-            t5 = clock()
+            t3 = clock()
             grp.control(k)
-            t6 = clock()
+            t4 = clock()
             grp.nonfinite(k)
-            t7 = clock()
-            T += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)
+            t5 = clock()
+            T += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
     return T / sc.steps
 
 

@@ -139,9 +139,11 @@ def simulate(sc: Scenario, strategy: Strategy) -> SimResult:
     # an overflow is not an error to warn about but a stop (below), the same as in an agent process
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(K):
-            grp.network(k)
-            grp.jump(k)
-            bc = grp.broadcast(k)
+            bc = grp.quiet_phases(k)
+            if bc is None:  # something discrete may happen before the send
+                grp.network(k)
+                grp.jump(k)
+                bc = grp.broadcast(k)
             if src.size:
                 state = bc[src]
                 if not blocks.faulty:  # perfect links: every message arrives now, once

@@ -41,6 +41,7 @@ import numpy as np
 
 from hanes_agents.agent import critic as critic_mod
 from hanes_agents.agent import emergency as em_mod
+from hanes_agents.agent.einsum import einsum
 from hanes_agents.agent.jump_phase import JumpPhase
 from hanes_agents.agent.network_phase import NetworkPhase
 from hanes_agents.agent.plant import Plant, build_plant, reference
@@ -114,8 +115,10 @@ class Group:
         self.miet_steps = sc.trigger.miet_steps(sc.dt)
         # a periodic trigger that no minimum inter-event time thins: who broadcasts follows from k
         self._periodic_plain = sc.trigger.rule == "periodic" and self.miet_steps <= 1
-        self._everybody, self._nobody = np.ones(G, dtype=bool), np.zeros(G, dtype=bool)  # never written
         self.predict = sc.trigger.predict == "model"
+        # phases 0-2 may be skipped on a quiet step (quiet_phases): who broadcasts follows from k
+        self._quiet_kind = self._periodic_plain and not self.predict
+        self._everybody, self._nobody = np.ones(G, dtype=bool), np.zeros(G, dtype=bool)  # never written
         self._Phi_all = plant.Phi  # (N, n, n): every agent's one-step drift, for the model prediction
         self.eta = np.full(G, sc.trigger.eta0)
         self.broadcasts = np.zeros(G, dtype=np.int64)
@@ -137,6 +140,14 @@ class Group:
         self._gain_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
         self.prev_held = self.held.copy()  # the held values before the latest (a lost leader's line)
         self.prev_step = np.full((G, N), -1, dtype=np.int64)
+        # Flat views of the (G, N) tables and column views of the per-agent numbers, made once:
+        # every one of these arrays is only ever written in place, so a view stays current.
+        self._held_rows, self._prev_rows = self.held.reshape(-1, n), self.prev_held.reshape(-1, n)
+        self._held_step_flat, self._prev_step_flat = self.held_step.reshape(-1), self.prev_step.reshape(-1)
+        self._held_jc_flat = self.held_jc.reshape(-1)
+        self._s_col, self._g_col = self.s[:, None], self.g[:, None]
+        self._w_slots = [self.nbr_w[:, r, None] for r in range(self.nbr.shape[1])]
+        self._any_nbr_jumped = False
 
         self._no_jumps = self.jumper.no_jumps  # who jumped, on most steps (never written)
         self._jumping = self._no_jumps
@@ -145,6 +156,7 @@ class Group:
         self._ref: tuple[np.ndarray, np.ndarray] = (np.zeros(n), np.zeros(n))
         self._e_now = False  # _e_trig is the error of the current x and held values (nothing moved since)
         self._disturbed = np.zeros(G, dtype=bool)
+        self._any_disturbed = False
         self._e_trig = np.zeros((G, n))
         self._e_prev = np.zeros((G, n))
         self._cost_prev = np.zeros(G)
@@ -172,7 +184,7 @@ class Group:
 
     def _critic_gains(self) -> None:
         self.P = critic_mod.P_from_theta(self.theta, self.n)
-        self.K = self.s[:, None, None] * np.einsum("imn,ink->imk", self.Rinv_BT, self.P)
+        self.K = self.s[:, None, None] * einsum("imn,ink->imk", self.Rinv_BT, self.P)
 
     def local_errors(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
         """e_i = s_i x_i - sum_j a_ij x_hat_ij - g_i x_0 (graphical) or x_i (zero-sum).
@@ -182,12 +194,11 @@ class Group:
         """
         if self.zero_sum:
             return x.copy()
-        e = self.s[:, None] * x
-        H = self.held.reshape(-1, self.n)[self._nbr_flat]  # (G, slots, n): one gather, then views
-        w = self.nbr_w
-        for r in range(self.nbr.shape[1]):
-            e = e - w[:, r, None] * H[:, r]
-        return e - self.g[:, None] * x_ref[None, :]
+        e = self._s_col * x
+        H = self._held_rows[self._nbr_flat]  # (G, slots, n): one gather, then views
+        for r, w in enumerate(self._w_slots):
+            e = e - w * H[:, r]
+        return e - self._g_col * x_ref
 
     def _views(self, x: np.ndarray, e: np.ndarray) -> np.ndarray | None:
         """Stacked vector a global strategy acts on, (G, N n); None for local strategies."""
@@ -201,26 +212,43 @@ class Group:
 
     def _feedback(self, e: np.ndarray, z: np.ndarray | None) -> np.ndarray:
         if z is None:
-            return -np.einsum("imn,in->im", self.K, e)
-        return -np.einsum("imk,ik->im", self.K, z)
+            return -einsum("imn,in->im", self.K, e)
+        return -einsum("imk,ik->im", self.K, z)
 
     def _value(self, e: np.ndarray, z: np.ndarray | None) -> np.ndarray:
         """V of every hosted agent (the first of :meth:`_value_terms`, by the same operations)."""
         if z is None:
-            return np.einsum("ia,ia->i", e, np.einsum("iab,ib->ia", self.P, e))
-        return np.einsum("ia,ia->i", z, np.einsum("iab,ib->ia", self.P, z))
+            return einsum("ia,ia->i", e, einsum("iab,ib->ia", self.P, e))
+        return einsum("ia,ia->i", z, einsum("iab,ib->ia", self.P, z))
 
     def _value_terms(self, e: np.ndarray, z: np.ndarray | None):
         """(V, vPv, vPe) of every hosted agent, for the jump decision and the record."""
         c = self.sc.hybrid.component
         if z is None:
-            Pe = np.einsum("iab,ib->ia", self.P, e)
-            return np.einsum("ia,ia->i", e, Pe), self.s * self.s * self.P[:, c, c], self.s * Pe[:, c]
-        Pz = np.einsum("iab,ib->ia", self.P, z)
-        vP = np.einsum("ia,iab->ib", self.v, self.P)
-        return np.einsum("ia,ia->i", z, Pz), np.einsum("ib,ib->i", vP, self.v), np.einsum("ib,ib->i", vP, z)
+            Pe = einsum("iab,ib->ia", self.P, e)
+            return einsum("ia,ia->i", e, Pe), self.s * self.s * self.P[:, c, c], self.s * Pe[:, c]
+        Pz = einsum("iab,ib->ia", self.P, z)
+        vP = einsum("ia,iab->ib", self.v, self.P)
+        return einsum("ia,ia->i", z, Pz), einsum("ib,ib->i", vP, self.v), einsum("ib,ib->i", vP, z)
 
     # -- phases --------------------------------------------------------------------------
+
+    def quiet_phases(self, k: int) -> np.ndarray | None:
+        """Phases 0-2 of step k when nothing discrete can happen in them: no network change,
+        no jump, no disturbance, a periodic trigger without
+        miet or prediction (docs/formulation.md, "Quiet steps").  Returns who broadcasts, as
+        :meth:`broadcast` would after :meth:`network` and :meth:`jump` (each of which would
+        return [] and change nothing else); None, having done nothing, on any other step."""
+        if not (self._quiet_kind and k not in self._disturbances and self.net.quiet(k) and self.jumper.quiet(k)):
+            return None
+        if self._any_disturbed:
+            self._disturbed[:] = False
+            self._any_disturbed = False
+        self._jumping, self._e_hat = self._no_jumps, None
+        if k % self.sc.trigger.period:
+            self.rec.broadcast[k] = False
+            return self._nobody
+        return self._all_broadcast(k)
 
     def network(self, k: int) -> list[dict[str, Any]]:
         """Phase 0: lost in-neighbours and mode switches
@@ -262,8 +290,8 @@ class Group:
             return
         live = self.uses & ~self.net.lost
         r, j = np.nonzero(live)
-        self.held[r, j] = np.einsum("qab,qb->qa", self._Phi_all[j], self.held[r, j])
-        self.x_hat = np.einsum("iab,ib->ia", self.Phi, self.x_hat)
+        self.held[r, j] = einsum("qab,qb->qa", self._Phi_all[j], self.held[r, j])
+        self.x_hat = einsum("iab,ib->ia", self.Phi, self.x_hat)
 
     def jump(self, k: int) -> list[dict[str, Any]]:
         """Phase 1: scheduled events and jumps (:class:`~hanes_agents.agent.jump_phase.JumpPhase`);
@@ -335,11 +363,9 @@ class Group:
             o = np.argsort(send_step, kind="stable")
             rows, src, send_step, values, counts = rows[o], src[o], send_step[o], values[o], counts[o]
         # flat (row, sender) indices into the (G, N) tables: cheaper than a pair of index arrays
-        # at thousands of links; every table is C-contiguous (built so in __init__, only ever
-        # written in place), so these reshapes are views
-        n = self.n
+        # at thousands of links (the tables' flat views are made once in __init__)
         flat = rows * self.N + src
-        held_step = self.held_step.reshape(-1)
+        held_step = self._held_step_flat
         before = held_step[flat]
         newer = send_step > before
         if not newer.all():  # older than what is held (late copies, duplicates): not used
@@ -354,23 +380,27 @@ class Group:
             for q in np.flatnonzero(send_step < k):
                 values[q] = np.linalg.matrix_power(self._Phi_all[src[q]], int(k - send_step[q])) @ values[q]
         # the sender jumped since the value we held: this step's error moves by its jump (critic mask)
-        held_jc = self.held_jc.reshape(-1)
+        held_jc = self._held_jc_flat
         jumped = counts != held_jc[flat]
         if jumped.any():
             self._nbr_jumped[rows[jumped]] = True
+            self._any_nbr_jumped = True
             held_jc[flat] = counts
-        held = self.held.reshape(-1, n)
-        self.prev_held.reshape(-1, n)[flat] = held[flat]
-        self.prev_step.reshape(-1)[flat] = before
+        held = self._held_rows
+        self._prev_rows[flat] = held[flat]
+        self._prev_step_flat[flat] = before
         held[flat] = values
         held_step[flat] = send_step
 
     def _disturb(self, k: int) -> None:
         """The scheduled disturbances of step k: they act on the plant, controller or not."""
-        self._disturbed[:] = False
+        if self._any_disturbed:
+            self._disturbed[:] = False
+            self._any_disturbed = False
         for r, ev in self._disturbances.get(k, ()):
             self.x[r] = self.x[r] + ev.dx
             self._disturbed[r] = True
+            self._any_disturbed = True
             self.events.append(
                 {
                     "t": k * self.sc.dt,
@@ -396,7 +426,7 @@ class Group:
         rec.x[k], rec.u[k], rec.e[k] = self.x, u, e
         rec.V[k] = self._value(e, self._views(self.x, e))
         rec.mode[k] = self.mode
-        self.x = np.einsum("inm,im->in", self.Phi, self.x) + np.einsum("inm,im->in", self.Gam, u)
+        self.x = einsum("inm,im->in", self.Phi, self.x) + einsum("inm,im->in", self.Gam, u)
 
     def nonfinite(self, k: int) -> list[int]:
         """Rows (of this group) whose control at step k, or state after it, is not finite.
@@ -428,24 +458,26 @@ class Group:
                 )
                 self.theta = critic_mod.project(self.theta, self.n, self.critic_epsilon)
             self._critic_gains()
-        self._nbr_jumped[:] = False
+        if self._any_nbr_jumped:
+            self._nbr_jumped[:] = False
+            self._any_nbr_jumped = False
         z = self._views(self.x, e)
         u_fb = self._feedback(e, z)
         u = u_fb
         if self._feedforward:
-            u_ff = np.einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - np.einsum("inm,m->in", self.A, x_ref))
+            u_ff = einsum("imn,in->im", self.Bpinv, dx_ref[None, :] - einsum("inm,m->in", self.A, x_ref))
             u = u_fb + (u_ff if self._all_pinned else np.where(self.pinned[:, None], u_ff, 0.0))
         rec = self.rec
         if self.use_critic:
             assert rec.P_hat is not None  # allocated with the critic
             rec.P_hat[k] = self.P
             self._e_prev = e
-            self._cost_prev = np.einsum("ia,iab,ib->i", e, self.Q, e) + np.einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
+            self._cost_prev = einsum("ia,iab,ib->i", e, self.Q, e) + einsum("ia,iab,ib->i", u_fb, self.R, u_fb)
         rec.x[k], rec.u[k], rec.e[k] = self.x, u, e
         rec.mode[k] = self.mode
         rec.V[k] = self._value(e, z)
         x_now = self.x
-        self.x = np.einsum("inm,im->in", self.Phi, x_now) + np.einsum("inm,im->in", self.Gam, u)
+        self.x = einsum("inm,im->in", self.Phi, x_now) + einsum("inm,im->in", self.Gam, u)
         if self.jumper.crosses:
             self.jumper.cross(k, x_now, u, self.x, self.held, self.s, self.local_errors, self._terms)
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)

@@ -65,6 +65,10 @@ class JumpPhase:
         self._flow_jumps: list[dict[str, Any]] = []  # jumped inside the last flow: reported at the next step
         self._flow_jumped = np.zeros(G, dtype=bool)
 
+    def quiet(self, k: int) -> bool:
+        """Nothing can jump at sample k (then :meth:`at_sample` returns ([], no_jumps, None))."""
+        return not (self._sampled or self._flow_jumps or k in self._scheduled)
+
     def at_sample(
         self, k: int, x: np.ndarray, x_ref: np.ndarray, held: np.ndarray, s: np.ndarray, errors: Errors, terms: Terms
     ) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray | None]:

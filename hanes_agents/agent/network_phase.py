@@ -44,6 +44,7 @@ class NetworkPhase:
         self.is_leader = np.array([a.role == "leader" for a in sc.agents])
         # (row, lost leader j): its last two values held (step, value, previous step, previous value)
         self._leader_snap: dict[tuple[int, int], tuple[int, np.ndarray, int, np.ndarray]] = {}
+        self._quiet_to = -1  # up to this step no link in use can be silent too long (as last found)
 
     def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
         """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
@@ -59,9 +60,27 @@ class NetworkPhase:
         self.gone[list(gone)] = True
         self._any_gone = bool(gone)
 
+    def _none_silent(self, k: int) -> bool:
+        """No link in use is silent for longer than the silence at step k.  ``heard_at`` only
+        grows, so the oldest arrival plus the silence, once found, bounds the steps to come: the
+        links are looked at again only once k passes it."""
+        if k <= self._quiet_to:
+            return True
+        oldest = int(self.heard_at.reshape(-1)[self._link_flat].min()) if self._link_flat.size else 1 << 61
+        self._quiet_to = oldest + self.silence_steps
+        return k <= self._quiet_to
+
+    def quiet(self, k: int) -> bool:
+        """Step k changes nothing here: no switch, no lost leader's value to move (then
+        :meth:`step` would return [] and change nothing)."""
+        return not self.em.enabled or (
+            not (self._any_gone or self._any_lost or self._leader_snap) and self._none_silent(k)
+        )
+
     def mark_heard(self, k: int) -> None:
         """Every in-link counts as heard at step k."""
         self.heard_at[:] = k
+        self._quiet_to = -1  # found again at the next look
 
     def step(
         self,
@@ -86,7 +105,7 @@ class NetworkPhase:
         on_r, on_j = self._links
         if not (self._any_gone or self._any_lost):
             # nobody gone or lost (most steps): a change needs a link silent for too long
-            changes = bool(on_r.size) and k - int(self.heard_at.reshape(-1)[self._link_flat].min()) > self.silence_steps
+            changes = not self._none_silent(k)
         else:
             changes = bool(
                 (

@@ -26,7 +26,12 @@ def jump(grp: Group, k: int, bus: HostBus) -> None:
         bus.send(jp["agent"], "event", "jump", k, jp)
     for ev in grp.events[n_ev:]:
         bus.send(ev["agent"], "event", "scheduled", k, ev)
-    for d in grp.take_declines():  # the jump decisions that chose to flow since the last step
+    declines(grp, bus)
+
+
+def declines(grp: Group, bus: HostBus) -> None:
+    """The jump decisions that chose to flow since the last step (a step's crossing may decline)."""
+    for d in grp.take_declines():
         bus.send(d["agent"], "event", "declined", int(d["step"]), d)
 
 
