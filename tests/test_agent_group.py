@@ -32,12 +32,15 @@ def partitioned(sc, parts):
     layer = LinkLayer(sc.seed, sc.faults)
     queue = defaultdict(list)
     for k in range(sc.steps):
-        for g in groups:
-            g.network(k)
-            g.jump(k)
+        bcs = {}
+        for g in groups:  # as the engines do: the quiet path where nothing discrete can happen
+            bcs[id(g)] = g.quiet_phases(k)
+            if bcs[id(g)] is None:
+                g.network(k)
+                g.jump(k)
         states = {}
         for g in groups:
-            bc = g.broadcast(k)
+            bc = bcs[id(g)] if bcs[id(g)] is not None else g.broadcast(k)
             for r, i in enumerate(g.idx):
                 states[int(i)] = (g.x[r].copy(), int(g.jump_count[r])) if bc[r] else None
         for s_, d_ in zip(src, dst, strict=True):
@@ -51,11 +54,11 @@ def partitioned(sc, parts):
                 g.deliver(np.array([r]), np.array([s_]), np.array([sent]), x[0][None], np.array([x[1]]), k)
         for g in groups:
             g.control(k)
-    x = np.zeros((sc.steps, sc.N, sc.n))
-    u = np.zeros((sc.steps, sc.N, sc.m))
+    x, e = np.zeros((sc.steps, sc.N, sc.n)), np.zeros((sc.steps, sc.N, sc.n))
+    u, V = np.zeros((sc.steps, sc.N, sc.m)), np.zeros((sc.steps, sc.N))
     for g in groups:
-        x[:, g.idx], u[:, g.idx] = g.rec.x, g.rec.u
-    return x, u
+        x[:, g.idx], u[:, g.idx], e[:, g.idx], V[:, g.idx] = g.rec.x, g.rec.u, g.rec.e, g.rec.V
+    return x, u, e, V
 
 
 @pytest.mark.parametrize(
@@ -100,10 +103,11 @@ def partitioned(sc, parts):
 def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):
     sc = load_scenario(path, overrides)
     ref = simulate(sc, solve(sc))
-    x, u = partitioned(sc, [[i] for i in range(sc.N)])
-    assert np.array_equal(x, ref.x) and np.array_equal(u, ref.u)
-    x2, u2 = partitioned(sc, [[0, 2], [1, 3]])  # hosted groups of two
-    assert np.array_equal(x2, ref.x) and np.array_equal(u2, ref.u)
+    # bit for bit: the bytes, signed zeros included (a scalar agent's control runs in floats)
+    want = [ref.x, ref.u, ref.e, ref.V]
+    for parts in ([[i] for i in range(sc.N)], [[0, 2], [1, 3]]):  # groups of one, hosted groups of two
+        got = partitioned(sc, parts)
+        assert all(a.tobytes() == b.tobytes() for a, b in zip(got, want, strict=True)), parts
 
 
 def test_a_coasted_step_still_takes_its_scheduled_disturbance():

@@ -148,6 +148,20 @@ class Group:
         self._s_col, self._g_col = self.s[:, None], self.g[:, None]
         self._w_slots = [self.nbr_w[:, r, None] for r in range(self.nbr.shape[1])]
         self._any_nbr_jumped = False
+        # one scalar agent (n = m = 1) with a local gain: control() in plain floats (_control_scalar)
+        self._scalar = (
+            G == 1
+            and n == 1
+            and sc.m == 1
+            and self.local
+            and not self.zero_sum
+            and not self.use_critic
+            and sc.trigger.rule != "dynamic"
+        )
+        if self._scalar:
+            self._slots = [int(f) for f in self._nbr_flat[0]]  # each neighbour slot's row of _held_rows
+            self._Phi1, self._Gam1 = float(self.Phi[0, 0, 0]), float(self.Gam[0, 0, 0])
+            self._A1, self._Bpinv1 = float(self.A[0, 0, 0]), float(self.Bpinv[0, 0, 0])
 
         self._no_jumps = self.jumper.no_jumps  # who jumped, on most steps (never written)
         self._jumping = self._no_jumps
@@ -355,16 +369,20 @@ class Group:
         values: np.ndarray,
         counts: np.ndarray,
         k: int,
+        flat: np.ndarray | None = None,
     ) -> None:
         """Phase 3: messages arriving at step k; hosted row ``rows[q]`` gets ``values[q]`` from
-        ``src[q]``, sent when the sender had jumped ``counts[q]`` times."""
-        if len(send_step) > 1 and (send_step[1:] < send_step[:-1]).any():
+        ``src[q]``, sent when the sender had jumped ``counts[q]`` times.  ``flat``, if given, is
+        ``rows * N + src`` and says the copies are of one send step, one per link (nothing to
+        order)."""
+        if flat is None and len(send_step) > 1 and (send_step[1:] < send_step[:-1]).any():
             # several copies from one sender at once: the newest must land last
             o = np.argsort(send_step, kind="stable")
             rows, src, send_step, values, counts = rows[o], src[o], send_step[o], values[o], counts[o]
         # flat (row, sender) indices into the (G, N) tables: cheaper than a pair of index arrays
         # at thousands of links (the tables' flat views are made once in __init__)
-        flat = rows * self.N + src
+        if flat is None:
+            flat = rows * self.N + src
         held_step = self._held_step_flat
         before = held_step[flat]
         newer = send_step > before
@@ -443,6 +461,8 @@ class Group:
 
     def control(self, k: int) -> None:
         """Phase 4: errors, critic, control, record, flow."""
+        if self._scalar:
+            return self._control_scalar(k)
         sc = self.sc
         x_ref, dx_ref = self._reference(k)
         # the trigger's error, unless a delivery moved a held value since
@@ -481,6 +501,38 @@ class Group:
         if self.jumper.crosses:
             self.jumper.cross(k, x_now, u, self.x, self.held, self.s, self.local_errors, self._terms)
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
+
+    def _control_scalar(self, k: int) -> None:
+        """:meth:`control` of one scalar agent with a local gain, in Python floats: the same
+        operations in the same order, so the same bits.  An einsum over one index adds its one
+        product to 0.0 (which makes a -0.0 product +0.0), hence the ``0.0 +`` below."""
+        x_ref, dx_ref = self._reference(k)
+        xr = x_ref.item()
+        x = self.x.item()
+        if self._e_now:
+            e = self._e_trig.item()
+        else:
+            e = self.s.item() * x
+            held, w = self._held_rows, self.nbr_w
+            for r, f in enumerate(self._slots):
+                e = e - w.item(r) * held.item(f)
+            e = e - self.g.item() * xr
+        self._e_now = False
+        if self._any_nbr_jumped:
+            self._nbr_jumped[:] = False
+            self._any_nbr_jumped = False
+        u = -(0.0 + self.K.item() * e)
+        if self._feedforward:
+            u = u + (0.0 + self._Bpinv1 * (dx_ref.item() - (0.0 + self._A1 * xr)))
+        rec = self.rec
+        rec.x[k, 0, 0], rec.u[k, 0, 0], rec.e[k, 0, 0] = x, u, e
+        rec.mode[k] = self.mode
+        rec.V[k, 0] = 0.0 + e * (0.0 + self.P.item() * e)
+        x_next = (0.0 + self._Phi1 * x) + (0.0 + self._Gam1 * u)
+        x_now = self.x
+        self.x = np.array(((x_next,),))
+        if self.jumper.crosses and self.jumper.may_cross(x, x_next):
+            self.jumper.cross(k, x_now, np.array(((u,),)), self.x, self.held, self.s, self.local_errors, self._terms)
 
     # -- what the agent process tells the group, and asks of it ---------------------------
 

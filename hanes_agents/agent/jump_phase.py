@@ -62,6 +62,7 @@ class JumpPhase:
         # happens at a sample
         self._sampled = sc.hybrid.enabled and bool(self._sampled_sets)
         self.crosses = bool(self._cross_sets) and sc.hybrid.enabled  # cross() has work to do
+        self._mus = [float(c.params["mu"]) for c, _ in self._cross_sets]
         self._flow_jumps: list[dict[str, Any]] = []  # jumped inside the last flow: reported at the next step
         self._flow_jumped = np.zeros(G, dtype=bool)
 
@@ -212,6 +213,11 @@ class JumpPhase:
             x[r, hy.component] = drawn
             out.append(self._jumped(r, t, k, before, x[r], str(reason[r])))
         return out, jumping
+
+    def may_cross(self, before: float, after: float) -> bool:
+        """One scalar agent's step from ``before`` to ``after`` (component c) may reach a
+        threshold: :meth:`cross`'s own first test, in floats (the same arithmetic)."""
+        return any((before - mu) * (after - mu) <= 0.0 for mu in self._mus)
 
     def cross(
         self,

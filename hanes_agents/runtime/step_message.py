@@ -115,20 +115,21 @@ class Encoder:
         self.G = G
         self.agents = np.asarray(agents, dtype=_I32).tobytes()
         self.pad = bytes(o_jc - o_bc - G)
-        self.jc = _ints(G, "q")
+        self.all_sent = b"\x01" * G
 
     def encode(self, seq: int, step: int, wall: float, bc: np.ndarray, jc: np.ndarray, x: np.ndarray) -> bytes:
         """The message: ``bc`` (G,) bool, ``jc`` (G,) int, ``x`` (G, n) every agent's state (only
         the broadcast rows travel)."""
-        states = x if bc.all() else x[bc]
+        flags = bc.tobytes() if bc.dtype == np.bool_ else bc.astype(_U8).tobytes()  # a bool is one byte, 0 or 1
+        states = x if flags == self.all_sent else x[bc]
         return b"".join(
             (
                 HEADER.pack(MAGIC, self.G, 0, seq, step, wall),
                 self.agents,
-                bc.astype(_U8).tobytes(),
+                flags,
                 self.pad,
-                self.jc.pack(*jc.tolist()),
-                np.ascontiguousarray(states, dtype=_F64).tobytes(),
+                jc.tobytes() if jc.dtype == _I64 else np.asarray(jc, dtype=_I64).tobytes(),
+                states.tobytes() if states.dtype == _F64 else np.asarray(states, dtype=_F64).tobytes(),
             )
         )
 

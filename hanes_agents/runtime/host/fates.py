@@ -28,12 +28,14 @@ class Arrivals:
     steps: np.ndarray
     values: np.ndarray
     counts: np.ndarray
+    flat: np.ndarray | None = None  # rows * N + srcs, when the copies are of one send step, one per link
 
     @staticmethod
     def join(parts: list[Arrivals]) -> Arrivals:
         if len(parts) == 1:
             return parts[0]
-        return Arrivals(*(np.concatenate([getattr(p, f) for p in parts]) for f in Arrivals.__dataclass_fields__))
+        fields = ("hear_rows", "hear_srcs", "rows", "srcs", "steps", "values", "counts")
+        return Arrivals(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
 
 class MessageFates:
@@ -93,7 +95,7 @@ class MessageFates:
             if lanes is not None:
                 grp.hear(lanes.hear_rows, lanes.hear_srcs, k)
                 if len(lanes.rows):
-                    grp.deliver(lanes.rows, lanes.srcs, lanes.steps, lanes.values, lanes.counts, k)
+                    grp.deliver(lanes.rows, lanes.srcs, lanes.steps, lanes.values, lanes.counts, k, lanes.flat)
             return
         head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
         rows, srcs = head[:, 0], head[:, 1]

@@ -129,6 +129,7 @@ class Lanes:
         self._lanes: list[StepLane] = []
         self._gather = np.zeros(0, dtype=np.int64)  # the lanes' links as rows of their states stacked
         self._hear: tuple[np.ndarray, np.ndarray] = (self._gather, self._gather)
+        self._flat = self._gather
 
     def open(self, host: str, agents: tuple[int, ...]) -> None:
         """A lane for process ``host`` (its claim: ``agents``), if every link of those agents to
@@ -143,7 +144,7 @@ class Lanes:
         offsets = np.cumsum([0] + [len(ln.agents) for ln in self._lanes])
         self._gather = np.concatenate([ln.cols + o for ln, o in zip(self._lanes, offsets, strict=False)])
         self._hear = (np.concatenate([ln.rows for ln in self._lanes]), np.concatenate([ln.srcs for ln in self._lanes]))
-        self._pairs = [p for ln in self._lanes for p in ln.pairs]
+        self._flat = self._hear[0] * self.sc.N + self._hear[1]  # into the group's flat (G, N) tables
 
     @property
     def taken(self) -> int:
@@ -175,4 +176,4 @@ class Lanes:
         rows, srcs = self._hear
         gather = self._gather
         counts = np.array(jc, dtype=np.int64)[gather]
-        return Arrivals(rows, srcs, rows, srcs, np.full(len(rows), k), x[gather], counts)
+        return Arrivals(rows, srcs, rows, srcs, np.full(len(rows), k), x[gather], counts, self._flat)

@@ -29,6 +29,7 @@ from hanes_agents.scenario import Scenario
 from hanes_bus.liveliness import alive_now
 
 PROGRESS_PERIOD_S = 0.2
+FAST_BLOCK_S = 0.05  # the barrier's own block on an awaited channel; a longer wait is the waiter's
 RECONNECT_S = 15.0  # after SIGCONT: how long to wait for the session to carry messages again
 
 
@@ -87,6 +88,8 @@ class LockstepLoop:
             if remote:
                 t3 = perf()
                 drain()
+                if waiting(k):
+                    self._block(k)
                 while waiting(k):  # most steps at a fast pace: the messages are here already
                     try:
                         await self._barrier(k, k0, stall)
@@ -138,6 +141,21 @@ class LockstepLoop:
         if host is not None and host in fifo:
             return host
         return f"{host}/pace" if host is not None and f"{host}/pace" in fifo else "*"
+
+    def _block(self, k: int) -> None:
+        """The barrier's common wait: a message of an awaited sender is not here yet.  Block on
+        that sender's channel (the GIL released) for what arrives, sender after sender, at most
+        ``FAST_BLOCK_S`` each; stop at anything else (a sender down, an order of the launcher, a
+        wake-up without a sample), which the waiter then looks at, as it does at a longer wait."""
+        p = self.parts
+        peers, fifo, orders, absorb = p.peers, p.bus.fifo, p.orders, p.receiver.absorb_step
+        for _ in range(len(peers.dmin)):
+            names = peers.waiting(k)
+            if not names or peers.down or orders.halt_at is not None:
+                return
+            name = self._channel_of(names)
+            if name is None or name not in fifo or not fifo.block(name, FAST_BLOCK_S, absorb):
+                return
 
     async def _barrier(self, k: int, k0: int, stall: float) -> None:
         """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""

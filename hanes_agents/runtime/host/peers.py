@@ -52,6 +52,7 @@ class Peers:
         self.claims: dict[str, tuple[int, ...]] = {}  # process -> the agents of its step messages last found its own
         self.since: dict[str, int | None] = dict.fromkeys(topo.remote_links, 0)  # first send step waited for
         self.dmin: dict[str, int] = {}
+        self._needs: list[tuple[str, int, Peer]] = []  # (sender, its dmin, its peer), from fix_delays
         self.down: set[str] = set()  # remote agents whose liveliness token is gone
         self.gone: set[str] = set()  # remote agents not waited for (down, or the barrier stalled on them)
         self.gone_log: list[dict[str, Any]] = []  # gone and back, as this process saw them
@@ -65,6 +66,7 @@ class Peers:
 
     def fix_delays(self) -> None:
         self.dmin = {a: self.dmin_of(a) for a in self.topo.remote_links}
+        self._needs = [(a, d, self.of[a]) for a, d in self.dmin.items()]  # for waiting(k)
 
     # -- what arrives ----------------------------------------------------------------------
 
@@ -196,13 +198,12 @@ class Peers:
 
     def waiting(self, k: int) -> list[str]:
         """The remote senders whose message step k needs and has not arrived (not the gone ones)."""
+        gone, since = self.gone, self.since
+        # the message being here is the common answer: asked first
         return [
             a
-            for a, d in self.dmin.items()
-            if a not in self.gone
-            and (since := self.since[a]) is not None
-            and k - d >= since
-            and self.of[a].max_step < k - d
+            for a, d, peer in self._needs
+            if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
         ]
 
     def paced(self, host: str, step: int) -> None:
