@@ -49,16 +49,22 @@ def partitioned(sc, parts):
                 queue[when].append((int(s_), int(d_), k, states[int(s_)]))
         for s_, d_, sent, x in queue.pop(k, []):
             g, r = owner[d_]
+            if g.scalar:  # a scalar group of one: in floats, as an agent process's fast lane lands it
+                g.hear_flat([r * sc.N + s_], k)
+                if x is not None:
+                    g.deliver_fresh([r * sc.N + s_], sent, [float(x[0][0])], [x[1]])
+                continue
             g.hear(np.array([r]), np.array([s_]), k)
             if x is not None:
                 g.deliver(np.array([r]), np.array([s_]), np.array([sent]), x[0][None], np.array([x[1]]), k)
         for g in groups:
             g.control(k)
+    stale = sum(g.stale for g in groups)
     x, e = np.zeros((sc.steps, sc.N, sc.n)), np.zeros((sc.steps, sc.N, sc.n))
     u, V = np.zeros((sc.steps, sc.N, sc.m)), np.zeros((sc.steps, sc.N))
     for g in groups:
         x[:, g.idx], u[:, g.idx], e[:, g.idx], V[:, g.idx] = g.rec.x, g.rec.u, g.rec.e, g.rec.V
-    return x, u, e, V
+    return x, u, e, V, stale
 
 
 @pytest.mark.parametrize(
@@ -92,6 +98,8 @@ def partitioned(sc, parts):
             ],
         ),
         ("scenarios/leader_follower_partition.toml", ["t_final=10.0"]),  # cut at 4 s, healed at 8 s
+        # a lost leader's line through its last two values (the values held before the latest)
+        ("scenarios/leader_follower_partition.toml", ["t_final=10.0", "emergency.leader=extrapolate"]),
         ("scenarios/pursuit_evasion.toml", ["hybrid.timing=sample"]),  # jumps at the first sample in the band
         (
             "scenarios/leader_follower.toml",
@@ -106,8 +114,9 @@ def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):
     # bit for bit: the bytes, signed zeros included (a scalar agent's control runs in floats)
     want = [ref.x, ref.u, ref.e, ref.V]
     for parts in ([[i] for i in range(sc.N)], [[0, 2], [1, 3]]):  # groups of one, hosted groups of two
-        got = partitioned(sc, parts)
+        *got, stale = partitioned(sc, parts)
         assert all(a.tobytes() == b.tobytes() for a, b in zip(got, want, strict=True)), parts
+        assert stale == ref.messages["stale"]  # the same copies found older than the value held
 
 
 def test_a_coasted_step_still_takes_its_scheduled_disturbance():

@@ -180,6 +180,7 @@ class Group:
         self.jump_count = self.jumper.jump_count  # (G,) each hosted agent's jumps so far
         self.mode = self.net.mode  # (G,) 0 normal, 1 emergency
         self.hear = self.net.hear  # arrivals at a step: (rows, senders, k)
+        self.hear_flat = self.net.hear_flat  # the same on a few flat links (row * N + sender)
         self.set_gone = self.net.set_gone  # the agents (global indices) the runtime has written off
         self.take_declines = self.jumper.take_declines  # the declined decisions since the last call
         self.mark_heard = self.net.mark_heard  # every in-link counts as heard at a step
@@ -410,6 +411,36 @@ class Group:
         held[flat] = values
         held_step[flat] = send_step
 
+    @property
+    def scalar(self) -> bool:
+        """One scalar agent with a local gain and no model prediction: its control runs in floats,
+        and :meth:`deliver_fresh` may land its copies."""
+        return self._scalar and not self.predict
+
+    def deliver_fresh(self, flats: Sequence[int], step: int, values: Sequence[float], counts: Sequence[int]) -> None:
+        """:meth:`deliver` of states all sent at ``step``, one per link (``flats``: row * N +
+        sender), for a :attr:`scalar` group, in plain Python: the same held values and send steps,
+        the same previous ones, jump counts, stale count and error flag."""
+        held, held_step, held_jc = self._held_rows, self._held_step_flat, self._held_jc_flat
+        prev, prev_step = self._prev_rows, self._prev_step_flat
+        moved = False
+        for f, v, c in zip(flats, values, counts, strict=True):
+            before = int(held_step[f])
+            if step <= before:  # older than what is held: not used
+                self.stale += 1
+                continue
+            moved = True
+            if c != held_jc[f]:  # the sender jumped since the value held (critic mask)
+                self._nbr_jumped[0] = True
+                self._any_nbr_jumped = True
+                held_jc[f] = c
+            prev[f, 0] = held[f, 0]
+            prev_step[f] = before
+            held[f, 0] = v
+            held_step[f] = step
+        if moved:
+            self._e_now = False  # a held value moved: the error is computed again
+
     def _disturb(self, k: int) -> None:
         """The scheduled disturbances of step k: they act on the plant, controller or not."""
         if self._any_disturbed:
@@ -453,6 +484,8 @@ class Group:
         keep steps 0 .. k-1 (:func:`nonfinite_reason`); a NaN would otherwise spread to the
         neighbours and make every later figure meaningless.
         """
+        if self._scalar and math.isfinite(self.rec.u.item(k) + self.x.item()):  # one number each, as floats
+            return []
         u = self.rec.u[k]
         if math.isfinite(u.sum() + self.x.sum()):  # NaN and inf reach the sums (an overflowing sum: look closer)
             return []

@@ -12,7 +12,7 @@ extrapolated in the group's held values from then on.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,7 @@ class NetworkPhase:
         self.em = sc.emergency
         self.silence_steps = round(self.em.silence / sc.dt)
         self.heard_at = np.zeros((G, N), dtype=np.int64)  # step of the newest arrival from j
+        self._heard_flat = self.heard_at.reshape(-1)  # a view (heard_at is only written in place)
         self.gone = np.zeros(N, dtype=bool)  # agents the runtime reports gone (set_gone)
         self._any_gone = False
         self.lost = np.zeros((G, N), dtype=bool)
@@ -49,6 +50,12 @@ class NetworkPhase:
     def hear(self, rows: np.ndarray, src: np.ndarray, k: int) -> None:
         """Arrivals at step k (states and heartbeats) on the in-links ``src -> rows``."""
         self.heard_at[rows, src] = k
+
+    def hear_flat(self, flats: Sequence[int], k: int) -> None:
+        """:meth:`hear` on the links ``flats`` (row * N + sender), one by one (a few links)."""
+        heard = self._heard_flat
+        for f in flats:
+            heard[f] = k
 
     def set_gone(self, agents: Iterable[int]) -> None:
         """The agents (global indices) the runtime has written off; an empty set after an empty

@@ -194,9 +194,10 @@ class KnownSender:
         self.full = self.o_x + 8 * G * n  # the size of a message in which every agent broadcast
         self.jc = _ints(G, "q")
 
-    def read(self, data: bytes) -> tuple[int, bytes, tuple[int, ...], np.ndarray] | None:
-        """(step, bc, jc, x) of a valid message of these agents (``x``: the B broadcast states,
-        (B, n), a view of ``data``); None for anything else."""
+    def read(self, data: bytes) -> tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None] | None:
+        """(step, bc, jc, x, floats) of a valid message of these agents (``x``: the B broadcast
+        states, (B, n), a view of ``data``; ``floats``: the same as Python floats when there are
+        at most ``FEW`` numbers, else None); None for anything else."""
         o_bc, o_x, G, n = self.o_bc, self.o_x, self.G, self.n
         if data[:4] != MAGIC or data[HEADER.size : o_bc] != self.block:
             return None
@@ -216,9 +217,10 @@ class KnownSender:
         if min(jc) < 0:
             return None
         x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
+        vals = None
         if B * n <= FEW:  # as decode: struct and math for a few states
             vals = _ints(B * n, "d").unpack_from(data, o_x)
             finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
         else:
             finite = bool(np.isfinite(x).all())
-        return (step, flags, jc, x) if finite else None
+        return (step, flags, jc, x, vals) if finite else None

@@ -20,13 +20,14 @@ from collections import deque
 
 import numpy as np
 
+from hanes_agents.agent import Group
 from hanes_agents.runtime.host.fates import Arrivals, MessageFates
 from hanes_agents.runtime.host.peers import Peer, Peers
 from hanes_agents.runtime.host.topology import Topology
 from hanes_agents.runtime.step_message import KnownSender
 from hanes_agents.scenario import Scenario
 
-Kept = tuple[int, bytes, tuple[int, ...], np.ndarray]  # (step, bc, jc, x): one message
+Kept = tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None]  # KnownSender.read
 
 
 class StepLane:
@@ -42,6 +43,7 @@ class StepLane:
         links = [(q, topo.row_of[i], j, i) for q, j in enumerate(agents) for i in topo.listeners[j]]
         self.pairs = [(j, i) for _, _, j, i in links]
         self.cols = np.array([q for q, _, _, _ in links], dtype=np.int64)
+        self.qs = [q for q, _, _, _ in links]
         self.rows = np.array([r for _, r, _, _ in links], dtype=np.int64)
         self.srcs = np.array([j for _, _, j, _ in links], dtype=np.int64)
         # the peers the lane keeps current: its agents we wait for, and those that only listen to ours
@@ -79,7 +81,7 @@ class StepLane:
 
     def flush(self) -> None:
         """Hand every kept message to the peers' buffers, as the general way files them."""
-        for step, bc, jc, x in self.kept:
+        for step, bc, jc, x, _ in self.kept:
             rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
             for q, _, peer in self.senders:
                 peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
@@ -101,7 +103,7 @@ class StepLane:
         kept, cols = self.kept, self.cols
         parts = []
         while kept and kept[0][0] <= k:
-            step, bc, jc, x = kept.popleft()
+            step, bc, jc, x, _ = kept.popleft()
             if bc == self.all_sent:  # every agent broadcast: every link carries a state
                 sent: slice | np.ndarray = slice(None)
                 values, pairs = x[cols], self.pairs
@@ -130,6 +132,7 @@ class Lanes:
         self._gather = np.zeros(0, dtype=np.int64)  # the lanes' links as rows of their states stacked
         self._hear: tuple[np.ndarray, np.ndarray] = (self._gather, self._gather)
         self._flat = self._gather
+        self._flat_list: list[int] = []
 
     def open(self, host: str, agents: tuple[int, ...]) -> None:
         """A lane for process ``host`` (its claim: ``agents``), if every link of those agents to
@@ -145,6 +148,7 @@ class Lanes:
         self._gather = np.concatenate([ln.cols + o for ln, o in zip(self._lanes, offsets, strict=False)])
         self._hear = (np.concatenate([ln.rows for ln in self._lanes]), np.concatenate([ln.srcs for ln in self._lanes]))
         self._flat = self._hear[0] * self.sc.N + self._hear[1]  # into the group's flat (G, N) tables
+        self._flat_list = self._flat.tolist()
 
     @property
     def taken(self) -> int:
@@ -154,6 +158,31 @@ class Lanes:
     def flush(self) -> None:
         for lane in self._lanes:
             lane.flush()
+
+    def land_scalar(self, grp: Group, k: int) -> bool:
+        """The common step of a scalar group (:attr:`Group.scalar`) with nothing else arriving:
+        one message of step k from every lane, every agent in it broadcast.  Lands it in floats
+        (``Group.hear_flat``, ``Group.deliver_fresh``: the same effect as :meth:`due` and one
+        delivery) and says True; False, having done nothing, on any other step."""
+        lanes = self._lanes
+        if not lanes or not grp.scalar:
+            return False
+        for lane in lanes:
+            kept = lane.kept
+            if not kept or kept[0][0] != k or kept[0][1] != lane.all_sent or kept[0][4] is None:
+                return False
+        values: list[float] = []
+        counts: list[int] = []
+        for lane in lanes:
+            _, _, jc, _, floats = lane.kept.popleft()
+            assert floats is not None  # tested above
+            for q in lane.qs:  # order 1: agent q's state is the q-th number
+                values.append(floats[q])
+                counts.append(jc[q])
+            lane.count(lane.pairs, k, k)
+        grp.hear_flat(self._flat_list, k)
+        grp.deliver_fresh(self._flat_list, k, values, counts)
+        return True
 
     def due(self, k: int) -> Arrivals | None:
         """What every lane lands at step k."""

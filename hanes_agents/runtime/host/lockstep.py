@@ -101,7 +101,9 @@ class LockstepLoop:
                 for a in remote:
                     for s_, x in take(a):
                         file(id_index[a], s_, x, arrivals, k)
-            fates.land(grp, arrivals.pop(k, []), k, lanes.due(k))
+            items = arrivals.pop(k, None)
+            if items or not lanes.land_scalar(grp, k):  # most steps of a scalar agent: in floats
+                fates.land(grp, items or [], k, lanes.due(k))
             grp.control(k)
             outbox.step_done(grp, k)
             if remote and (k % pace_every == 0 or k == sc.steps - 1):
