@@ -2,7 +2,10 @@
 in a dora-rs 1.1 dataflow, one Python node per agent.
 
     pip install '.[bench]'                   # dora-rs and its CLI (bench-only)
-    python bench/reference_dora.py SCENARIO [--steps 2000]
+    python bench/reference_dora.py SCENARIO [--steps 2000] [--numpy]
+
+The step is ``reference_zenoh.plain_step``'s, in plain Python floats (the least work, as
+``reference_zenoh.py --plain``); ``--numpy``: the former numpy step instead.
 
 Writes a dataflow (a node per agent; node ``a<j>`` outputs ``x``; each node takes its
 in-neighbours' ``x`` with a queue for the whole run and backpressure, and every node's
@@ -39,6 +42,9 @@ def node_main(args: argparse.Namespace) -> None:
     x = np.array([a.x0 for a in sc.agents], dtype=float)
     K = 0.5 * np.ones((sc.m, n))
     node = Node()
+    if not args.numpy:
+        _plain_loop(node, sc, plant, i, nbrs, args)
+        return
     held: dict[int, dict[int, np.ndarray]] = {j: {} for j in nbrs}
     done: set[str] = set()
     t0 = time.perf_counter()
@@ -59,7 +65,42 @@ def node_main(args: argparse.Namespace) -> None:
             x[j] = held[j].pop(k)
         e = plant.s[i] * x[i] - sum(plant.nbr_w[i, q] * x[plant.nbr[i, q]] for q in range(plant.nbr.shape[1]))
         x[i] = plant.Phi[i] @ x[i] + plant.Gam[i] @ (-K @ e)
-    loop_s = time.perf_counter() - t0
+    _finish(node, sc, time.perf_counter() - t0, args, done)
+
+
+def _plain_loop(node, sc, plant, i: int, nbrs: list[int], args: argparse.Namespace) -> None:
+    """The node's loop with the step in plain floats (reference_zenoh.plain_step)."""
+    import numpy as np
+    import pyarrow as pa
+    from reference_zenoh import plain_coefficients, plain_step  # bench/, this script's directory
+
+    K = np.array([0.5 * np.ones((sc.m, sc.n)) for _ in range(sc.N)])
+    coef = plain_coefficients(plant, K, [i])
+    xs = {j: [float(v) for v in sc.agents[j].x0] for j in range(sc.N)}
+    held: dict[int, dict[int, list[float]]] = {j: {} for j in nbrs}
+    done: set[str] = set()
+    t0 = time.perf_counter()
+    for k in range(args.steps):
+        node.send_output("x", pa.array(xs[i]), {"step": k})
+        while any(k not in held[j] for j in nbrs):
+            ev = node.next()
+            if ev is None or ev["type"] == "STOP":
+                raise SystemExit(f"node {i}: stopped at step {k}")
+            if ev["type"] != "INPUT":
+                continue
+            if ev["id"].startswith("done"):
+                done.add(ev["id"])
+                continue
+            held[int(ev["id"][1:])][int(ev["metadata"]["step"])] = ev["value"].to_pylist()
+        for j in nbrs:
+            xs[j] = held[j].pop(k)
+        plain_step(coef, xs, [i])
+    _finish(node, sc, time.perf_counter() - t0, args, done)
+
+
+def _finish(node, sc, loop_s: float, args: argparse.Namespace, done: set[str]) -> None:
+    import pyarrow as pa
+
     Path(args.result).write_text(json.dumps({"loop_s": loop_s, "steps": args.steps}))
     node.send_output("done", pa.array([1]))
     while len(done) < sc.N - 1:  # stay until every node is done: its last outputs must be read
@@ -70,7 +111,7 @@ def node_main(args: argparse.Namespace) -> None:
             done.add(ev["id"])
 
 
-def dataflow(scenario: Path, steps: int, out: Path) -> Path:
+def dataflow(scenario: Path, steps: int, out: Path, numpy: bool = False) -> Path:
     from hanes_agents.agent import build_plant
     from hanes_agents.scenario import load_scenario
 
@@ -81,7 +122,8 @@ def dataflow(scenario: Path, steps: int, out: Path) -> Path:
         lines += [
             f"  - id: n{i}",
             f"    path: {Path(__file__).resolve()}",
-            f"    args: {scenario.resolve()} --steps {steps} --node {i} --result {out / f'n{i}.json'}",
+            f"    args: {scenario.resolve()} --steps {steps} --node {i} --result {out / f'n{i}.json'}"
+            + (" --numpy" if numpy else ""),
             "    outputs: [x, done]",
             "    inputs:",
         ]
@@ -96,10 +138,11 @@ def dataflow(scenario: Path, steps: int, out: Path) -> Path:
     return path
 
 
-def lockstep(scenario: Path, steps: int) -> float:
-    """Steps per second of the slowest node of the dora-rs dataflow over ``scenario``."""
+def lockstep(scenario: Path, steps: int, numpy: bool = False) -> float:
+    """Steps per second of the slowest node of the dora-rs dataflow over ``scenario`` (the
+    step in plain floats; ``numpy``: the former numpy step)."""
     out = Path(tempfile.mkdtemp(prefix="hanes-dora-"))
-    flow = dataflow(scenario, steps, out)
+    flow = dataflow(scenario, steps, out, numpy)
     p = subprocess.run(["dora", "run", str(flow)], capture_output=True, text=True, cwd=out, timeout=600)
     results = sorted(out.glob("n*.json"))
     if p.returncode != 0 or not results:
@@ -111,6 +154,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--numpy", action="store_true", help="the step with numpy (the former reference)")
     ap.add_argument("--node", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--result", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -118,7 +162,8 @@ def main() -> None:
         node_main(args)
         return
     print(
-        f"dora-rs lockstep, {args.scenario.name}, a node per agent: {lockstep(args.scenario, args.steps):.0f} steps/s"
+        f"dora-rs lockstep ({'numpy' if args.numpy else 'plain floats'}), {args.scenario.name}, a node per agent: "
+        f"{lockstep(args.scenario, args.steps, args.numpy):.0f} steps/s"
     )
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from hanes_agents.agent import Group, build_plant
 from hanes_agents.nash import solve
-from hanes_agents.scenario import load_scenario, load_scenario_text
+from hanes_agents.scenario import load_scenario, load_scenario_text, random_graph_scenario
 from hanes_agents.simulate import links, simulate
 from hanes_bus.link import LinkLayer
 
@@ -49,10 +49,10 @@ def partitioned(sc, parts):
                 queue[when].append((int(s_), int(d_), k, states[int(s_)]))
         for s_, d_, sent, x in queue.pop(k, []):
             g, r = owner[d_]
-            if g.scalar:  # a scalar group of one: in floats, as an agent process's fast lane lands it
+            if g.in_floats:  # a small group of one: in floats, as an agent process's fast lane lands it
                 g.hear_flat([r * sc.N + s_], k)
                 if x is not None:
-                    g.deliver_fresh([r * sc.N + s_], sent, [float(x[0][0])], [x[1]])
+                    g.deliver_fresh([r * sc.N + s_], sent, [tuple(x[0].tolist())], [x[1]])
                 continue
             g.hear(np.array([r]), np.array([s_]), k)
             if x is not None:
@@ -106,14 +106,21 @@ def partitioned(sc, parts):
             ["trigger.rule=static", "trigger.predict=model", "faults.default.delay=2", "t_final=4.0"],
         ),
         ("scenarios/leader_follower.toml", ["hybrid.timing=sample", "hybrid.decision=choose", "t_final=4.0"]),
+        # agents of order 2 (one and two inputs): their control in floats too
+        ("scenarios/graphical_game_five_agents.toml", ["faults.default.loss=0.2", "faults.default.delay=1"]),
+        ("random6", ["trigger.rule=static", "t_final=2.0"]),
     ],
 )
 def test_groups_of_one_equal_the_whole_network_bit_for_bit(path, overrides):
-    sc = load_scenario(path, overrides)
+    if path == "random6":
+        sc = load_scenario_text(random_graph_scenario(6), overrides=overrides)
+    else:
+        sc = load_scenario(path, overrides)
     ref = simulate(sc, solve(sc))
     # bit for bit: the bytes, signed zeros included (a scalar agent's control runs in floats)
     want = [ref.x, ref.u, ref.e, ref.V]
-    for parts in ([[i] for i in range(sc.N)], [[0, 2], [1, 3]]):  # groups of one, hosted groups of two
+    pairs = [list(range(i, min(i + 2, sc.N))) for i in range(0, sc.N, 2)]
+    for parts in ([[i] for i in range(sc.N)], pairs):  # groups of one, hosted groups of two
         *got, stale = partitioned(sc, parts)
         assert all(a.tobytes() == b.tobytes() for a, b in zip(got, want, strict=True)), parts
         assert stale == ref.messages["stale"]  # the same copies found older than the value held
@@ -140,3 +147,16 @@ def test_a_coasted_step_still_takes_its_scheduled_disturbance():
     for s in range(k + 1, 251):  # the scenario's scheduled jump of the leader at 2.5 s happens too
         g.coast(s)
     assert [(j["agent"], j["step"], j["reason"]) for j in g.jumps] == [("2", 250, "scheduled")]
+
+
+def test_the_float_path_is_numpys_arithmetic_on_this_machine_and_only_for_small_agents():
+    from hanes_agents.agent import floats
+
+    # the check the group relies on: true here for the orders it allows, false beyond them
+    assert floats.einsum_is_dot(1, 1) and floats.einsum_is_dot(2, 1) and floats.einsum_is_dot(2, 2)
+    assert not floats.einsum_is_dot(3, 1) and not floats.einsum_is_dot(2, 3)
+    # an einsum adds its products to 0.0: a -0.0 product gives +0.0, and dot does the same
+    assert np.signbit(-1.0 * 0.0) and not np.signbit(floats.dot([-1.0], [0.0]))
+    sc = load_scenario("scenarios/leader_follower.toml")
+    g = Group(sc, solve(sc), [1])
+    assert g.in_floats and not Group(sc, solve(sc), [0, 1]).in_floats  # one agent a group only

@@ -41,6 +41,7 @@ import numpy as np
 
 from hanes_agents.agent import critic as critic_mod
 from hanes_agents.agent import emergency as em_mod
+from hanes_agents.agent import floats
 from hanes_agents.agent.einsum import einsum
 from hanes_agents.agent.jump_phase import JumpPhase
 from hanes_agents.agent.network_phase import NetworkPhase
@@ -148,20 +149,20 @@ class Group:
         self._s_col, self._g_col = self.s[:, None], self.g[:, None]
         self._w_slots = [self.nbr_w[:, r, None] for r in range(self.nbr.shape[1])]
         self._any_nbr_jumped = False
-        # one scalar agent (n = m = 1) with a local gain: control() in plain floats (_control_scalar)
-        self._scalar = (
+        # one small agent (n, m <= 2) with a local gain: control() in plain floats (agent/floats.py)
+        self._floats = (
             G == 1
-            and n == 1
-            and sc.m == 1
             and self.local
             and not self.zero_sum
             and not self.use_critic
             and sc.trigger.rule != "dynamic"
+            and floats.einsum_is_dot(n, sc.m)
         )
-        if self._scalar:
+        if self._floats:
             self._slots = [int(f) for f in self._nbr_flat[0]]  # each neighbour slot's row of _held_rows
-            self._Phi1, self._Gam1 = float(self.Phi[0, 0, 0]), float(self.Gam[0, 0, 0])
-            self._A1, self._Bpinv1 = float(self.A[0, 0, 0]), float(self.Bpinv[0, 0, 0])
+            self._Phi1, self._Gam1 = self.Phi[0].tolist(), self.Gam[0].tolist()
+            self._A1, self._Bpinv1 = self.A[0].tolist(), self.Bpinv[0].tolist()
+        self._finite_at = -1  # the last step whose control and state the float path found finite
 
         self._no_jumps = self.jumper.no_jumps  # who jumped, on most steps (never written)
         self._jumping = self._no_jumps
@@ -412,15 +413,18 @@ class Group:
         held_step[flat] = send_step
 
     @property
-    def scalar(self) -> bool:
-        """One scalar agent with a local gain and no model prediction: its control runs in floats,
+    def in_floats(self) -> bool:
+        """One small agent with a local gain and no model prediction: its control runs in floats,
         and :meth:`deliver_fresh` may land its copies."""
-        return self._scalar and not self.predict
+        return self._floats and not self.predict
 
-    def deliver_fresh(self, flats: Sequence[int], step: int, values: Sequence[float], counts: Sequence[int]) -> None:
+    def deliver_fresh(
+        self, flats: Sequence[int], step: int, values: Sequence[Sequence[float]], counts: Sequence[int]
+    ) -> None:
         """:meth:`deliver` of states all sent at ``step``, one per link (``flats``: row * N +
-        sender), for a :attr:`scalar` group, in plain Python: the same held values and send steps,
-        the same previous ones, jump counts, stale count and error flag."""
+        sender; ``values``: each a state, n floats), for an :attr:`in_floats` group, in plain
+        Python: the same held values and send steps, the same previous ones, jump counts, stale
+        count and error flag."""
         held, held_step, held_jc = self._held_rows, self._held_step_flat, self._held_jc_flat
         prev, prev_step = self._prev_rows, self._prev_step_flat
         moved = False
@@ -434,9 +438,9 @@ class Group:
                 self._nbr_jumped[0] = True
                 self._any_nbr_jumped = True
                 held_jc[f] = c
-            prev[f, 0] = held[f, 0]
+            prev[f] = held[f]
             prev_step[f] = before
-            held[f, 0] = v
+            held[f] = v
             held_step[f] = step
         if moved:
             self._e_now = False  # a held value moved: the error is computed again
@@ -484,7 +488,7 @@ class Group:
         keep steps 0 .. k-1 (:func:`nonfinite_reason`); a NaN would otherwise spread to the
         neighbours and make every later figure meaningless.
         """
-        if self._scalar and math.isfinite(self.rec.u.item(k) + self.x.item()):  # one number each, as floats
+        if self._finite_at == k:  # the float path found them finite
             return []
         u = self.rec.u[k]
         if math.isfinite(u.sum() + self.x.sum()):  # NaN and inf reach the sums (an overflowing sum: look closer)
@@ -494,8 +498,8 @@ class Group:
 
     def control(self, k: int) -> None:
         """Phase 4: errors, critic, control, record, flow."""
-        if self._scalar:
-            return self._control_scalar(k)
+        if self._floats:
+            return self._control_floats(k)
         sc = self.sc
         x_ref, dx_ref = self._reference(k)
         # the trigger's error, unless a delivery moved a held value since
@@ -535,37 +539,44 @@ class Group:
             self.jumper.cross(k, x_now, u, self.x, self.held, self.s, self.local_errors, self._terms)
         self.eta = advance_eta(sc.trigger, self.eta, x_now, self.x_hat, self._e_trig, sc.dt)
 
-    def _control_scalar(self, k: int) -> None:
-        """:meth:`control` of one scalar agent with a local gain, in Python floats: the same
-        operations in the same order, so the same bits.  An einsum over one index adds its one
-        product to 0.0 (which makes a -0.0 product +0.0), hence the ``0.0 +`` below."""
+    def _control_floats(self, k: int) -> None:
+        """:meth:`control` of one small agent with a local gain, in Python floats: the same
+        operations in the same order, so the same bits (:mod:`hanes_agents.agent.floats`)."""
+        dot, matvec = floats.dot, floats.matvec
         x_ref, dx_ref = self._reference(k)
-        xr = x_ref.item()
-        x = self.x.item()
+        xr = x_ref.tolist()
+        x = self.x[0].tolist()
         if self._e_now:
-            e = self._e_trig.item()
+            e = self._e_trig[0].tolist()
         else:
-            e = self.s.item() * x
+            s = self.s.item()
+            e = [s * v for v in x]
             held, w = self._held_rows, self.nbr_w
             for r, f in enumerate(self._slots):
-                e = e - w.item(r) * held.item(f)
-            e = e - self.g.item() * xr
+                wr = w.item(r)
+                e = [a - wr * b for a, b in zip(e, held[f].tolist(), strict=True)]
+            g = self.g.item()
+            e = [a - g * b for a, b in zip(e, xr, strict=True)]
         self._e_now = False
         if self._any_nbr_jumped:
             self._nbr_jumped[:] = False
             self._any_nbr_jumped = False
-        u = -(0.0 + self.K.item() * e)
+        u = [-v for v in matvec(self.K[0].tolist(), e)]
         if self._feedforward:
-            u = u + (0.0 + self._Bpinv1 * (dx_ref.item() - (0.0 + self._A1 * xr)))
+            drift = [a - b for a, b in zip(dx_ref.tolist(), matvec(self._A1, xr), strict=True)]
+            u = [a + b for a, b in zip(u, matvec(self._Bpinv1, drift), strict=True)]
         rec = self.rec
-        rec.x[k, 0, 0], rec.u[k, 0, 0], rec.e[k, 0, 0] = x, u, e
+        rec.x[k, 0], rec.u[k, 0], rec.e[k, 0] = x, u, e
         rec.mode[k] = self.mode
-        rec.V[k, 0] = 0.0 + e * (0.0 + self.P.item() * e)
-        x_next = (0.0 + self._Phi1 * x) + (0.0 + self._Gam1 * u)
+        rec.V[k, 0] = dot(e, matvec(self.P[0].tolist(), e))
+        x_next = [a + b for a, b in zip(matvec(self._Phi1, x), matvec(self._Gam1, u), strict=True)]
+        if math.isfinite(sum(u) + sum(x_next)):
+            self._finite_at = k
         x_now = self.x
-        self.x = np.array(((x_next,),))
-        if self.jumper.crosses and self.jumper.may_cross(x, x_next):
-            self.jumper.cross(k, x_now, np.array(((u,),)), self.x, self.held, self.s, self.local_errors, self._terms)
+        self.x = np.array((x_next,))
+        c = self.sc.hybrid.component
+        if self.jumper.crosses and self.jumper.may_cross(x[c], x_next[c]):
+            self.jumper.cross(k, x_now, np.array((u,)), self.x, self.held, self.s, self.local_errors, self._terms)
 
     # -- what the agent process tells the group, and asks of it ---------------------------
 

@@ -159,25 +159,26 @@ class Lanes:
         for lane in self._lanes:
             lane.flush()
 
-    def land_scalar(self, grp: Group, k: int) -> bool:
-        """The common step of a scalar group (:attr:`Group.scalar`) with nothing else arriving:
+    def land_floats(self, grp: Group, k: int) -> bool:
+        """The common step of a small group (:attr:`Group.in_floats`) with nothing else arriving:
         one message of step k from every lane, every agent in it broadcast.  Lands it in floats
         (``Group.hear_flat``, ``Group.deliver_fresh``: the same effect as :meth:`due` and one
         delivery) and says True; False, having done nothing, on any other step."""
         lanes = self._lanes
-        if not lanes or not grp.scalar:
+        if not lanes or not grp.in_floats:
             return False
         for lane in lanes:
             kept = lane.kept
             if not kept or kept[0][0] != k or kept[0][1] != lane.all_sent or kept[0][4] is None:
                 return False
-        values: list[float] = []
+        n = self.sc.n
+        values: list[tuple[float, ...]] = []
         counts: list[int] = []
         for lane in lanes:
             _, _, jc, _, floats = lane.kept.popleft()
             assert floats is not None  # tested above
-            for q in lane.qs:  # order 1: agent q's state is the q-th number
-                values.append(floats[q])
+            for q in lane.qs:  # agent q's state: numbers q n .. q n + n - 1 (every agent broadcast)
+                values.append(floats[q * n : q * n + n])
                 counts.append(jc[q])
             lane.count(lane.pairs, k, k)
         grp.hear_flat(self._flat_list, k)

@@ -102,7 +102,7 @@ class LockstepLoop:
                     for s_, x in take(a):
                         file(id_index[a], s_, x, arrivals, k)
             items = arrivals.pop(k, None)
-            if items or not lanes.land_scalar(grp, k):  # most steps of a scalar agent: in floats
+            if items or not lanes.land_floats(grp, k):  # most steps of a small agent: in floats
                 fates.land(grp, items or [], k, lanes.due(k))
             grp.control(k)
             outbox.step_done(grp, k)
