@@ -128,6 +128,6 @@ def test_a_known_senders_reader_accepts_exactly_what_decode_accepts_of_those_age
             assert got is None, data
             continue
         assert got is not None, data
-        step, bc, jc, x, floats = got
-        assert (step, bc, jc) == (msg.step, msg.bc, msg.jc) and x.tobytes() == msg.x.tobytes()
+        step, bc, jc, x, floats, wall = got
+        assert (step, bc, jc, wall) == (msg.step, msg.bc, msg.jc, msg.wall) and x.tobytes() == msg.x.tobytes()
         assert floats == tuple(msg.x.flat)  # a few states: as Python floats too

@@ -194,14 +194,17 @@ class KnownSender:
         self.full = self.o_x + 8 * G * n  # the size of a message in which every agent broadcast
         self.jc = _ints(G, "q")
 
-    def read(self, data: bytes) -> tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None] | None:
-        """(step, bc, jc, x, floats) of a valid message of these agents (``x``: the B broadcast
-        states, (B, n), a view of ``data``; ``floats``: the same as Python floats when there are
-        at most ``FEW`` numbers, else None); None for anything else."""
+    def read(
+        self, data: bytes
+    ) -> tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None, float] | None:
+        """(step, bc, jc, x, floats, wall) of a valid message of these agents (``x``: the B
+        broadcast states, (B, n), a view of ``data``; ``floats``: the same as Python floats when
+        there are at most ``FEW`` numbers, else None; ``wall``: when it was sent); None for
+        anything else."""
         o_bc, o_x, G, n = self.o_bc, self.o_x, self.G, self.n
         if data[:4] != MAGIC or data[HEADER.size : o_bc] != self.block:
             return None
-        _, g, _, seq, step, _ = HEADER.unpack_from(data)
+        _, g, _, seq, step, wall = HEADER.unpack_from(data)
         if g != G or seq <= 0 or not 0 <= step <= self.steps:
             return None
         flags = data[o_bc : o_bc + G]
@@ -223,4 +226,4 @@ class KnownSender:
             finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
         else:
             finite = bool(np.isfinite(x).all())
-        return (step, flags, jc, x, vals) if finite else None
+        return (step, flags, jc, x, vals, wall) if finite else None

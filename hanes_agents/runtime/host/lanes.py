@@ -1,5 +1,6 @@
-"""The fast lane of a lockstep receiver: the step messages of a sender process whose every link
-to our agents is perfect (no loss, delay or duplicate: each copy lands at once).
+"""The fast lane of a receiver: the step messages of a sender process whose every link to our
+agents is perfect (no loss, delay or duplicate: each copy lands at once, in lockstep at its
+step, in real time at the tick it is taken).
 
 Such a sender's messages need no fate decisions, so they need not travel as one Python tuple
 per message and link through :class:`~.peers.Peers` and :class:`~.fates.MessageFates`.  A
@@ -27,7 +28,7 @@ from hanes_agents.runtime.host.topology import Topology
 from hanes_agents.runtime.step_message import KnownSender
 from hanes_agents.scenario import Scenario
 
-Kept = tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None]  # KnownSender.read
+Kept = tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None, float]  # KnownSender.read
 
 
 class StepLane:
@@ -81,16 +82,30 @@ class StepLane:
 
     def flush(self) -> None:
         """Hand every kept message to the peers' buffers, as the general way files them."""
-        for step, bc, jc, x, _ in self.kept:
+        realtime = self.peers.realtime
+        for step, bc, jc, x, _, wall in self.kept:
             rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
             for q, _, peer in self.senders:
                 peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
+                if realtime:
+                    peer.walls.append(wall)
         self.kept.clear()
 
-    def count(self, pairs: list[tuple[int, int]], step: int, k: int) -> None:
-        """The link statistics of a message of ``step`` landing at step k (``pairs``: its links that carry a state)."""
+    def one_due(self, k: int, now: float | None) -> bool:
+        """Exactly one kept message lands now, and every agent in it broadcast: lockstep
+        (``now`` None), the one of step k; real time, the only one sent by ``now``."""
+        kept = self.kept
+        if not kept or kept[0][1] != self.all_sent:
+            return False
+        if now is None:
+            return kept[0][0] == k
+        return kept[0][5] <= now and (len(kept) == 1 or kept[1][5] > now)
+
+    def count(self, pairs: list[tuple[int, int]], step: int, k: int, now: float | None = None) -> None:
+        """The link statistics of a message of ``step`` landing at step k (``pairs``: its links
+        that carry a state; ``now``: real time, where a copy is never late by steps)."""
         fates = self.fates
-        if step < k:
+        if step < k and now is None:
             fates.late += len(self.pairs)
         count, delays = fates.link.count_trivial, fates.delays if fates.report else None
         for j, i in pairs:
@@ -98,12 +113,14 @@ class StepLane:
             if delays is not None:
                 delays.append([j, i, step, 0.0])
 
-    def due(self, k: int) -> Arrivals | None:
-        """The copies landing at step k (every kept message of step k or before), counted."""
+    def due(self, k: int, now: float | None = None) -> Arrivals | None:
+        """The copies landing at step k, counted: lockstep, every kept message of step k or
+        before; real time (``now``), every one sent by then (a perfect link's copy is released
+        when it was sent)."""
         kept, cols = self.kept, self.cols
         parts = []
-        while kept and kept[0][0] <= k:
-            step, bc, jc, x, _ = kept.popleft()
+        while kept and (kept[0][0] <= k if now is None else kept[0][5] <= now):
+            step, bc, jc, x, _, _ = kept.popleft()
             if bc == self.all_sent:  # every agent broadcast: every link carries a state
                 sent: slice | np.ndarray = slice(None)
                 values, pairs = x[cols], self.pairs
@@ -112,7 +129,7 @@ class StepLane:
                 sent = flags[cols]
                 values = x[(np.cumsum(flags) - 1)[cols][sent]]
                 pairs = [p for p, ok in zip(self.pairs, sent.tolist(), strict=True) if ok]
-            self.count(pairs, step, k)
+            self.count(pairs, step, k, now)
             rows = self.rows[sent]
             counts = np.array(jc, dtype=np.int64)[cols][sent]
             parts.append(
@@ -124,9 +141,8 @@ class StepLane:
 class Lanes:
     """The fast lanes of a lockstep process, one per sender process that qualifies."""
 
-    def __init__(self, sc: Scenario, topo: Topology, peers: Peers, fates: MessageFates, enabled: bool):
+    def __init__(self, sc: Scenario, topo: Topology, peers: Peers, fates: MessageFates):
         self.sc, self.topo, self.peers, self.fates = sc, topo, peers, fates
-        self.enabled = enabled  # lockstep only: real time releases copies by wall time
         self.of: dict[str, StepLane] = {}
         self._lanes: list[StepLane] = []
         self._gather = np.zeros(0, dtype=np.int64)  # the lanes' links as rows of their states stacked
@@ -137,7 +153,7 @@ class Lanes:
     def open(self, host: str, agents: tuple[int, ...]) -> None:
         """A lane for process ``host`` (its claim: ``agents``), if every link of those agents to
         ours is perfect."""
-        if not self.enabled or host in self.of:
+        if host in self.of:
             return
         link, listeners = self.fates.link, self.topo.listeners
         if not all(link.is_trivial(j, i) for j in agents for i in listeners[j]):
@@ -159,43 +175,49 @@ class Lanes:
         for lane in self._lanes:
             lane.flush()
 
-    def land_floats(self, grp: Group, k: int) -> bool:
+    def land_floats(self, grp: Group, k: int, now: float | None = None) -> bool:
         """The common step of a small group (:attr:`Group.in_floats`) with nothing else arriving:
-        one message of step k from every lane, every agent in it broadcast.  Lands it in floats
+        one message of step k (real time: sent by ``now``) from every lane, every agent in it
+        broadcast.  Lands it in floats
         (``Group.hear_flat``, ``Group.deliver_fresh``: the same effect as :meth:`due` and one
         delivery) and says True; False, having done nothing, on any other step."""
         lanes = self._lanes
         if not lanes or not grp.in_floats:
             return False
-        for lane in lanes:
-            kept = lane.kept
-            if not kept or kept[0][0] != k or kept[0][1] != lane.all_sent or kept[0][4] is None:
-                return False
+        if not all(lane.one_due(k, now) and lane.kept[0][4] is not None for lane in lanes):
+            return False
         n = self.sc.n
         values: list[tuple[float, ...]] = []
         counts: list[int] = []
+        steps: list[int] = []
         for lane in lanes:
-            _, _, jc, _, floats = lane.kept.popleft()
+            step, _, jc, _, floats, _ = lane.kept.popleft()
             assert floats is not None  # tested above
             for q in lane.qs:  # agent q's state: numbers q n .. q n + n - 1 (every agent broadcast)
                 values.append(floats[q * n : q * n + n])
                 counts.append(jc[q])
-            lane.count(lane.pairs, k, k)
+            lane.count(lane.pairs, step, k, now)
+            steps.append(step)
         grp.hear_flat(self._flat_list, k)
-        grp.deliver_fresh(self._flat_list, k, values, counts)
+        if len(set(steps)) == 1:
+            grp.deliver_fresh(self._flat_list, steps[0], values, counts)
+        else:  # real time: the lanes' messages are of different steps, each lane's one per link
+            at = 0
+            for lane, step in zip(lanes, steps, strict=True):
+                m = len(lane.qs)
+                grp.deliver_fresh(self._flat_list[at : at + m], step, values[at : at + m], counts[at : at + m])
+                at += m
         return True
 
-    def due(self, k: int) -> Arrivals | None:
-        """What every lane lands at step k."""
+    def due(self, k: int, now: float | None = None) -> Arrivals | None:
+        """What every lane lands at step k (real time: by ``now``)."""
         lanes = self._lanes
         if not lanes:
             return None
-        # most steps: one message of step k from every lane, in which every agent broadcast
-        for lane in lanes:
-            kept = lane.kept
-            if not kept or kept[0][0] != k or kept[0][1] != lane.all_sent:
-                parts = [a for ln in lanes if (a := ln.due(k)) is not None]
-                return Arrivals.join(parts) if parts else None
+        # most lockstep steps: one message of step k from every lane, in which every agent broadcast
+        if now is not None or not all(lane.one_due(k, None) for lane in lanes):
+            parts = [a for ln in lanes if (a := ln.due(k, now)) is not None]
+            return Arrivals.join(parts) if parts else None
         got = [lane.kept.popleft() for lane in lanes]
         if len(got) == 1:
             x, jc = got[0][3], got[0][2]

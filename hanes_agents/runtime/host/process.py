@@ -79,7 +79,7 @@ class Host:
         link = LinkLayer(sc.seed, sc.faults, horizon=sc.steps)
         self.fates = fates = MessageFates(topo, link, self.period, report=opts.telemetry)
         self.peers = peers = Peers(sc, topo, link, realtime)
-        self.lanes = lanes = Lanes(sc, topo, peers, fates, enabled=not realtime)
+        self.lanes = lanes = Lanes(sc, topo, peers, fates)
         self.bus = bus = HostBus(sc, topo, keys, opts)
         self.receiver = receiver = Receiver(
             sc, topo, keys, bus, peers, lanes, orders, clock, first_claim=bool(opts.rejoin)

@@ -51,7 +51,7 @@ class RealtimeLoop:
         coast = np.zeros(sc.steps, dtype=bool)
         missed = coasted = 0
         last_status = 0.0
-        cpu0, wall0 = time.process_time(), time.time()
+        cpu0, main0, wall0 = time.process_time(), time.thread_time(), time.time()
         for k in range(k0, sc.steps):
             clock.k = k
             deadline = t0 + k * period
@@ -72,9 +72,13 @@ class RealtimeLoop:
                 coast[k] = True
                 self._coast(grp, k)
                 continue
-            phases.network(grp, k, peers, topo, bus)
-            phases.jump(grp, k, bus)
-            bc = grp.broadcast(k)
+            bc = None if peers.gone else grp.quiet_phases(k)
+            if bc is None:  # something discrete may happen before the send (and be told)
+                phases.network(grp, k, peers, topo, bus)
+                phases.jump(grp, k, bus)
+                bc = grp.broadcast(k)
+            else:
+                phases.declines(grp, bus)  # the last step's crossing may have declined a jump
             bus.send_step(k, bc, grp.x, grp.jump_count)
             got: dict = {}
             for q in local:
@@ -87,7 +91,9 @@ class RealtimeLoop:
             now = time.time()
             due = sorted((p for p in pending if p[0] <= now), key=lambda p: p[3])
             pending = [p for p in pending if p[0] > now]
-            fates.land(grp, [p[1:] for p in due], k)
+            items = [p[1:] for p in due]
+            if items or not self.parts.lanes.land_floats(grp, k, now):  # a small agent's common tick: in floats
+                fates.land(grp, items, k, self.parts.lanes.due(k, now))
             grp.control(k)
             outbox.step_done(grp, k)
             if time.time() > deadline + period:
@@ -109,6 +115,7 @@ class RealtimeLoop:
             # CPU time of the whole process (Zenoh's threads included) over the ticks, and the
             # ticks' wall time: their ratio is the share of a core the process needed
             "cpu_s": time.process_time() - cpu0,
+            "cpu_main_s": time.thread_time() - main0,  # of the loop's own thread (the rest: Zenoh's threads)
             "ticks_s": time.time() - wall0,
             "lateness": late,  # per tick, s (0 before a restart's first step)
         }
