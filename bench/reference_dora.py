@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT))
 
 def node_main(args: argparse.Namespace) -> None:
     import numpy as np
-    import pyarrow as pa
     from dora import Node
 
     from hanes_agents.agent import build_plant
@@ -45,57 +44,55 @@ def node_main(args: argparse.Namespace) -> None:
     if not args.numpy:
         _plain_loop(node, sc, plant, i, nbrs, args)
         return
-    held: dict[int, dict[int, np.ndarray]] = {j: {} for j in nbrs}
+
+    def step() -> None:
+        e = plant.s[i] * x[i] - sum(plant.nbr_w[i, q] * x[plant.nbr[i, q]] for q in range(plant.nbr.shape[1]))
+        x[i] = plant.Phi[i] @ x[i] + plant.Gam[i] @ (-K @ e)
+
+    _loop(node, sc, i, nbrs, args, x, lambda v: v.to_numpy(), step)
+
+
+def _loop(node, sc, i: int, nbrs: list[int], args: argparse.Namespace, xs, value, step) -> None:
+    """The node's lockstep: send x_i, take the in-neighbours' x of the step into ``xs``
+    (``value``: an input's array as the step wants it), ``step()``; then finish."""
+    import pyarrow as pa
+
+    held: dict[int, dict[int, object]] = {j: {} for j in nbrs}
     done: set[str] = set()
     t0 = time.perf_counter()
     for k in range(args.steps):
-        node.send_output("x", pa.array(x[i]), {"step": k})
-        while any(k not in held[j] for j in nbrs):
-            ev = node.next()
-            if ev is None or ev["type"] == "STOP":
-                raise SystemExit(f"node {i}: stopped at step {k}")
-            if ev["type"] != "INPUT":
-                continue
-            if ev["id"].startswith("done"):
-                done.add(ev["id"])
-                continue
-            j = int(ev["id"][1:])
-            held[j][int(ev["metadata"]["step"])] = ev["value"].to_numpy()
+        node.send_output("x", pa.array(xs[i]), {"step": k})
+        _take(node, i, k, nbrs, held, done, value)
         for j in nbrs:
-            x[j] = held[j].pop(k)
-        e = plant.s[i] * x[i] - sum(plant.nbr_w[i, q] * x[plant.nbr[i, q]] for q in range(plant.nbr.shape[1]))
-        x[i] = plant.Phi[i] @ x[i] + plant.Gam[i] @ (-K @ e)
+            xs[j] = held[j].pop(k)
+        step()
     _finish(node, sc, time.perf_counter() - t0, args, done)
+
+
+def _take(node, i: int, k: int, nbrs: list[int], held: dict, done: set[str], value) -> None:
+    """Node i's inputs until every in-neighbour's x of step k is held (``value``: an input's
+    array as the step wants it); the others' ``done`` go to ``done``."""
+    while any(k not in held[j] for j in nbrs):
+        ev = node.next()
+        if ev is None or ev["type"] == "STOP":
+            raise SystemExit(f"node {i}: stopped at step {k}")
+        if ev["type"] != "INPUT":
+            continue
+        if ev["id"].startswith("done"):
+            done.add(ev["id"])
+            continue
+        held[int(ev["id"][1:])][int(ev["metadata"]["step"])] = value(ev["value"])
 
 
 def _plain_loop(node, sc, plant, i: int, nbrs: list[int], args: argparse.Namespace) -> None:
     """The node's loop with the step in plain floats (reference_zenoh.plain_step)."""
     import numpy as np
-    import pyarrow as pa
     from reference_zenoh import plain_coefficients, plain_step  # bench/, this script's directory
 
     K = np.array([0.5 * np.ones((sc.m, sc.n)) for _ in range(sc.N)])
     coef = plain_coefficients(plant, K, [i])
     xs = {j: [float(v) for v in sc.agents[j].x0] for j in range(sc.N)}
-    held: dict[int, dict[int, list[float]]] = {j: {} for j in nbrs}
-    done: set[str] = set()
-    t0 = time.perf_counter()
-    for k in range(args.steps):
-        node.send_output("x", pa.array(xs[i]), {"step": k})
-        while any(k not in held[j] for j in nbrs):
-            ev = node.next()
-            if ev is None or ev["type"] == "STOP":
-                raise SystemExit(f"node {i}: stopped at step {k}")
-            if ev["type"] != "INPUT":
-                continue
-            if ev["id"].startswith("done"):
-                done.add(ev["id"])
-                continue
-            held[int(ev["id"][1:])][int(ev["metadata"]["step"])] = ev["value"].to_pylist()
-        for j in nbrs:
-            xs[j] = held[j].pop(k)
-        plain_step(coef, xs, [i])
-    _finish(node, sc, time.perf_counter() - t0, args, done)
+    _loop(node, sc, i, nbrs, args, xs, lambda v: v.to_pylist(), lambda: plain_step(coef, xs, [i]))
 
 
 def _finish(node, sc, loop_s: float, args: argparse.Namespace, done: set[str]) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 from hanes_agents import sweep
 from hanes_agents.cli import argtypes, commands
 from hanes_agents.cli.argtypes import Parser
-from hanes_agents.runtime.host.options import LEAD_WINDOW
+from hanes_agents.runtime import LEAD_WINDOW
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:

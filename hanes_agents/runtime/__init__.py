@@ -10,7 +10,7 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hanes_agents.runtime.host import Host, Options, PeerLost
+    from hanes_agents.runtime.host import LEAD_WINDOW, Host, Options, PeerLost
     from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
     from hanes_agents.runtime.messages import RunSchema
     from hanes_agents.runtime.prestart import Prestarted
@@ -24,6 +24,7 @@ _WHERE = {
     "RunFailed": "launcher",
     "Host": "host",
     "Options": "host",
+    "LEAD_WINDOW": "host",
     "EXIT_RUN_FAILED": "launcher",
     "Launcher": "launcher",
     "RunOptions": "launcher",
@@ -47,6 +48,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "EXIT_RUN_FAILED",
+    "LEAD_WINDOW",
     "Host",
     "Launcher",
     "Options",

@@ -68,13 +68,7 @@ class LockstepLoop:
                 if k >= sc.steps:
                     break
                 clock.k = k
-            bc = None if peers.gone else grp.quiet_phases(k)
-            if bc is None:  # something discrete may happen before the send (and be told)
-                phases.network(grp, k, peers, topo, bus)
-                phases.jump(grp, k, bus)
-                bc = grp.broadcast(k)
-            else:
-                phases.declines(grp, bus)  # the last step's crossing may have declined a jump
+            bc = phases.before_send(grp, k, peers, topo, bus)
             if k > window_to:
                 t3 = perf()
                 window_to = await self._window(k, window, stall)

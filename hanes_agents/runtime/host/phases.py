@@ -6,10 +6,24 @@ produced goes out as events of the agent it concerns.
 
 from __future__ import annotations
 
+import numpy as np
+
 from hanes_agents.agent import Group
 from hanes_agents.runtime.host.bus import HostBus
 from hanes_agents.runtime.host.peers import Peers
 from hanes_agents.runtime.host.topology import Topology
+
+
+def before_send(grp: Group, k: int, peers: Peers, topo: Topology, bus: HostBus) -> np.ndarray:
+    """Phases 0-2 and their events: who broadcasts at step k.  On a quiet step (nobody gone,
+    nothing discrete can happen: ``Group.quiet_phases``) in one call."""
+    bc = None if peers.gone else grp.quiet_phases(k)
+    if bc is None:  # something discrete may happen before the send (and be told)
+        network(grp, k, peers, topo, bus)
+        jump(grp, k, bus)
+        return grp.broadcast(k)
+    declines(grp, bus)  # the last step's crossing may have declined a jump
+    return bc
 
 
 def network(grp: Group, k: int, peers: Peers, topo: Topology, bus: HostBus) -> None:

@@ -72,13 +72,7 @@ class RealtimeLoop:
                 coast[k] = True
                 self._coast(grp, k)
                 continue
-            bc = None if peers.gone else grp.quiet_phases(k)
-            if bc is None:  # something discrete may happen before the send (and be told)
-                phases.network(grp, k, peers, topo, bus)
-                phases.jump(grp, k, bus)
-                bc = grp.broadcast(k)
-            else:
-                phases.declines(grp, bus)  # the last step's crossing may have declined a jump
+            bc = phases.before_send(grp, k, peers, topo, bus)
             bus.send_step(k, bc, grp.x, grp.jump_count)
             got: dict = {}
             for q in local:
