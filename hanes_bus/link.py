@@ -65,6 +65,9 @@ class LinkLayer:
         self.faults = faults
         self.on_event = on_event
         self._stats: dict[tuple[int, int], LinkStats] = {}
+        # trivial links counted many at once (count_many): (src, dst, received, in flight), folded into _stats when read
+        self._many: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.dropped = 0  # states dropped on every link so far (the progress line's figure)
         self._links: dict[tuple[int, int], _faults.LinkFates] = {}
         self._blocks: dict[tuple[int, int], tuple[int, _faults.Fates]] = {}  # newest block per link
         self._trivial: dict[tuple[int, int], bool] = {}
@@ -97,6 +100,34 @@ class LinkLayer:
         else:
             st.delivered += 1
 
+    def many(self, src: np.ndarray, dst: np.ndarray) -> int:
+        """Register trivial links (:meth:`is_trivial`) to be counted together (:meth:`count_many`)."""
+        n = len(src)
+        self._many.append((np.asarray(src), np.asarray(dst), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)))
+        return len(self._many) - 1
+
+    def count_many(self, handle: int, states: np.ndarray, send_step: int) -> None:
+        """:meth:`count_trivial` of a state sent at ``send_step`` on each of the registered links
+        where ``states`` (bool, one per link) is true, in one array operation."""
+        _, _, received, in_flight = self._many[handle]
+        received += states
+        if self.horizon is not None and send_step >= self.horizon:
+            in_flight += states
+
+    def _fold(self) -> None:
+        """The counts of :meth:`count_many` into the per-link counters."""
+        for src, dst, received, in_flight in self._many:
+            for q in np.flatnonzero(received):
+                key = (int(src[q]), int(dst[q]))
+                st = self._stats.get(key)
+                if st is None:
+                    st = self._stats[key] = LinkStats()
+                st.received += int(received[q])
+                st.in_flight += int(in_flight[q])
+                st.delivered += int(received[q] - in_flight[q])
+            received[:] = 0
+            in_flight[:] = 0
+
     def decide(self, src: int, dst: int, send_step: int, count: bool = True) -> Delivery:
         if self.is_trivial(src, dst):
             out = Delivery(False, _NO_DELAY, (send_step,))
@@ -121,6 +152,7 @@ class LinkLayer:
         st.received += 1
         if out.dropped:
             st.dropped += 1
+            self.dropped += 1
             self._emit("drop", src, dst, send_step, 0)
             return
         if self.horizon is not None and out.arrivals[0] >= self.horizon:
@@ -148,11 +180,13 @@ class LinkLayer:
 
     def stats(self) -> dict[str, dict[str, int]]:
         """Counters per link seen so far, keyed ``"src->dst"``."""
+        self._fold()
         return {f"{s}->{d}": asdict(st) for (s, d), st in sorted(self._stats.items())}
 
     def totals(self) -> dict[str, int]:
         """The counters summed over all links."""
         # by attribute: asdict deep-copies, 85 ms a call for the 3 000 links of 256 agents
+        self._fold()
         names = [f.name for f in fields(LinkStats)]
         stats = self._stats.values()
         return {k: sum(getattr(st, k) for st in stats) for k in names}

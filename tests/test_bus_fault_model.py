@@ -162,3 +162,20 @@ def test_bus_does_not_import_the_control_side():
 
     code = "import sys, hanes_bus.faults, hanes_bus.seeded; sys.exit(any(m.startswith('hanes_agents') for m in sys.modules))"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_links_counted_many_at_once_give_the_counts_of_one_at_a_time():
+    fm = FaultModel()  # perfect links
+    one, many = LinkLayer(2, fm, horizon=10), LinkLayer(2, fm, horizon=10)
+    src, dst = np.array([0, 0, 2]), np.array([1, 2, 1])
+    handle = many.many(src, dst)
+    rng = np.random.default_rng(5)
+    for step in range(12):  # the last two beyond the horizon: in flight
+        sent = rng.random(3) < 0.6
+        many.count_many(handle, sent, step)
+        for j, i in zip(src[sent], dst[sent], strict=True):
+            one.count_trivial(int(j), int(i), step)
+        if step == 5:  # read midway: the counts so far are folded in, and counting goes on from there
+            assert many.totals() == one.totals()
+    assert many.stats() == one.stats() and many.totals() == one.totals()
+    assert one.totals()["in_flight"] > 0 and many.dropped == 0

@@ -47,6 +47,15 @@ class MessageFates:
         self.drops: list[list[int]] = []  # (src, dst, send step) of the states dropped since the last record
         self.delays: list[list[float]] = []  # [src, dst, sent step, delay in steps] of the states delivered
         self.late = 0  # copies that arrived after their step (from a sender that fell behind)
+        # the links between hosted agents, if every one is perfect (their copies land at once): as arrays
+        links = [
+            (q, topo.row_of[i], j, i) for q in topo.local_senders for j in (topo.idx[q],) for i in topo.listeners[j]
+        ]
+        self._local: tuple[np.ndarray, ...] | None = None
+        if links and all(link.is_trivial(j, i) for _, _, j, i in links):
+            q_, r_, j_, i_ = (np.array(c, dtype=np.int64) for c in zip(*links, strict=True))
+            self._local = (q_, r_, j_, i_, r_ * len(topo.names) + j_)
+            self._local_count = link.many(j_, i_)
 
     def file(
         self,
@@ -86,6 +95,26 @@ class MessageFates:
                     arrivals[max(when, k)].append((row_of[i], j, s, x))
                 else:  # real time: released delay * period after it was sent
                     arrivals.setdefault(None, []).append((wall + delay * self.period, row_of[i], j, s, x))
+
+    @property
+    def local_at_once(self) -> bool:
+        """Every link between hosted agents is perfect: :meth:`local` files their copies."""
+        return self._local is not None
+
+    def local(self, grp: Group, bc: np.ndarray, k: int) -> Arrivals:
+        """The hosted senders' copies of step k to their hosted listeners, at once (perfect
+        links, :attr:`local_at_once`): the states as they are now, counted, as :meth:`file`
+        would file them one by one."""
+        assert self._local is not None
+        q, rows, srcs, dsts, flat = self._local
+        sent = bc[q]
+        self.link.count_many(self._local_count, sent, k)
+        if self.report:
+            self.delays.extend([int(j), int(i), k, 0.0] for j, i in zip(srcs[sent], dsts[sent], strict=True))
+        if sent.all():
+            return Arrivals(rows, srcs, rows, srcs, np.full(len(rows), k), grp.x[q], grp.jump_count[q], flat)
+        qs = q[sent]
+        return Arrivals(rows, srcs, rows[sent], srcs[sent], np.full(len(qs), k), grp.x[qs], grp.jump_count[qs])
 
     @staticmethod
     def land(grp: Group, items: list, k: int, lanes: Arrivals | None = None) -> None:

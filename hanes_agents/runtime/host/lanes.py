@@ -54,6 +54,8 @@ class StepLane:
         self.listening = [
             peers.of[names[j]] for j in agents if names[j] in peers.of and names[j] not in topo.remote_links
         ]
+        self.counter = fates.link.many(self.srcs, np.array([i for _, _, _, i in links], dtype=np.int64))
+        self.all_links = np.ones(len(links), dtype=bool)
         self.kept: deque[Kept] = deque()
         self.taken = 0  # messages it has kept (the profile's ``lane_messages``)
 
@@ -87,6 +89,7 @@ class StepLane:
             rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
             for q, _, peer in self.senders:
                 peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
+                self.peers.buffered = True
                 if realtime:
                     peer.walls.append(wall)
         self.kept.clear()
@@ -101,17 +104,16 @@ class StepLane:
             return kept[0][0] == k
         return kept[0][5] <= now and (len(kept) == 1 or kept[1][5] > now)
 
-    def count(self, pairs: list[tuple[int, int]], step: int, k: int, now: float | None = None) -> None:
-        """The link statistics of a message of ``step`` landing at step k (``pairs``: its links
-        that carry a state; ``now``: real time, where a copy is never late by steps)."""
+    def count(self, sent: np.ndarray | None, step: int, k: int, now: float | None = None) -> None:
+        """The link statistics of a message of ``step`` landing at step k (``sent``: which of its
+        links carry a state, None for all; ``now``: real time, where a copy is never late by steps)."""
         fates = self.fates
         if step < k and now is None:
             fates.late += len(self.pairs)
-        count, delays = fates.link.count_trivial, fates.delays if fates.report else None
-        for j, i in pairs:
-            count(j, i, step)
-            if delays is not None:
-                delays.append([j, i, step, 0.0])
+        fates.link.count_many(self.counter, self.all_links if sent is None else sent, step)
+        if fates.report:
+            pairs = self.pairs if sent is None else [p for p, ok in zip(self.pairs, sent.tolist(), strict=True) if ok]
+            fates.delays.extend([j, i, step, 0.0] for j, i in pairs)
 
     def due(self, k: int, now: float | None = None) -> Arrivals | None:
         """The copies landing at step k, counted: lockstep, every kept message of step k or
@@ -123,13 +125,13 @@ class StepLane:
             step, bc, jc, x, _, _ = kept.popleft()
             if bc == self.all_sent:  # every agent broadcast: every link carries a state
                 sent: slice | np.ndarray = slice(None)
-                values, pairs = x[cols], self.pairs
+                values = x[cols]
+                self.count(None, step, k, now)
             else:
                 flags = np.frombuffer(bc, np.uint8).astype(bool)
                 sent = flags[cols]
                 values = x[(np.cumsum(flags) - 1)[cols][sent]]
-                pairs = [p for p, ok in zip(self.pairs, sent.tolist(), strict=True) if ok]
-            self.count(pairs, step, k, now)
+                self.count(sent, step, k, now)
             rows = self.rows[sent]
             counts = np.array(jc, dtype=np.int64)[cols][sent]
             parts.append(
@@ -196,7 +198,7 @@ class Lanes:
             for q in lane.qs:  # agent q's state: numbers q n .. q n + n - 1 (every agent broadcast)
                 values.append(floats[q * n : q * n + n])
                 counts.append(jc[q])
-            lane.count(lane.pairs, step, k, now)
+            lane.count(None, step, k, now)
             steps.append(step)
         grp.hear_flat(self._flat_list, k)
         if len(set(steps)) == 1:
@@ -224,7 +226,7 @@ class Lanes:
         else:
             x, jc = np.concatenate([m[3] for m in got]), sum((m[2] for m in got), ())
         for lane in lanes:
-            lane.count(lane.pairs, k, k)
+            lane.count(None, k, k)
         rows, srcs = self._hear
         gather = self._gather
         counts = np.array(jc, dtype=np.int64)[gather]

@@ -23,6 +23,7 @@ from typing import Any
 from hanes_agents.agent import Group
 from hanes_agents.runtime.host import phases
 from hanes_agents.runtime.host.errors import PeerLost
+from hanes_agents.runtime.host.fates import Arrivals
 from hanes_agents.runtime.host.options import Options
 from hanes_agents.runtime.host.parts import LoopParts
 from hanes_agents.scenario import Scenario
@@ -54,6 +55,7 @@ class LockstepLoop:
         tolerate = em.enabled or self.opts.on_peer_loss == "continue"
         waiting, take, id_index = peers.waiting, peers.take, topo.id_index
         file, drain, lanes = fates.file, self.parts.receiver.drain, p.lanes
+        at_once = fates.local_at_once
         window = self.opts.lead_window
         window_to = -1 if peers.listeners else 1 << 62  # the last step we may publish, as last found
         pace_every = max(1, window // 8)
@@ -77,8 +79,10 @@ class LockstepLoop:
             bus.send_step(k, bc, grp.x, grp.jump_count)  # states, and heartbeats for those that did not broadcast
             t2 = perf()
             t_pub += t2 - t1
-            for q in local:
-                file(idx[q], k, (grp.x[q].copy(), int(grp.jump_count[q])) if bc[q] else None, arrivals, k)
+            mine = fates.local(grp, bc, k) if at_once else None  # hosted to hosted: at once, as arrays
+            if not at_once:
+                for q in local:
+                    file(idx[q], k, (grp.x[q].copy(), int(grp.jump_count[q])) if bc[q] else None, arrivals, k)
             if remote:
                 t3 = perf()
                 drain()
@@ -92,12 +96,17 @@ class LockstepLoop:
                             raise
                         peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
                 t_wait += perf() - t3
-                for a in remote:
-                    for s_, x in take(a):
-                        file(id_index[a], s_, x, arrivals, k)
+                if peers.buffered:  # the general way's messages (the lanes' are theirs)
+                    peers.buffered = False
+                    for a in remote:
+                        for s_, x in take(a):
+                            file(id_index[a], s_, x, arrivals, k)
             items = arrivals.pop(k, None)
-            if items or not lanes.land_floats(grp, k):  # most steps of a small agent: in floats
-                fates.land(grp, items or [], k, lanes.due(k))
+            if items or mine is not None or not lanes.land_floats(grp, k):  # most steps of a small agent: in floats
+                due = lanes.due(k)
+                fates.land(
+                    grp, items or [], k, mine if due is None else due if mine is None else Arrivals.join([mine, due])
+                )
             grp.control(k)
             outbox.step_done(grp, k)
             if remote and (k % pace_every == 0 or k == sc.steps - 1):

@@ -114,6 +114,5 @@ class Outbox:
 
     def status(self, grp: Group, k: int) -> None:
         """Progress for the launcher: this host's step and message counts so far."""
-        tot = self.fates.link.totals()
-        body = {"agents": self.topo.ids, "sent": grp.links_sent, "dropped": tot.get("dropped", 0)}
+        body = {"agents": self.topo.ids, "sent": grp.links_sent, "dropped": self.fates.link.dropped}
         self.bus.send(self.topo.ids[0], "status", "progress", k, body)

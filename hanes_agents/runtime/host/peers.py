@@ -59,6 +59,7 @@ class Peers:
         self.listeners = sorted(topo.remote_out)  # remote agents that listen to ours
         self.host_step: dict[str, int] = {}  # process -> newest step read from a process we only pace on
         self.max_ahead = 0  # the most steps a step message was ahead of this process when it arrived
+        self.buffered = False  # a buffer may hold a message (False: every buffer is empty)
 
     def dmin_of(self, a: str) -> int:
         """The fewest whole steps any copy takes on remote sender a's links to our agents."""
@@ -128,6 +129,7 @@ class Peers:
                 continue  # from before we (re)joined
             peer.max_step = max(peer.max_step, msg.step)
             peer.buffer.append((msg.step, (msg.x[row], jc[q]) if sent else None))
+            self.buffered = True
             if self.realtime:
                 peer.walls.append(msg.wall)
             if a in self.gone and a not in self.down and msg.step >= k_now - self.dmin.get(a, 0) - REJOIN_SLACK:
