@@ -86,15 +86,15 @@ class LockstepLoop:
             if remote:
                 t3 = perf()
                 drain()
-                if waiting(k):
+                if waiting(k):  # at a fast pace the messages are often here already: one look
                     self._block(k)
-                while waiting(k):  # most steps at a fast pace: the messages are here already
-                    try:
-                        await self._barrier(k, k0, stall)
-                    except (TimeoutError, PeerLost) as exc:
-                        if not tolerate:
-                            raise
-                        peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
+                    while waiting(k):
+                        try:
+                            await self._barrier(k, k0, stall)
+                        except (TimeoutError, PeerLost) as exc:
+                            if not tolerate:
+                                raise
+                            peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
                 t_wait += perf() - t3
                 if peers.buffered:  # the general way's messages (the lanes' are theirs)
                     peers.buffered = False
