@@ -57,6 +57,7 @@ class StepLane:
         self.counter = fates.link.many(self.srcs, np.array([i for _, _, _, i in links], dtype=np.int64))
         self.all_links = np.ones(len(links), dtype=bool)
         self.kept: deque[Kept] = deque()
+        self.newest = -1  # the last step it kept: every one of its senders' max_step is at least this
         self.taken = 0  # messages it has kept (the profile's ``lane_messages``)
 
     def absorb(self, data: bytes, k: int) -> bool:
@@ -79,6 +80,7 @@ class StepLane:
             if step > peer.max_step:
                 peer.max_step = step
         self.kept.append(got)
+        self.newest = step
         self.taken += 1
         return True
 
@@ -162,6 +164,7 @@ class Lanes:
             return
         self.of[host] = lane = StepLane(agents, self.sc, self.topo, self.peers, self.fates)
         self._lanes.append(lane)
+        self.peers.cover([name for _, name, _ in lane.senders], lambda: lane.newest)
         offsets = np.cumsum([0] + [len(ln.agents) for ln in self._lanes])
         self._gather = np.concatenate([ln.cols + o for ln, o in zip(self._lanes, offsets, strict=False)])
         self._hear = (np.concatenate([ln.rows for ln in self._lanes]), np.concatenate([ln.srcs for ln in self._lanes]))

@@ -9,7 +9,7 @@ process no longer waits for it (down, or the barrier stalled on it).  A gone age
 from __future__ import annotations
 
 import time
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,6 +53,8 @@ class Peers:
         self.since: dict[str, int | None] = dict.fromkeys(topo.remote_links, 0)  # first send step waited for
         self.dmin: dict[str, int] = {}
         self._needs: list[tuple[str, int, Peer]] = []  # (sender, its dmin, its peer), from fix_delays
+        self._covers: list[tuple[set[str], Callable[[], int]]] = []  # the fast lanes' senders (cover)
+        self._groups: list[tuple[Callable[[], int], int, list[tuple[str, int, Peer]]]] = []
         self.down: set[str] = set()  # remote agents whose liveliness token is gone
         self.gone: set[str] = set()  # remote agents not waited for (down, or the barrier stalled on them)
         self.gone_log: list[dict[str, Any]] = []  # gone and back, as this process saw them
@@ -67,7 +69,24 @@ class Peers:
 
     def fix_delays(self) -> None:
         self.dmin = {a: self.dmin_of(a) for a in self.topo.remote_links}
-        self._needs = [(a, d, self.of[a]) for a, d in self.dmin.items()]  # for waiting(k)
+        self._group()
+
+    def _group(self) -> None:
+        """waiting(k)'s lists: the senders a fast lane keeps current, by lane, and the others."""
+        needs = [(a, d, self.of[a]) for a, d in self.dmin.items()]
+        self._groups = []
+        for names, newest in self._covers:
+            group = [n for n in needs if n[0] in names]
+            if group:
+                needs = [n for n in needs if n[0] not in names]
+                self._groups.append((newest, min(d for _, d, _ in group), group))
+        self._needs = needs
+
+    def cover(self, names: Collection[str], newest: Callable[[], int]) -> None:
+        """Remote senders whose newest step a fast lane keeps (``newest()``, never above any of
+        their ``max_step``): :meth:`waiting` looks at them one by one only when it is behind."""
+        self._covers.append((set(names), newest))
+        self._group()
 
     # -- what arrives ----------------------------------------------------------------------
 
@@ -202,11 +221,19 @@ class Peers:
         """The remote senders whose message step k needs and has not arrived (not the gone ones)."""
         gone, since = self.gone, self.since
         # the message being here is the common answer: asked first
-        return [
+        out = [
             a
             for a, d, peer in self._needs
             if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
         ]
+        for newest, dmin, group in self._groups:  # a lane's senders: all here once its newest step is
+            if newest() < k - dmin:
+                out += [
+                    a
+                    for a, d, peer in group
+                    if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
+                ]
+        return out
 
     def paced(self, host: str, step: int) -> None:
         """Process ``host``, which we only pace on, has published ``step``."""
