@@ -52,7 +52,7 @@ def partitioned(sc, parts):
             if g.in_floats:  # a small group of one: in floats, as an agent process's fast lane lands it
                 g.hear_flat([r * sc.N + s_], k)
                 if x is not None:
-                    g.deliver_fresh([r * sc.N + s_], sent, [tuple(x[0].tolist())], [x[1]])
+                    g.deliver_fresh([r * sc.N + s_], [sent], [tuple(x[0].tolist())], [x[1]])
                 continue
             g.hear(np.array([r]), np.array([s_]), k)
             if x is not None:

@@ -257,9 +257,7 @@ class Group:
         return [] and change nothing else); None, having done nothing, on any other step."""
         if not (self._quiet_kind and k not in self._disturbances and self.net.quiet(k) and self.jumper.quiet(k)):
             return None
-        if self._any_disturbed:
-            self._disturbed[:] = False
-            self._any_disturbed = False
+        self._clear_disturbed()
         self._jumping, self._e_hat = self._no_jumps, None
         if k % self.sc.trigger.period:
             self.rec.broadcast[k] = False
@@ -419,16 +417,16 @@ class Group:
         return self._floats and not self.predict
 
     def deliver_fresh(
-        self, flats: Sequence[int], step: int, values: Sequence[Sequence[float]], counts: Sequence[int]
+        self, flats: Sequence[int], steps: Sequence[int], values: Sequence[Sequence[float]], counts: Sequence[int]
     ) -> None:
-        """:meth:`deliver` of states all sent at ``step``, one per link (``flats``: row * N +
-        sender; ``values``: each a state, n floats), for an :attr:`in_floats` group, in plain
-        Python: the same held values and send steps, the same previous ones, jump counts, stale
-        count and error flag."""
+        """:meth:`deliver` of states one per link (``flats``: row * N + sender; ``steps``: each
+        one's send step; ``values``: each a state, n floats), for an :attr:`in_floats` group, in
+        plain Python: the same held values and send steps, the same previous ones, jump counts,
+        stale count and error flag."""
         held, held_step, held_jc = self._held_rows, self._held_step_flat, self._held_jc_flat
         prev, prev_step = self._prev_rows, self._prev_step_flat
         moved = False
-        for f, v, c in zip(flats, values, counts, strict=True):
+        for f, step, v, c in zip(flats, steps, values, counts, strict=True):
             before = int(held_step[f])
             if step <= before:  # older than what is held: not used
                 self.stale += 1
@@ -445,11 +443,21 @@ class Group:
         if moved:
             self._e_now = False  # a held value moved: the error is computed again
 
-    def _disturb(self, k: int) -> None:
-        """The scheduled disturbances of step k: they act on the plant, controller or not."""
+    def _clear_disturbed(self) -> None:
+        """No row disturbed at this step yet (the flag saves the write on most steps)."""
         if self._any_disturbed:
             self._disturbed[:] = False
             self._any_disturbed = False
+
+    def _clear_nbr_jumped(self) -> None:
+        """No delivered value from after a neighbour's jump yet (reset once control has used it)."""
+        if self._any_nbr_jumped:
+            self._nbr_jumped[:] = False
+            self._any_nbr_jumped = False
+
+    def _disturb(self, k: int) -> None:
+        """The scheduled disturbances of step k: they act on the plant, controller or not."""
+        self._clear_disturbed()
         for r, ev in self._disturbances.get(k, ()):
             self.x[r] = self.x[r] + ev.dx
             self._disturbed[r] = True
@@ -515,9 +523,7 @@ class Group:
                 )
                 self.theta = critic_mod.project(self.theta, self.n, self.critic_epsilon)
             self._critic_gains()
-        if self._any_nbr_jumped:
-            self._nbr_jumped[:] = False
-            self._any_nbr_jumped = False
+        self._clear_nbr_jumped()
         z = self._views(self.x, e)
         u_fb = self._feedback(e, z)
         u = u_fb
@@ -558,9 +564,7 @@ class Group:
             g = self.g.item()
             e = [a - g * b for a, b in zip(e, xr, strict=True)]
         self._e_now = False
-        if self._any_nbr_jumped:
-            self._nbr_jumped[:] = False
-            self._any_nbr_jumped = False
+        self._clear_nbr_jumped()
         u = [-v for v in matvec(self.K[0].tolist(), e)]
         if self._feedforward:
             drift = [a - b for a, b in zip(dx_ref.tolist(), matvec(self._A1, xr), strict=True)]

@@ -79,7 +79,7 @@ class JumpPhase:
         if nobody; the error e_hat the sets were checked at, before the jumps, None without
         hybrid logic)."""
         hy = self.sc.hybrid
-        if not (self._sampled or self._flow_jumps or k in self._scheduled):
+        if self.quiet(k):
             return [], self.no_jumps, None  # nothing can jump at this sample (docs/formulation.md, "Quiet steps")
         G = len(self.idx)
         forced = wants = must = None  # (G,) booleans, built only when they can be true
@@ -239,8 +239,7 @@ class JumpPhase:
         k + 1 (:meth:`at_sample`)."""
         sc, hy = self.sc, self.sc.hybrid
         c, dt = hy.component, sc.dt
-        for con, applies in self._cross_sets:
-            mu = float(con.params["mu"])
+        for (_, applies), mu in zip(self._cross_sets, self._mus, strict=True):
             # the rows whose step may reach mu, for every row at once: the ends on both sides of it or
             # on it (crossing_time decides; a non-finite end, which it turns down, is left out here)
             may = (x_now[:, c] - mu) * (x[:, c] - mu) <= 0.0

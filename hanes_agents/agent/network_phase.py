@@ -73,7 +73,7 @@ class NetworkPhase:
         links are looked at again only once k passes it."""
         if k <= self._quiet_to:
             return True
-        oldest = int(self.heard_at.reshape(-1)[self._link_flat].min()) if self._link_flat.size else 1 << 61
+        oldest = int(self._heard_flat[self._link_flat].min()) if self._link_flat.size else 1 << 61
         self._quiet_to = oldest + self.silence_steps
         return k <= self._quiet_to
 

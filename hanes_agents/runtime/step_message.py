@@ -167,16 +167,22 @@ def decode(data: bytes, N: int, n: int, steps: int) -> StepMessage:
     jc = _ints(G, "q").unpack_from(data, o_jc)
     if min(jc) < 0:
         raise StepError("invalid", "jc: a negative jump count")
-    x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
-    if B * n <= FEW:  # a few states: struct and math are several times cheaper than numpy here
-        vals = _ints(B * n, "d").unpack_from(data, o_x)
-        # a finite sum means every value is; an infinite one may be an overflow: look at each
-        finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
-    else:
-        finite = bool(np.isfinite(x).all())
+    x, _, finite = _states(data, B, n, o_x)
     if not finite:
         raise StepError("invalid", "x: not finite")
     return StepMessage(seq, step, wall, agents, flags, jc, x)
+
+
+def _states(data: bytes, B: int, n: int, o_x: int) -> tuple[np.ndarray, tuple[float, ...] | None, bool]:
+    """The B states of order n at ``o_x``: (a view of them (B, n), the same as floats when there
+    are at most ``FEW`` numbers, else None, whether every one is finite)."""
+    x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
+    if B * n > FEW:
+        return x, None, bool(np.isfinite(x).all())
+    # a few states: struct and math are several times cheaper than numpy here; a finite sum
+    # means every value is, an infinite one may be an overflow: look at each
+    vals = _ints(B * n, "d").unpack_from(data, o_x)
+    return x, vals, math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
 
 
 class KnownSender:
@@ -219,11 +225,5 @@ class KnownSender:
         jc = self.jc.unpack_from(data, self.o_jc)
         if min(jc) < 0:
             return None
-        x = np.frombuffer(data, _F64, B * n, o_x).reshape(B, n)
-        vals = None
-        if B * n <= FEW:  # as decode: struct and math for a few states
-            vals = _ints(B * n, "d").unpack_from(data, o_x)
-            finite = math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
-        else:
-            finite = bool(np.isfinite(x).all())
+        x, vals, finite = _states(data, B, n, o_x)
         return (step, flags, jc, x, vals, wall) if finite else None

@@ -6,6 +6,7 @@ Whether a copy is lost, delayed or duplicated is the shared seeded decision of
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,16 @@ class Arrivals:
             return parts[0]
         fields = ("hear_rows", "hear_srcs", "rows", "srcs", "steps", "values", "counts")
         return Arrivals(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
+
+
+def _arrivals(items: list, n: int) -> Arrivals:
+    """Filed copies, (row, sender, send step, state copy or None) each, as arrays."""
+    head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
+    st = [q for q, it in enumerate(items) if it[3] is not None]
+    sent = head if len(st) == len(items) else head[st]
+    values = np.array([items[q][3][0] for q in st]).reshape(len(st), n)  # the state
+    counts = np.array([items[q][3][1] for q in st], dtype=np.int64)  # the sender's jump count with it
+    return Arrivals(head[:, 0], head[:, 1], sent[:, 0], sent[:, 1], sent[:, 2], values, counts)
 
 
 class MessageFates:
@@ -117,32 +128,19 @@ class MessageFates:
         return Arrivals(rows, srcs, rows[sent], srcs[sent], np.full(len(qs), k), grp.x[qs], grp.jump_count[qs])
 
     @staticmethod
-    def land(grp: Group, items: list, k: int, lanes: Arrivals | None = None) -> None:
-        """Copies arriving at step k: every one is heard, the states are delivered, in one
-        delivery with the fast lanes' (:mod:`.lanes`) copies of the step."""
-        if not items:
-            if lanes is not None:
-                grp.hear(lanes.hear_rows, lanes.hear_srcs, k)
-                if len(lanes.rows):
-                    grp.deliver(lanes.rows, lanes.srcs, lanes.steps, lanes.values, lanes.counts, k, lanes.flat)
+    def land(grp: Group, items: list, k: int, parts: Sequence[Arrivals | None] = ()) -> None:
+        """Copies arriving at step k, filed ones (``items``) and those already gathered as arrays
+        (``parts``: the hosted senders', the fast lanes'; None for none): every one is heard,
+        the states are delivered, in one delivery."""
+        got = [p for p in parts if p is not None]
+        if items:
+            got.append(_arrivals(items, grp.n))
+        if not got:
             return
-        head = np.array([it[:3] for it in items], dtype=np.int64)  # (row, sender, send step) per copy
-        rows, srcs = head[:, 0], head[:, 1]
-        grp.hear(rows, srcs, k)
-        if lanes is not None:
-            grp.hear(lanes.hear_rows, lanes.hear_srcs, k)
-        st = [q for q, it in enumerate(items) if it[3] is not None]
-        if st or (lanes is not None and len(lanes.rows)):
-            if len(st) < len(items):
-                head = head[st]
-            rows, srcs, sent = head[:, 0], head[:, 1], head[:, 2]
-            values = np.array([items[q][3][0] for q in st]).reshape(len(st), grp.n)  # the state
-            counts = np.array([items[q][3][1] for q in st], dtype=np.int64)  # the sender's jump count with it
-            if lanes is not None:
-                rows, srcs = np.concatenate((rows, lanes.rows)), np.concatenate((srcs, lanes.srcs))
-                sent, counts = np.concatenate((sent, lanes.steps)), np.concatenate((counts, lanes.counts))
-                values = np.concatenate((values, lanes.values))
-            grp.deliver(rows, srcs, sent, values, counts, k)
+        a = Arrivals.join(got)
+        grp.hear(a.hear_rows, a.hear_srcs, k)
+        if len(a.rows):
+            grp.deliver(a.rows, a.srcs, a.steps, a.values, a.counts, k, a.flat)
 
     def take_reports(self) -> tuple[list[list[int]], list[list[float]]]:
         """The drops and delays since the last call (for a telemetry record), then forget them."""

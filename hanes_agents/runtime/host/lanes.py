@@ -44,7 +44,7 @@ class StepLane:
         links = [(q, topo.row_of[i], j, i) for q, j in enumerate(agents) for i in topo.listeners[j]]
         self.pairs = [(j, i) for _, _, j, i in links]
         self.cols = np.array([q for q, _, _, _ in links], dtype=np.int64)
-        self.qs = [q for q, _, _, _ in links]
+        self.qs = self.cols.tolist()
         self.rows = np.array([r for _, r, _, _ in links], dtype=np.int64)
         self.srcs = np.array([j for _, _, j, _ in links], dtype=np.int64)
         # the peers the lane keeps current: its agents we wait for, and those that only listen to ours
@@ -91,10 +91,11 @@ class StepLane:
             rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
             for q, _, peer in self.senders:
                 peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
-                self.peers.buffered = True
                 if realtime:
                     peer.walls.append(wall)
-        self.kept.clear()
+        if self.kept:
+            self.peers.buffered = True
+            self.kept.clear()
 
     def one_due(self, k: int, now: float | None) -> bool:
         """Exactly one kept message lands now, and every agent in it broadcast: lockstep
@@ -143,7 +144,7 @@ class StepLane:
 
 
 class Lanes:
-    """The fast lanes of a lockstep process, one per sender process that qualifies."""
+    """The fast lanes of an agent process, one per sender process that qualifies."""
 
     def __init__(self, sc: Scenario, topo: Topology, peers: Peers, fates: MessageFates):
         self.sc, self.topo, self.peers, self.fates = sc, topo, peers, fates
@@ -194,24 +195,17 @@ class Lanes:
         n = self.sc.n
         values: list[tuple[float, ...]] = []
         counts: list[int] = []
-        steps: list[int] = []
+        steps: list[int] = []  # per link: in real time the lanes' messages may be of different steps
         for lane in lanes:
             step, _, jc, _, floats, _ = lane.kept.popleft()
             assert floats is not None  # tested above
             for q in lane.qs:  # agent q's state: numbers q n .. q n + n - 1 (every agent broadcast)
                 values.append(floats[q * n : q * n + n])
                 counts.append(jc[q])
+                steps.append(step)
             lane.count(None, step, k, now)
-            steps.append(step)
         grp.hear_flat(self._flat_list, k)
-        if len(set(steps)) == 1:
-            grp.deliver_fresh(self._flat_list, steps[0], values, counts)
-        else:  # real time: the lanes' messages are of different steps, each lane's one per link
-            at = 0
-            for lane, step in zip(lanes, steps, strict=True):
-                m = len(lane.qs)
-                grp.deliver_fresh(self._flat_list[at : at + m], step, values[at : at + m], counts[at : at + m])
-                at += m
+        grp.deliver_fresh(self._flat_list, steps, values, counts)
         return True
 
     def due(self, k: int, now: float | None = None) -> Arrivals | None:

@@ -23,7 +23,6 @@ from typing import Any
 from hanes_agents.agent import Group
 from hanes_agents.runtime.host import phases
 from hanes_agents.runtime.host.errors import PeerLost
-from hanes_agents.runtime.host.fates import Arrivals
 from hanes_agents.runtime.host.options import Options
 from hanes_agents.runtime.host.parts import LoopParts
 from hanes_agents.scenario import Scenario
@@ -103,10 +102,7 @@ class LockstepLoop:
                             file(id_index[a], s_, x, arrivals, k)
             items = arrivals.pop(k, None)
             if items or mine is not None or not lanes.land_floats(grp, k):  # most steps of a small agent: in floats
-                due = lanes.due(k)
-                fates.land(
-                    grp, items or [], k, mine if due is None else due if mine is None else Arrivals.join([mine, due])
-                )
+                fates.land(grp, items or [], k, (mine, lanes.due(k)))
             grp.control(k)
             outbox.step_done(grp, k)
             if remote and (k % pace_every == 0 or k == sc.steps - 1):

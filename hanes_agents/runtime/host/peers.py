@@ -8,6 +8,7 @@ process no longer waits for it (down, or the barrier stalled on it).  A gone age
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
@@ -220,20 +221,14 @@ class Peers:
     def waiting(self, k: int) -> list[str]:
         """The remote senders whose message step k needs and has not arrived (not the gone ones)."""
         gone, since = self.gone, self.since
+        # a lane's senders are all here once its newest step is: looked at one by one only if not
+        behind = (group for newest, dmin, group in self._groups if newest() < k - dmin)
         # the message being here is the common answer: asked first
-        out = [
+        return [
             a
-            for a, d, peer in self._needs
+            for a, d, peer in itertools.chain(self._needs, *behind)
             if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
         ]
-        for newest, dmin, group in self._groups:  # a lane's senders: all here once its newest step is
-            if newest() < k - dmin:
-                out += [
-                    a
-                    for a, d, peer in group
-                    if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
-                ]
-        return out
 
     def paced(self, host: str, step: int) -> None:
         """Process ``host``, which we only pace on, has published ``step``."""

@@ -87,7 +87,7 @@ class RealtimeLoop:
             pending = [p for p in pending if p[0] > now]
             items = [p[1:] for p in due]
             if items or not self.parts.lanes.land_floats(grp, k, now):  # a small agent's common tick: in floats
-                fates.land(grp, items, k, self.parts.lanes.due(k, now))
+                fates.land(grp, items, k, (self.parts.lanes.due(k, now),))
             grp.control(k)
             outbox.step_done(grp, k)
             if time.time() > deadline + period:
