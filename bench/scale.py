@@ -12,7 +12,8 @@ Every message between the hosts goes through the router over two veth links.  Fo
 compared with ``hanes simulate`` bit for bit, and the script prints steps per second, the
 per-step critical path (the slowest process's loop time over the steps), where a step's
 time goes in the hosts (compute / publish / wait at the barrier, the mean over the hosts)
-and the start-up phases (hello, Nash), and how each grows with N against the smallest N.
+and the start-up phases (the hello once every process is in it, how far apart the processes
+began it, Nash), and how each grows with N against the smallest N.
 Needs root (``ip netns``); nothing is left behind.
 """
 
@@ -98,7 +99,10 @@ def one(lab: Lab, tmp: Path, N: int, t_final: float) -> dict:
         "compute_us": us("compute_s"),
         "publish_us": us("publish_s"),
         "wait_us": us("wait_s"),
-        "hello_s": max(w["hello_s"] for w in walls),
+        # the hello once every process is in it (from the last one's start to the last one's end),
+        # and how far apart the processes started it (their own start-up: imports, scenario)
+        "hello_s": max(w["hello_start"] + w["hello_s"] for w in walls) - max(w["hello_start"] for w in walls),
+        "skew_s": max(w["hello_start"] for w in walls) - min(w["hello_start"] for w in walls),
         "nash_s": max(w["nash_s"] for w in walls),
         "nash_rounds": m["nash"].get("iterations"),
         "wall_s": wall,
@@ -145,13 +149,13 @@ def main() -> None:
     print("growth: against the smallest N")
     print(
         f"{'N':>5s} {'equal':>6s} {'steps/s':>8s} {'critical ms':>11s} {'compute us':>10s} {'publish us':>10s} "
-        f"{'wait us':>8s} {'hello s':>8s} {'nash s':>7s} {'rounds':>6s} {'wall s':>7s} {'growth':>17s}"
+        f"{'wait us':>8s} {'hello s':>8s} {'skew s':>7s} {'nash s':>7s} {'rounds':>6s} {'wall s':>7s} {'growth':>17s}"
     )
     for r in rows:
         growth = f"x{r['critical_ms'] / base['critical_ms']:.1f} for N x{r['N'] / base['N']:.0f}"
         print(
             f"{r['N']:5d} {'yes' if r['bit_for_bit'] else 'NO':>6s} {r['steps_per_s']:8.1f} {r['critical_ms']:11.1f} "
-            f"{r['compute_us']:10.0f} {r['publish_us']:10.0f} {r['wait_us']:8.0f} {r['hello_s']:8.1f} "
+            f"{r['compute_us']:10.0f} {r['publish_us']:10.0f} {r['wait_us']:8.0f} {r['hello_s']:8.2f} {r['skew_s']:7.2f} "
             f"{r['nash_s']:7.1f} {r['nash_rounds']!s:>6s} {r['wall_s']:7.1f} {growth:>17s}"
         )
     if not all(r["bit_for_bit"] and r["complete"] for r in rows):

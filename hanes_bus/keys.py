@@ -6,6 +6,8 @@
     hanes/<run>/host/<id>/step       one process's agents' step messages, batched
     hanes/<run>/host/<id>/record     the same agents' telemetry (x, u, e, V) for the recorder
     hanes/<run>/host/<id>/rows       the same agents' rows so far, in batches (the launcher's checkpoint)
+    hanes/<run>/host/<id>/event      the same agents' events (jumps, mode switches, ...), each naming its agent
+    hanes/<run>/host/<id>/result     the same agents' results, one each at the end
     hanes/<run>/host/<id>/held       queryable: what the process holds of every agent (a restart's state)
     hanes/<run>/host/<id>/pace       the newest step the process has published, every few steps (lead windows)
     hanes/<run>/alive/<id>           liveliness token of agent <id>

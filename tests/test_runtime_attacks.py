@@ -44,7 +44,7 @@ def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
         (k.control("start"), encode("start", "launcher", 1, 0, 0.0, {})),  # not its key: the router refuses
         (k.control("stop"), encode("stop", "4", 1, 0, 0.0, {})),
         (k.host("2"), _step(9, 300, [1], [9.0])),  # the leader's key
-        (k.agent("2", "result"), encode("result", "2", 1, 801, 8.0, {"index": 1})),
+        (k.host("2", "result"), encode("result", "2", 1, 801, 8.0, {"index": 1})),  # not its key
         (k.host("4"), b"\x00garbage"),
         (k.host("4"), _step(5, 5, [3], [0.0])[:40]),  # cut short
         (k.host("4"), _step(6, 6, [3], [0.0, 0.0, 0.0])),  # a state of the wrong order
@@ -61,8 +61,8 @@ def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
             encode("fault", "4", 4, 200, 2.0, {"agents": ["3"], "kind": "restart", "duration": 1.0}),
         ),
         (k.agent("4", "status"), encode("stopped", "4", 5, 200, 2.0, {"agents": ["2"], "reason": "forged"})),
-        (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 1})),  # agent 2's index
-        (k.agent("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 3, "x": np.full((801, 1), 7.0)})),
+        (k.host("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 1})),  # agent 2's index
+        (k.host("4", "result"), encode("result", "4", 1, 801, 8.0, {"index": 3, "x": np.full((801, 1), 7.0)})),
         (k.agent("4", "nash"), encode("nash", "4", 1, 0, 0.0, {"round": 1, "P": np.zeros((2, 2)), "delta": 0.0})),
         # a round of the distributed Nash phase for agent 2; one with a P missing
         (
@@ -76,7 +76,8 @@ def _attacks(k: RunKeys) -> list[tuple[str, bytes]]:
         (k.agent("4", "hello"), encode("hello", "4", 1, 0, 0.0, {"host": "no-such-agent", "heard": [], "ready": True})),
         (k.host("4", "record"), encode("record", "4", 999_999_999, 5, 0.05, {"ids": ["4"]})),  # ledger poison
         (k.host("4", "rows"), encode("rows", "4", 1, 5, 0.05, {"ids": ["2"], "first": 0})),
-        (k.agent("4", "event"), encode("jump", "4", 10**9, 5, 0.05, {"step": 5, "agent": "4"})),
+        (k.host("4", "event"), encode("jump", "4", 10**9, 5, 0.05, {"step": 5, "agent": "4"})),
+        (k.host("4", "event"), encode("jump", "4", 1, 5, 0.05, {"step": 5, "agent": "2"})),  # 4 speaks for 2
     ]
 
 

@@ -111,7 +111,7 @@ def test_each_process_speaks_only_on_its_own_keys():
             try:
                 sub = listener.declare_subscriber(f"hanes/{k.run_id}/**", lambda smp: got.append(str(smp.key_expr)))
                 time.sleep(0.5)  # the subscription reaches the router
-                for key in (k.host("2"), k.control("stop"), k.agent("2", "result"), k.host("4"), k.agent("4", "event")):
+                for key in (k.host("2"), k.control("stop"), k.host("2", "result"), k.host("4"), k.host("4", "event")):
                     attacker.put(key, b"x")
                 deadline = time.monotonic() + 5
                 while len(got) < 2 and time.monotonic() < deadline:
@@ -125,4 +125,4 @@ def test_each_process_speaks_only_on_its_own_keys():
         for f in d.iterdir():
             f.unlink()
         d.rmdir()
-    assert sorted(got) == sorted([k.host("4"), k.agent("4", "event")])
+    assert sorted(got) == sorted([k.host("4"), k.host("4", "event")])

@@ -42,7 +42,14 @@ def run():
             delivered=0,
             dropped=0,
             nash={"solver": strategy.solver, "residual": 1e-12, "iterations": 3, "distributed": False},
-            wall={"hello_s": 0.1, "nash_s": 0.2, "recorder_wait_s": 0.0, "loop_s": 1.0 + i, "loop_start": 100.0 + i},
+            wall={
+                "hello_s": 0.1,
+                "nash_s": 0.2,
+                "recorder_wait_s": 0.0,
+                "loop_s": 1.0 + i,
+                "loop_start": 100.0 + i,
+                "hello_start": 99.0 + i,
+            },
             mode_switches=[sw for sw in res.mode_switches if sw["agent"] == a.id],
             profile={"loop_s": 1.0, "publish_s": 0.1, "wait_s": 0.2, "compute_s": 0.7, "cpu_s": 0.9},
             states=int(res.broadcast[:, i].sum()),
@@ -52,7 +59,7 @@ def run():
 
 def test_a_result_survives_the_codec_and_the_schema(run):
     sc, _, _, results = run
-    check = RunSchema(sc).checker("agent", "2", "result")
+    check = RunSchema(sc).checker("host", "2", "result")  # on its process's key (process "2")
     sent = results["2"]
     msg = Decoder().try_decode(encode("result", "2", 1, sc.steps, 0.0, sent.to_body()), check)
     assert msg is not None, "the schema refused a result as a host sends it"

@@ -5,7 +5,8 @@ e, V, mode, broadcasts and held values, :mod:`hanes_agents.runtime.telemetry`) e
 20 ms, a row per step; the recorder keeps the rows per process and writes them every
 ``FLUSH_PERIOD_S`` (one Arrow batch per process for all its series), so the file grows
 during the run and a killed recorder loses at most the last period.  Events
-(``agent/<id>/event``) go to ``/agents/<id>/events`` and ``/faults``, the graph to ``/comm``.
+(``host/<id>/event``, naming their agent) go to ``/agents/<id>/events`` and ``/faults``,
+the graph to ``/comm``.
 
 Nothing lost: every message carries its publisher's sequence number (a telemetry record
 numbers its steps: step k is number k + 1); the recorder keeps a ledger per publisher
@@ -139,12 +140,12 @@ class Recorder:
         msg = self.decoder.try_decode(data, check)
         if msg is None:
             return
-        if kind == "host" and topic == "record":
+        if kind == "host":
             # a process speaks for the agents it claimed first (a restart claims the same again);
             # a claim that held once holds for good (the first claim is final)
-            claim = (who, tuple(msg.body["ids"]))
+            claim = (who, tuple(self._named(topic, msg.body)))
             if claim not in self._claims:
-                why = RunSchema.owns(list(msg.body["ids"]), who, self.owner_of, first_claim=True)
+                why = RunSchema.owns(list(claim[1]), who, self.owner_of, first_claim=True)
                 if why is not None:
                     self.decoder.refuse(msg, why)
                     return
@@ -182,12 +183,21 @@ class Recorder:
             }
             live.event("fault", body, msg.wall)
         elif topic == "result":
-            self.results.add(who)
-            self.messages[who] = {
+            agent = self.sc.agents[msg.body["index"]].id
+            self.results.add(agent)
+            self.messages[agent] = {
                 k: int(msg.body.get(k, 0))
                 for k in ("links_sent", "delivered", "dropped", "broadcasts", "duplicated", "stale")
             }
-            self.nash[who] = msg.body["nash"]
+            self.nash[agent] = msg.body["nash"]
+
+    def _named(self, topic: str | None, body: dict[str, Any]) -> list[str]:
+        """The agents a process's message speaks for (its schema has checked the fields)."""
+        if topic == "record":
+            return list(body["ids"])
+        if topic == "result":
+            return [self.sc.agents[body["index"]].id]
+        return list(body["agents"]) if "agents" in body else [body["agent"]]  # an event
 
     def _finish(self, live: LiveRun) -> None:
         live.flush(final=True)
@@ -262,7 +272,7 @@ class Recorder:
                 zenoh.ext.declare_advanced_subscriber(
                     session, key, inbox.handler, history=hist, subscriber_detection=True
                 )
-                for key in (f"hanes/{k.run_id}/host/*/record", k.agents("event"), k.agents("result"))
+                for key in (k.hosts("record"), k.hosts("event"), k.hosts("result"))
             ]
             subs.append(session.declare_subscriber(f"hanes/{k.run_id}/control/*", inbox.handler))
             token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this

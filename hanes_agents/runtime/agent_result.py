@@ -31,7 +31,7 @@ class AgentResult:
     delivered: int
     dropped: int
     nash: dict[str, Any]
-    wall: dict[str, float]  # hello_s, nash_s, recorder_wait_s, loop_s, loop_start
+    wall: dict[str, float]  # hello_s, nash_s, recorder_wait_s, loop_s; loop_start, hello_start (Unix s)
     mode_switches: list[dict[str, Any]] = field(default_factory=list)
     gone_log: list[dict[str, Any]] = field(default_factory=list)  # neighbours gone and back, as its process saw them
     stale: int = 0  # per process: counted on its first agent only

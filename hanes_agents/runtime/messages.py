@@ -4,10 +4,10 @@
 received on a key:
 
 * **identity**: the sender named in the envelope is the one the key belongs to (an
-  agent on ``agent/<id>/...``, possibly a restarted life ``<id>~r<k>``; the process
-  ``<host>`` on ``host/<host>/...``).  Which agents a process may speak for is known
-  from the handshake (each agent's hello names its process) and checked by the
-  receiver (:meth:`RunSchema.owns`);
+  agent on ``agent/<id>/...``, the process ``<host>`` on ``host/<host>/...``; either
+  possibly a restarted life ``<id>~r<k>``).  Which agents a process may speak for (the
+  agents a record, an event or a result names) is known from the handshake (each
+  agent's hello names its process) and checked by the receiver (:meth:`RunSchema.owns`);
 * **the step**: within the run (0 .. steps), so one forged far-future step cannot make
   every real message look old;
 * **the body**: the fields each handler reads, with their types, array shapes and
@@ -71,13 +71,13 @@ class RunSchema:
                 {"agents": ids, "kind": one_of({"crash", "pause", "restart"}, "fault"), "duration": number(0)},
                 {"wall": number(), "t": number(0)},
             ),
-            ("agent", "event", "fault"): fields(
+            ("host", "event", "fault"): fields(
                 {"agents": ids, "kind": one_of({"crash", "pause", "restart"}, "fault")}, {"duration": number(0)}
             ),
-            ("agent", "event", "jump"): fields({"step": integer(0, K), "agent": aid}),
-            ("agent", "event", "mode"): fields({"step": integer(0, K), "agent": aid}),
-            ("agent", "event", "declined"): fields({"step": integer(0, K), "agent": aid}),
-            ("agent", "event", "log"): fields(
+            ("host", "event", "jump"): fields({"step": integer(0, K), "agent": aid}),
+            ("host", "event", "mode"): fields({"step": integer(0, K), "agent": aid}),
+            ("host", "event", "declined"): fields({"step": integer(0, K), "agent": aid}),
+            ("host", "event", "log"): fields(
                 {
                     "step": integer(0, K),
                     "agent": aid,
@@ -85,8 +85,8 @@ class RunSchema:
                     "text": text(1000),
                 }
             ),
-            ("agent", "event", "scheduled"): fields({"agent": aid}),
-            ("agent", "result", "result"): fields(
+            ("host", "event", "scheduled"): fields({"agent": aid}),
+            ("host", "result", "result"): fields(
                 {
                     "index": integer(0, N - 1),
                     "first_step": integer(0, K),
@@ -106,6 +106,7 @@ class RunSchema:
                             "recorder_wait_s": number(0),
                             "loop_s": number(0),
                             "loop_start": number(0),
+                            "hello_start": number(0),
                         }
                     ),
                 },
@@ -216,7 +217,7 @@ class RunSchema:
             return f"identity: {msg.sender!r} is not the launcher"
         if kind == "agent" and msg.sender.split(AGENT_LIFE, 1)[0] != owner:
             return f"identity: {msg.sender!r} on agent {owner!r}'s key"
-        if kind == "host" and msg.sender != owner:
+        if kind == "host" and msg.sender.split(AGENT_LIFE, 1)[0] != owner:
             return f"identity: {msg.sender!r} on process {owner!r}'s key"
         if not 0 <= msg.step <= self.steps:
             return f"step {msg.step} outside the run (0..{self.steps})"

@@ -32,6 +32,7 @@ from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import client_config, open_session
 
 EVENT_CACHE = 10_000  # jump events kept per agent for late recorders
+PROCESS_TOPICS = ("event", "result")  # sent on the process's key, for all its agents
 HELD_QUERIES = 64  # held-value queries waiting for the event loop
 
 
@@ -93,7 +94,7 @@ class HostBus:
         # block instead of dropping when Zenoh's queue is full.  No ``express``: it
         # costs ~24 us per put here and did not shorten the round trip (measured).
         block = zenoh.CongestionControl.BLOCK
-        self.pubs: dict[str, dict[str, zenoh.Publisher | zenoh.ext.AdvancedPublisher]] = {
+        self.pubs: dict[str, dict[str, zenoh.Publisher]] = {
             a: {
                 t: session.declare_publisher(k.agent(a, t), congestion_control=block)
                 for t in ("hello", "nash", "status")
@@ -102,10 +103,14 @@ class HostBus:
         }
         # What a recorder must not lose is kept in Zenoh's advanced-publisher cache, sized
         # for the whole run, so a recorder that joins late or restarts gets it all again.
-        for a in self.topo.ids:
-            self.pubs[a]["event"] = _cached(session, k.agent(a, "event"), EVENT_CACHE)
-            self.pubs[a]["result"] = _cached(session, k.agent(a, "result"), 1)
-        host = self.topo.host_id
+        # One per process, not per agent (the body names the agent): each advanced publisher
+        # declares a token and a cache queryable, and at 256 agents a process those
+        # declarations made the hello 1.5-2.5 s longer (bench/scale.py, N = 1024).
+        host, q = self.topo.host_id, len(self.topo.ids)
+        self.host_pubs = {
+            "event": _cached(session, k.host(host, "event"), EVENT_CACHE * q),
+            "result": _cached(session, k.host(host, "result"), q),
+        }
         self.step_pub = session.declare_publisher(k.host(host), congestion_control=block)
         self.rows_pub = session.declare_publisher(k.host(host, "rows"), congestion_control=block)
         self.pace_pub = session.declare_publisher(k.host(host, "pace"), congestion_control=block)
@@ -120,10 +125,13 @@ class HostBus:
         stack.callback(lambda: [t.undeclare() for t in tokens])
 
     def send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
-        # one sequence per publisher (agent and topic), so a receiver sees gaps as losses
-        seq = self.seq[(agent, topic)] = self.seq.get((agent, topic), 0) + 1
-        data = codec.encode(kind, agent + self.life, seq, step, step * self.sc.dt, body)
-        self.pubs[agent][topic].put(data)
+        """One message of ``agent`` on ``topic``; an event or a result goes out on the process's
+        key (its body names the agent), the others on the agent's own."""
+        sender = self.topo.host_id if topic in PROCESS_TOPICS else agent
+        # one sequence per publisher (sender and topic), so a receiver sees gaps as losses
+        seq = self.seq[(sender, topic)] = self.seq.get((sender, topic), 0) + 1
+        data = codec.encode(kind, sender + self.life, seq, step, step * self.sc.dt, body)
+        (self.host_pubs[topic] if topic in PROCESS_TOPICS else self.pubs[agent][topic]).put(data)
 
     def send_step(self, step: int, bc: np.ndarray, x: np.ndarray, jc: np.ndarray) -> None:
         """This process's step message: one per step for all hosted agents (``bc``: who broadcast;

@@ -137,7 +137,7 @@ class Host:
 
     async def _phases(self) -> str | None:
         opts, sc, topo, bus, outbox, clock = self.opts, self.sc, self.topo, self.bus, self.outbox, self.clock
-        t0 = time.perf_counter()
+        t0, hello_start = time.perf_counter(), time.time()
         k0 = 0
         if opts.rejoin:
             strategy = solve(sc, eigenvalues=False)  # the same gains the others computed together
@@ -196,6 +196,7 @@ class Host:
             "recorder_wait_s": t_rec - t2,
             "loop_s": t3 - t_rec,
             "loop_start": loop_start,
+            "hello_start": hello_start,
         }
         for q, result in enumerate(self._results(grp, strategy, wall, stats)):
             bus.send(topo.ids[q], "result", "result", sc.steps, result.to_body())

@@ -33,6 +33,7 @@ class Collector:
         self.agent_step: dict[str, int] = {}  # agent -> the last step its process reported
         self.counts: dict[str, tuple[int, int]] = {}  # per process: (sent, dropped) so far
         self.ready: set[str] = set()
+        self.owner_of: dict[str, str] = {}  # agent -> the process started elsewhere that named it first
         self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
 
     def absorb(self, item: tuple[str, bytes]) -> None:
@@ -50,8 +51,8 @@ class Collector:
         if (why := self._speaks_for(kind, agent_id, topic, msg)) is not None:
             self.decoder.refuse(msg, why)
             return
-        if topic == "result":
-            self.results[agent_id] = AgentResult.from_body(self.sc, msg.body)
+        if topic == "result":  # on its process's key
+            self.results[self.sc.agents[msg.body["index"]].id] = AgentResult.from_body(self.sc, msg.body)
         elif topic == "rows":
             self.rows.file(msg.body)
         elif topic == "status":
@@ -70,22 +71,22 @@ class Collector:
     def _speaks_for(self, kind: str, agent_id: str, topic: str | None, msg: codec.Message) -> str | None:
         """Whether the publisher of this message may speak for the agents it names.
 
-        A process this launcher started speaks for the agents it was started with; a result
-        is its own agent's.  (Processes started elsewhere are checked by their key alone:
-        the launcher cannot signal them anyway.)
+        A process this launcher started speaks for the agents it was started with.  One
+        started elsewhere speaks for the agents it named first (``RunSchema.owns``, as the
+        recorder does): the launcher cannot know its agents before.
         """
-        if topic == "result":
-            if msg.body["index"] != self.sc.index(agent_id):
-                return f"identity: agent {agent_id!r} reports the result of index {msg.body['index']}"
-            return None
-        if kind == "host" and topic == "rows":
+        if kind == "host" and topic == "result":
+            named = [self.sc.agents[msg.body["index"]].id]
+        elif kind == "host" and topic == "rows":
             named = list(msg.body["ids"])
         elif topic == "status":
             named = list(msg.body["agents"])
         else:
             return None
         mine = self.agents_of(agent_id)
-        stray = [a for a in named if mine is not None and a not in mine]
+        if mine is None:
+            return RunSchema.owns(named, agent_id, self.owner_of, first_claim=True)
+        stray = [a for a in named if a not in mine]
         if stray:
             return f"identity: {kind}/{agent_id} speaks for {', '.join(stray)}, not of its process"
         return None

@@ -120,10 +120,11 @@ class Launcher:
                 self.watch = RouterWatch(s, self.keys, router.endpoint, opts.router_grace)
             # results through an advanced subscriber: a result published while the router was
             # away is fetched from the agent's cache when the connection comes back
-            hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+            # (one publisher per process, a cached result per agent it hosts)
+            hist = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=sc.N)
             subs: list[zenoh.ext.AdvancedSubscriber[None] | zenoh.Subscriber[None]] = [
                 zenoh.ext.declare_advanced_subscriber(
-                    s, self.keys.agents("result"), self.inbox.handler, history=hist, subscriber_detection=True
+                    s, self.keys.hosts("result"), self.inbox.handler, history=hist, subscriber_detection=True
                 ),
                 s.declare_subscriber(self.keys.agents("status"), self.inbox.handler),
                 watch_alive(s, self.keys, self._on_alive),
