@@ -48,6 +48,31 @@ def test_bad_scenario_is_one_line_exit_2(tmp_path, edit, field):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_game_no_solver_here_can_solve_is_one_line_exit_3(tmp_path):
+    """The CLI tells a solver's refusal (``SolverError``) without importing the solvers up
+    front (`hanes --help` would pay scipy's import): one line, exit 3, nothing written."""
+    from hanes_agents.scenario import random_graph_scenario
+
+    big = tmp_path / "r512.toml"
+    big.write_text(random_graph_scenario(512, seed=3, t_final=0.1))
+    out = hanes("simulate", str(big), "--set", "game.solver=local_nash", "--out", str(tmp_path / "o"))
+    assert out.returncode == 3, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hanes: no solution:") and "GiB" in lines[0], out.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_help_does_not_import_the_solvers_or_the_host():
+    """`hanes --help` and the launcher's own start stay light: the CLI's import leaves scipy,
+    the solvers and the agent process's stack for the commands that use them."""
+    probe = (
+        "import sys, hanes_agents.cli; "
+        "print(sorted(m for m in ('scipy', 'hanes_agents.nash', 'hanes_agents.runtime.host.process') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
 def test_bad_override_is_rejected(tmp_path):
     out = hanes("validate", "scenarios/leader_follower.toml", "--set", "faults.default.delay=-3")
     assert out.returncode == 2 and "delay" in out.stderr and "--set" in out.stderr

@@ -20,21 +20,27 @@ from hanes_agents.cli.parser import build_parser
 __all__ = ["EXIT_NO_SOLUTION", "EXIT_USAGE", "build_parser", "main"]
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from hanes_agents.nash import SolverError
-    from hanes_agents.scenario import ScenarioError
+def _solver_error(err: BaseException) -> bool:
+    """Whether ``err`` is a game without a stabilising solution.  Asked of the module only once
+    it is loaded (one that raised it is): importing the solvers costs half a second (scipy),
+    which `hanes run` spends after it has started its helpers, and `hanes --help` never."""
+    checks = sys.modules.get("hanes_agents.nash.riccati.checks")
+    return checks is not None and isinstance(err, checks.SolverError)
 
+
+def _scenario_error(err: BaseException) -> bool:
+    """Whether ``err`` is a user's mistake in a scenario (asked as :func:`_solver_error` is:
+    the scenario package imports scipy too)."""
+    errors = sys.modules.get("hanes_agents.scenario.errors")
+    return errors is not None and isinstance(err, errors.ScenarioError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "connect", "absent") is None:
         args.connect = ["tcp/127.0.0.1:7447"]
     try:
         return args.func(args)
-    except ScenarioError as err:
-        print(f"hanes: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except SolverError as err:
-        print(f"hanes: no solution: {err}", file=sys.stderr)
-        return EXIT_NO_SOLUTION
     except KeyboardInterrupt:
         print("hanes: interrupted", file=sys.stderr)
         return 130
@@ -46,3 +52,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{err.filename}: " if err.filename else ""
         print(f"hanes: error: {where}{err.strerror or err}", file=sys.stderr)
         return EXIT_USAGE
+    except Exception as err:
+        if _scenario_error(err):
+            print(f"hanes: error: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        if _solver_error(err):
+            print(f"hanes: no solution: {err}", file=sys.stderr)
+            return EXIT_NO_SOLUTION
+        raise

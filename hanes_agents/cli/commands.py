@@ -201,7 +201,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hanes_agents.runtime import Prestarted
 
     sc = _load(args)
-    # first: the fork server and the warm recorder import while this process validates
+    # first: the fork server and the warm recorder import while this process validates.
+    # (Started before the scenario's load instead, they came up no sooner: on two cores the
+    # three processes' imports only share the CPU differently; measured, docs/runtime.md.)
     pre = Prestarted(hosts=args.spawn != "none", recorder=not args.no_record)
     try:
         return _run_with(args, sc, pre)

@@ -1,7 +1,30 @@
 """An agent process (``hanes host``): its parts, each owning its state (see :mod:`.process`)."""
 
-from hanes_agents.runtime.host.errors import Halted, NonFinite, PeerLost
-from hanes_agents.runtime.host.options import LEAD_WINDOW, Options
-from hanes_agents.runtime.host.process import Host
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hanes_agents.runtime.host.errors import Halted, NonFinite, PeerLost
+    from hanes_agents.runtime.host.options import LEAD_WINDOW, Options
+    from hanes_agents.runtime.host.process import Host
+
+# Imported when first asked for: the command line's defaults (options) must not pull in the
+# host's whole stack (numpy, scipy, the agent, Zenoh: over half a second) for `hanes --help`,
+# nor for the launcher, which starts its helpers only once its command line is read.
+_WHERE = {
+    "Halted": "errors",
+    "NonFinite": "errors",
+    "PeerLost": "errors",
+    "LEAD_WINDOW": "options",
+    "Options": "options",
+    "Host": "process",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
+
 
 __all__ = ["LEAD_WINDOW", "Halted", "Host", "NonFinite", "Options", "PeerLost"]
