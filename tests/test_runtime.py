@@ -133,6 +133,28 @@ def test_random_16_agent_graph_hosted(tmp_path):
     assert wait_no_hosts() == []
 
 
+def test_processes_of_more_than_few_agents_are_bit_identical_to_simulate(tmp_path):
+    """Two processes of 40 agents: more than ``step_message.FEW``, so their fast lanes read the
+    jump counts as arrays (``KnownSender``) and land them through ``Lanes.due``.  Two agents
+    jump, and the critic's estimates depend on which neighbours jumped (their counts)."""
+    text = random_graph_scenario(80, seed=4, t_final=0.3).replace(
+        'solver = "coupled"', 'solver = "coupled"\ngain_source = "critic"'
+    )
+    for t, a in ((0.1, "a5"), (0.15, "a50")):  # one in each process
+        text += f'\n[[events]]\nt = {t}\nkind = "jump"\nagent = "{a}"\n'
+    scen = tmp_path / "random80.toml"
+    scen.write_text(text)
+    out_s, out_r = tmp_path / "sim", tmp_path / "run"
+    assert hanes("simulate", str(scen), "--out", str(out_s)).returncode == 0
+    run = hanes("run", str(scen), "--out", str(out_r), "--agents-per-process", "40", "--quiet", "--no-record")
+    assert run.returncode == 0, run.stderr
+    assert max_diff(out_s, out_r) == 0.0
+    m = json.loads((out_r / "metrics.json").read_text())
+    lanes = [r["profile"]["lane_messages"] for r in m["agents"].values() if r.get("profile")]
+    assert m["processes"] == 2 and m["jump_count"] == 2 and lanes and all(v > 0 for v in lanes), lanes
+    assert wait_no_hosts() == []
+
+
 def _run_and_kill_agent_3(out, t_final, *extra, sig=signal.SIGKILL):
     """Start a run, SIGKILL agent 3's process once it is stepping; (returncode, stderr, seconds to exit)."""
     # decoupled gains: no distributed Nash rounds.  The launcher's progress line at 10 % says

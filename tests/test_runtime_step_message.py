@@ -131,3 +131,32 @@ def test_a_known_senders_reader_accepts_exactly_what_decode_accepts_of_those_age
         step, bc, jc, x, floats, wall = got
         assert (step, bc, jc, wall) == (msg.step, msg.bc, msg.jc, msg.wall) and x.tobytes() == msg.x.tobytes()
         assert floats == tuple(msg.x.flat)  # a few states: as Python floats too
+
+
+def test_a_known_senders_reader_of_many_agents_reads_jump_counts_as_decode_does():
+    """More than ``FEW`` agents: the jump counts come as an int64 view, with the same values
+    and the same refusals as decode's."""
+    G, NN = sm.FEW + 8, 2 * sm.FEW + 16
+    agents = np.arange(0, 2 * G, 2)
+    reader = sm.KnownSender(tuple(agents.tolist()), n, K)
+    rng = np.random.default_rng(5)
+    jc = rng.integers(0, 9, G)
+    cases = [
+        sm.encode(3, 4, 0.5, agents, np.ones(G, bool), jc, rng.normal(size=(G, n))),
+        sm.encode(4, 5, 0.5, agents, np.arange(G) % 3 == 0, jc, rng.normal(size=((G + 2) // 3, n))),
+        sm.encode(5, 6, 0.5, agents, np.ones(G, bool), np.where(np.arange(G) == 7, -1, jc), np.zeros((G, n))),
+    ]
+    for data in cases:
+        try:
+            msg = sm.decode(data, NN, n, K)
+        except sm.StepError:
+            msg = None
+        got = reader.read(data)
+        if msg is None:
+            assert got is None
+            continue
+        assert got is not None
+        step, bc, jcs, x, floats, _ = got
+        assert isinstance(jcs, np.ndarray) and tuple(jcs.tolist()) == msg.jc
+        assert (step, bc) == (msg.step, msg.bc) and x.tobytes() == msg.x.tobytes()
+        assert floats == (tuple(msg.x.flat) if msg.x.size <= sm.FEW else None)

@@ -46,7 +46,13 @@ from pathlib import Path
 from hanes_agents.runtime.procgroup import PARENT_ENV, child_env, tie_to_parent
 
 ENV = "HANES_PRESTART"  # "0": no fork server, no warm recorder; every process exec'd when needed
-HOST_MODULES = ("numpy", "scipy.linalg", "hanes_agents.cli", "hanes_agents.cli.commands", "hanes_agents.runtime.host.process")
+HOST_MODULES = (
+    "numpy",
+    "scipy.linalg",
+    "hanes_agents.cli",
+    "hanes_agents.cli.commands",
+    "hanes_agents.runtime.host.process",
+)
 RECORDER_MODULES = ("hanes_agents.cli", "hanes_agents.cli.commands", "hanes_agents.recording.recorder")
 # room in a helper's argument area for the command line its child shows (ps, pgrep: _retitle)
 TITLE_ROOM = " " * 8192

@@ -199,14 +199,16 @@ class KnownSender:
         self.all_sent = b"\x01" * G
         self.full = self.o_x + 8 * G * n  # the size of a message in which every agent broadcast
         self.jc = _ints(G, "q")
+        self.many = G > FEW  # jump counts as an int64 view: cheaper than a tuple of G ints there
 
     def read(
         self, data: bytes
-    ) -> tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None, float] | None:
-        """(step, bc, jc, x, floats, wall) of a valid message of these agents (``x``: the B
-        broadcast states, (B, n), a view of ``data``; ``floats``: the same as Python floats when
-        there are at most ``FEW`` numbers, else None; ``wall``: when it was sent); None for
-        anything else."""
+    ) -> tuple[int, bytes, tuple[int, ...] | np.ndarray, np.ndarray, tuple[float, ...] | None, float] | None:
+        """(step, bc, jc, x, floats, wall) of a valid message of these agents (``jc``: a tuple,
+        or for more than ``FEW`` agents an int64 view of ``data``; ``x``: the B broadcast
+        states, (B, n), a view of ``data``; ``floats``: the same as Python floats when there
+        are at most ``FEW`` numbers, else None; ``wall``: when it was sent); None for anything
+        else."""
         o_bc, o_x, G, n = self.o_bc, self.o_x, self.G, self.n
         if data[:4] != MAGIC or data[HEADER.size : o_bc] != self.block:
             return None
@@ -222,8 +224,14 @@ class KnownSender:
             B = flags.count(1)
             if B + flags.count(0) != G or len(data) != o_x + 8 * B * n:
                 return None
-        jc = self.jc.unpack_from(data, self.o_jc)
-        if min(jc) < 0:
-            return None
+        jc: tuple[int, ...] | np.ndarray
+        if self.many:
+            jc = np.frombuffer(data, _I64, G, self.o_jc)
+            if jc.min() < 0:
+                return None
+        else:
+            jc = self.jc.unpack_from(data, self.o_jc)
+            if min(jc) < 0:
+                return None
         x, vals, finite = _states(data, B, n, o_x)
         return (step, flags, jc, x, vals, wall) if finite else None

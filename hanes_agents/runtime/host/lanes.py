@@ -28,7 +28,7 @@ from hanes_agents.runtime.host.topology import Topology
 from hanes_agents.runtime.step_message import KnownSender
 from hanes_agents.scenario import Scenario
 
-Kept = tuple[int, bytes, tuple[int, ...], np.ndarray, tuple[float, ...] | None, float]  # KnownSender.read
+Kept = tuple[int, bytes, tuple[int, ...] | np.ndarray, np.ndarray, tuple[float, ...] | None, float]  # KnownSender.read
 
 
 class StepLane:
@@ -90,7 +90,7 @@ class StepLane:
         for step, bc, jc, x, _, wall in self.kept:
             rows = np.cumsum(np.frombuffer(bc, np.uint8)) - 1  # where agent q's state is in x
             for q, _, peer in self.senders:
-                peer.buffer.append((step, (x[rows[q]], jc[q]) if bc[q] else None))
+                peer.buffer.append((step, (x[rows[q]], int(jc[q])) if bc[q] else None))
                 if realtime:
                     peer.walls.append(wall)
         if self.kept:
@@ -136,7 +136,7 @@ class StepLane:
                 values = x[(np.cumsum(flags) - 1)[cols][sent]]
                 self.count(sent, step, k, now)
             rows = self.rows[sent]
-            counts = np.array(jc, dtype=np.int64)[cols][sent]
+            counts = np.asarray(jc, dtype=np.int64)[cols][sent]
             parts.append(
                 Arrivals(self.rows, self.srcs, rows, self.srcs[sent], np.full(len(rows), step), values, counts)
             )
@@ -219,12 +219,13 @@ class Lanes:
             return Arrivals.join(parts) if parts else None
         got = [lane.kept.popleft() for lane in lanes]
         if len(got) == 1:
-            x, jc = got[0][3], got[0][2]
+            x, jc = got[0][3], np.asarray(got[0][2], dtype=np.int64)
         else:
-            x, jc = np.concatenate([m[3] for m in got]), sum((m[2] for m in got), ())
+            x = np.concatenate([m[3] for m in got])
+            jc = np.concatenate([np.asarray(m[2], dtype=np.int64) for m in got])
         for lane in lanes:
             lane.count(None, k, k)
         rows, srcs = self._hear
         gather = self._gather
-        counts = np.array(jc, dtype=np.int64)[gather]
+        counts = jc[gather]
         return Arrivals(rows, srcs, rows, srcs, np.full(len(rows), k), x[gather], counts, self._flat)
