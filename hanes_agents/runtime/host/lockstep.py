@@ -52,7 +52,7 @@ class LockstepLoop:
         t_start, cpu_start, main_start = perf(), time.process_time(), time.thread_time()
         stall = em.stall if em.enabled else self.opts.step_timeout
         tolerate = em.enabled or self.opts.on_peer_loss == "continue"
-        waiting, take, id_index = peers.waiting, peers.take, topo.id_index
+        waiting, take, id_index = peers.first_waiting, peers.take, topo.id_index
         file, drain, lanes = fates.file, self.parts.receiver.drain, p.lanes
         at_once = fates.local_at_once
         window = self.opts.lead_window
@@ -85,15 +85,16 @@ class LockstepLoop:
             if remote:
                 t3 = perf()
                 drain()
-                if waiting(k):  # at a fast pace the messages are often here already: one look
+                if waiting(k) is not None:  # at a fast pace the messages are often here already: one look
                     self._block(k)
-                    while waiting(k):
+                    while waiting(k) is not None:
                         try:
                             await self._barrier(k, k0, stall)
                         except (TimeoutError, PeerLost) as exc:
                             if not tolerate:
                                 raise
-                            peers.mark_gone(waiting(k), "stall" if isinstance(exc, TimeoutError) else "liveliness", k)
+                            why = "stall" if isinstance(exc, TimeoutError) else "liveliness"
+                            peers.mark_gone(peers.waiting(k), why, k)
                 t_wait += perf() - t3
                 if peers.buffered:  # the general way's messages (the lanes' are theirs)
                     peers.buffered = False
@@ -151,10 +152,10 @@ class LockstepLoop:
         p = self.parts
         peers, fifo, orders, absorb = p.peers, p.bus.fifo, p.orders, p.receiver.absorb_step
         for _ in range(len(peers.dmin)):
-            names = peers.waiting(k)
-            if not names or peers.down or orders.halt_at is not None:
+            first = peers.first_waiting(k)
+            if first is None or peers.down or orders.halt_at is not None:
                 return
-            name = self._channel_of(names)
+            name = self._channel_of([first])
             if name is None or name not in fifo or not fifo.block(name, FAST_BLOCK_S, absorb):
                 return
 
@@ -162,14 +163,14 @@ class LockstepLoop:
         """Until every message step k needs is here (PeerLost / TimeoutError otherwise)."""
         peers = self.parts.peers
         await self.parts.waiter.wait(
-            lambda: not peers.waiting(k),
+            lambda: peers.first_waiting(k) is None,
             f"step {k} from in-neighbours",
             # the first step also waits for the neighbours' start-up (a local Nash solve
             # takes a different time in each process): that is not a stall
             stall if k > k0 else max(stall, self.opts.startup_timeout),
             lambda: len({peers.host_of(a) for a in peers.waiting(k)}),
             lambda: [a for a in peers.waiting(k) if a in peers.down],
-            lambda: self._channel_of(peers.waiting(k)),
+            lambda: self._channel_of([a] if (a := peers.first_waiting(k)) is not None else []),
         )
 
     async def _window(self, k: int, window: int, stall: float) -> int:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -220,15 +220,23 @@ class Peers:
 
     def waiting(self, k: int) -> list[str]:
         """The remote senders whose message step k needs and has not arrived (not the gone ones)."""
+        return list(self._waiting(k))
+
+    def first_waiting(self, k: int) -> str | None:
+        """The first of :meth:`waiting`, or None: what the barrier asks at every look (a lane
+        that is behind has a few hundred senders at N = 1024, all behind together)."""
+        return next(self._waiting(k), None)
+
+    def _waiting(self, k: int) -> Iterator[str]:
         gone, since = self.gone, self.since
         # a lane's senders are all here once its newest step is: looked at one by one only if not
         behind = (group for newest, dmin, group in self._groups if newest() < k - dmin)
         # the message being here is the common answer: asked first
-        return [
+        return (
             a
             for a, d, peer in itertools.chain(self._needs, *behind)
             if peer.max_step < k - d and a not in gone and (first := since[a]) is not None and k - d >= first
-        ]
+        )
 
     def paced(self, host: str, step: int) -> None:
         """Process ``host``, which we only pace on, has published ``step``."""
