@@ -1,6 +1,6 @@
 """The reference for HANES's lockstep runtime: the least a Python program on Zenoh does per step.
 
-    python bench/reference_zenoh.py SCENARIO [--steps 2000] [--agents-per-process 1] [--plain]
+    python bench/reference_zenoh.py SCENARIO [--steps 2000] [--agents-per-process 1] [--plain] [--mesh]
 
 The scenario's graph and linear agents (x' = Phi x + Gam u with a fixed feedback on the
 local error, no hybrid logic, no faults), one process per group of agents, all clients of
@@ -13,6 +13,11 @@ as ``bench/runtime.py`` does for HANES, and the CPU time per process and step.
 ``--plain``: the least work at all, the step in plain Python floats (no numpy: a struct
 unpack into floats, the local error, u = -K e and the flow as sums of products), so the
 figure is what Zenoh, the router and one Python loop per process cost.
+
+``--mesh``: the processes are Zenoh peers connected to each other directly (each listens on
+its own loopback port), so a message takes one hop instead of two through the router; the
+router only starts them.  The fastest transport a Python program on Zenoh has here, to say
+what a target set against another runtime would ask of HANES.
 """
 
 from __future__ import annotations
@@ -91,11 +96,16 @@ def child(args: argparse.Namespace) -> None:
     import numpy as np
     import zenoh
 
-    from hanes_bus.session import client_config, open_session
+    from hanes_bus.session import client_config, open_session, peer_config
 
     sc, plant, groups, mine, senders, x, K = setup(args.scenario, args.agents_per_process, args.child)
     n = sc.n
-    s = open_session(client_config([args.connect]))
+    if args.mesh:  # a peer of every other process: one hop
+        ports = [int(p) for p in args.mesh.split(",")]
+        others = [f"tcp/127.0.0.1:{p}" for g, p in enumerate(ports) if g != args.child]
+        s = open_session(peer_config([args.connect, *others], listen=[f"tcp/127.0.0.1:{ports[args.child]}"]))
+    else:
+        s = open_session(client_config([args.connect]))
     pub = s.declare_publisher(f"ref/{args.run}/{args.child}", congestion_control=zenoh.CongestionControl.BLOCK)
     subs = [s.declare_subscriber(f"ref/{args.run}/{g}", zenoh.handlers.FifoChannel(args.steps + 16)) for g in senders]
     ready = s.declare_publisher(f"ref/{args.run}/ready/{args.child}")
@@ -151,9 +161,12 @@ def collect(kids: list[subprocess.Popen], timeout: float = 600.0) -> list[dict]:
     return [json.loads(k.communicate()[0].strip().splitlines()[-1]) for k in kids]
 
 
-def lockstep(scenario: Path, steps: int, per: int, plain: bool = False, cpu: list[float] | None = None) -> float:
+def lockstep(
+    scenario: Path, steps: int, per: int, plain: bool = False, cpu: list[float] | None = None, mesh: bool = False
+) -> float:
     """Steps per second of the slowest process (the reference's lockstep over ``scenario``;
-    ``plain``: the step in plain floats); ``cpu``, if given, gets each process's CPU seconds per step."""
+    ``plain``: the step in plain floats; ``mesh``: peers connected directly); ``cpu``, if
+    given, gets each process's CPU seconds per step."""
     import zenoh
 
     from hanes_agents.scenario import load_scenario
@@ -169,6 +182,8 @@ def lockstep(scenario: Path, steps: int, per: int, plain: bool = False, cpu: lis
         sub = s.declare_subscriber(f"ref/{run}/ready/*", lambda smp: seen.add(str(smp.key_expr)))
         argv = [sys.executable, __file__, str(scenario), "--steps", str(steps), "--agents-per-process", str(per)]
         argv += ["--plain"] if plain else []
+        if mesh:
+            argv += ["--mesh", ",".join(map(str, _free_ports(procs)))]
         kids = [
             subprocess.Popen(
                 [*argv, "--child", str(g), "--connect", router.endpoint, "--run", run],
@@ -198,6 +213,20 @@ def lockstep(scenario: Path, steps: int, per: int, plain: bool = False, cpu: lis
     return steps / max(o["loop_s"] for o in outs)
 
 
+def _free_ports(count: int) -> list[int]:
+    """Loopback ports free now, one per process (bound once to learn them, then released)."""
+    import socket
+
+    socks = [socket.socket() for _ in range(count)]
+    try:
+        for so in socks:
+            so.bind(("127.0.0.1", 0))
+        return [so.getsockname()[1] for so in socks]
+    finally:
+        for so in socks:
+            so.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario", type=Path)
@@ -207,13 +236,14 @@ def main() -> None:
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--connect", help=argparse.SUPPRESS)
     ap.add_argument("--run", help=argparse.SUPPRESS)
+    ap.add_argument("--mesh", nargs="?", const="auto", default="", help="peers connected directly: one hop")
     args = ap.parse_args()
     if args.child is not None:
         child(args)
         return
     cpu: list[float] = []
-    rate = lockstep(args.scenario, args.steps, args.agents_per_process, args.plain, cpu)
-    what = "plain floats" if args.plain else "numpy step"
+    rate = lockstep(args.scenario, args.steps, args.agents_per_process, args.plain, cpu, mesh=bool(args.mesh))
+    what = ("plain floats" if args.plain else "numpy step") + (", peer mesh" if args.mesh else ", router clients")
     print(
         f"reference lockstep ({what}), {args.scenario.name}, {args.agents_per_process} agents a process: "
         f"{rate:.0f} steps/s, {max(cpu) * 1e6:.0f} us CPU per process and step (the most)"
