@@ -26,6 +26,8 @@ from pathlib import Path
 import zenoh
 
 DICTIONARY = "users.txt"
+OWNER = "owner"  # in each run's directory: "<pid> <start time>" of the launcher that made it
+PREFIX = "hanes-auth-"
 
 
 class AuthError(ValueError):
@@ -57,7 +59,8 @@ def new_credentials(run_id: str, identities: Sequence[str]) -> Path:
     :func:`credentials_file`) and ``users.txt`` (for the router); the caller removes it
     when the run is over.
     """
-    d = Path(tempfile.mkdtemp(prefix=f"hanes-auth-{run_id[:16]}-"))  # mode 0700
+    d = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{run_id[:16]}-"))  # mode 0700
+    _write_private(d / OWNER, f"{os.getpid()} {_start_time(os.getpid())}\n")
     lines = []
     for who in identities:
         cred = Credentials(user=who, password=secrets.token_urlsafe(24))
@@ -65,6 +68,36 @@ def new_credentials(run_id: str, identities: Sequence[str]) -> Path:
         lines.append(f"{cred.user}:{cred.password}\n")
     _write_private(d / DICTIONARY, "".join(lines))
     return d
+
+
+def _start_time(pid: int) -> str | None:
+    """When process ``pid`` started (clock ticks since boot, from /proc), or None if it is gone:
+    with the pid, it tells a launcher from a later process that reuses its pid."""
+    try:
+        stat_line = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat_line.rsplit(")", 1)[1].split()[19]  # field 22; the name before ")" may hold spaces
+
+
+def remove_stale(parent: Path | None = None) -> list[Path]:
+    """Remove the credentials directories of launchers that died without removing them (e.g.
+    SIGKILLed), in ``parent`` (default: the temporary directory); returns those removed.  Only
+    directories of this user with an owner file naming a process that no longer runs."""
+    import shutil
+
+    removed = []
+    for d in Path(parent or tempfile.gettempdir()).glob(f"{PREFIX}*"):
+        try:
+            if not d.is_dir() or d.is_symlink() or d.stat().st_uid != os.getuid():
+                continue
+            pid, started = (d / OWNER).read_text().split()
+        except (OSError, ValueError):
+            continue  # not ours, or an older layout without an owner: left alone
+        if _start_time(int(pid)) != started:
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
 
 
 def credentials_file(directory: Path, identity: str) -> Path:

@@ -73,6 +73,21 @@ def test_help_does_not_import_the_solvers_or_the_host():
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
+def test_inputs_that_hung_or_crashed_now_run_or_say_why(tmp_path):
+    """A broadcast period beyond any run (it hung in the held-loop check), an agent process with
+    no router (a Zenoh traceback), -j far beyond the runs (that many workers)."""
+    out = hanes("validate", "scenarios/leader_follower.toml", "--set", "trigger.period=1000000000000000000")
+    assert out.returncode == 0 and "beyond the run's 2501 steps" in out.stdout, out.stdout + out.stderr
+    for cmd in (["host", "--agents", "1"], ["agent", "--id", "1"]):
+        out = hanes(cmd[0], "scenarios/leader_follower.toml", *cmd[1:], "--run", "r1", "--connect", "tcp/127.0.0.1:1")
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 1 and len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+        assert "cannot reach the router at tcp/127.0.0.1:1" in lines[0] and "cargo" not in lines[0], lines
+    grid = ["--grid", "faults.default.loss=0,0.1", "--engine", "simulate", "--set", "t_final=3"]
+    out = hanes("sweep", "scenarios/leader_follower.toml", "--out", str(tmp_path / "sw"), *grid, "-j", "100000")
+    assert out.returncode == 0 and "2 workers (-j 100000 capped at 2: the runs to do)" in out.stderr, out.stderr
+
+
 def test_bad_override_is_rejected(tmp_path):
     out = hanes("validate", "scenarios/leader_follower.toml", "--set", "faults.default.delay=-3")
     assert out.returncode == 2 and "delay" in out.stderr and "--set" in out.stderr

@@ -95,6 +95,7 @@ def _scenario_cases(tmp: Path) -> dict[str, list[str]]:
         "x0 = nan": "agents.1.x0=[nan]",
         "R = 1e-300": "defaults.R=[[1e-300]]",
         "A = 1e308": "defaults.A=[[1e308]]",
+        "A = 10^23, an integer (its sampling overflows)": "defaults.A=[[99999999999999999999999]]",
         "dt = 0": "dt=0",
         "dt negative": "dt=-0.01",
         "t_final negative": "t_final=-1",
@@ -165,6 +166,7 @@ def _argument_cases(tmp: Path) -> dict[str, list[str]]:
     c["run --out is a file"] = ["run", LF, "--out", str(a_file)]
     c["simulate --out is a file"] = ["simulate", LF, "--out", str(a_file)]
     c["run --record into a directory"] = [*run, "--record", str(rrd_dir)]
+    c["run --record in a missing directory"] = [*run, "--record", str(tmp / "missing" / "x.rrd")]
     c['host --agents ""'] = ["host", LF, "--agents", ""]
     c["host --agents ,"] = ["host", LF, "--agents", ","]
     c["host --agents unknown"] = ["host", LF, "--agents", "99"]

@@ -126,3 +126,33 @@ def test_each_process_speaks_only_on_its_own_keys():
             f.unlink()
         d.rmdir()
     assert sorted(got) == sorted([k.host("4"), k.host("4", "event")])
+
+
+def test_stale_credentials_of_a_dead_launcher_are_removed_and_no_others(tmp_path):
+    """A SIGKILLed launcher cannot remove its run's password files; the next one does, and
+    only those whose launcher no longer runs (a pid reused by another process does not count)."""
+    import os
+    import subprocess
+    import sys
+
+    from hanes_bus import auth
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    dirs = {name: tmp_path / f"{auth.PREFIX}{name}" for name in ("dead", "alive", "reused", "old", "foreign")}
+    for d in dirs.values():
+        d.mkdir(mode=0o700)
+    (dirs["dead"] / auth.OWNER).write_text(f"{dead.pid} 12345\n")
+    (dirs["alive"] / auth.OWNER).write_text(f"{os.getpid()} {auth._start_time(os.getpid())}\n")
+    (dirs["reused"] / auth.OWNER).write_text(f"{os.getpid()} 1\n")  # our pid, another start time
+    (dirs["foreign"] / auth.OWNER).write_text("not a pid\n")
+    removed = auth.remove_stale(tmp_path)
+    assert sorted(p.name for p in removed) == sorted(dirs[k].name for k in ("dead", "reused"))
+    assert [k for k, d in dirs.items() if d.exists()] == ["alive", "old", "foreign"]
+    made = auth.new_credentials("stale-test", ["agent-1"])
+    try:
+        assert (made / auth.OWNER).read_text().split() == [str(os.getpid()), auth._start_time(os.getpid())]
+    finally:
+        for f in made.iterdir():
+            f.unlink()
+        made.rmdir()

@@ -164,6 +164,15 @@ def not_a_directory(text: str) -> Path:
     return p
 
 
+def file_in_existing_dir(text: str) -> Path:
+    """An output file path (``not_a_directory``) in a directory that exists: a file given on
+    its own, beside the output directory, is not silently given new directories too."""
+    p = not_a_directory(text)
+    if not p.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {p.parent} does not exist")
+    return p
+
+
 def output_dir(text: str) -> Path:
     """An output directory: may not exist yet, but must not be a file."""
     p = Path(text)
@@ -185,6 +194,7 @@ __all__ = [
     "endpoint",
     "existing_file",
     "fail",
+    "file_in_existing_dir",
     "int_at_least",
     "lease_ms",
     "linger",

@@ -146,6 +146,7 @@ def cmd_host(args: argparse.Namespace) -> int:
     import asyncio
 
     from hanes_agents.runtime import Host, Options, PeerLost, tie_to_parent
+    from hanes_agents.runtime.host import RouterUnreachable
 
     tie_to_parent()
     sc = _load(args)
@@ -191,7 +192,7 @@ def cmd_host(args: argparse.Namespace) -> int:
             if stopped is not None:
                 print(f"hanes host {','.join(ids)}: stopped: {stopped}", file=sys.stderr)
                 return 1
-    except (PeerLost, TimeoutError) as err:
+    except (PeerLost, TimeoutError, RouterUnreachable) as err:
         print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
         return 1
     return 0

@@ -225,10 +225,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--record",
-        type=argtypes.not_a_directory,
+        type=argtypes.file_in_existing_dir,
         default=None,
         metavar="FILE.rrd",
-        help="where `hanes record` writes the Rerun recording (default DIR/run.rrd)",
+        help="where `hanes record` writes the Rerun recording, in a directory that exists (default DIR/run.rrd)",
     )
     p.add_argument(
         "--recorder-restarts",

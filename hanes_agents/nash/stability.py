@@ -223,6 +223,8 @@ def scenario_network(
         hold, why = tr.period, f"trigger.period = {tr.period}"
     else:
         hold, why = tr.miet_steps(scenario.dt), f"trigger.miet = {tr.miet:g} s"
+    if hold > scenario.steps:  # no second broadcast within the run: it holds for the whole run
+        hold, why = scenario.steps, f"{why}, beyond the run's {scenario.steps} steps"
     rho_hold = held_loop_radius(game, strategy, scenario.dt, hold) if hold > 1 else None
     limit, scanned = None, 0
     if scan and tr.rule != "periodic":  # what a longer minimum inter-event time would still allow

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from hanes_agents.linear import uncontrollable_unstable_modes, unreachable_from_reference
+from hanes_agents.linear import uncontrollable_unstable_modes, unreachable_from_reference, zoh
 from hanes_agents.scenario.errors import agent_path
 from hanes_agents.scenario.model import ROLES, Agent, Graph
 from hanes_agents.scenario.table import (
@@ -49,7 +49,26 @@ def _agent_ids(entries: list[Table]) -> list[str]:
     return ids
 
 
-def _agent(t: Table, aid: str, first: Agent | None, gtype: str) -> Agent:
+def _sampled_problem(A: np.ndarray, B: np.ndarray, dt: float, seen: dict[bytes, str | None]) -> str | None:
+    """Why ``x' = A x + B u`` cannot be sampled at ``dt`` (its zero-order hold overflows), or
+    None; ``seen``: the answers for pairs already checked (agents share their A and B)."""
+    key = A.tobytes() + b"|" + B.tobytes() + A.shape[0].to_bytes(4, "little")
+    if key not in seen:
+        with np.errstate(all="ignore"):
+            Phi, Gam = zoh(A, B, dt)
+        ok = bool(np.isfinite(Phi).all() and np.isfinite(Gam).all())
+        seen[key] = (
+            None
+            if ok
+            else (
+                f"the sampled dynamics e^(A dt) at dt = {dt:g} are not finite (largest |A| dt = "
+                f"{float(np.abs(A).max()) * dt:.3g}): scale A down or make dt smaller"
+            )
+        )
+    return seen[key]
+
+
+def _agent(t: Table, aid: str, first: Agent | None, gtype: str, dt: float, sampled: dict[bytes, str | None]) -> Agent:
     """One agent with its own m_i inputs, checked against the first agent (shared n; one
     drift A if graphical; one m in the zero-sum game).  ``R_others`` is read by
     :func:`_pad_inputs`, once every agent's m_j is known."""
@@ -69,6 +88,8 @@ def _agent(t: Table, aid: str, first: Agent | None, gtype: str) -> Agent:
         )
     B = t.matrix("B", REQUIRED, rows=n, what=f" (n x m with n = {n} from A)")
     m = B.shape[1]
+    if (why := _sampled_problem(A, B, dt, sampled)) is not None:
+        raise t.error("A", why)
     if gtype == "zero_sum" and first is not None and m != first.m:
         raise t.error(
             "B",
@@ -133,8 +154,10 @@ def _pad_inputs(agent: Agent, t: Table, ids: list[str], widths: list[int], m: in
     return replace(agent, B=B, R=R, R_others=R_others, inputs=mi)
 
 
-def agents_section(top: Table, gtype: str) -> tuple[Agent, ...]:
-    """``[defaults]`` and ``[[agents]]``: the players, padded to one input width m."""
+def agents_section(top: Table, gtype: str, dt: float) -> tuple[Agent, ...]:
+    """``[defaults]`` and ``[[agents]]``: the players, padded to one input width m (each
+    agent's dynamics must be sampled at ``dt`` without overflow)."""
+    sampled: dict[bytes, str | None] = {}
     defaults = top.table("defaults")
     defaults.check_keys(DEFAULT_KEYS)
     entries = top.tables("agents")
@@ -149,7 +172,7 @@ def agents_section(top: Table, gtype: str) -> tuple[Agent, ...]:
         # Merge [defaults] under the agent; inherited keys keep their defaults.KEY path.
         inherited = {k: defaults.field(k) for k in defaults.data if k not in e.data}
         merged = Table({**defaults.data, **e.data}, t.path, top.file, inherited)
-        agents.append(_agent(merged, aid, agents[0] if agents else None, gtype))
+        agents.append(_agent(merged, aid, agents[0] if agents else None, gtype, dt, sampled))
         tables.append(merged)
     widths = [a.m for a in agents]
     m = max(widths)

@@ -72,7 +72,7 @@ def _build(raw: dict, file: str) -> Scenario:
     game_t = top.table("game")
     game_t.check_keys(("type", "solver", "gain_source", "coupled", "fixed", "cooperative", "critic"))
     gtype = game_t.get_str("type", "graphical", GAME_TYPES)
-    agents = agents_section(top, gtype)
+    agents = agents_section(top, gtype, dt)
     _check_size(top, dt, t_final, agents, game_t)
     ids = [a.id for a in agents]
     graph = graph_section(top.table("graph"), agents, gtype)

@@ -23,6 +23,7 @@ import argparse
 import hashlib
 import itertools
 import math
+import os
 import shutil
 import signal
 import sys
@@ -59,6 +60,7 @@ from hanes_agents.sweep.runs import (
 EXIT_USAGE = 2
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
+WORKERS_PER_CORE = 4  # -j beyond this many per core is capped (each worker is a process or several)
 
 
 # -- the command ------------------------------------------------------------------------------
@@ -107,9 +109,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         else:
             todo.append(t)
     n_points = math.prod(len(p.values) for p in params)
+    # more workers than runs to do, or than a few per core, only cost processes and memory
+    cap = max(1, min(len(todo), WORKERS_PER_CORE * (os.cpu_count() or 1)))
+    capped = ""
+    if workers > cap:
+        why = "the runs to do" if cap == len(todo) else f"{WORKERS_PER_CORE} per CPU core"
+        capped, workers = f" (-j {workers} capped at {cap}: {why})", cap
     print(
         f"sweep: {len(tasks)} run{'s' * (len(tasks) != 1)} ({n_points} grid point{'s' * (n_points != 1)} x {len(seeds)} seed{'s' * (len(seeds) != 1)}): "
-        f"{len(tasks) - len(todo)} done, {len(todo)} to run; engine {args.engine}, {workers} worker{'s' * (workers != 1)}",
+        f"{len(tasks) - len(todo)} done, {len(todo)} to run; engine {args.engine}, {workers} worker{'s' * (workers != 1)}{capped}",
         file=sys.stderr,
         flush=True,
     )

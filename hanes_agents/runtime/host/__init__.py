@@ -4,7 +4,7 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hanes_agents.runtime.host.errors import Halted, NonFinite, PeerLost
+    from hanes_agents.runtime.host.errors import Halted, NonFinite, PeerLost, RouterUnreachable
     from hanes_agents.runtime.host.options import LEAD_WINDOW, Options
     from hanes_agents.runtime.host.process import Host
 
@@ -15,6 +15,7 @@ _WHERE = {
     "Halted": "errors",
     "NonFinite": "errors",
     "PeerLost": "errors",
+    "RouterUnreachable": "errors",
     "LEAD_WINDOW": "options",
     "Options": "options",
     "Host": "process",
@@ -27,4 +28,4 @@ def __getattr__(name: str) -> Any:
     return getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
 
 
-__all__ = ["LEAD_WINDOW", "Halted", "Host", "NonFinite", "Options", "PeerLost"]
+__all__ = ["LEAD_WINDOW", "Halted", "Host", "NonFinite", "Options", "PeerLost", "RouterUnreachable"]

@@ -20,6 +20,7 @@ import zenoh
 import zenoh.ext
 
 from hanes_agents.runtime import step_message
+from hanes_agents.runtime.host.errors import RouterUnreachable
 from hanes_agents.runtime.host.options import Options
 from hanes_agents.runtime.host.topology import Topology
 from hanes_agents.scenario import Scenario
@@ -68,9 +69,13 @@ class HostBus:
         sc, k, opts = self.sc, self.keys, self.opts
         self.inbox = AsyncInbox(loop, accept=codec.plausible)  # garbage is counted, never queued
         auth = load_credentials(opts.auth_file) if opts.auth_file is not None else None
-        session = open_session(
-            client_config(list(opts.connect), lease_ms=opts.lease_ms, file=opts.zenoh_config, auth=auth)
-        )
+        try:
+            session = open_session(
+                client_config(list(opts.connect), lease_ms=opts.lease_ms, file=opts.zenoh_config, auth=auth)
+            )
+        except zenoh.ZError as exc:  # Zenoh's text ends with where in its sources it was raised
+            why = str(exc).split("  at /", 1)[0]
+            raise RouterUnreachable(f"cannot reach the router at {', '.join(opts.connect)}: {why}") from None
         stack.callback(session.close)
         self.session = session
         # A channel bounds, not allocates; a full one would hold Zenoh's receiving thread back.

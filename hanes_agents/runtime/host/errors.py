@@ -9,6 +9,10 @@ class PeerLost(RuntimeError):
     """A neighbour this process waits for is down (liveliness) or went silent."""
 
 
+class RouterUnreachable(ConnectionError):
+    """No router answers at ``--connect``: the process never joined the run."""
+
+
 class Halted(RuntimeError):
     """The launcher halted the run at a step (another process stopped there); we completed it."""
 

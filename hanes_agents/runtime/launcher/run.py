@@ -44,7 +44,7 @@ from hanes_agents.runtime.run_metrics import RunOutcome, run_metrics, startup_mi
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.acl import access_control
-from hanes_bus.auth import DICTIONARY, new_credentials
+from hanes_bus.auth import DICTIONARY, new_credentials, remove_stale
 from hanes_bus.bridge import AsyncInbox, hand_over
 from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import declare_alive, watch_alive
@@ -100,6 +100,7 @@ class Launcher:
             # with its own password (a private file each), and lets each speak only on its keys
             hosts = {g[0]: g for g in groups(sc, opts.agents_per_process) if len(g) > 1}  # host-<g[0]>
             ids = [identity(g) for g in groups(sc, opts.agents_per_process)]
+            remove_stale()  # left by launchers that were killed (their password files, mode 0600)
             auth_dir = new_credentials(self.run_id, [*ids, RECORDER_ID])
             acl = access_control([a.id for a in sc.agents], [], hosts, by="usernames")
             router_cm = EmbeddedRouter(lease_ms=opts.lease_ms, users=auth_dir / DICTIONARY, acl=acl)
