@@ -119,3 +119,25 @@ def test_nash_json_and_table():
     assert data  # one entry per solver
     table = hanes("nash", "scenarios/leader_follower.toml")
     assert table.returncode == 0 and "coupled" in table.stdout and "exact" in table.stdout
+
+
+def test_a_run_onto_a_full_disk_is_one_line_naming_the_file(tmp_path):
+    """`hanes run --out` on a disk that fills up (a 300 kB tmpfs: the recording fills it first):
+    one line with the file and the reason, exit 2, no traceback (its ledger half-written)."""
+    import os
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    full = tmp_path / "full"
+    full.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(full)]).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        out = hanes(
+            "run", "scenarios/leader_follower.toml", "--out", str(full / "out"), "--set", "t_final=5", "--quiet"
+        )
+    finally:
+        subprocess.run(["umount", "-l", str(full)], check=True)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert len(lines) == 1 and "No space left on device" in lines[0] and str(full / "out") in lines[0], out.stderr

@@ -325,9 +325,25 @@ class Launcher:
             launcher_rejected={"by_source": dict(col.decoder.invalid), "last": col.decoder.last_invalid},
             launcher_handler_errors=self.inbox.handler_errors,
             record=str(self.opts.record) if self.opts.record else None,
-            recorder_ledger=json.loads(ledger.read_text()) if ledger is not None and ledger.exists() else None,
+            recorder_ledger=_read_ledger(ledger),
         )
         m = run_metrics(outcome)
-        write_trajectory_npz(out / "trajectory.npz", res, [a.id for a in sc.agents], sc.hybrid.dwell)
-        write_json(out / "metrics.json", m)
+        path = out / "trajectory.npz"
+        try:
+            write_trajectory_npz(path, res, [a.id for a in sc.agents], sc.hybrid.dwell)
+            path = out / "metrics.json"
+            write_json(path, m)
+        except OSError as exc:  # a full disk: numpy's and json's errors do not name the file
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         return m
+
+
+def _read_ledger(path: Path | None) -> dict[str, Any] | None:
+    """The recorder's ledger (None without a recorder or a file); one it could not write whole
+    (a full disk, a recorder killed while writing it) says so instead of failing the run."""
+    if path is None or not path.exists():
+        return None
+    try:
+        return dict(json.loads(path.read_text()))
+    except (OSError, ValueError) as exc:
+        return {"unreadable": f"{path}: {type(exc).__name__}: {exc}"}
