@@ -166,7 +166,7 @@ def test_arpack_beyond_the_dense_limit_agrees_with_a_dense_solve():
     assert game.N * game.n > DENSE_MAX_DIM
     st = solve_decoupled(game, eigenvalues=False)
     ns = network_stability(game, st, 0.01)
-    assert ns.method == "arpack"
+    assert ns.method == "components"
     dense = np.linalg.eigvals(closed_loop(game, st.K, local=True))
     assert ns.rightmost.real == pytest.approx(dense.real.max(), abs=1e-8)
     Phi, Gam = zoh(game.A, game.B[0], 0.01)
@@ -174,3 +174,49 @@ def test_arpack_beyond_the_dense_limit_agrees_with_a_dense_solve():
 
     samp = np.kron(np.eye(N), Phi) - np.kron(M, Gam) @ block_diag(*st.K)
     assert ns.rho == pytest.approx(np.abs(np.linalg.eigvals(samp)).max(), abs=1e-8)
+
+
+def test_a_component_beyond_the_dense_limit_goes_to_arpack_and_agrees_with_a_dense_solve():
+    """A ring of 300 agents (one strongly connected component of 600 states > DENSE_MAX_DIM),
+    fed by a chain of 20: the ring's block goes to ARPACK, the chain's are dense; the union
+    of their spectra is the whole loop's (block triangular over the components)."""
+    R, C = 300, 20
+    N = R + C
+    adj = np.zeros((N, N))
+    adj[np.arange(1, R), np.arange(0, R - 1)] = 1.0  # the ring 0 -> 1 -> ... -> R-1 -> 1
+    adj[1, R - 1] = 0.7
+    adj[np.arange(R, N), np.arange(R - 1, N - 1)] = 1.0  # the chain hangs off the ring's end
+    game = GraphicalGame.uniform(np.array([[0.0, 1.0], [-4.0, -4.0]]), np.array([[0.0], [1.0]]), adj)
+    st = solve_decoupled(game, eigenvalues=False)
+    ns = network_stability(game, st, 0.01)
+    assert ns.method == "components"
+    dense = np.linalg.eigvals(closed_loop(game, st.K, local=True))
+    assert ns.rightmost.real == pytest.approx(dense.real.max(), abs=1e-7)
+    Phi, Gam = zoh(game.A, game.B[0], 0.01)
+    from scipy.linalg import block_diag
+
+    samp = np.kron(np.eye(N), Phi) - np.kron(game.M, Gam) @ block_diag(*st.K)
+    assert ns.rho == pytest.approx(np.abs(np.linalg.eigvals(samp)).max(), abs=1e-7)
+
+
+def test_a_chain_of_5000_agents_is_checked_without_arpack_on_its_jordan_block(tmp_path):
+    """`hanes validate` on 5000 scalar agents in a chain: the loop's eigenvalue is one Jordan
+    block of size 5000, on which ARPACK ran for minutes; by components it is 5000 blocks of
+    one.  (The timeout is a guard against a hang, not a speed target.)"""
+    import subprocess
+    import sys
+
+    N = 5000
+    agents = "".join(f'[[agents]]\nid = "a{i}"\nrole = "{"leader" if i == 0 else "follower"}"\n\n' for i in range(N))
+    edges = ",\n  ".join(f'["a{i}", "a{i - 1}", 1.0]' for i in range(1, N))
+    path = tmp_path / "chain.toml"
+    path.write_text(
+        f'name = "chain"\nt_final = 1.0\n[game]\nsolver = "decoupled"\n[defaults]\nA = [[-1.0]]\nB = [[1.0]]\n\n'
+        f'{agents}[graph]\nedges = [\n  {edges}]\n[reference]\nkind = "constant"\nvector = [1.0]\n[hybrid]\nenabled = false\n'
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "hanes_agents.cli", "validate", str(path)], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert "network loop stable" in out.stdout and "(4988 more; in all 1 leader, 4999 followers)" in out.stdout
+    assert len(out.stdout) < 1000  # one readable line, not 5000 agents

@@ -12,6 +12,7 @@ from pathlib import Path
 from hanes_agents.cli.argtypes import EXIT_USAGE, fail
 
 EXIT_NO_SOLUTION = 3
+ROLES_SHOWN = 12  # agents named in `hanes validate`'s one line; the rest are counted by role
 
 
 def _load(args: argparse.Namespace):
@@ -75,7 +76,12 @@ def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     sc = _load(args)
-    roles = ", ".join(f"{a.id}:{a.role}" for a in sc.agents)
+    shown = sc.agents[:ROLES_SHOWN]  # one line: a few thousand agents would make it a page
+    roles = ", ".join(f"{a.id}:{a.role}" for a in shown)
+    if len(sc.agents) > len(shown):
+        counts = {r: sum(a.role == r for a in sc.agents) for r in dict.fromkeys(a.role for a in sc.agents)}
+        tally = ", ".join(f"{n} {r}{'s' * (n != 1)}" for r, n in counts.items())
+        roles += f", ... ({len(sc.agents) - len(shown)} more; in all {tally})"
     ns = _network(sc)
     if ns is not None and (why := ns.problem([a.id for a in sc.agents])) is not None:
         return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")

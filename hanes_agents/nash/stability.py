@@ -21,8 +21,14 @@ stable iff the spectral radius is < 1.  Event-triggered broadcasts, delays and l
 the loop that runs; this is the loop without them.
 
 Up to :data:`DENSE_MAX_DIM` states the spectrum is computed densely (LAPACK); beyond, the
-local-gain loop is a sparse matrix and ARPACK (``scipy.sparse.linalg.eigs``) finds its
-rightmost (continuous) or largest-modulus (sampled) eigenvalues.
+local-gain loop is a sparse matrix with the graph's pattern.  Ordered by the graph's strongly
+connected components (a DAG between them), it is block triangular, so its spectrum is the
+union of the components' diagonal blocks' spectra: exact, and each block dense up to
+:data:`DENSE_MAX_DIM` states (a chain of 5000 agents is 5000 blocks of one; ARPACK on the
+whole loop, whose eigenvalue there is a Jordan block of size 5000, did not converge in
+minutes).  Only a component larger than that goes to ARPACK
+(``scipy.sparse.linalg.eigs``) for its rightmost (continuous) or largest-modulus (sampled)
+eigenvalues.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from hanes_agents.nash.game import GraphicalGame, TeamGame, closed_loop
@@ -155,6 +162,35 @@ def _sparse_loops(game: GraphicalGame, strategy: Strategy, dt: float | None):
     return cont, samp
 
 
+def _by_components(A: sp.csr_matrix, M: np.ndarray, n: int, which: str) -> tuple[complex, np.ndarray]:
+    """The extreme eigenvalue of the stacked loop ``A`` (``LR``: rightmost, ``LM``: largest
+    modulus) and an eigenvector of it on the agents of the component it comes from (zero
+    elsewhere: the mode originates there), from the diagonal blocks of the graph's strongly
+    connected components (``M``'s pattern; ``A`` is block triangular over them)."""
+    N = M.shape[0]
+    count, label = csgraph.connected_components(sp.csr_matrix(M != 0), directed=True, connection="strong")
+    order = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[order], np.arange(count + 1))
+    best: tuple[float, complex, np.ndarray] | None = None
+    for c in range(count):
+        agents = order[starts[c] : starts[c + 1]]
+        rows = (agents[:, None] * n + np.arange(n)).ravel()
+        block = A[rows][:, rows]
+        if len(rows) <= DENSE_MAX_DIM:
+            ev, V = np.linalg.eig(block.toarray())
+            i = int(np.argmax(ev.real if which == "LR" else np.abs(ev)))
+            lam, vec = complex(ev[i]), V[:, i]
+        else:
+            lam, vec = _arpack(block.tocsr(), which)
+        key = lam.real if which == "LR" else abs(lam)
+        if best is None or key > best[0]:
+            full = np.zeros(N * n, dtype=complex)
+            full[rows] = vec
+            best = (key, lam, full)
+    assert best is not None  # N >= 1 agent: one component at least
+    return best[1], best[2]
+
+
 def _arpack(A, which: str) -> tuple[complex, np.ndarray]:
     """The extreme eigenvalue (``LR``: rightmost, ``LM``: largest modulus) and its eigenvector."""
     d = A.shape[0]
@@ -181,11 +217,11 @@ def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: fl
     if sparse:
         assert isinstance(game, GraphicalGame)
         cont, samp = _sparse_loops(game, strategy, dt)
-        lam, v = _arpack(cont, "LR")
+        lam, v = _by_components(cont, game.M, n, "LR")
         if samp is not None:
-            mu, w = _arpack(samp, "LM")
+            mu, w = _by_components(samp, game.M, n, "LM")
             rho = float(abs(mu))
-        method = "arpack"
+        method = "components"
     else:
         ev, V = np.linalg.eig(closed_loop(game, strategy.K, strategy.local))
         i = int(np.argmax(ev.real))
