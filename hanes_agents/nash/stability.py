@@ -67,7 +67,7 @@ class NetworkStability:
     ``rightmost``: the continuous loop's eigenvalue with the largest real part; ``rho``: the
     sampled loop's spectral radius (None when no ``dt`` was given); ``carriers``: agent
     indices whose block of the failing (else the rightmost) mode's eigenvector is at least
-    ``CARRIER_SHARE`` of the largest, largest first; ``method``: "dense" or "arpack".
+    ``CARRIER_SHARE`` of the largest, largest first; ``method``: "dense" or "components" (beyond the dense limit).
     """
 
     rightmost: complex
