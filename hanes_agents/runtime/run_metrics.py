@@ -55,11 +55,19 @@ def degraded(o: RunOutcome) -> list[str]:
         f"the Zenoh router was away for {r['down_s']:.1f} s; every message meanwhile was lost" for r in o.router_outages
     ]
     out += o.losses  # --on-agent-loss continue
+    led = o.recorder_ledger or {}
+    samples = led.get("samples")
     for d in o.recorder_deaths:
-        out.append(
-            f"the recorder died (status {d['status']}) at about step {d['step']}"
-            + ("; a new one fetched the history" if d["restarted"] else "; the recording ends there")
-        )
+        if not d["restarted"]:
+            what = "the recording ends there"
+        elif d.get("previous_file_kept"):
+            what = (
+                f"a new one recorded {samples} of {o.sc.N * o.sc.steps} samples from the agents' caches; "
+                f"the dead one's file is kept at {d['previous_file']}"
+            )
+        else:
+            what = f"a new one recorded {samples} samples from the agents' caches (its ledger: {led.get('missing')} missing)"
+        out.append(f"the recorder died (status {d['status']}) at about step {d['step']}; {what}")
     return out
 
 

@@ -2,7 +2,10 @@
 
 A recorder that dies mid-run is started again; the new one fetches from the agents'
 caches what the first had, so the recording still ends complete or its ledger says what is
-missing.  ``recorder_deaths`` in metrics lists each death.
+missing.  ``recorder_deaths`` in metrics lists each death.  The dead one's file is never
+overwritten: it is kept beside as ``FILE.rrd.before-restart<k>`` until the new recording
+is known to hold every sample (:meth:`RecorderSupervisor.settle`), and stays, named in
+metrics, when it does not.
 """
 
 from __future__ import annotations
@@ -70,7 +73,25 @@ class RecorderSupervisor:
         )
         if restart:
             self.up = False
+            kept = Path(f"{self.opts.record}.before-restart{len(self.deaths)}")
+            if self.opts.record is not None and Path(self.opts.record).exists():
+                Path(self.opts.record).replace(kept)  # the new recorder writes a file of its own
+                entry["previous_file"], entry["previous_file_kept"] = str(kept), True
             self.spawn(life=len(self.deaths))
+
+    def settle(self, samples: int | None, expected: int) -> list[str]:
+        """After the run: the dead recorders' files that a complete recording (``samples`` of
+        ``expected``, from its ledger) supersedes are removed (``previous_file_kept`` False in
+        their death's entry); returns those that stay."""
+        kept = []
+        for d in self.deaths:
+            if d.get("previous_file_kept"):
+                if samples is not None and samples >= expected:
+                    Path(d["previous_file"]).unlink(missing_ok=True)
+                    d["previous_file_kept"] = False
+                else:
+                    kept.append(d["previous_file"])
+        return kept
 
     async def await_up(self, timeout: float = 30.0) -> None:
         """Until the recorder is subscribed (its liveliness token is up).  The agents start beside

@@ -166,7 +166,9 @@ class Launcher:
                 elif self.recorder is not None and not self.absence.gone:
                     # Every result is in.  A recorder started again mid-run may still be importing
                     # or fetching the history from the agents' caches, which go with the agents:
-                    # they are told to stop once it has every result too (it then finishes).
+                    # they are told to stop once it has every result too (it then finishes).  One
+                    # that died after the last look is started again now, while the caches last.
+                    self.recorder.check(sc.steps - 1)
                     await self.recorder.await_finish(failed=False)
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {}))
                 if reason is not None:
@@ -300,6 +302,10 @@ class Launcher:
         nash["gap_s"] = time.perf_counter() - t0
         forks = self.pre.hosts if self.pre is not None else None
         ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
+        recorder_ledger = _read_ledger(ledger)
+        if self.recorder is not None:  # a dead recorder's file goes once a complete one supersedes it
+            samples = recorder_ledger.get("samples") if recorder_ledger is not None else None
+            self.recorder.settle(samples if isinstance(samples, int) else None, sc.N * sc.steps)
         outcome = RunOutcome(
             sc=sc,
             mode=self.opts.mode,
@@ -325,7 +331,7 @@ class Launcher:
             launcher_rejected={"by_source": dict(col.decoder.invalid), "last": col.decoder.last_invalid},
             launcher_handler_errors=self.inbox.handler_errors,
             record=str(self.opts.record) if self.opts.record else None,
-            recorder_ledger=_read_ledger(ledger),
+            recorder_ledger=recorder_ledger,
         )
         m = run_metrics(outcome)
         path = out / "trajectory.npz"
