@@ -151,8 +151,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_host(args: argparse.Namespace) -> int:
     import asyncio
 
-    from hanes_agents.runtime import Host, Options, PeerLost, tie_to_parent
-    from hanes_agents.runtime.host import RouterUnreachable
+    from hanes_agents.runtime import Host, Options, PeerLost, RouterUnreachable, tie_to_parent
 
     tie_to_parent()
     sc = _load(args)

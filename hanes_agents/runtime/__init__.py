@@ -10,7 +10,7 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hanes_agents.runtime.host import LEAD_WINDOW, Host, Options, PeerLost
+    from hanes_agents.runtime.host import LEAD_WINDOW, Host, Options, PeerLost, RouterUnreachable
     from hanes_agents.runtime.launcher import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
     from hanes_agents.runtime.messages import RunSchema
     from hanes_agents.runtime.prestart import Prestarted
@@ -30,6 +30,7 @@ _WHERE = {
     "RunOptions": "launcher",
     "RunSchema": "messages",
     "PeerLost": "host.errors",
+    "RouterUnreachable": "host.errors",
     "Prestarted": "prestart",
     "child_env": "procgroup",
     "kill_group": "procgroup",
@@ -55,6 +56,7 @@ __all__ = [
     "PeerLost",
     "Prestarted",
     "RecordLayout",
+    "RouterUnreachable",
     "RunFailed",
     "RunOptions",
     "RunSchema",
