@@ -152,7 +152,19 @@ def test_cooperative_network_eigenvalues_are_those_of_a_minus_c_lambda_bk():
     assert network_stability(game, st).continuous_stable
 
 
-def test_arpack_beyond_the_dense_limit_agrees_with_a_dense_solve():
+def _agrees_with_dense(game, st, ns, dt: float, tol: float) -> None:
+    """``ns`` (beyond the dense limit) against dense solves of the same stacked loops: the
+    rightmost eigenvalue of the continuous one, the spectral radius of the one sampled at dt."""
+    from scipy.linalg import block_diag
+
+    dense = np.linalg.eigvals(closed_loop(game, st.K, local=True))
+    assert ns.rightmost.real == pytest.approx(dense.real.max(), abs=tol)
+    Phi, Gam = zoh(game.A, game.B[0], dt)
+    samp = np.kron(np.eye(game.N), Phi) - np.kron(game.M, Gam) @ block_diag(*st.K)
+    assert ns.rho == pytest.approx(np.abs(np.linalg.eigvals(samp)).max(), abs=tol)
+
+
+def test_the_loop_beyond_the_dense_limit_agrees_with_a_dense_solve():
     N = 300  # N n = 600 > DENSE_MAX_DIM
     rng = np.random.default_rng(7)
     adj = np.zeros((N, N))
@@ -162,18 +174,11 @@ def test_arpack_beyond_the_dense_limit_agrees_with_a_dense_solve():
         if i != j:
             adj[i, j] = rng.uniform(0.2, 1.0)
     game = GraphicalGame.uniform(np.array([[0.0, 1.0], [-4.0, -4.0]]), np.array([[0.0], [1.0]]), adj)
-    M = game.M
     assert game.N * game.n > DENSE_MAX_DIM
     st = solve_decoupled(game, eigenvalues=False)
     ns = network_stability(game, st, 0.01)
     assert ns.method == "components"
-    dense = np.linalg.eigvals(closed_loop(game, st.K, local=True))
-    assert ns.rightmost.real == pytest.approx(dense.real.max(), abs=1e-8)
-    Phi, Gam = zoh(game.A, game.B[0], 0.01)
-    from scipy.linalg import block_diag
-
-    samp = np.kron(np.eye(N), Phi) - np.kron(M, Gam) @ block_diag(*st.K)
-    assert ns.rho == pytest.approx(np.abs(np.linalg.eigvals(samp)).max(), abs=1e-8)
+    _agrees_with_dense(game, st, ns, 0.01, 1e-8)
 
 
 def test_a_component_beyond_the_dense_limit_goes_to_arpack_and_agrees_with_a_dense_solve():
@@ -190,13 +195,7 @@ def test_a_component_beyond_the_dense_limit_goes_to_arpack_and_agrees_with_a_den
     st = solve_decoupled(game, eigenvalues=False)
     ns = network_stability(game, st, 0.01)
     assert ns.method == "components"
-    dense = np.linalg.eigvals(closed_loop(game, st.K, local=True))
-    assert ns.rightmost.real == pytest.approx(dense.real.max(), abs=1e-7)
-    Phi, Gam = zoh(game.A, game.B[0], 0.01)
-    from scipy.linalg import block_diag
-
-    samp = np.kron(np.eye(N), Phi) - np.kron(game.M, Gam) @ block_diag(*st.K)
-    assert ns.rho == pytest.approx(np.abs(np.linalg.eigvals(samp)).max(), abs=1e-7)
+    _agrees_with_dense(game, st, ns, 0.01, 1e-7)
 
 
 def test_a_chain_of_5000_agents_is_checked_without_arpack_on_its_jordan_block(tmp_path):

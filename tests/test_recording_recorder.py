@@ -175,31 +175,35 @@ def test_restarted_recorder_recovers_every_sample(tmp_path):
     assert wait_no_hosts() == []
 
 
-@pytest.mark.parametrize("min_bytes", [1_200_000, 2_000_000], ids=["mid-run", "late"])
-def test_a_recorder_killed_later_in_the_run_loses_nothing(tmp_path, min_bytes):
-    """kill -9 the recorder mid-run and late (its file at ~35 % and ~60 % of its final 3.4 MB):
-    the new recorder writes its own file from the agents' caches, the dead one's file is kept
-    until the new one holds every sample, and what the run says of it is true."""
+@pytest.mark.parametrize("t_final, min_bytes", [(20, 1_200_000), (30, 2_800_000)], ids=["mid-run", "late"])
+def test_a_recorder_killed_later_in_the_run_loses_nothing(tmp_path, t_final, min_bytes):
+    """kill -9 the recorder mid-run and late (its file at ~35 % of its final 3.4 MB, and at ~55 %
+    of 5.1 MB: a longer run, so that flushes are still to come after the kill, not only the
+    final one): the new recorder writes its own file from the agents' caches, the dead one's
+    file is kept until the new one holds every sample, and what the run says of it is true."""
     out = tmp_path / "lf"
+    steps = round(t_final / 0.01) + 1
     launcher = None
     try:
-        launcher, _ = _run_and_kill_recorder(out, 20, min_bytes)
+        launcher, _ = _run_and_kill_recorder(out, t_final, min_bytes)
         _, err = launcher.communicate(timeout=180)
     finally:
         _reap(launcher)
     assert launcher.returncode == 0, err
     m = json.loads((out / "metrics.json").read_text())
-    [death] = m["recorder_deaths"]
+    [death] = m["recorder_deaths"]  # (none: the recorder had finished before the kill)
     assert death["restarted"] and death["previous_file"].endswith("run.rrd.before-restart1")
     ledger = json.loads((out / "run.rrd.ledger.json").read_text())
-    assert ledger["samples"] == 4 * 2001 and ledger["missing"] == 0 and ledger["recovered"] > 0
+    assert ledger["samples"] == 4 * steps and ledger["missing"] == 0 and ledger["recovered"] > 0
     assert not death["previous_file_kept"] and not list(out.glob("run.rrd.before-restart*"))  # superseded
-    assert any("a new one recorded 8004 samples from the agents' caches" in d for d in m["degraded"]), m["degraded"]
+    assert any(f"a new one recorded {4 * steps} samples from the agents' caches" in d for d in m["degraded"]), m[
+        "degraded"
+    ]
     z = np.load(out / "trajectory.npz")
     rec = read_rrd(out / "run.rrd")
     for i, a in enumerate(["1", "2", "3", "4"]):
-        steps, values = rec.scalars(f"/agents/{a}/x")
-        assert np.array_equal(steps, np.arange(2001)) and np.array_equal(values[:, 0], z["x"][:, i, 0])
+        at, values = rec.scalars(f"/agents/{a}/x")
+        assert np.array_equal(at, np.arange(steps)) and np.array_equal(values[:, 0], z["x"][:, i, 0])
     assert wait_no_hosts() == []
 
 

@@ -33,6 +33,7 @@ eigenvalues.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -162,19 +163,22 @@ def _sparse_loops(game: GraphicalGame, strategy: Strategy, dt: float | None):
     return cont, samp
 
 
-def _by_components(A: sp.csr_matrix, M: np.ndarray, n: int, which: str) -> tuple[complex, np.ndarray]:
-    """The extreme eigenvalue of the stacked loop ``A`` (``LR``: rightmost, ``LM``: largest
-    modulus) and an eigenvector of it on the agents of the component it comes from (zero
-    elsewhere: the mode originates there), from the diagonal blocks of the graph's strongly
-    connected components (``M``'s pattern; ``A`` is block triangular over them)."""
-    N = M.shape[0]
+def _components(M: np.ndarray, n: int) -> list[np.ndarray]:
+    """The rows of the stacked loop (n per agent) of each strongly connected component of the
+    graph (``M``'s pattern): the loop is block triangular over them."""
     count, label = csgraph.connected_components(sp.csr_matrix(M != 0), directed=True, connection="strong")
     order = np.argsort(label, kind="stable")
     starts = np.searchsorted(label[order], np.arange(count + 1))
+    return [(order[a:b][:, None] * n + np.arange(n)).ravel() for a, b in itertools.pairwise(starts)]
+
+
+def _by_components(A: sp.csr_matrix, components: list[np.ndarray], which: str) -> tuple[complex, np.ndarray]:
+    """The extreme eigenvalue of the stacked loop ``A`` (``LR``: rightmost, ``LM``: largest
+    modulus) and an eigenvector of it on the agents of the component it comes from (zero
+    elsewhere: the mode originates there), from the components' diagonal blocks
+    (:func:`_components`)."""
     best: tuple[float, complex, np.ndarray] | None = None
-    for c in range(count):
-        agents = order[starts[c] : starts[c + 1]]
-        rows = (agents[:, None] * n + np.arange(n)).ravel()
+    for rows in components:
         block = A[rows][:, rows]
         if len(rows) <= DENSE_MAX_DIM:
             ev, V = np.linalg.eig(block.toarray())
@@ -184,7 +188,7 @@ def _by_components(A: sp.csr_matrix, M: np.ndarray, n: int, which: str) -> tuple
             lam, vec = _arpack(block.tocsr(), which)
         key = lam.real if which == "LR" else abs(lam)
         if best is None or key > best[0]:
-            full = np.zeros(N * n, dtype=complex)
+            full = np.zeros(A.shape[0], dtype=complex)
             full[rows] = vec
             best = (key, lam, full)
     assert best is not None  # N >= 1 agent: one component at least
@@ -217,9 +221,10 @@ def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: fl
     if sparse:
         assert isinstance(game, GraphicalGame)
         cont, samp = _sparse_loops(game, strategy, dt)
-        lam, v = _by_components(cont, game.M, n, "LR")
+        components = _components(game.M, n)  # both loops have the graph's pattern
+        lam, v = _by_components(cont, components, "LR")
         if samp is not None:
-            mu, w = _by_components(samp, game.M, n, "LM")
+            mu, w = _by_components(samp, components, "LM")
             rho = float(abs(mu))
         method = "components"
     else:

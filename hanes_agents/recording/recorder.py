@@ -143,7 +143,7 @@ class Recorder:
         if kind == "host":
             # a process speaks for the agents it claimed first (a restart claims the same again);
             # a claim that held once holds for good (the first claim is final)
-            claim = (who, tuple(self._named(topic, msg.body)))
+            claim = (who, tuple(self.schema.named(topic, msg.body)))
             if claim not in self._claims:
                 why = RunSchema.owns(list(claim[1]), who, self.owner_of, first_claim=True)
                 if why is not None:
@@ -190,14 +190,6 @@ class Recorder:
                 for k in ("links_sent", "delivered", "dropped", "broadcasts", "duplicated", "stale")
             }
             self.nash[agent] = msg.body["nash"]
-
-    def _named(self, topic: str | None, body: dict[str, Any]) -> list[str]:
-        """The agents a process's message speaks for (its schema has checked the fields)."""
-        if topic == "record":
-            return list(body["ids"])
-        if topic == "result":
-            return [self.sc.agents[body["index"]].id]
-        return list(body["agents"]) if "agents" in body else [body["agent"]]  # an event
 
     def _finish(self, live: LiveRun) -> None:
         live.flush(final=True)

@@ -6,6 +6,7 @@ groups, the processes started ahead (a fork server and a warm recorder).
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
 
+from collections.abc import Mapping
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
@@ -41,10 +42,16 @@ _WHERE = {
 }
 
 
+def lazy_export(package: str, where: Mapping[str, str], name: str) -> Any:
+    """``package``'s ``name``, imported from its module ``where[name]`` when first asked for (a
+    package's ``__getattr__``, PEP 562: this one's and the host's)."""
+    if name not in where:
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+    return getattr(import_module(f"{package}.{where[name]}"), name)
+
+
 def __getattr__(name: str) -> Any:
-    if name not in _WHERE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
+    return lazy_export(__name__, _WHERE, name)
 
 
 __all__ = [

@@ -231,6 +231,16 @@ class RunSchema:
     def checker(self, kind: str, owner: str | None, topic: str | None) -> Callable[[Message], str | None]:
         return lambda msg: self.check(kind, owner, topic, msg)
 
+    def named(self, topic: str | None, body: dict) -> list[str]:
+        """The agents a message that passed :meth:`check` speaks for: a record's or a batch of
+        rows' ``ids``, a result's agent (its ``index``), a status's or an event's ``agents``
+        (or its one ``agent``)."""
+        if topic in ("record", "rows"):
+            return list(body["ids"])
+        if topic == "result":
+            return [self.ids[body["index"]]]
+        return list(body["agents"]) if "agents" in body else [body["agent"]]
+
     @staticmethod
     def owns(claimed: list[str], host: str, owner_of: dict[str, str], *, first_claim: bool = False) -> str | None:
         """Why process ``host`` may not speak for every agent in ``claimed``; ``None`` if it may.

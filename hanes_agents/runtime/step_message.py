@@ -185,6 +185,10 @@ def _states(data: bytes, B: int, n: int, o_x: int) -> tuple[np.ndarray, tuple[fl
     return x, vals, math.isfinite(sum(vals)) or all(map(math.isfinite, vals))
 
 
+# what KnownSender.read gives of a message: (step, bc, jc, x, floats, wall)
+Read = tuple[int, bytes, tuple[int, ...] | np.ndarray, np.ndarray, tuple[float, ...] | None, float]
+
+
 class KnownSender:
     """Reads the step messages of a sender whose agents are known (they passed :func:`decode`
     once): the agents block is compared as bytes, the fields are read with structs made once,
@@ -201,9 +205,7 @@ class KnownSender:
         self.jc = _ints(G, "q")
         self.many = G > FEW  # jump counts as an int64 view: cheaper than a tuple of G ints there
 
-    def read(
-        self, data: bytes
-    ) -> tuple[int, bytes, tuple[int, ...] | np.ndarray, np.ndarray, tuple[float, ...] | None, float] | None:
+    def read(self, data: bytes) -> Read | None:
         """(step, bc, jc, x, floats, wall) of a valid message of these agents (``jc``: a tuple,
         or for more than ``FEW`` agents an int64 view of ``data``; ``x``: the B broadcast
         states, (B, n), a view of ``data``; ``floats``: the same as Python floats when there

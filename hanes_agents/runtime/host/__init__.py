@@ -1,7 +1,8 @@
 """An agent process (``hanes host``): its parts, each owning its state (see :mod:`.process`)."""
 
-from importlib import import_module
 from typing import TYPE_CHECKING, Any
+
+from hanes_agents.runtime import lazy_export
 
 if TYPE_CHECKING:
     from hanes_agents.runtime.host.errors import Halted, NonFinite, PeerLost, RouterUnreachable
@@ -23,9 +24,7 @@ _WHERE = {
 
 
 def __getattr__(name: str) -> Any:
-    if name not in _WHERE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
+    return lazy_export(__name__, _WHERE, name)
 
 
 __all__ = ["LEAD_WINDOW", "Halted", "Host", "NonFinite", "Options", "PeerLost", "RouterUnreachable"]

@@ -132,11 +132,14 @@ class HostBus:
     def send(self, agent: str, topic: str, kind: str, step: int, body: dict[str, Any]) -> None:
         """One message of ``agent`` on ``topic``; an event or a result goes out on the process's
         key (its body names the agent), the others on the agent's own."""
-        sender = self.topo.host_id if topic in PROCESS_TOPICS else agent
+        pub: zenoh.Publisher | zenoh.ext.AdvancedPublisher
+        if topic in PROCESS_TOPICS:
+            sender, pub = self.topo.host_id, self.host_pubs[topic]
+        else:
+            sender, pub = agent, self.pubs[agent][topic]
         # one sequence per publisher (sender and topic), so a receiver sees gaps as losses
         seq = self.seq[(sender, topic)] = self.seq.get((sender, topic), 0) + 1
-        data = codec.encode(kind, sender + self.life, seq, step, step * self.sc.dt, body)
-        (self.host_pubs[topic] if topic in PROCESS_TOPICS else self.pubs[agent][topic]).put(data)
+        pub.put(codec.encode(kind, sender + self.life, seq, step, step * self.sc.dt, body))
 
     def send_step(self, step: int, bc: np.ndarray, x: np.ndarray, jc: np.ndarray) -> None:
         """This process's step message: one per step for all hosted agents (``bc``: who broadcast;

@@ -25,10 +25,8 @@ from hanes_agents.agent import Group
 from hanes_agents.runtime.host.fates import Arrivals, MessageFates
 from hanes_agents.runtime.host.peers import Peer, Peers
 from hanes_agents.runtime.host.topology import Topology
-from hanes_agents.runtime.step_message import KnownSender
+from hanes_agents.runtime.step_message import KnownSender, Read
 from hanes_agents.scenario import Scenario
-
-Kept = tuple[int, bytes, tuple[int, ...] | np.ndarray, np.ndarray, tuple[float, ...] | None, float]  # KnownSender.read
 
 
 class StepLane:
@@ -56,7 +54,7 @@ class StepLane:
         ]
         self.counter = fates.link.many(self.srcs, np.array([i for _, _, _, i in links], dtype=np.int64))
         self.all_links = np.ones(len(links), dtype=bool)
-        self.kept: deque[Kept] = deque()
+        self.kept: deque[Read] = deque()
         self.newest = -1  # the last step it kept: every one of its senders' max_step is at least this
         self.taken = 0  # messages it has kept (the profile's ``lane_messages``)
 

@@ -75,14 +75,9 @@ class Collector:
         started elsewhere speaks for the agents it named first (``RunSchema.owns``, as the
         recorder does): the launcher cannot know its agents before.
         """
-        if kind == "host" and topic == "result":
-            named = [self.sc.agents[msg.body["index"]].id]
-        elif kind == "host" and topic == "rows":
-            named = list(msg.body["ids"])
-        elif topic == "status":
-            named = list(msg.body["agents"])
-        else:
+        if topic not in ("result", "rows", "status"):  # the schema has them on their keys only
             return None
+        named = self.schema.named(topic, msg.body)
         mine = self.agents_of(agent_id)
         if mine is None:
             return RunSchema.owns(named, agent_id, self.owner_of, first_claim=True)

@@ -116,19 +116,25 @@ class RecorderSupervisor:
                 flush=True,
             )
 
-    async def await_finish(self, failed: bool, timeout: float = 90.0) -> None:
+    async def await_finish(self, failed: bool, restart_at: int | None = None, timeout: float = 90.0) -> None:
         """Until the recorder has finished its file: it exits, or -- serving a viewer that
         lingers -- it says so in ``FILE.rrd.serving``.  It finishes once it has every result
         (or 1 s after stop); ``failed``: no results will come, so it is told to finish with
-        what arrived.  Killed after ``timeout`` (a restarted one may still be catching up)."""
-        proc = self.proc
-        if proc is None:
+        what arrived.  ``restart_at`` (the step the run is at; before the agents are told to
+        stop): one that dies meanwhile is started again (:meth:`check`), while the agents'
+        caches last.  Killed after ``timeout`` (a restarted one may still be catching up)."""
+        if self.proc is None:
             return
         if failed:
-            signal_group(proc.pid, signal.SIGTERM)
+            signal_group(self.proc.pid, signal.SIGTERM)
         serving = Path(str(self.opts.record) + ".serving")
         deadline = time.monotonic() + timeout
-        while proc.poll() is None and not serving.exists():
+        while True:
+            if restart_at is not None:
+                self.check(restart_at)  # a death noticed only now: a new recorder, and wait for it
+            proc = self.proc
+            if proc.poll() is not None or serving.exists():
+                return
             if time.monotonic() > deadline:
                 proc.kill()
                 proc.wait()

@@ -166,10 +166,9 @@ class Launcher:
                 elif self.recorder is not None and not self.absence.gone:
                     # Every result is in.  A recorder started again mid-run may still be importing
                     # or fetching the history from the agents' caches, which go with the agents:
-                    # they are told to stop once it has every result too (it then finishes).  One
-                    # that died after the last look is started again now, while the caches last.
-                    self.recorder.check(sc.steps - 1)
-                    await self.recorder.await_finish(failed=False)
+                    # they are told to stop once it has every result too (it then finishes); one
+                    # that dies meanwhile is started again, while the caches last.
+                    await self.recorder.await_finish(failed=False, restart_at=sc.steps - 1)
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {}))
                 if reason is not None:
                     children.terminate()
