@@ -123,7 +123,7 @@ def test_nash_json_and_table():
 
 def test_a_run_onto_a_full_disk_is_one_line_naming_the_file(tmp_path):
     """`hanes run --out` on a disk that fills up (a 300 kB tmpfs: the recording fills it first):
-    one line with the file and the reason, exit 2, no traceback (its ledger half-written)."""
+    a last line with the file and the reason, exit 2, no traceback (its ledger half-written)."""
     import os
 
     if os.geteuid() != 0:
@@ -140,4 +140,7 @@ def test_a_run_onto_a_full_disk_is_one_line_naming_the_file(tmp_path):
         subprocess.run(["umount", "-l", str(full)], check=True)
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
-    assert len(lines) == 1 and "No space left on device" in lines[0] and str(full / "out") in lines[0], out.stderr
+    # the last line says it; before it, only the launcher's reports of a recorder that died of
+    # the full disk (when the recording fills it first), each one line
+    assert lines and "No space left on device" in lines[-1] and str(full / "out") in lines[-1], out.stderr
+    assert all(ln.startswith("hanes run: the recorder exited with status") for ln in lines[:-1]), out.stderr
