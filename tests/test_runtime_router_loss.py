@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -65,6 +66,7 @@ def _run_and_kill_router(tmp_path, restart_after: float | None, *extra: str):
                 break
             time.sleep(0.05)
         assert stepping(err_path.read_text(), 100) and all_started(), err_path.read_text()
+        (tmp_path / "at-kill.stderr").write_text(err_path.read_text())  # the progress the run had shown
         _kill(router)
         t_kill = time.monotonic()
         if restart_after is not None:
@@ -76,6 +78,23 @@ def _run_and_kill_router(tmp_path, restart_after: float | None, *extra: str):
         _kill(run)
         _kill(router)
         _kill(second, signal.SIGTERM)
+
+
+def _kept_every_completed_step(tmp_path) -> dict:
+    """The run ended without its router: every step each agent completed (its spool's
+    ``done_to``) is in ``trajectory.npz``, up to the last step all of them completed, and that
+    is no earlier than the progress the run showed before the kill."""
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    shown = max(int(k) for k in re.findall(r"hanes run: step (\d+)/", (tmp_path / "at-kill.stderr").read_text()))
+    done = {a: s["done_to"] for s in m["spools"]["merged"] for a in ([s["host"]] if s["life"] == 0 else [])}
+    assert sorted(done) == ["1", "2", "3", "4"], m["spools"]
+    assert m["agent_steps"] == done  # the spools hold what each completed; the launcher kept all of it
+    last = min(done.values())
+    assert m["complete_to_step"] == last >= shown - 1, (last, shown)
+    x = np.load(tmp_path / "run" / "trajectory.npz")["x"]
+    assert np.isfinite(x[: last + 1]).all() and np.isnan(x[last + 1 :]).all()
+    assert m["spools"]["kept"] == str(tmp_path / "run" / "spool")  # for hanes collect
+    return m
 
 
 def test_agents_ride_out_a_router_restart(tmp_path):
@@ -96,7 +115,7 @@ def test_launcher_reports_a_router_that_does_not_return(tmp_path):
     assert rc == 1
     assert "lost the Zenoh router at tcp/127.0.0.1:" in err and "for more than 8 s" in err
     assert took < 20  # the grace, not a hang
-    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    m = _kept_every_completed_step(tmp_path)
     assert m["complete"] is False and "lost the Zenoh router" in m["reason"]
     assert wait_no_hosts() == []
 
@@ -124,6 +143,6 @@ def test_a_lockstep_run_fails_within_the_grace_when_the_router_stays_away(tmp_pa
     rc, err, took = _run_and_kill_router(tmp_path, None, *LOCKSTEP)
     assert rc == 1 and "for more than 8 s" in err
     assert took < 8 + 8  # the grace, then the children and the recorder stopped: not 45 s
-    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    m = _kept_every_completed_step(tmp_path)
     assert m["complete"] is False and m["recorder"]["ended"] == "sigterm"
     assert wait_no_hosts() == []

@@ -55,7 +55,14 @@ from hanes_agents.scenario import Scenario
 class Group:
     """State and step phases of the agents ``idx`` (global indices, ascending)."""
 
-    def __init__(self, sc: Scenario, strategy: Strategy, idx: Sequence[int], plant: Plant | None = None):
+    def __init__(
+        self,
+        sc: Scenario,
+        strategy: Strategy,
+        idx: Sequence[int],
+        plant: Plant | None = None,
+        rec: StepRecord | None = None,
+    ):
         self.sc, self.strategy = sc, strategy
         self.plant = plant = build_plant(sc) if plant is None else plant
         self.idx = hosted = np.asarray(sorted(idx), dtype=np.int64)
@@ -131,7 +138,8 @@ class Group:
         for ev in sc.events:
             if ev.agent in where and ev.kind == "disturbance":
                 self._disturbances.setdefault(round(ev.t / sc.dt), []).append((where[ev.agent], ev))
-        self.rec = StepRecord.allocate(sc, K, G, blank=False)  # every step it computes is written
+        # every step it computes is written; an agent process's lives in its spool file (runtime.spool)
+        self.rec = StepRecord.allocate(sc, K, G, blank=False) if rec is None else rec
         self.jumper = JumpPhase(sc, hosted, self.uses)
 
         self._nbr_flat = self.rows[:, None] * N + self.nbr  # held.reshape(-1, n)[...]: each row's neighbour slots

@@ -97,14 +97,22 @@ class StepRecord:
     def allocate(cls, sc: Scenario, steps: int, agents: int, *, blank: bool) -> StepRecord:
         """Arrays for ``steps`` steps of ``agents`` agents: each field's ``fill`` (``blank``:
         no data yet), else zeros (a group writes every step it computes)."""
-        arrays: dict[str, np.ndarray | None] = {}
-        for f in FIELDS:
-            if f.critic and sc.game.gain_source != "critic":
-                arrays[f.name] = None
-                continue
-            shape = (steps, agents, *f.dims(sc))
-            arrays[f.name] = np.full(shape, f.fill, dtype=f.dtype) if blank else np.zeros(shape, dtype=f.dtype)
-        return cls(**arrays)  # type: ignore[arg-type]  # P_hat alone may be None
+        return cls.of(
+            {
+                f.name: np.full(shape, f.fill, dtype=f.dtype) if blank else np.zeros(shape, dtype=f.dtype)
+                for f, shape in cls.shapes(sc, steps, agents)
+            }
+        )
+
+    @staticmethod
+    def shapes(sc: Scenario, steps: int, agents: int) -> list[tuple[Field, tuple[int, ...]]]:
+        """Each field a run of ``sc`` records, with its array's shape over ``steps`` and ``agents``."""
+        return [(f, (steps, agents, *f.dims(sc))) for f in fields_of(sc)]
+
+    @classmethod
+    def of(cls, arrays: Mapping[str, np.ndarray]) -> StepRecord:
+        """A record of these arrays (a field left out is one this run does not record)."""
+        return cls(**{f.name: arrays.get(f.name) for f in FIELDS})  # type: ignore[arg-type]  # P_hat alone may be None
 
     def arrays(self) -> dict[str, Any]:
         """Every field by name, ``None`` for one this run does not record: the keywords of a

@@ -180,6 +180,7 @@ def cmd_host(args: argparse.Namespace) -> int:
         zenoh_config=args.zenoh_config,
         launcher_grace=args.launcher_grace,
         auth_file=args.auth_file,
+        spool=None if args.no_spool else (args.spool or Path("hanes-spool") / args.run),
     )
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process
@@ -200,6 +201,9 @@ def cmd_host(args: argparse.Namespace) -> int:
     except (PeerLost, TimeoutError, RouterUnreachable) as err:
         print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
         return 1
+    except OSError as err:  # its spool file: a full disk, a directory it may not write
+        print(f"hanes host {','.join(ids)}: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -415,6 +419,26 @@ def cmd_view(args: argparse.Namespace) -> int:
         return subprocess.run(cmd).returncode
     except KeyboardInterrupt:
         return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from hanes_agents.runtime import CollectError, collect
+    from hanes_agents.scenario import ScenarioError
+
+    try:
+        c = collect(args.run_dir, list(args.spools))
+    except (CollectError, ScenarioError) as err:
+        return fail("hanes", str(err))
+    except OSError as err:
+        return fail("hanes", f"{err.filename or args.run_dir}: {err.strerror or err}")
+    for why in c.refused:
+        print(f"hanes collect: left out {why}", file=sys.stderr)
+    added = sum(n for s in c.merged if s["host"] != "launcher" for n in s["added"].values())
+    print(
+        f"hanes collect: {len(c.merged)} spool files, {added} agent steps added; complete to step {c.after} "
+        f"(was {c.before}) of {c.metrics['steps']}; wrote {args.run_dir / 'trajectory.npz'}, {args.run_dir / 'metrics.json'}"
+    )
+    return 0
 
 
 def cmd_router(args: argparse.Namespace) -> int:

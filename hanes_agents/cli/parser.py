@@ -373,7 +373,33 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             p.add_argument("--agents", required=True, metavar="ID,ID,...", help="comma-separated agent ids to host")
         _bus_args(p, run_required=False)
+        spool = p.add_mutually_exclusive_group()
+        spool.add_argument(
+            "--spool",
+            type=Path,
+            default=None,
+            metavar="DIR",
+            help="keep every completed step's rows in DIR/<first id>.spool as they are computed, so they "
+            "survive a lost router or a killed process; removed once the launcher has every result, else "
+            "added to the run with `hanes collect RUN_DIR FILE` (default: hanes-spool/RUN in the working directory)",
+        )
+        spool.add_argument("--no-spool", action="store_true", help="keep the rows in memory only")
         p.set_defaults(func=commands.cmd_host)
+
+    p = sub.add_parser(
+        "collect",
+        help="add the spooled rows of agent processes to a run that did not complete (router lost, hosts elsewhere)",
+        description="A run that did not complete keeps RUN_DIR/spool: what the run was, the rows and results its "
+        "launcher had, and the spools of the processes it started.  Processes started with `hanes host` on other "
+        "machines keep theirs (--spool, default hanes-spool/RUN).  Copy those files here and collect them: "
+        "trajectory.npz and metrics.json are written again with every step each agent completed "
+        "(metrics.json: complete_to_step, agent_steps, collected).",
+    )
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the run's --out directory")
+    p.add_argument(
+        "spools", type=Path, nargs="*", metavar="SPOOL", help="spool files, or directories of them (*.spool)"
+    )
+    p.set_defaults(func=commands.cmd_collect)
 
     p = sub.add_parser(
         "router",

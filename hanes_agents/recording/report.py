@@ -51,6 +51,7 @@ NOT_IN_RECORDING = (
     "missing_agents",
     "forked",  # how the launcher started its processes, and when its start-up milestones came
     "startup",
+    "spools",  # the agent processes' own files of their rows, merged by the launcher
 )
 
 

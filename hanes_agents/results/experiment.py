@@ -246,7 +246,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
 
 
 # What a run writes into its --out directory (and so may replace there).
-RUN_OUTPUTS = ("trajectory.npz", "metrics.json", "overview.png", "critic.png", "run.rrd", "logs")
+RUN_OUTPUTS = ("trajectory.npz", "metrics.json", "overview.png", "critic.png", "run.rrd", "logs", "spool")
 
 
 def clear_outputs(out_dir: Path, record: Path | None = None) -> list[str]:

@@ -1,7 +1,8 @@
 """Agents as processes on Zenoh: an agent process (``host/``, one module per part), the
 launcher of ``hanes run`` (``launcher/``, likewise), an agent's result and the run's metrics,
-the message schema and the binary step message, telemetry records, the router, process
-groups, the processes started ahead (a fork server and a warm recorder).
+the message schema and the binary step message, telemetry records, the spools that keep
+rows beyond the bus (``spool/``), the router, process groups, the processes started ahead
+(a fork server and a warm recorder).
 
 May import: everything up to :mod:`hanes_agents.results`, and :mod:`hanes_bus`.
 """
@@ -17,6 +18,7 @@ if TYPE_CHECKING:
     from hanes_agents.runtime.prestart import Prestarted
     from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group, tie_to_parent
     from hanes_agents.runtime.router import run_router
+    from hanes_agents.runtime.spool.collect import CollectError, collect
     from hanes_agents.runtime.telemetry import RecordLayout
 
 # Imported when first asked for: an agent process needs the host, not the launcher, and
@@ -39,6 +41,8 @@ _WHERE = {
     "tie_to_parent": "procgroup",
     "run_router": "router",
     "RecordLayout": "telemetry",
+    "collect": "spool.collect",
+    "CollectError": "spool.collect",
 }
 
 
@@ -57,6 +61,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "EXIT_RUN_FAILED",
     "LEAD_WINDOW",
+    "CollectError",
     "Host",
     "Launcher",
     "Options",
@@ -68,6 +73,7 @@ __all__ = [
     "RunOptions",
     "RunSchema",
     "child_env",
+    "collect",
     "kill_group",
     "run_router",
     "signal_group",

@@ -74,3 +74,26 @@ def assemble(sc: Scenario, results: dict[str, AgentResult], rows: Checkpoints, g
                 late[:, r.index] = r.timing["lateness"]
         res.lateness = late
     return res
+
+
+def trajectory(
+    sc: Scenario,
+    results: dict[str, AgentResult],
+    rows: Checkpoints,
+    gone: set[str],
+    planned_down: set[str],
+    reason: str | None,
+) -> tuple[SimResult, bool, dict[str, int]]:
+    """The run's trajectory, whether it is complete, and the last step each agent completed.
+
+    Complete: no ``reason`` to stop and a result from every agent not ``planned_down``
+    (a planned crash).  An incomplete one keeps the steps every agent completed, as a
+    simulation that stopped does.
+    """
+    res = assemble(sc, results, rows, gone)
+    complete = reason is None and len(results) + len(planned_down - set(results)) == sc.N
+    if not complete:
+        res.keep_to(rows.complete_to({a.id for a in sc.agents} - planned_down, set(results)))
+        res.stopped = reason
+    done_to = {a.id: sc.steps - 1 if a.id in results else rows.upto.get(a.id, -1) for a in sc.agents}
+    return res, complete, done_to

@@ -60,7 +60,7 @@ class RunSchema:
         series = {f.name: _field_array(f, (K, *f.dims(sc))) for f in record}  # per step of the run
         self._bodies: dict[tuple[str, str, str], Check] = {
             ("control", "start", "start"): fields({"t0": number()}),
-            ("control", "stop", "stop"): fields({}),
+            ("control", "stop", "stop"): fields({}, optional={"complete": boolean}),
             ("control", "halt", "halt"): fields({"step": integer(0, K)}),
             # "heard": in the hello of a process's first agent only (for the whole process)
             ("agent", "hello", "hello"): fields({"host": aid, "ready": boolean}, optional={"heard": ids}),

@@ -29,3 +29,4 @@ class Options:
     zenoh_config: Path | None = None  # base Zenoh config file (TLS, access control)
     launcher_grace: float = 15.0  # after the result: how long the launcher's token may be gone (router away)
     auth_file: Path | None = None  # credentials for a run's embedded router (hanes_bus.auth)
+    spool: Path | None = None  # the directory of this process's spool file (None: no spool; runtime.spool)

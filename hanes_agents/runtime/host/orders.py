@@ -11,6 +11,7 @@ from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID
 @dataclass
 class LauncherOrders:
     stop_requested: bool = False
+    results_in: bool = False  # the stop said the launcher has every result (a spool may go)
     start_at: float | None = None  # real time: the run's common start (epoch seconds)
     halt_at: int | None = None  # complete this step, then stop (another process stopped there)
     launcher_gone: bool = False  # its token is gone (killed, or the router is away)
@@ -21,6 +22,7 @@ class LauncherOrders:
         """File a control message; True when a waiting barrier should look again (a halt)."""
         if topic == "stop":
             self.stop_requested = True
+            self.results_in = bool(msg.body.get("complete", False))
         elif topic == "start":
             self.start_at = float(msg.body["t0"])
         elif topic == "halt":

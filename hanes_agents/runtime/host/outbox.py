@@ -1,6 +1,7 @@
 """What an agent process sends about its steps: telemetry records, row batches, progress.
 
-Rows go to the launcher in batches (``host/<id>/rows``, about once a second, and before
+Every completed step is in the process's spool file at once (:mod:`hanes_agents.runtime.spool`).
+Rows also go to the launcher in batches (``host/<id>/rows``, about once a second, and before
 anything ends the process early), so a run that fails keeps its data
 (:mod:`hanes_agents.runtime.checkpoints`).  Telemetry rows go to the recorder every
 ``TELEMETRY_PERIOD_S`` (one record per process, not per step: :mod:`.telemetry`).
@@ -19,6 +20,7 @@ from hanes_agents.runtime.host.errors import Halted, NonFinite
 from hanes_agents.runtime.host.fates import MessageFates
 from hanes_agents.runtime.host.orders import LauncherOrders
 from hanes_agents.runtime.host.topology import Topology
+from hanes_agents.runtime.spool import SpoolWriter
 from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
@@ -39,9 +41,11 @@ class Outbox:
         orders: LauncherOrders,
         clock: StepClock,
         telemetry: bool,
+        spool: SpoolWriter | None = None,
     ):
         self.sc, self.topo, self.bus, self.fates, self.orders, self.clock = sc, topo, bus, fates, orders, clock
         self.telemetry = telemetry
+        self.spool = spool  # the record's file: marked complete to each step as it is done
         self.layout = RecordLayout.of(sc, topo.plant)  # of its telemetry records
         self.tel_rows: list[np.ndarray] = []  # telemetry rows not yet sent (steps tel_first ..)
         self.tel_first = 0
@@ -54,12 +58,16 @@ class Outbox:
     def start_at(self, k0: int) -> None:
         """The first step this process computes."""
         self.rows_from, self.clock.done_to = k0, k0 - 1
+        if self.spool is not None:
+            self.spool.begin(k0)
 
     def step_done(self, grp: Group, k: int) -> None:
         """Step k is computed (or coasted): check it is finite, record it, maybe send a batch of rows."""
         if bad := grp.nonfinite(k):
             raise NonFinite([self.topo.ids[q] for q in bad], k, self.sc.dt)
         self.clock.done_to = k
+        if self.spool is not None:
+            self.spool.done(k)
         if self.telemetry:
             self.record(grp, k)
         halt = self.orders.halt_at

@@ -36,7 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hanes_agents.agent import Group
+from hanes_agents.agent import Group, StepRecord
 from hanes_agents.nash import Strategy, solve
 from hanes_agents.runtime.agent_result import AgentResult
 from hanes_agents.runtime.host.bus import HostBus
@@ -58,6 +58,7 @@ from hanes_agents.runtime.host.rejoin import Rejoin
 from hanes_agents.runtime.host.self_faults import SelfFaults
 from hanes_agents.runtime.host.topology import Topology
 from hanes_agents.runtime.host.waiter import Waiter
+from hanes_agents.runtime.spool import SpoolWriter, spool_name
 from hanes_agents.scenario import Scenario
 from hanes_bus.keys import RunKeys
 from hanes_bus.link import LinkLayer
@@ -84,7 +85,15 @@ class Host:
         self.receiver = receiver = Receiver(
             sc, topo, keys, bus, peers, lanes, orders, clock, first_claim=bool(opts.rejoin)
         )
-        self.outbox = outbox = Outbox(sc, topo, bus, fates, orders, clock, opts.telemetry)
+        # the process's record lives in its spool file: every completed step survives a lost bus or a kill
+        self.spool = (
+            SpoolWriter(
+                opts.spool / spool_name(topo.host_id, opts.rejoin), sc, opts.run_id, topo.host_id, topo.ids, opts.rejoin
+            )
+            if opts.spool is not None
+            else None
+        )
+        self.outbox = outbox = Outbox(sc, topo, bus, fates, orders, clock, opts.telemetry, self.spool)
         self.rejoin = rejoin = Rejoin(sc, topo, bus, receiver, peers, orders, clock)
         self.waiter = waiter = Waiter(
             sc.steps, realtime, opts.on_peer_loss == "stop", bus, receiver, peers, orders, clock, rejoin.answer
@@ -102,7 +111,7 @@ class Host:
 
     async def run(self) -> str | None:
         """The whole life of the process; returns why it stopped early (``None``: it did not)."""
-        opts, topo, bus, clock = self.opts, self.topo, self.bus, self.clock
+        opts, topo = self.opts, self.topo
         # Zenoh's threads need the GIL for every callback; the default 5 ms switch interval
         # would let the step loop keep it for that long while a message waits.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -121,6 +130,13 @@ class Host:
         assert task is not None  # asyncio.run runs this coroutine as a task
         loop.add_signal_handler(signal.SIGTERM, task.cancel)
         self.receiver.attach(loop)
+        try:
+            return await self._life(loop)
+        finally:
+            self._settle_spool()
+
+    async def _life(self, loop: asyncio.AbstractEventLoop) -> str | None:
+        bus, clock = self.bus, self.clock
         with contextlib.ExitStack() as stack:
             bus.open(stack, loop, self.receiver.on_alive)
             stack.callback(self.handshake.close)
@@ -130,6 +146,26 @@ class Host:
             except asyncio.CancelledError:
                 return f"stopped by SIGTERM after step {clock.done_to}"
         return None  # not reached: the stack does not swallow exceptions
+
+    def _settle_spool(self) -> None:
+        """The spool goes once the launcher has every result (ours among them) or when it holds
+        no step; otherwise it stays, and we say where."""
+        spool = self.spool
+        if spool is None:
+            return
+        if self.orders.results_in or self.clock.done_to < self.clock.first:
+            spool.remove()
+        else:
+            print(
+                f"hanes host {','.join(self.topo.ids)}: rows of steps {self.clock.first}..{self.clock.done_to} "
+                f"kept in {spool.path} (no launcher said it has every result; "
+                "`hanes collect RUN_DIR FILE` adds them to the run)",
+                file=sys.stderr,
+            )
+
+    def _record(self) -> StepRecord | None:
+        """The group's record: the spool's (None: the group allocates its own)."""
+        return self.spool.rec if self.spool is not None else None
 
     def _last_rows(self) -> None:
         if self.grp is not None and self.clock.done_to < self.sc.steps - 1 and not self.outbox.rows_final:
@@ -142,14 +178,14 @@ class Host:
         if opts.rejoin:
             strategy = solve(sc, eigenvalues=False)  # the same gains the others computed together
             t1 = t2 = time.perf_counter()
-            grp = Group(sc, strategy, topo.idx, topo.plant)
+            grp = Group(sc, strategy, topo.idx, topo.plant, self._record())
             k0 = self.rejoin.resync(grp, opts.startup_timeout, opts.mode == "realtime", self.period, opts.rejoin)
         else:
             await self.handshake.run(opts.startup_timeout)
             t1 = time.perf_counter()
             strategy = await self.nash.solve(opts.startup_timeout)
             t2 = time.perf_counter()
-            grp = Group(sc, strategy, topo.idx, topo.plant)
+            grp = Group(sc, strategy, topo.idx, topo.plant, self._record())
             bus.log(
                 0,
                 f"agents {', '.join(topo.ids)}: {strategy.solver} strategy in {t2 - t1:.2f} s "

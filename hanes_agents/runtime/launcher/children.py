@@ -22,6 +22,7 @@ from hanes_agents.runtime.launcher.absence import Absence
 from hanes_agents.runtime.launcher.options import RunFailed, RunOptions
 from hanes_agents.runtime.prestart import ForkedProcess, ForkServer
 from hanes_agents.runtime.procgroup import child_env, kill_group, signal_group
+from hanes_agents.runtime.spool import spool_dir
 from hanes_agents.scenario import Scenario
 from hanes_bus.auth import credentials_file
 
@@ -119,7 +120,7 @@ class Children:
         cmd = [sys.executable, "-m", "hanes_agents.cli", "host", str(opts.scenario_path), "--agents", ",".join(g)]
         cmd += ["--run", self.bus_args.run_id, *self.bus_args.of(identity(g)), "--lease-ms", str(opts.lease_ms)]
         cmd += ["--mode", opts.mode, "--time-scale", repr(opts.time_scale), "--on-peer-loss", opts.on_agent_loss]
-        cmd += ["--lead-window", str(opts.lead_window)]
+        cmd += ["--lead-window", str(opts.lead_window), "--spool", str(spool_dir(opts.out_dir))]
         cmd += ["--rt-priority", str(opts.rt_priority)] + (["--telemetry"] if opts.record else [])
         cmd += ["--rejoin", str(rejoin)] if rejoin else []
         # the embedded router dies with this launcher: then there is nothing to wait for

@@ -28,6 +28,7 @@ class Collector:
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
         self.results: dict[str, AgentResult] = {}
+        self.result_data: dict[str, bytes] = {}  # each result as received (kept for `hanes collect`)
         self.rows = Checkpoints(sc)  # every agent's rows so far, for a run that ends early
         self.progress_step = -1  # the furthest step any process has reported
         self.agent_step: dict[str, int] = {}  # agent -> the last step its process reported
@@ -52,7 +53,9 @@ class Collector:
             self.decoder.refuse(msg, why)
             return
         if topic == "result":  # on its process's key
-            self.results[self.sc.agents[msg.body["index"]].id] = AgentResult.from_body(self.sc, msg.body)
+            aid = self.sc.agents[msg.body["index"]].id
+            self.results[aid] = AgentResult.from_body(self.sc, msg.body)
+            self.result_data[aid] = data
         elif topic == "rows":
             self.rows.file(msg.body)
         elif topic == "status":

@@ -30,7 +30,7 @@ import zenoh.ext
 from hanes_agents.agent import nonfinite_reason
 from hanes_agents.nash import Strategy, solve
 from hanes_agents.results import nash_summary, write_json, write_trajectory_npz
-from hanes_agents.runtime.assemble import assemble
+from hanes_agents.runtime.assemble import trajectory
 from hanes_agents.runtime.launcher.absence import Absence
 from hanes_agents.runtime.launcher.children import BusArgs, Children, groups, identity
 from hanes_agents.runtime.launcher.collector import Collector
@@ -41,6 +41,7 @@ from hanes_agents.runtime.launcher.routers import ExternalRouter, RouterWatch
 from hanes_agents.runtime.prestart import Prestarted
 from hanes_agents.runtime.procgroup import process_start
 from hanes_agents.runtime.run_metrics import RunOutcome, run_metrics, startup_milestones
+from hanes_agents.runtime.spool import LauncherView, merge, read_spools, save_view, spool_dir, write_run_record
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.acl import access_control
@@ -111,6 +112,8 @@ class Launcher:
             assert s is not None  # the router's session is open once entered
             self.endpoint = router.endpoint
             bus_args = BusArgs(self.run_id, list(opts.connect) or [router.endpoint], opts.zenoh_config, auth_dir)
+            # the agent processes spool their rows here; what the run was goes first (hanes collect)
+            write_run_record(spool_dir(opts.out_dir), self.run_id, opts.scenario_path, list(opts.overrides))
             self.children = children = Children(
                 sc, opts, bus_args, self.absence, loop, self.pre.hosts if self.pre is not None else None
             )
@@ -169,7 +172,8 @@ class Launcher:
                     # they are told to stop once it has every result too (it then finishes); one
                     # that dies meanwhile is started again, while the caches last.
                     await self.recorder.await_finish(failed=False, restart_at=sc.steps - 1)
-                stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {}))
+                # "complete": every result is here, so a process that sent its own needs its spool no more
+                stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {"complete": reason is None}))
                 if reason is not None:
                     children.terminate()
                 children.stop()
@@ -278,14 +282,11 @@ class Launcher:
         children = self.children
         assert children is not None
         out.mkdir(parents=True, exist_ok=True)
-        res = assemble(sc, col.results, col.rows, absence.gone)
+        # what the bus did not deliver (a router lost, a process killed), the spools have
+        spools, refused = read_spools([spool_dir(out)], sc, self.run_id)
+        merged = merge(col.rows, spools)
         planned_down = absence.gone & {a for a, kd in absence.expected.items() if kd == "crash"}
-        complete = reason is None and len(col.results) + len(planned_down - set(col.results)) == sc.N
-        expected_data = {a.id for a in sc.agents} - planned_down
-        if not complete:  # the data is what every agent completed, as in a simulation that stopped
-            res.keep_to(col.rows.complete_to(expected_data, set(col.results)))
-            res.stopped = reason
-        done_to = {a.id: sc.steps - 1 if a.id in col.results else col.rows.upto.get(a.id, -1) for a in sc.agents}
+        res, complete, done_to = trajectory(sc, col.results, col.rows, absence.gone, planned_down, reason)
         t0 = time.perf_counter()
         nash: dict[str, Any] = (
             nash_summary(sc, solve(sc, eigenvalues=False) if self.strategy is None else self.strategy, 0.0)
@@ -333,6 +334,9 @@ class Launcher:
             recorder_ledger=recorder_ledger,
         )
         m = run_metrics(outcome)
+        m["spools"] = {"merged": merged, "refused": refused, "kept": None}
+        if not complete:
+            m["spools"]["kept"] = self._keep_view(planned_down, reason)
         path = out / "trajectory.npz"
         try:
             write_trajectory_npz(path, res, [a.id for a in sc.agents], sc.hybrid.dwell)
@@ -340,7 +344,24 @@ class Launcher:
             write_json(path, m)
         except OSError as exc:  # a full disk: numpy's and json's errors do not name the file
             raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        if complete:  # every row is in the results now
+            shutil.rmtree(spool_dir(out), ignore_errors=True)
+        elif m["spools"]["kept"] is not None:
+            for s in spools:  # in the launcher's own file now
+                s.path.unlink(missing_ok=True)
         return m
+
+    def _keep_view(self, planned_down: set[str], reason: str | None) -> str | None:
+        """An incomplete run: every row and result the launcher has, kept for ``hanes collect``
+        (spools of processes elsewhere may add to them); the directory (None: it could not be
+        saved, and the processes' own spools stay)."""
+        d, col = spool_dir(self.opts.out_dir), self.collector
+        view = LauncherView(dict(col.result_data), reason, set(self.absence.gone), planned_down)
+        try:
+            save_view(d, self.run_id, col.rows, view)
+        except OSError:
+            return None
+        return str(d)
 
 
 def _read_ledger(path: Path | None) -> dict[str, Any] | None:
