@@ -18,6 +18,7 @@ import time
 import numpy as np
 from runtime_helpers import stepping, wait_no_hosts
 
+from hanes_agents.recording import report
 from hanes_bus.session import free_port
 
 
@@ -126,10 +127,14 @@ LOCKSTEP = ("--set", "t_final=30", "--set", "game.solver=decoupled")  # records 
 def test_lockstep_run_through_a_router_outage_says_it_was_degraded(tmp_path):
     """The leader (no in-neighbours) runs on while the router is away and may finish; its
     followers then never hear it again.  The run completes, but must not look undisturbed."""
-    rc, err, _ = _run_and_kill_router(tmp_path, 2.0, *LOCKSTEP, "--no-record")
+    rc, err, _ = _run_and_kill_router(tmp_path, 2.0, *LOCKSTEP)
     assert rc == 0, err
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["complete"] and len(m["router_outages"]) == 1
+    outage = m["router_outages"][0]
+    assert outage["returned"] and outage["seen_by"] == "launcher" and outage["to_step"] >= outage["step"]
+    # the recording says the same: the launcher told the recorder once the router was back
+    assert report(tmp_path / "run" / "run.rrd")["router_outages"] == m["router_outages"]
     assert any("router was away" in d for d in m["degraded"])
     mode = np.load(tmp_path / "run" / "trajectory.npz")["mode"]
     stuck = [a for i, a in enumerate(["1", "2", "3", "4"]) if mode[-1, i]]
@@ -145,4 +150,14 @@ def test_a_lockstep_run_fails_within_the_grace_when_the_router_stays_away(tmp_pa
     assert took < 8 + 8  # the grace, then the children and the recorder stopped: not 45 s
     m = _kept_every_completed_step(tmp_path)
     assert m["complete"] is False and m["recorder"]["ended"] == "sigterm"
+    # one outage that did not end, in metrics.json (the launcher's view) and in the recording
+    # (the recorder's: nobody else could tell it); from about the same step
+    [mine] = m["router_outages"]
+    assert not mine["returned"] and mine["seen_by"] == "launcher" and mine["down_s"] > 8
+    [theirs] = report(tmp_path / "run" / "run.rrd")["router_outages"]
+    assert not theirs["returned"] and theirs["seen_by"] == "recorder" and theirs["down_s"] > 8
+    # each from the slowest agent's step as it last heard (the launcher: the progress it showed)
+    shown = max(int(k) for k in re.findall(r"hanes run: step (\d+)/", (tmp_path / "at-kill.stderr").read_text()))
+    assert shown - 1 <= mine["step"] <= m["complete_to_step"] + 1, (mine, shown, m["complete_to_step"])
+    assert theirs["step"] <= m["complete_to_step"] + 1, (theirs, m["complete_to_step"])
     assert wait_no_hosts() == []

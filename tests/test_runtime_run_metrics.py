@@ -144,7 +144,7 @@ def test_run_metrics_are_simulates_plus_what_the_runtime_saw(run):
             sc,
             res,
             results,
-            router_outages=[{"down_s": 2.5, "wall": 0.0}],
+            router_outages=[{"down_s": 2.5, "wall": 0.0, "step": 10, "to_step": 30, "returned": True}],
             recorder_deaths=[{"status": -9, "step": 7, "restarted": True}],
             losses=["agent 4 disappeared"],
         )

@@ -32,7 +32,15 @@ from hanes_agents.runtime import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus.faults import LinkFates, link_state
 
-LEVELS = {"jump": "INFO", "declined": "DEBUG", "mode": "WARN", "scheduled": "INFO", "fault": "ERROR", "log": "INFO"}
+LEVELS = {
+    "jump": "INFO",
+    "declined": "DEBUG",
+    "mode": "WARN",
+    "scheduled": "INFO",
+    "fault": "ERROR",
+    "log": "INFO",
+    "router": "ERROR",
+}
 
 
 @dataclass
@@ -65,6 +73,9 @@ def event_text(kind: str, body: Mapping[str, Any]) -> str:
         return str(body.get("text", ""))
     if kind == "scheduled":
         return f"scheduled {body.get('kind', 'event')}"
+    if kind == "router":
+        back = "back after" if body.get("returned") else "gone; the recording ends"
+        return f"{body['what']} (the {body.get('seen_by', 'launcher')}'s view): {back} {float(body['down_s']):.1f} s"
     if kind == "fault":
         agents = body.get("agents") or body.get("links") or []
         return f"{body.get('what', 'fault')} {', '.join(map(str, agents))}".rstrip()
@@ -216,7 +227,7 @@ class LiveRun:
             self.faults.append(body)
             if body.get("what") == "crash":
                 self.gone.update(self.sc.index(a) for a in body.get("agents", []))
-        entity = L.FAULTS_PATH if kind == "fault" else L.agent_path(str(body["agent"]), "events")
+        entity = L.FAULTS_PATH if kind in ("fault", "router") else L.agent_path(str(body["agent"]), "events")
         self.pending.append((step, entity, kind, body, wall))
 
     # ----------------------------------------------------------------- output

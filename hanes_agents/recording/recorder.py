@@ -36,6 +36,7 @@ from hanes_agents.recording import documents
 from hanes_agents.recording import layout as L
 from hanes_agents.recording.blueprint import default_blueprint
 from hanes_agents.recording.live import LiveRun
+from hanes_agents.recording.router_sight import RouterSight
 from hanes_agents.recording.writer import RunRecording
 from hanes_agents.runtime import RunSchema
 from hanes_agents.scenario import Scenario
@@ -132,8 +133,10 @@ class Recorder:
             return
         kind, who, topic, check = route
         if kind == "control":
-            stop = self.decoder.try_decode(data, check)
-            self.stop = self.stop or (stop is not None and topic == "stop")
+            ctl = self.decoder.try_decode(data, check)
+            self.stop = self.stop or (ctl is not None and topic == "stop")
+            if ctl is not None and topic == "outage" and self.live is not None:  # as the launcher saw it
+                self.live.event("router", {"what": "router outage", "seen_by": "launcher", **ctl.body}, ctl.wall)
             return
         if kind not in ("agent", "host") or who is None:  # agent and host keys always name one
             return
@@ -271,8 +274,10 @@ class Recorder:
             deadline = time.monotonic() + timeout
             last_flush = time.monotonic()
             quiet_since = time.monotonic()
+            sight = RouterSight(session)
             while time.monotonic() < deadline:
                 await inbox.wait(0.1)
+                sight.look(live.safe_step())
                 self.max_backlog = max(self.max_backlog, inbox.qsize())  # messages waiting to be filed
                 t = time.monotonic()
                 if inbox.drain(self._absorb, budget_s=FLUSH_PERIOD_S):  # a backlog must not starve the flushes
@@ -294,6 +299,8 @@ class Recorder:
                     self.ended = "stop"
                     break
             inbox.drain(self._absorb)
+            if (lost := sight.at_end(live.safe_step())) is not None:  # for good: nobody else can say it
+                live.event("router", lost, time.time())
             self.handler_errors = inbox.handler_errors
             self.garbage = inbox.refused
             self._finish(live)

@@ -40,7 +40,6 @@ NOT_IN_RECORDING = (
     "steps_per_s",
     "agents",
     "router",
-    "router_outages",
     "degraded",
     "recorder_deaths",
     "launcher_codec",
@@ -137,6 +136,10 @@ def rebuild(rec) -> tuple[Any, SimResult, dict[str, Any]]:
         "samples": samples,
         "crashed": crashed,
         "executed": executed,
+        # the launcher's view of each outage that ended, the recorder's of one that did not
+        "router_outages": [
+            {k: v for k, v in ev["data"].items() if k != "what"} for ev in events if ev["kind"] == "router"
+        ],
         "nash": _data(rec, "/run/nash") or {},
         "ledger": _data(rec, "/run/recorder"),
         "mode": rec.properties().get("mode", "unknown"),
@@ -172,6 +175,7 @@ def report(path: Path, plot: Path | None = None) -> dict[str, Any]:
         out = partial_metrics(sc, res, nash, facts["mode"])
         out["t_conv"] = out["e_final"] = None
     out["faults"] = {**fault_schedule.planned(sc), "executed": facts["executed"]}
+    out["router_outages"] = facts["router_outages"]
     out["crashed_agents"] = facts["crashed"]
     out["agent_steps"] = {a: n - 1 for a, n in samples.items()}  # the last step each agent recorded
     out["complete_to_step"] = K - 1 if complete else out["complete_to_step"]
@@ -204,6 +208,13 @@ def format_report(r: dict[str, Any]) -> str:
         f"  messages sent {m['sent']} delivered {m['delivered']} dropped {m['dropped']}",
         f"  samples per agent: {', '.join(f'{a}={s}' for a, s in r['samples'].items())}",
     ]
+    for o in r.get("router_outages", []):
+        to = (
+            f"back after {o['down_s']:.1f} s at step {o['to_step']}"
+            if o["returned"]
+            else "not back; the recording ends"
+        )
+        lines.append(f"  router lost at step {o['step']} (the {o['seen_by']}'s view): {to}")
     if r["recorder"]:
         lines.append(
             f"  recorder: received {r['recorder']['received']}, missing {r['recorder']['missing']}, recovered {r['recorder']['recovered']}"

@@ -62,6 +62,16 @@ class RunSchema:
             ("control", "start", "start"): fields({"t0": number()}),
             ("control", "stop", "stop"): fields({}, optional={"complete": boolean}),
             ("control", "halt", "halt"): fields({"step": integer(0, K)}),
+            # the launcher's view of a router outage, once the router is back (for the recording)
+            ("control", "outage", "outage"): fields(
+                {
+                    "down_s": number(),
+                    "wall": number(),
+                    "step": integer(0, K),
+                    "to_step": integer(0, K),
+                    "returned": boolean,
+                }
+            ),
             # "heard": in the hello of a process's first agent only (for the whole process)
             ("agent", "hello", "hello"): fields({"host": aid, "ready": boolean}, optional={"heard": ids}),
             ("agent", "status", "ready"): fields({"agents": ids}),

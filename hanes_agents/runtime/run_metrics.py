@@ -39,7 +39,7 @@ class RunOutcome:
     forked: bool
     startup: dict[str, float | None]
     router: str | None
-    router_outages: list[dict[str, float]]
+    router_outages: list[dict[str, Any]]  # the launcher's view (RouterWatch): ended, or not (returned)
     losses: list[str]  # agents lost while the others continued
     recorder_deaths: list[dict[str, Any]]
     launcher_codec: dict[str, Any]
@@ -52,7 +52,9 @@ class RunOutcome:
 def degraded(o: RunOutcome) -> list[str]:
     """Disturbances of a run that finished: the router away, agents lost, the recorder dead."""
     out = [
-        f"the Zenoh router was away for {r['down_s']:.1f} s; every message meanwhile was lost" for r in o.router_outages
+        f"the Zenoh router was away for {r['down_s']:.1f} s; every message meanwhile was lost"
+        for r in o.router_outages
+        if r["returned"]
     ]
     out += o.losses  # --on-agent-loss continue
     led = o.recorder_ledger or {}
@@ -115,7 +117,7 @@ def run_metrics(o: RunOutcome) -> dict[str, Any]:
     m["forked"] = o.forked
     m["startup"] = o.startup
     m["router"] = o.router
-    m["router_outages"] = o.router_outages
+    m["router_outages"] = [{**r, "seen_by": "launcher"} for r in o.router_outages]
     if o.complete:  # what only the runtime sees, beside what the data shows (build_metrics)
         m["degraded"] = degraded(o) + m["degraded"]
     # messages the launcher could not decode or refused (garbage: not even an envelope)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 import zenoh
 
@@ -37,13 +38,22 @@ class ExternalRouter:
 
 
 class RouterWatch:
-    """Whether the launcher's session has a router; the outages so far."""
+    """Whether the launcher's session has a router; the outages so far.
+
+    Each outage that ended waits in :attr:`untold` until the recorder is back too (its token:
+    its subscriptions are up again); the launcher then tells it (``control/outage``), and the
+    recorder puts it in the recording's ``/faults`` as the launcher saw it.  One that does not
+    end is in ``metrics.json`` with ``returned: false``; the recorder sees that one itself.
+    """
 
     def __init__(self, session: zenoh.Session, keys: RunKeys, endpoint: str, grace: float):
         self.session, self.keys, self.endpoint, self.grace = session, keys, endpoint, grace
+        self.untold: list[dict[str, Any]] = []
         self.down_since: float | None = None
+        self.down_wall = 0.0
+        self.down_step = 0
         self.recover_until: float | None = None
-        self.outages: list[dict[str, float]] = []
+        self.outages: list[dict[str, Any]] = []
 
     def down(self, absence: Absence, results: dict, step: int) -> bool:
         """Is the router away (or the agents still coming back)?  Fails the run after ``grace`` s.
@@ -54,7 +64,9 @@ class RouterWatch:
         now = time.monotonic()
         if self.session.info.routers_zid():
             if self.down_since is not None:
-                self.outages.append({"down_s": now - self.down_since, "wall": time.time()})
+                outage = self._outage(now, step, returned=True)
+                self.outages.append(outage)
+                self.untold.append(outage)
                 self.down_since = None
                 self.recover_until = now + self.grace  # the agents reconnect at their own pace
             if self.recover_until is not None:
@@ -65,15 +77,28 @@ class RouterWatch:
                 self.recover_until = None
             return False
         if self.down_since is None:
-            self.down_since = now
+            self.down_since, self.down_wall, self.down_step = now, time.time(), max(step, 0)
             print(
                 f"hanes run: lost the Zenoh router at {self.endpoint}; waiting up to {self.grace:g} s for it",
                 file=sys.stderr,
                 flush=True,
             )
         if now - self.down_since > self.grace:
+            self.outages.append(self._outage(now, step, returned=False))
             raise RunFailed(
                 f"lost the Zenoh router at {self.endpoint} for more than {self.grace:g} s "
                 f"(at about step {step + 1}; the agents went on in emergency mode)"
             )
         return True
+
+    def _outage(self, now: float, step: int, returned: bool) -> dict[str, Any]:
+        """The outage under way: from when and which step (the slowest agent's, as last
+        reported), for how long, and whether the router came back."""
+        assert self.down_since is not None
+        return {
+            "down_s": now - self.down_since,
+            "wall": self.down_wall,
+            "step": self.down_step,
+            "to_step": max(step, self.down_step),
+            "returned": returned,
+        }

@@ -122,6 +122,7 @@ class Launcher:
                 self.recorder = RecorderSupervisor(opts, bus_args, self.pre.recorder if self.pre is not None else None)
             if opts.connect:
                 self.watch = RouterWatch(s, self.keys, router.endpoint, opts.router_grace)
+            self.outage_pub = s.declare_publisher(self.keys.control("outage"))
             # results through an advanced subscriber: a result published while the router was
             # away is fetched from the agent's cache when the connection comes back
             # (one publisher per process, a cached result per agent it hosts)
@@ -223,8 +224,9 @@ class Launcher:
             self.children.check(col.results)
             if self.recorder is not None:
                 self.recorder.check(col.progress_step + 1)
-            if self.watch is not None and self.watch.down(absence, col.results, col.progress_step):
-                continue  # every token vanishes with the router: not the agents' fault
+            if self.watch is not None and self.watch.down(absence, col.results, step):  # the slowest agent's step
+                continue
+            self._tell_outages()  # every token vanishes with the router: not the agents' fault
             for a in [a for a in absence.down if absence.expected.get(a) == "crash"]:
                 absence.gone.add(a)  # planned crash: its rows up to the crash came before it
             if absence.unexplained(col.results):
@@ -239,6 +241,15 @@ class Launcher:
                     absence.losses.append(why)
             if time.monotonic() > deadline:
                 raise RunFailed(f"timeout: {len(col.results)}/{N} agents finished within {timeout:.0f} s")
+
+    def _tell_outages(self) -> None:
+        """The router outages that ended, to the recorder once it is back as well (for ``/faults``)."""
+        watch, recorder = self.watch, self.recorder
+        if watch is None or not watch.untold or recorder is None or not recorder.up:
+            return
+        for o in watch.untold:
+            self.outage_pub.put(codec.encode("outage", LAUNCHER_ID, 1, o["step"], o["step"] * self.sc.dt, o))
+        watch.untold = []
 
     # -- a halted run ---------------------------------------------------------------------
 
