@@ -140,7 +140,10 @@ def test_a_run_onto_a_full_disk_is_one_line_naming_the_file(tmp_path):
         subprocess.run(["umount", "-l", str(full)], check=True)
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
-    # the last line says it; before it, only the launcher's reports of a recorder that died of
-    # the full disk (when the recording fills it first), each one line
+    # the last line says it; before it, at most the launcher's one report of a recorder that
+    # died of the full disk (when the recording fills it first): not started again, it would die too
     assert lines and "No space left on device" in lines[-1] and str(full / "out") in lines[-1], out.stderr
-    assert all(ln.startswith("hanes run: the recorder exited with status") for ln in lines[:-1]), out.stderr
+    assert len(lines) <= 2, out.stderr
+    if len(lines) == 2:
+        assert lines[0].startswith("hanes run: the recorder exited with status"), out.stderr
+        assert f"the disk of {full / 'out' / 'run.rrd'} is full" in lines[0] and "not started again" in lines[0]

@@ -11,6 +11,7 @@ metrics, when it does not.
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
 import subprocess
 import sys
@@ -22,6 +23,9 @@ from hanes_agents.runtime.launcher.children import BusArgs, exec_logged
 from hanes_agents.runtime.launcher.options import RunFailed, RunOptions
 from hanes_agents.runtime.prestart import WarmProcess
 from hanes_agents.runtime.procgroup import kill_group, signal_group
+
+# less free than this where the recording is, after the recorder died: the disk is full
+DISK_FULL_BYTES = 1 << 20
 
 
 class RecorderSupervisor:
@@ -58,16 +62,26 @@ class RecorderSupervisor:
             return  # running, or finished (every result recorded, or told to stop)
         if self.deaths and self.deaths[-1]["pid"] == rec.pid:
             return  # already handled: out of restarts
-        restart = len(self.deaths) < self.opts.recorder_restarts
-        entry = {"pid": rec.pid, "status": rec.returncode, "step": step, "wall": time.time(), "restarted": restart}
+        free = _free_bytes(Path(self.opts.record).parent) if self.opts.record is not None else None
+        full = free is not None and free < DISK_FULL_BYTES  # a new recorder would die of it too
+        restart = not full and len(self.deaths) < self.opts.recorder_restarts
+        entry = {
+            "pid": rec.pid,
+            "status": rec.returncode,
+            "step": step,
+            "wall": time.time(),
+            "restarted": restart,
+            "disk_full": full,
+        }
         self.deaths.append(entry)
+        if full:
+            why = f"the disk of {self.opts.record} is full ({free} bytes free); not started again"
+        elif restart:
+            why = "starting it again"
+        else:
+            why = f"not started again (--recorder-restarts {self.opts.recorder_restarts})"
         print(
-            f"hanes run: the recorder exited with status {rec.returncode} at about step {step}; "
-            + (
-                "starting it again"
-                if restart
-                else f"not started again (--recorder-restarts {self.opts.recorder_restarts})"
-            ),
+            f"hanes run: the recorder exited with status {rec.returncode} at about step {step}; {why}",
             file=sys.stderr,
             flush=True,
         )
@@ -162,3 +176,12 @@ class RecorderSupervisor:
                     proc.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     kill_group(proc)
+
+
+def _free_bytes(d: Path) -> int | None:
+    """Bytes free to this user on the file system of ``d`` (None: it cannot be told)."""
+    try:
+        st = os.statvfs(d)
+    except OSError:
+        return None
+    return st.f_bavail * st.f_frsize

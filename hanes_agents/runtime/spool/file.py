@@ -80,8 +80,13 @@ class SpoolWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
-            os.ftruncate(fd, data + size)  # sparse: the disk fills as the steps do
+            # the whole file reserved now: a disk that fills up mid-run would otherwise kill the
+            # process with SIGBUS at a step's write into the mapping; a full one fails here
+            os.posix_fallocate(fd, 0, data + size)
             self.mm = mmap.mmap(fd, data + size, mmap.MAP_SHARED, mmap.PROT_READ | mmap.PROT_WRITE)
+        except OSError as exc:
+            path.unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         finally:
             os.close(fd)  # the mapping keeps the file
         self.mm[:8] = MAGIC
