@@ -75,14 +75,26 @@ def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    sc = _load(args)
+    from hanes_agents.cli.stages import Stages
+
+    stages = Stages("hanes validate")
+    try:
+        return _validate(args, stages)
+    finally:
+        stages.close()
+
+
+def _validate(args: argparse.Namespace, stages) -> int:
+    with stages.stage(f"loading {args.scenario}"):
+        sc = _load(args)
     shown = sc.agents[:ROLES_SHOWN]  # one line: a few thousand agents would make it a page
     roles = ", ".join(f"{a.id}:{a.role}" for a in shown)
     if len(sc.agents) > len(shown):
         counts = {r: sum(a.role == r for a in sc.agents) for r in dict.fromkeys(a.role for a in sc.agents)}
         tally = ", ".join(f"{n} {r}{'s' * (n != 1)}" for r, n in counts.items())
         roles += f", ... ({len(sc.agents) - len(shown)} more; in all {tally})"
-    ns = _network(sc)
+    with stages.stage(f"solving the game and checking the network loop of {sc.N} agents"):
+        ns = _network(sc)
     if ns is not None and (why := ns.problem([a.id for a in sc.agents])) is not None:
         return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")
     if ns is None:
@@ -152,16 +164,17 @@ def cmd_host(args: argparse.Namespace) -> int:
     import asyncio
 
     from hanes_agents.runtime import Host, Options, PeerLost, RouterUnreachable, tie_to_parent
+    from hanes_agents.scenario import listing
 
     tie_to_parent()
     sc = _load(args)
     ids = [a for a in args.agents.split(",") if a]
     known = [x.id for x in sc.agents]
     if not ids:
-        return fail("hanes", f"{sc.path}: --agents names no agent (ids: {', '.join(known)})")
+        return fail("hanes", f"{sc.path}: --agents names no agent (ids: {listing(known)})")
     for a in ids:
         if a not in known:
-            return fail("hanes", f"{sc.path}: --agents: no agent with id {a!r} (ids: {', '.join(known)})")
+            return fail("hanes", f"{sc.path}: --agents: no agent with id {a!r} (ids: {listing(known)})")
     if len(set(ids)) != len(ids):
         return fail("hanes", f"--agents names an agent twice: {args.agents!r}")
     if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
@@ -224,6 +237,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _run_with(args: argparse.Namespace, sc, pre) -> int:
     from hanes_agents.nash import solve
     from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
+    from hanes_agents.scenario import listing
 
     strategy = solve(sc, eigenvalues=False)  # once: for the network check and the run's summary
     central = not strategy.local and sc.game.type == "graphical" and sc.game.gain_source == "solver"
@@ -265,9 +279,9 @@ def _run_with(args: argparse.Namespace, sc, pre) -> int:
         wanted = [a for a in args.spawn.split(",") if a]
         unknown = [a for a in wanted if a not in ids]
         if not wanted:
-            return fail("hanes", f"--spawn names no agent (all, none, or ids of {', '.join(ids)})")
+            return fail("hanes", f"--spawn names no agent (all, none, or ids of {listing(ids)})")
         if unknown:
-            return fail("hanes", f"{sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {', '.join(ids)})")
+            return fail("hanes", f"{sc.path}: --spawn: no agent with id {unknown[0]!r} (ids: {listing(ids)})")
     if (why := _zenoh_config_problem(args.zenoh_config)) is not None:
         return fail("hanes", why)
     if args.spawn != "all" and not args.router_connect:

@@ -176,23 +176,50 @@ def _by_components(A: sp.csr_matrix, components: list[np.ndarray], which: str) -
     """The extreme eigenvalue of the stacked loop ``A`` (``LR``: rightmost, ``LM``: largest
     modulus) and an eigenvector of it on the agents of the component it comes from (zero
     elsewhere: the mode originates there), from the components' diagonal blocks
-    (:func:`_components`)."""
-    best: tuple[float, complex, np.ndarray] | None = None
-    for rows in components:
+    (:func:`_components`).  Ties go to the first component.
+
+    The components of one agent (every agent of a chain or a tree) are done all at once: their
+    n x n blocks read from ``A``'s entries in one pass and solved as one batch, not sliced out
+    one by one (thousands of sparse slices took seconds).
+    """
+    n = min(len(rows) for rows in components)
+    single = [q for q, rows in enumerate(components) if len(rows) == n]
+    found: list[tuple[int, complex, np.ndarray]] = []  # (component, eigenvalue, its rows' eigenvector)
+    if single:
+        first = np.array([components[q][0] for q in single], dtype=np.int64)
+        slot = np.full(A.shape[0], -1, dtype=np.int64)  # each row's singleton, or -1
+        slot[(first[:, None] + np.arange(n)).ravel()] = np.repeat(np.arange(len(single)), n)
+        coo = A.tocoo()
+        r, c = slot[coo.row], slot[coo.col]
+        inside = (r >= 0) & (r == c)
+        blocks = np.zeros((len(single), n, n), dtype=A.dtype)
+        np.add.at(
+            blocks,
+            (r[inside], coo.row[inside] - first[r[inside]], coo.col[inside] - first[r[inside]]),
+            coo.data[inside],
+        )
+        ev, V = np.linalg.eig(blocks)
+        key = ev.real if which == "LR" else np.abs(ev)
+        best = np.argmax(key, axis=1)
+        s_ = int(np.argmax(key[np.arange(len(single)), best]))  # the first of the best
+        found.append((single[s_], complex(ev[s_, best[s_]]), V[s_][:, best[s_]]))
+    for q, rows in enumerate(components):
+        if len(rows) == n:
+            continue
         block = A[rows][:, rows]
         if len(rows) <= DENSE_MAX_DIM:
-            ev, V = np.linalg.eig(block.toarray())
-            i = int(np.argmax(ev.real if which == "LR" else np.abs(ev)))
-            lam, vec = complex(ev[i]), V[:, i]
+            ev_, V_ = np.linalg.eig(block.toarray())
+            i = int(np.argmax(ev_.real if which == "LR" else np.abs(ev_)))
+            found.append((q, complex(ev_[i]), V_[:, i]))
         else:
             lam, vec = _arpack(block.tocsr(), which)
-        key = lam.real if which == "LR" else abs(lam)
-        if best is None or key > best[0]:
-            full = np.zeros(A.shape[0], dtype=complex)
-            full[rows] = vec
-            best = (key, lam, full)
-    assert best is not None  # N >= 1 agent: one component at least
-    return best[1], best[2]
+            found.append((q, lam, vec))
+    found.sort(key=lambda f: f[0])
+    keys = [f[1].real if which == "LR" else abs(f[1]) for f in found]
+    q, lam, vec = found[int(np.argmax(keys))]
+    full = np.zeros(A.shape[0], dtype=complex)
+    full[components[q]] = vec
+    return lam, full
 
 
 def _arpack(A, which: str) -> tuple[complex, np.ndarray]:

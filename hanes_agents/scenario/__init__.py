@@ -4,7 +4,7 @@ May import: :mod:`hanes_agents.linear`, :mod:`hanes_bus.faults` (the fault model
 :mod:`hanes_bus.keys` (what an id may be).
 """
 
-from hanes_agents.scenario.errors import ScenarioError, suggest
+from hanes_agents.scenario.errors import ScenarioError, listing, suggest
 from hanes_agents.scenario.generate import random_graph_scenario
 from hanes_agents.scenario.loader import load_scenario, load_scenario_text
 from hanes_agents.scenario.model import (
@@ -37,6 +37,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "Trigger",
+    "listing",
     "load_scenario",
     "load_scenario_text",
     "parse_value",

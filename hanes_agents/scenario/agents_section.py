@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from hanes_agents.linear import uncontrollable_unstable_modes, unreachable_from_reference, zoh
-from hanes_agents.scenario.errors import agent_path
+from hanes_agents.scenario.errors import agent_path, listing
 from hanes_agents.scenario.model import ROLES, Agent, Graph
 from hanes_agents.scenario.table import (
     REQUIRED,
@@ -255,7 +255,7 @@ def graph_section(t: Table, agents: tuple[Agent, ...], gtype: str) -> Graph:
         raise t.error("pinning", 'nobody sees the reference: give an agent role = "leader" or a positive pinning')
     lost = unreachable_from_reference(adj, pin, leaders)
     if lost:
-        names = ", ".join(f"'{ids[i]}'" for i in lost)
+        names = listing([ids[i] for i in lost])
         verb = "agent {} is" if len(lost) == 1 else "agents {} are"
         raise t.error(None, f"no spanning tree rooted at the leader/reference: {verb.format(names)} unreachable")
     return Graph(adjacency=adj, pinning=pin)

@@ -53,3 +53,10 @@ def unknown_key(key: str, allowed: Iterable[str]) -> str:
     """Reason text for a key that is not allowed, with a close-match suggestion."""
     allowed = sorted(allowed)
     return f"unknown key '{key}'{suggest(key, allowed)}; allowed: {', '.join(allowed) or '(none)'}"
+
+
+def listing(names: list[str], limit: int = 12) -> str:
+    """``'a', 'b', ...``: at most ``limit`` names, then how many more (a message stays one line
+    for a network of thousands)."""
+    shown = ", ".join(f"'{x}'" for x in names[:limit])
+    return shown + (f", ... ({len(names) - limit} more)" if len(names) > limit else "")

@@ -13,7 +13,7 @@ import tomllib
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from hanes_agents.scenario.errors import ScenarioError, agent_path, join
+from hanes_agents.scenario.errors import ScenarioError, agent_path, join, listing
 
 
 def parse_value(text: str) -> Any:
@@ -61,7 +61,7 @@ def _set_one(raw: dict, segments: list[str], value: Any, item: str, file: str) -
         elif path == "agents":
             ids = [str(a["id"]) if isinstance(a, dict) and "id" in a else None for a in node]
             if seg not in ids:
-                known = ", ".join(f"'{i}'" for i in ids if i is not None)
+                known = listing([i for i in ids if i is not None])
                 raise fail(f"no agent with id '{seg}' (ids: {known})")
             slot = ids.index(seg)
             step = agent_path(slot, seg)

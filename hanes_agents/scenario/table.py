@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.scenario.errors import ScenarioError, join, suggest, unknown_key
+from hanes_agents.scenario.errors import ScenarioError, join, listing, suggest, unknown_key
 
 REQUIRED: Any = object()  # sentinel default: the key must be present
 
@@ -57,7 +57,7 @@ def choice(value: str, choices: Iterable[str]) -> str:
 
 
 def unknown_id(value: str, ids: Sequence[str]) -> str:
-    return f"no agent with id '{value}'{suggest(value, ids)}; ids: {', '.join(repr(i) for i in ids)}"
+    return f"no agent with id '{value}'{suggest(value, ids)}; ids: {listing(list(ids))}"
 
 
 class Table:
