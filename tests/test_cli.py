@@ -81,7 +81,7 @@ def test_inputs_that_hung_or_crashed_now_run_or_say_why(tmp_path):
     for cmd in (["host", "--agents", "1"], ["agent", "--id", "1"]):
         out = hanes(cmd[0], "scenarios/leader_follower.toml", *cmd[1:], "--run", "r1", "--connect", "tcp/127.0.0.1:1")
         lines = out.stderr.strip().splitlines()
-        assert out.returncode == 1 and len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+        assert out.returncode == 2 and len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
         assert "cannot reach the router at tcp/127.0.0.1:1" in lines[0] and "cargo" not in lines[0], lines
     grid = ["--grid", "faults.default.loss=0,0.1", "--engine", "simulate", "--set", "t_final=3"]
     out = hanes("sweep", "scenarios/leader_follower.toml", "--out", str(tmp_path / "sw"), *grid, "-j", "100000")

@@ -703,7 +703,7 @@ def test_hanes_run_spawns_each_process_under_its_own_identity(pki, tmp_path):
             timeout=60,
             cwd=ROOT,
         )
-        assert bad.returncode == 1 and "launcher-nope.json5: no such Zenoh config" in bad.stderr
+        assert bad.returncode == 2 and "launcher-nope.json5: no such Zenoh config" in bad.stderr
     finally:
         if router.poll() is None:
             os.killpg(router.pid, signal.SIGTERM)

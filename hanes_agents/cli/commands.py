@@ -211,7 +211,10 @@ def cmd_host(args: argparse.Namespace) -> int:
             if stopped is not None:
                 print(f"hanes host {','.join(ids)}: stopped: {stopped}", file=sys.stderr)
                 return 1
-    except (PeerLost, TimeoutError, RouterUnreachable) as err:
+    except RouterUnreachable as err:  # the endpoint given: the input's, not the run's
+        print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except (PeerLost, TimeoutError) as err:
         print(f"hanes host {','.join(ids)}: {err}", file=sys.stderr)
         return 1
     except OSError as err:  # its spool file: a full disk, a directory it may not write
@@ -236,7 +239,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_with(args: argparse.Namespace, sc, pre) -> int:
     from hanes_agents.nash import solve
-    from hanes_agents.runtime import EXIT_RUN_FAILED, Launcher, RunFailed, RunOptions
+    from hanes_agents.runtime import Launcher, RunFailed, RunOptions
     from hanes_agents.scenario import listing
 
     strategy = solve(sc, eigenvalues=False)  # once: for the network check and the run's summary
@@ -300,9 +303,9 @@ def _run_with(args: argparse.Namespace, sc, pre) -> int:
     launcher = Launcher(sc, opts, strategy, pre)
     try:
         m = launcher.run()
-    except RunFailed as err:  # before the run could start (e.g. no router at --connect)
+    except RunFailed as err:  # before the run could start: no router at --connect, no such Zenoh config
         print(f"hanes run: {err}", file=sys.stderr)
-        return EXIT_RUN_FAILED
+        return EXIT_USAGE
     try:
         return _run_verdict(args, sc, opts, m)
     finally:
