@@ -102,6 +102,41 @@ def _run_and_kill_recorder(out, t_final, min_bytes, *extra):
     return launcher, argv
 
 
+def test_a_recorder_killed_just_before_the_end_loses_nothing(tmp_path):
+    """kill -9 the recorder once the run's progress line shows 90 % of its steps: the new
+    recorder still finds every sample in the agents' caches (they wait for it before stop)."""
+    out = tmp_path / "lf"
+    steps = 3001
+    err_path = tmp_path / "run.stderr"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", "scenarios/leader_follower.toml", "--out", str(out)]
+    cmd += ["--set", "t_final=30", "--set", "game.solver=decoupled"]
+    with open(err_path, "w") as fh:
+        launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not stepping(err_path.read_text(), int(0.9 * steps)) and time.monotonic() < deadline:
+            assert launcher.poll() is None, err_path.read_text()
+            time.sleep(0.02)
+        [victim] = [int(ln.split()[0]) for ln in hosts_running() if "cli record" in ln and str(out) in ln]
+        os.kill(victim, signal.SIGKILL)
+        launcher.wait(timeout=180)
+    finally:
+        _reap(launcher)
+    err = err_path.read_text()
+    assert launcher.returncode == 0, err
+    m = json.loads((out / "metrics.json").read_text())
+    [death] = m["recorder_deaths"]
+    assert death["status"] == -9 and death["restarted"] and death["step"] >= 0.9 * steps - 1, death
+    ledger = json.loads((out / "run.rrd.ledger.json").read_text())
+    assert ledger["samples"] == 4 * steps and ledger["missing"] == 0 and ledger["recovered"] > 0, ledger
+    z = np.load(out / "trajectory.npz")
+    rec = read_rrd(out / "run.rrd")
+    for i, a in enumerate(["1", "2", "3", "4"]):
+        at, values = rec.scalars(f"/agents/{a}/x")
+        assert np.array_equal(at, np.arange(steps)) and np.array_equal(values[:, 0], z["x"][:, i, 0])
+    assert wait_no_hosts() == []
+
+
 def _reap(*procs):
     for p in procs:
         if p is not None and p.poll() is None:
