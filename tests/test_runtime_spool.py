@@ -44,7 +44,10 @@ def _host_pid(agent: str) -> int:
 
 def _kill(p: subprocess.Popen | None, sig=signal.SIGKILL) -> None:
     if p is not None and p.poll() is None:
-        os.killpg(p.pid, sig)
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:  # it left its group: the process itself
+            p.send_signal(sig)
         p.wait()
 
 
@@ -153,4 +156,40 @@ def test_spools_of_hosts_elsewhere_are_collected_into_a_run_whose_router_died(tm
     assert json.loads((tmp_path / "run" / "metrics.json").read_text()) == m
     nodir = hanes("collect", str(tmp_path / "far"))
     assert nodir.returncode == 2 and "spool/run.json: missing" in nodir.stderr
+    assert wait_no_hosts() == []
+
+
+def test_hosts_started_by_hand_leave_no_spool_once_the_launcher_has_every_result(tmp_path):
+    """Two hosts spool into the same default hanes-spool/RUN; the run completes, the launcher's
+    stop says it has every result, and both files and the directories go."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    far = tmp_path / "far"
+    far.mkdir()
+    procs: list[subprocess.Popen] = []
+    try:
+        procs.append(
+            subprocess.Popen([*CLI, "router", "--listen", ep], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        )
+        time.sleep(1.0)
+        scenario = str(os.path.abspath("scenarios/leader_follower.toml"))
+        for a in ("3", "4"):
+            procs.append(
+                subprocess.Popen(
+                    [*CLI, "host", scenario, "--agents", a, "--run", "tidy1", "--connect", ep],
+                    cwd=far,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
+        at = ["--connect", ep, "--spawn", "1,2", "--run", "tidy1", "--out", str(tmp_path / "run")]
+        run = hanes("run", scenario, *at, "--no-record", "--quiet")
+        run_out = run.stdout + run.stderr
+        assert run.returncode == 0, run_out
+        for p in procs[1:]:
+            assert p.wait(timeout=30) == 0
+    finally:
+        for p in procs:
+            _kill(p)
+    assert list(far.iterdir()) == []
     assert wait_no_hosts() == []

@@ -12,6 +12,7 @@ from pathlib import Path
 from hanes_agents.cli.argtypes import EXIT_USAGE, fail
 
 EXIT_NO_SOLUTION = 3
+DEFAULT_SPOOL = Path("hanes-spool")  # hanes host's spool directory (RUN beneath it), in its working directory
 ROLES_SHOWN = 12  # agents named in `hanes validate`'s one line; the rest are counted by role
 
 
@@ -193,7 +194,8 @@ def cmd_host(args: argparse.Namespace) -> int:
         zenoh_config=args.zenoh_config,
         launcher_grace=args.launcher_grace,
         auth_file=args.auth_file,
-        spool=None if args.no_spool else (args.spool or Path("hanes-spool") / args.run),
+        spool=None if args.no_spool else (args.spool or DEFAULT_SPOOL / args.run),
+        spool_tidy=(DEFAULT_SPOOL / args.run, DEFAULT_SPOOL) if args.spool is None and not args.no_spool else (),
     )
     try:
         if os.environ.get("HANES_PROFILE_DIR"):  # developer aid: one cProfile dump per process

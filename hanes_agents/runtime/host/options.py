@@ -30,3 +30,4 @@ class Options:
     launcher_grace: float = 15.0  # after the result: how long the launcher's token may be gone (router away)
     auth_file: Path | None = None  # credentials for a run's embedded router (hanes_bus.auth)
     spool: Path | None = None  # the directory of this process's spool file (None: no spool; runtime.spool)
+    spool_tidy: tuple[Path, ...] = ()  # directories removed with the spool once empty (the default hanes-spool/RUN)

@@ -88,7 +88,13 @@ class Host:
         # the process's record lives in its spool file: every completed step survives a lost bus or a kill
         self.spool = (
             SpoolWriter(
-                opts.spool / spool_name(topo.host_id, opts.rejoin), sc, opts.run_id, topo.host_id, topo.ids, opts.rejoin
+                opts.spool / spool_name(topo.host_id, opts.rejoin),
+                sc,
+                opts.run_id,
+                topo.host_id,
+                topo.ids,
+                opts.rejoin,
+                opts.spool_tidy,
             )
             if opts.spool is not None
             else None

@@ -69,14 +69,22 @@ class SpoolWriter:
     """An agent process's spool: :attr:`rec` is its record (write steps into it), :meth:`done`
     marks how far it is complete."""
 
-    def __init__(self, path: Path, sc: Scenario, run_id: str, host: str, ids: list[str], life: int = 0):
+    def __init__(
+        self,
+        path: Path,
+        sc: Scenario,
+        run_id: str,
+        host: str,
+        ids: list[str],
+        life: int = 0,
+        tidy: tuple[Path, ...] = (),
+    ):
         self.path = path
+        self.tidy = tidy  # directories to remove with the file once they are empty, innermost first
         fields, offsets, size = _layout(sc, sc.steps, len(ids))
         header = {"run": run_id, "host": host, "life": life, "ids": ids, "steps": sc.steps, "fields": fields}
         raw, data = _header_bytes({**header, "data": 0})
         raw, data = _header_bytes({**header, "data": data})  # its own offset may add digits, not a page
-        # the directories made for it go with it, when empty (a host's default is hanes-spool/RUN)
-        self.made = [d for d in (path.parent, *path.parent.parents) if not d.exists()]
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
@@ -109,10 +117,10 @@ class SpoolWriter:
     def remove(self) -> None:
         """The launcher has every row of it: the file goes (the mapping stays until exit)."""
         self.path.unlink(missing_ok=True)
-        for d in self.made:  # innermost first
+        for d in self.tidy:
             try:
                 d.rmdir()
-            except OSError:  # not empty (another process's spool), or gone already
+            except OSError:  # not empty (another process's spool is still there), or gone already
                 return
 
 
