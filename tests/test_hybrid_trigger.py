@@ -102,6 +102,46 @@ def test_the_held_loop_is_the_engines_period_map(tmp_path):
 
 
 @pytest.mark.parametrize(
+    ("h", "sets"),
+    [(100, ["trigger.predict=model"]), (40, ["game.solver=exact"]), (40, ["game.solver=neighbour_nash"])],
+    ids=["predicted", "exact", "neighbour_nash"],
+)
+def test_the_held_loop_is_the_engines_period_map_with_prediction_and_global_gains(tmp_path, h, sets):
+    """The loop that runs: held values moved on along the senders' drift (``predict = "model"``:
+    T_h = F^h + sum F^(h-1-l) G Psi^l), and the global profiles, whose every error is made from
+    held neighbour states; each against the engine's trajectory, period by period."""
+    from hanes_agents.nash import game_of, held_loop_matrix, solve
+    from hanes_agents.scenario import load_scenario
+    from hanes_agents.simulate import simulate
+
+    path = tmp_path / "ring.toml"
+    path.write_text(ring_text(period=h, t_final=3 * h * 0.01))
+    sc = load_scenario(path, sets)
+    game, st = game_of(sc), solve(sc)
+    T = held_loop_matrix(game, st, sc.dt, h, predict=sc.trigger.predict == "model")
+    x = simulate(sc, st).x.reshape(sc.steps, -1)
+    for k in range(0, sc.steps - h, h):
+        assert x[k + h] == pytest.approx(T @ x[k], abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("h", "sets", "rho"),
+    [(100, ["trigger.predict=model"], "1.3047"), (200, ["game.solver=exact"], "1.11918")],
+    ids=["predicted", "exact"],
+)
+def test_a_held_loop_that_diverges_with_prediction_or_global_gains_is_refused(tmp_path, capsys, h, sets, rho):
+    """Period 100 with the model prediction (without it the hold loop's radius is 0.913) and
+    period 200 with exact gains (the check used to skip global profiles): both diverge, both refused."""
+    from hanes_agents.cli import main
+
+    path = tmp_path / "ring.toml"
+    path.write_text(ring_text(period=h))
+    rc = main(["validate", str(path), *[a for o in sets for a in ("--set", o)]])
+    out, err = capsys.readouterr()
+    assert rc == 2 and f"broadcasting only every {h} steps" in err and f"spectral radius {rho}" in err, out + err
+
+
+@pytest.mark.parametrize(
     ("sets", "ok"),
     [
         ({"period": 125}, True),

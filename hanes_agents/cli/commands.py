@@ -107,7 +107,7 @@ def _validate(args: argparse.Namespace, stages) -> int:
         loop = f"network loop stable (max Re {ns.rightmost.real:+.4g}{rho})"
         if sc.trigger.rule != "periodic":
             if ns.hold_limit is None:
-                loop += "; longest stable broadcast period not computed (centralised gains or > 64 states)"
+                loop += "; longest stable broadcast period not computed (more than 64 states)"
             elif ns.hold_limit >= ns.hold_scan:
                 loop += f"; broadcasting every h steps stays stable for every h <= {ns.hold_scan} scanned"
             else:

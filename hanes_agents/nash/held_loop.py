@@ -4,28 +4,36 @@ Between broadcasts an agent uses its own true state and the values it holds for 
 others.  In the coordinates ``xi = x - 1 kron x_0`` (the reference obeys ``x_0' = A x_0``)
 every strategy the agents run is ``u = -L_own xi - L_held xi_hat``:
 
-    graphical, local gains:  u_i = -K_i (s_i xi_i - sum_j w_ij xi_hat_j)
-    zero-sum, global gains:  u_i = -K_i z,  z = own block true, the others held.
+    graphical:  u = -K_g e,  e = (diag(s) kron I) xi - (W kron I) xi_hat
+                (K_g: the local gains block-diagonal, or a global profile's (N m, N n):
+                ``exact`` and ``neighbour_nash`` act on every agent's error, each one made
+                from that agent's true state and what it holds of its neighbours)
+    zero-sum:   u_i = -K_i z,  z = own block true, the others held.
 
 With everybody broadcasting at once every h steps (``xi_hat`` = the state at the last
-broadcast) one period is the linear map
+broadcast, or with ``trigger.predict = "model"`` that state moved on along the senders'
+drift, ``Psi^l xi_hat`` l steps after it) one period is the linear map
 
-    T_h = F^h + (sum_{l < h} F^l) G,   F = Phi - Gam L_own,   G = -Gam L_held,
+    T_h = F^h + sum_{l < h} F^(h-1-l) G Psi^l,   F = Phi - Gam L_own,   G = -Gam L_held,
 
-(``Phi = I kron e^{A dt}``, ``Gam = blkdiag(Gamma_i)``), so periodic broadcasting every h
-steps is stable iff ``rho(T_h) < 1``; ``h = 1`` is the sampled loop of :mod:`.stability`.
-An event-triggered rule with a minimum inter-event time of h steps runs exactly this loop
-when it fires at every chance, so ``rho(T_h) < 1`` is necessary for the time-regularised
-rule to be stable whatever the triggering condition does (not sufficient: an agent that
-stays silent longer holds older values).
+(``Phi = I kron e^{A dt}``, ``Gam = blkdiag(Gamma_i)``, ``Psi`` = the drift the prediction
+uses, the identity without prediction: then ``T_h = F^h + (sum_{l < h} F^l) G``), so
+periodic broadcasting every h steps is stable iff ``rho(T_h) < 1``; ``h = 1`` is the
+sampled loop of :mod:`.stability`.  An event-triggered rule with a minimum inter-event time
+of h steps runs exactly this loop when it fires at every chance, so ``rho(T_h) < 1`` is
+necessary for the time-regularised rule to be stable whatever the triggering condition
+does (not sufficient: an agent that stays silent longer holds older values).
 """
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
+
 import numpy as np
 import scipy.linalg as sla
 
-from hanes_agents.nash.game import GraphicalGame, TeamGame
+from hanes_agents.nash.game import GraphicalGame, TeamGame, lift
 from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["HELD_MAX_DIM", "held_gains", "held_loop_matrix", "held_loop_radius", "longest_stable_period"]
@@ -33,9 +41,8 @@ __all__ = ["HELD_MAX_DIM", "held_gains", "held_loop_matrix", "held_loop_radius",
 HELD_MAX_DIM = 64  # N n up to which the period scan is computed (one dense eig per period)
 
 
-def held_gains(game: GraphicalGame | TeamGame, strategy: Strategy) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(L_own, L_held)`` (N m x N n) of the strategy in state coordinates, or None for a
-    centralised strategy on the stacked error (``exact``: no agent runs it on held values)."""
+def held_gains(game: GraphicalGame | TeamGame, strategy: Strategy) -> tuple[np.ndarray, np.ndarray]:
+    """``(L_own, L_held)`` (N m x N n) of the strategy in state coordinates."""
     if isinstance(game, TeamGame):
         N, d = game.N, game.d
         n = d // N
@@ -44,67 +51,69 @@ def held_gains(game: GraphicalGame | TeamGame, strategy: Strategy) -> tuple[np.n
         for i in range(N):
             own[i, :, i * n : (i + 1) * n] = K[i, :, i * n : (i + 1) * n]
         return own.reshape(N * game.m, d), (K - own).reshape(N * game.m, d)
-    if not strategy.local:
-        return None
     N, n, m = game.N, game.n, game.m
-    K = np.asarray(strategy.K, dtype=float).reshape(N, m, n)
-    own = sla.block_diag(*(game.s[:, None, None] * K))
-    held = np.zeros((N * m, N * n))
-    W = game.W
-    for i in range(N):
-        for j in np.flatnonzero(W[i]):
-            held[i * m : (i + 1) * m, j * n : (j + 1) * n] = -W[i, j] * K[i]
-    return own, held
+    Kg = lift(game, strategy.K) if strategy.local else np.asarray(strategy.K, dtype=float).reshape(N, m, N * n)
+    Kg = Kg.reshape(N * m, N * n)
+    I_n = np.eye(n)
+    return Kg @ np.kron(np.diag(game.s), I_n), -Kg @ np.kron(game.W, I_n)
 
 
 def _one_step(game: GraphicalGame | TeamGame, L_own: np.ndarray, L_held: np.ndarray, dt: float):
-    """``(F, G)`` of one step: ``xi[k+1] = F xi[k] + G xi_hat``."""
+    """``(F, G, Psi)`` of one step: ``xi[k+1] = F xi[k] + G xi_hat``, and the drift ``Psi`` that
+    a model prediction moves a held value along (each agent's own block of ``Phi``)."""
     Phi, Gam_i = game.zoh(dt)
     if isinstance(game, TeamGame):
         Gam = np.concatenate(list(Gam_i), axis=1)
+        n = game.d // game.N
+        Psi = sla.block_diag(*(Phi[i * n : (i + 1) * n, i * n : (i + 1) * n] for i in range(game.N)))
     else:
         Phi = np.kron(np.eye(game.N), Phi)
         Gam = sla.block_diag(*Gam_i)
-    return Phi - Gam @ L_own, -Gam @ L_held
+        Psi = Phi
+    return Phi - Gam @ L_own, -Gam @ L_held, Psi
 
 
-def held_loop_matrix(game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h: int) -> np.ndarray | None:
-    """``T_h``: one period of broadcasting every ``h`` steps, ``xi[(k+1) h] = T_h xi[k h]``
-    (None for a centralised strategy)."""
-    gains = held_gains(game, strategy)
-    if gains is None:
-        return None
-    F, G = _one_step(game, *gains, dt)
-    T, S = np.eye(F.shape[0]), np.zeros_like(F)
-    for _ in range(h):
-        S = S + T  # sum_{l < h} F^l
-        T = F @ T
-    return T + S @ G
+def _periods(F: np.ndarray, G: np.ndarray, Psi: np.ndarray, predict: bool) -> Iterator[np.ndarray]:
+    """``T_1, T_2, ...``: ``T_(h+1) = F T_h + G Psi^h`` from ``T_0 = I`` (``Psi^h = I`` without prediction)."""
+    T, P = np.eye(F.shape[0]), np.eye(F.shape[0])
+    while True:
+        T = F @ T + (G @ P if predict else G)
+        if predict:
+            P = Psi @ P
+        yield T
 
 
-def held_loop_radius(game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h: int) -> float | None:
-    """``rho(T_h)``: the spectral radius of one period of broadcasting every ``h`` steps (None
-    for a centralised strategy)."""
-    T = held_loop_matrix(game, strategy, dt, h)
-    return None if T is None else float(np.abs(np.linalg.eigvals(T)).max())
+def held_loop_matrix(
+    game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h: int, predict: bool = False
+) -> np.ndarray:
+    """``T_h``: one period of broadcasting every ``h`` steps, ``xi[(k+1) h] = T_h xi[k h]``;
+    ``predict``: the held values move along the senders' drift between broadcasts."""
+    F, G, Psi = _one_step(game, *held_gains(game, strategy), dt)
+    periods = _periods(F, G, Psi, predict)
+    return next(itertools.islice(periods, h - 1, None))
+
+
+def held_loop_radius(
+    game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h: int, predict: bool = False
+) -> float:
+    """``rho(T_h)``: the spectral radius of one period of broadcasting every ``h`` steps."""
+    return float(np.abs(np.linalg.eigvals(held_loop_matrix(game, strategy, dt, h, predict))).max())
 
 
 def longest_stable_period(
-    game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h_max: int
+    game: GraphicalGame | TeamGame, strategy: Strategy, dt: float, h_max: int, predict: bool = False
 ) -> tuple[int, float] | None:
     """The largest h <= ``h_max`` such that broadcasting every 1, ..., h steps is stable, and
     ``rho(T_{h+1})`` (nan when every period up to ``h_max`` is stable); None when not computed
-    (a centralised strategy, or more than :data:`HELD_MAX_DIM` states)."""
-    gains = held_gains(game, strategy)
-    d = gains[0].shape[1] if gains is not None else 0
-    if gains is None or d > HELD_MAX_DIM:
+    (more than :data:`HELD_MAX_DIM` states)."""
+    L_own, L_held = held_gains(game, strategy)
+    d = L_own.shape[1]
+    if d > HELD_MAX_DIM:
         return None
-    F, G = _one_step(game, *gains, dt)
-    T, S = np.eye(d), np.zeros((d, d))
-    for h in range(1, h_max + 1):
-        S = S + T
-        T = F @ T
-        rho = float(np.abs(np.linalg.eigvals(T + S @ G)).max())
+    F, G, Psi = _one_step(game, L_own, L_held, dt)
+    periods = _periods(F, G, Psi, predict)
+    for h, T in zip(range(1, h_max + 1), periods, strict=False):
+        rho = float(np.abs(np.linalg.eigvals(T)).max())
         if not rho < 1.0:
             return h - 1, rho
     return h_max, float("nan")

@@ -293,11 +293,12 @@ def scenario_network(
         hold, why = tr.miet_steps(scenario.dt), f"trigger.miet = {tr.miet:g} s"
     if hold > scenario.steps:  # no second broadcast within the run: it holds for the whole run
         hold, why = scenario.steps, f"{why}, beyond the run's {scenario.steps} steps"
-    rho_hold = held_loop_radius(game, strategy, scenario.dt, hold) if hold > 1 else None
+    predict = tr.predict == "model"  # the held values move along the senders' drift: another loop
+    rho_hold = held_loop_radius(game, strategy, scenario.dt, hold, predict) if hold > 1 else None
     limit, scanned = None, 0
     if scan and tr.rule != "periodic":  # what a longer minimum inter-event time would still allow
         scanned = min(scenario.steps, HOLD_SCAN_MAX)
-        got = longest_stable_period(game, strategy, scenario.dt, scanned)
+        got = longest_stable_period(game, strategy, scenario.dt, scanned, predict)
         limit = None if got is None else got[0]
     return replace(ns, hold=hold, hold_why=why, rho_hold=rho_hold, hold_limit=limit, hold_scan=scanned)
 
