@@ -198,6 +198,36 @@ def test_a_component_beyond_the_dense_limit_goes_to_arpack_and_agrees_with_a_den
     _agrees_with_dense(game, st, ns, 0.01, 1e-7)
 
 
+def _ring_with_a_tail():
+    R, C = 300, 20
+    N = R + C
+    adj = np.zeros((N, N))
+    adj[np.arange(1, R), np.arange(0, R - 1)] = 1.0
+    adj[1, R - 1] = 0.7
+    adj[np.arange(R, N), np.arange(R - 1, N - 1)] = 1.0
+    game = GraphicalGame.uniform(np.array([[0.0, 1.0], [-4.0, -4.0]]), np.array([[0.0], [1.0]]), adj)
+    return game, solve_decoupled(game, eigenvalues=False)
+
+
+def test_arpack_that_does_not_converge_falls_back_to_a_dense_solve_or_says_unknown(monkeypatch):
+    """ARPACK stopped after one iteration on the ring's 598-state block: the eigenvalues it
+    did converge on are not used (they need not include the extreme one).  The block is solved
+    densely instead (the same figures as the whole loop's dense solve); above the dense
+    fallback's limit the verdict is unknown, which refuses nothing and claims nothing."""
+    from hanes_agents.nash import stability
+
+    game, st = _ring_with_a_tail()
+    monkeypatch.setattr(stability, "ARPACK_ITER_PER_DIM", 0)  # maxiter 1: it cannot converge
+    ns = network_stability(game, st, 0.01)
+    assert ns.unknown is None and ns.method == "components"
+    _agrees_with_dense(game, st, ns, 0.01, 1e-9)
+    monkeypatch.setattr(stability, "DENSE_FALLBACK_DIM", 100)
+    ns = network_stability(game, st, 0.01)
+    assert ns.unknown is not None and "ARPACK did not converge on a 598-state component" in ns.unknown
+    assert not ns.stable and ns.problem(list(map(str, range(game.N)))) is None
+    assert ns.as_dict()["unknown"] == ns.unknown
+
+
 def test_a_chain_of_5000_agents_is_checked_without_arpack_on_its_jordan_block(tmp_path):
     """`hanes validate` on 5000 scalar agents in a chain: the loop's eigenvalue is one Jordan
     block of size 5000, on which ARPACK ran for minutes; by components it is 5000 blocks of

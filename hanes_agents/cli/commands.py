@@ -64,11 +64,15 @@ def _network(sc):
 def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
     """Exit 2 (with the eigenvalue and the agents) when the network loop is unstable, unless
     allowed.  ``strategy``: the profile the run will use, when it is solved already."""
-    from hanes_agents.nash import network_problem
+    from hanes_agents.nash import scenario_network
 
-    why = network_problem(sc, strategy)
-    if why is None:
+    ns = scenario_network(sc, strategy=strategy)
+    if ns is not None and ns.unknown is not None:
+        print(f"hanes {cmd}: warning: network loop stability unknown: {ns.unknown}", file=sys.stderr)
+    problem = ns.problem([a.id for a in sc.agents]) if ns is not None else None
+    if problem is None:
         return None
+    why = f"game.solver = {sc.game.solver!r}: {problem}"
     if allow:
         print(f"hanes {cmd}: warning: {why}; running it anyway (--allow-unstable)", file=sys.stderr)
         return None
@@ -100,6 +104,8 @@ def _validate(args: argparse.Namespace, stages) -> int:
         return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")
     if ns is None:
         loop = "network loop not checked (critic gains are learnt online)"
+    elif ns.unknown is not None:
+        loop = f"network loop stability unknown ({ns.unknown}): not proven, not refused"
     else:
         rho = f", sampled at dt: spectral radius {ns.rho:.6g}" if ns.rho is not None else ""
         if ns.rho_hold is not None:

@@ -49,6 +49,7 @@ from hanes_agents.scenario import Scenario
 __all__ = [
     "DENSE_MAX_DIM",
     "STABILITY_TOL",
+    "Inconclusive",
     "NetworkStability",
     "network_problem",
     "network_stability",
@@ -56,6 +57,8 @@ __all__ = [
 ]
 
 DENSE_MAX_DIM = 512  # N n up to which the spectrum is dense (O(d^3) eig); ARPACK beyond
+DENSE_FALLBACK_DIM = 3000  # a component ARPACK does not converge on is solved densely up to this (seconds)
+ARPACK_ITER_PER_DIM = 50  # ARPACK's iterations: this many per state of the component
 STABILITY_TOL = 1e-9  # Re(lambda) >= -tol (or rho >= 1 - tol) counts as not stable: no margin claimed
 HOLD_SCAN_MAX = 500  # periods scanned for the longest stable one (validate's figure)
 CARRIER_SHARE = 0.1  # an agent carries a mode when its block of the eigenvector is >= 10 % of the largest
@@ -83,6 +86,7 @@ class NetworkStability:
     rho_hold: float | None = None  # rho(T_hold); None when hold = 1 (it is ``rho``) or not computed
     hold_limit: int | None = None  # the longest period up to which every period is stable (None: not scanned)
     hold_scan: int = 0  # the periods scanned (1 .. hold_scan)
+    unknown: str | None = None  # why the check could not decide (then it proves nothing; nothing is refused)
 
     @property
     def continuous_stable(self) -> bool:
@@ -98,10 +102,13 @@ class NetworkStability:
 
     @property
     def stable(self) -> bool:
-        return self.continuous_stable and self.sampled_stable and self.hold_stable
+        return self.unknown is None and self.continuous_stable and self.sampled_stable and self.hold_stable
 
     def problem(self, ids: list[str]) -> str | None:
-        """Why the network loop is not stable (one sentence naming eigenvalue and agents), or None."""
+        """Why the network loop is not stable (one sentence naming eigenvalue and agents), or None
+        (stable, or :attr:`unknown`: nothing shown unstable)."""
+        if self.unknown is not None:
+            return None
         who = ", ".join(ids[i] for i in self.carriers)
         lam = self.rightmost
         if not self.continuous_stable:
@@ -124,6 +131,7 @@ class NetworkStability:
     def as_dict(self) -> dict:
         return {
             "stable": self.stable,
+            "unknown": self.unknown,
             "max_re": float(self.rightmost.real),
             "rightmost": [float(self.rightmost.real), float(self.rightmost.imag)],
             "rho_sampled": self.rho,
@@ -222,16 +230,31 @@ def _by_components(A: sp.csr_matrix, components: list[np.ndarray], which: str) -
     return lam, full
 
 
+class Inconclusive(RuntimeError):
+    """The extreme eigenvalue of a component could not be found (ARPACK did not converge, and
+    the component is too large for a dense solve): the check proves nothing either way."""
+
+
 def _arpack(A, which: str) -> tuple[complex, np.ndarray]:
-    """The extreme eigenvalue (``LR``: rightmost, ``LM``: largest modulus) and its eigenvector."""
+    """The extreme eigenvalue (``LR``: rightmost, ``LM``: largest modulus) and its eigenvector.
+
+    The eigenvalues ARPACK did converge on when it stops early need not include the extreme
+    one, so they are not used: up to :data:`DENSE_FALLBACK_DIM` states the block is solved
+    densely instead; beyond, :class:`Inconclusive`.
+    """
     d = A.shape[0]
     k = min(6, d - 2)
     try:
-        vals, vecs = spla.eigs(A, k=k, which=which, tol=1e-10, maxiter=50 * d, ncv=min(d - 1, max(4 * k, 40)))
-    except spla.ArpackNoConvergence as exc:  # the converged ones, if any, are still eigenvalues
-        vals, vecs = exc.eigenvalues, exc.eigenvectors
-        if len(vals) == 0:
-            raise RuntimeError(f"network stability: ARPACK found no eigenvalue of the {d}-state loop") from exc
+        vals, vecs = spla.eigs(
+            A, k=k, which=which, tol=1e-10, maxiter=max(1, ARPACK_ITER_PER_DIM * d), ncv=min(d - 1, max(4 * k, 40))
+        )
+    except spla.ArpackNoConvergence as exc:
+        if d > DENSE_FALLBACK_DIM:
+            raise Inconclusive(
+                f"ARPACK did not converge on a {d}-state component of the loop (above {DENSE_FALLBACK_DIM} "
+                "states for a dense solve)"
+            ) from exc
+        vals, vecs = np.linalg.eig(A.toarray())
     i = int(np.argmax(vals.real if which == "LR" else np.abs(vals)))
     return complex(vals[i]), vecs[:, i]
 
@@ -249,10 +272,14 @@ def network_stability(game: GraphicalGame | TeamGame, strategy: Strategy, dt: fl
         assert isinstance(game, GraphicalGame)
         cont, samp = _sparse_loops(game, strategy, dt)
         components = _components(game.M, n)  # both loops have the graph's pattern
-        lam, v = _by_components(cont, components, "LR")
-        if samp is not None:
-            mu, w = _by_components(samp, components, "LM")
-            rho = float(abs(mu))
+        try:
+            lam, v = _by_components(cont, components, "LR")
+            if samp is not None:
+                mu, w = _by_components(samp, components, "LM")
+                rho = float(abs(mu))
+        except Inconclusive as exc:
+            nan = complex(np.nan, np.nan)
+            return NetworkStability(rightmost=nan, rho=None, dt=dt, carriers=(), method="components", unknown=str(exc))
         method = "components"
     else:
         ev, V = np.linalg.eig(closed_loop(game, strategy.K, strategy.local))
@@ -286,6 +313,8 @@ def scenario_network(
     if strategy is None:
         strategy = solve(scenario, eigenvalues=False)
     ns = network_stability(game, strategy, scenario.dt)
+    if ns.unknown is not None:
+        return ns
     tr = scenario.trigger
     if tr.rule == "periodic":
         hold, why = tr.period, f"trigger.period = {tr.period}"
