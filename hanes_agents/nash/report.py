@@ -9,6 +9,7 @@ comparison.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -93,17 +94,24 @@ def compare(scenario: Scenario) -> dict[str, Any]:
             wall_s=st.wall_s,
             info=_info(st.info),
         )
-        ns = network_stability(game, st, scenario.dt)
-        entry["network"] = {**ns.as_dict(), "problem": ns.problem(ids)}
+        try:
+            ns = network_stability(game, st, scenario.dt)
+            entry["network"] = {**ns.as_dict(), "problem": ns.problem(ids)}
+        except (SolverError, np.linalg.LinAlgError, ValueError) as exc:  # its figures stay; this one is said
+            entry["network"] = {"error": f"{type(exc).__name__}: {exc}"}
         if d <= GAP_MAX_DIM:
             t0 = time.perf_counter()
-            entry["gaps"] = nash_gaps(scenario, st, z0)
-            if st.local and isinstance(game, GraphicalGame):  # the same E tr units as trace / trace_rel
-                entry["local_gaps"] = st.info.get("local_gaps") or local_gaps(game, st.K)
-            elif "class_gaps" in st.info:  # a wider class than local errors: the gap within it
-                entry["class_gaps"] = st.info["class_gaps"]
-            if scenario.game.type == "zero_sum":
-                entry["side_gaps"] = side_gaps(scenario, st, z0)
+            # each figure on its own: a best response that does not converge for one solver's
+            # profile must not hide that solver's other figures, nor the other solvers
+            for key, compute in _gap_figures(scenario, game, st, z0):
+                try:
+                    value = compute()
+                except (SolverError, np.linalg.LinAlgError, ValueError) as exc:
+                    entry.setdefault("gap_errors", {})[key] = f"{type(exc).__name__}: {exc}"
+                    continue
+                if value is not None:
+                    entry[key] = value
+            entry.setdefault("gaps", None)
             entry["gap_s"] = time.perf_counter() - t0
         else:
             entry["gaps"] = None
@@ -111,6 +119,18 @@ def compare(scenario: Scenario) -> dict[str, Any]:
     if failures and not any(e["ok"] for e in result["solvers"].values()):
         raise failures[0]  # nothing to compare: the game itself has no solution (``hanes nash`` exits 3)
     return result
+
+
+def _gap_figures(scenario: Scenario, game, st, z0: np.ndarray) -> list[tuple[str, Callable[[], Any]]]:
+    """The gap figures of one solver's profile, each a key and how to compute it."""
+    out: list[tuple[str, Callable[[], Any]]] = [("gaps", lambda: nash_gaps(scenario, st, z0))]
+    if st.local and isinstance(game, GraphicalGame):  # the same E tr units as trace / trace_rel
+        out.append(("local_gaps", lambda: st.info.get("local_gaps") or local_gaps(game, st.K)))
+    elif "class_gaps" in st.info:  # a wider class than local errors: the gap within it
+        out.append(("class_gaps", lambda: st.info["class_gaps"]))
+    if scenario.game.type == "zero_sum":
+        out.append(("side_gaps", lambda: side_gaps(scenario, st, z0)))
+    return out
 
 
 # --------------------------------------------------------------------------- table
@@ -198,8 +218,12 @@ def format_table(result: dict[str, Any], width: int = 122) -> str:
     for s in names:
         if not S[s]["ok"]:
             lines.append(f"{s}: {S[s]['error']}")
-        elif S[s]["network"]["problem"]:
-            lines.append(f"{s}: {S[s]['network']['problem']}")
+            continue
+        net = S[s]["network"]
+        if net.get("problem") or net.get("error"):
+            lines.append(f"{s}: {net.get('problem') or 'network loop not checked: ' + net['error']}")
+        for key, why in S[s].get("gap_errors", {}).items():
+            lines.append(f"{s}: {key} not computed: {why}")
     return "\n".join(lines)
 
 
