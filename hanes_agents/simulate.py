@@ -96,13 +96,15 @@ def number_jumps(
     """Hybrid time j: the state jumps numbered j = 1, 2, ... (a mode switch changes the
     communication mode, not x: it is no jump, and carries the j in force when it happens).
 
-    Order: step, then mode switches (phase 0) before state jumps (phase 1), then agent index.
+    Order: step, then mode switches (phase 0) before state jumps (phase 1); the jumps of one
+    step by their instant ``t`` (a threshold crossing inside the step comes before a jump
+    scheduled at its end), then agent index.
     """
-    tagged = [(jp["step"], 1, order[jp["agent"]], n, jp) for n, jp in enumerate(jumps)]
-    tagged += [(sw["step"], 0, order[sw["agent"]], n, sw) for n, sw in enumerate(switches)]
+    tagged = [(jp["step"], 1, float(jp["t"]), order[jp["agent"]], n, jp) for n, jp in enumerate(jumps)]
+    tagged += [(sw["step"], 0, 0.0, order[sw["agent"]], n, sw) for n, sw in enumerate(switches)]
     out_j: list[dict[str, Any]] = []
     out_s: list[dict[str, Any]] = []
-    for *_, rec in sorted(tagged, key=lambda r: r[:4]):
+    for *_, rec in sorted(tagged, key=lambda r: r[:5]):
         if rec.get("kind") == "mode":
             out_s.append({**rec, "j": len(out_j)})
         else:

@@ -227,3 +227,20 @@ def test_the_figures_draw_the_hybrid_arc():
     ts, xs = hybrid_arc_line(t, x, [jp], 0)
     assert ts.tolist() == [0.0, 0.1, 0.13, 0.13, 0.2, 0.3]  # flow, the jump at its instant, flow on
     assert xs.tolist() == [2.0, 1.5, 1.0, 0.5, 0.45, 0.4]
+
+
+def test_jumps_within_a_step_are_numbered_by_their_instant():
+    """A threshold crossing at 0.4313 s and a jump scheduled at 0.4400 s both first show in the
+    sample of step 44: hybrid time j follows the instants (the crossing is j = 1), not the
+    agents' order; a mode switch of that step comes first and carries the j before them."""
+    from hanes_agents.simulate import number_jumps
+
+    jumps = [
+        {"agent": "p1", "step": 44, "t": 0.44, "kind": "scheduled"},
+        {"agent": "p2", "step": 44, "t": 0.4313, "kind": "threshold"},
+        {"agent": "p1", "step": 50, "t": 0.495},
+    ]
+    switches = [{"agent": "p2", "step": 44, "t": 0.44, "kind": "mode"}]
+    out, sw = number_jumps(jumps, switches, {"p1": 0, "p2": 1})
+    assert [(jp["agent"], jp["t"], jp["j"]) for jp in out] == [("p2", 0.4313, 1), ("p1", 0.44, 2), ("p1", 0.495, 3)]
+    assert sw[0]["j"] == 0
