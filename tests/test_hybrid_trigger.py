@@ -1,5 +1,7 @@
 """Event-triggered broadcasting rules."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -159,7 +161,7 @@ def test_a_broadcast_period_that_destabilises_the_network_is_refused(tmp_path, c
     out, err = capsys.readouterr()
     assert (rc == 0) == ok, out + err
     if ok and "miet" in sets:
-        assert "stable up to h = 125 (1.25 s)" in out
+        assert "stable for each h <= 125 (1.25 s), not at h = 126" in out and "network loop necessary only" in out
     if not ok:
         assert rc == 2 and "broadcasting only every 126 steps" in err and "spectral radius 1.00138" in err
 
@@ -222,3 +224,32 @@ def test_what_a_receiver_holds_is_its_neighbours_last_broadcast_or_its_model(pre
             e = e - M[i].sum() * res.ref[k]  # the pinning gain g_i is M's row sum
             assert res.e[k, i] == pytest.approx(e, abs=1e-9), (k, i)
     assert res.broadcast.sum() < res.broadcast.size  # the rule was silent at times
+
+
+@pytest.mark.parametrize(
+    ("sets", "verdict", "condition"),
+    [
+        (
+            {"period": 40},
+            "proven",
+            "synchronous broadcasts every 40 steps: the exact period map T_40 has spectral radius",
+        ),
+        ({"period": 1}, "proven", "every agent broadcasts every step: the sampled loop's spectral radius"),
+        ({"miet": 0.4}, "necessary only", "trigger.rule = 'static': T_40 (broadcasts at every chance) has spectral"),
+    ],
+    ids=["periodic-40", "every-step", "static"],
+)
+def test_validate_says_what_the_check_proves(tmp_path, capsys, sets, verdict, condition):
+    """A stable periodic loop is proven (its exact period map); the static rule's check is only
+    necessary, whatever its figures; faults make a proven loop necessary only."""
+    from hanes_agents.cli import main
+
+    path = tmp_path / "ring.toml"
+    path.write_text(ring_text(**sets))
+    assert main(["validate", str(path), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)["stability"]
+    assert st["verdict"] == verdict and condition in st["condition"], st
+    if verdict == "proven":
+        assert main(["validate", str(path), "--json", "--set", "faults.default.loss=0.1"]) == 0
+        st = json.loads(capsys.readouterr().out)["stability"]
+        assert st["verdict"] == "necessary only" and "faults" in st["condition"], st

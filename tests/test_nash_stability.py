@@ -247,7 +247,7 @@ def test_a_chain_of_5000_agents_is_checked_without_arpack_on_its_jordan_block(tm
         [sys.executable, "-m", "hanes_agents.cli", "validate", str(path)], capture_output=True, text=True, timeout=300
     )
     assert out.returncode == 0, out.stderr
-    assert "network loop stable" in out.stdout and "(4988 more; in all 1 leader, 4999 followers)" in out.stdout
+    assert "network loop proven" in out.stdout and "(4988 more; in all 1 leader, 4999 followers)" in out.stdout
     assert len(out.stdout) < 1000  # one readable line, not 5000 agents
     # the seconds of loading and checking are said while they pass, each stage a line or two
     said = out.stderr.splitlines()

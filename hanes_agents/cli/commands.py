@@ -102,27 +102,35 @@ def _validate(args: argparse.Namespace, stages) -> int:
         ns = _network(sc)
     if ns is not None and (why := ns.problem([a.id for a in sc.agents])) is not None:
         return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")
+    verdict = None
     if ns is None:
         loop = "network loop not checked (critic gains are learnt online)"
-    elif ns.unknown is not None:
-        loop = f"network loop stability unknown ({ns.unknown}): not proven, not refused"
     else:
-        rho = f", sampled at dt: spectral radius {ns.rho:.6g}" if ns.rho is not None else ""
-        if ns.rho_hold is not None:
-            rho += f", held {ns.hold} steps ({ns.hold_why}): {ns.rho_hold:.6g}"
-        loop = f"network loop stable (max Re {ns.rightmost.real:+.4g}{rho})"
-        if sc.trigger.rule != "periodic":
+        from hanes_agents.nash import network_verdict
+
+        verdict = network_verdict(sc, ns)
+        loop = f"network loop {verdict.verdict}: {verdict.condition}"
+        if sc.trigger.rule != "periodic" and verdict.verdict != "unknown":
+            # what synchronous broadcasting would allow; rho(T_h) is not monotone in h, and an
+            # event-triggered agent may wait longer than its miet: this bounds nothing for the rule
             if ns.hold_limit is None:
-                loop += "; longest stable broadcast period not computed (more than 64 states)"
+                loop += "; broadcast periods not scanned (more than 64 states)"
             elif ns.hold_limit >= ns.hold_scan:
-                loop += f"; broadcasting every h steps stays stable for every h <= {ns.hold_scan} scanned"
+                loop += f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_scan} scanned"
             else:
                 loop += (
-                    f"; broadcasting every h steps is stable up to h = {ns.hold_limit} "
-                    f"({ns.hold_limit * sc.dt:g} s): trigger.miet must not exceed that"
+                    f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_limit} "
+                    f"({ns.hold_limit * sc.dt:g} s), not at h = {ns.hold_limit + 1}"
                 )
     widths = sorted({a.m_own for a in sc.agents})
     m_txt = f"m={sc.m}" if len(widths) == 1 else f"m_i={'..'.join(map(str, (widths[0], widths[-1])))}"
+    if args.json:
+        out = {"scenario": sc.path, "ok": True, "N": sc.N, "steps": sc.steps, "seed": sc.seed}
+        out["stability"] = verdict.as_dict() if verdict is not None else {"verdict": "not checked"}
+        if ns is not None:
+            out["stability"]["figures"]["hold_limit"] = ns.hold_limit
+        print(json.dumps(out, indent=2))
+        return 0
     print(
         f"{sc.path}: ok — {sc.N} agents (n={sc.n}, {m_txt}) [{roles}], game {sc.game.type}/{sc.game.solver}, "
         f"{sc.steps} steps of {sc.dt} s, seed {sc.seed}; {loop}"

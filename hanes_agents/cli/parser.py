@@ -157,8 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("validate", help="check a scenario file and print a one-line summary")
+    p = sub.add_parser(
+        "validate",
+        help="check a scenario file and print a one-line summary",
+        description="Check a scenario and its network loop.  The loop's verdict is one of: proven (a "
+        "sufficient condition holds, named), necessary only (every check passed, but the loop that runs is not "
+        "the one checked: an event-triggered rule, faults), unstable (refused, exit 2), unknown (not decided).",
+    )
     _scenario_args(p)
+    p.add_argument(
+        "--json", action="store_true", help="print the verdict as JSON: stability {verdict, condition, figures}"
+    )
     p.set_defaults(func=commands.cmd_validate)
 
     p = sub.add_parser(

@@ -58,11 +58,13 @@ from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
 from hanes_agents.nash.stability import NetworkStability, network_problem, network_stability, scenario_network
 from hanes_agents.nash.strategy import Strategy
+from hanes_agents.nash.verdict import VERDICTS, Verdict, network_verdict
 
 __all__ = [
     "DEFAULT_TOL",
     "GAP_MAX_DIM",
     "SOLVERS_BY_GAME",
+    "VERDICTS",
     "Coupling",
     "GraphicalGame",
     "Monitor",
@@ -72,6 +74,7 @@ __all__ = [
     "SolverError",
     "Strategy",
     "TeamGame",
+    "Verdict",
     "care",
     "care_batch",
     "closed_loop",
@@ -99,6 +102,7 @@ __all__ = [
     "neighbour_blocks",
     "network_problem",
     "network_stability",
+    "network_verdict",
     "pattern_gaps",
     "profile_costs",
     "scenario_network",
