@@ -253,3 +253,13 @@ def test_validate_says_what_the_check_proves(tmp_path, capsys, sets, verdict, co
         assert main(["validate", str(path), "--json", "--set", "faults.default.loss=0.1"]) == 0
         st = json.loads(capsys.readouterr().out)["stability"]
         assert st["verdict"] == "necessary only" and "faults" in st["condition"], st
+
+
+def test_metrics_say_the_verdict_of_the_loop_that_ran(tmp_path, capsys):
+    from hanes_agents.cli import main
+
+    path = tmp_path / "ring.toml"
+    path.write_text(ring_text(miet=0.4, t_final=1.0))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "sim")]) == 0
+    st = json.loads((tmp_path / "sim" / "metrics.json").read_text())["nash"]["stability"]
+    assert st["verdict"] == "necessary only" and st["figures"]["rho_hold"] < 1

@@ -25,7 +25,9 @@ from hanes_agents.nash import (
     initial_error,
     local_gains,
     nash_gaps,
+    network_verdict,
     profile_costs,
+    scenario_network,
     solve,
 )
 from hanes_agents.results import metrics as metrics_mod
@@ -91,6 +93,13 @@ def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, 
         "solve_s": solve_s,
         "gap": nash_gaps(sc, strategy, initial_error(sc)) if d <= RUN_GAP_MAX_DIM else None,
     }
+    # what the network-loop check proves (proven, necessary only, unstable, unknown: nash.verdict)
+    ns = scenario_network(sc, strategy=strategy) if sc.game.gain_source == "solver" else None
+    out["stability"] = (
+        network_verdict(sc, ns).as_dict()
+        if ns is not None
+        else {"verdict": "not checked", "condition": "critic gains are learnt online", "figures": {}}
+    )
     if d > RUN_GAP_MAX_DIM:
         out["gap_skipped"] = f"N n = {d} > {RUN_GAP_MAX_DIM}: the gaps take a Riccati solve of size N n per agent; " + (
             "`hanes nash SCENARIO` computes them" if d <= GAP_MAX_DIM else f"none above N n = {GAP_MAX_DIM}"
