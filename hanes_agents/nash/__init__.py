@@ -56,7 +56,13 @@ from hanes_agents.nash.riccati import (
 )
 from hanes_agents.nash.saddle import solve_saddle
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
-from hanes_agents.nash.stability import NetworkStability, network_problem, network_stability, scenario_network
+from hanes_agents.nash.stability import (
+    STABILITY_TOL,
+    NetworkStability,
+    network_problem,
+    network_stability,
+    scenario_network,
+)
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.nash.verdict import VERDICTS, Verdict, network_verdict
 
@@ -64,6 +70,7 @@ __all__ = [
     "DEFAULT_TOL",
     "GAP_MAX_DIM",
     "SOLVERS_BY_GAME",
+    "STABILITY_TOL",
     "VERDICTS",
     "Coupling",
     "GraphicalGame",

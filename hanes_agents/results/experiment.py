@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from hanes_agents.agent import fault_schedule
+from hanes_agents.agent.emergency_loop import reconfigured_loops
 from hanes_agents.linear import local_error_matrix
 from hanes_agents.nash import (
     GAP_MAX_DIM,
@@ -154,6 +155,27 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["steps_per_s"] = sc.steps / res.loop_s if res.loop_s > 0 else None
     m["complete"], m["reason"], m["complete_to_step"] = True, None, sc.steps - 1
     m["degraded"] = degraded(sc, res)
+    # the loop the agents ran together after their emergency reconfigurations (each checked only its own)
+    loops = reconfigured_loops(sc, solve(sc, eigenvalues=False), res.mode_switches) if res.mode_switches else []
+    m["emergency_loops"] = loops
+    for q, lp in enumerate(loops):
+        if lp.get("skipped") or (lp["stable"] and not lp["cut_off"]):
+            continue
+        what = (
+            []
+            if lp["stable"]
+            else [f"the reconfigured network loop is not asymptotically stable (max Re {lp['max_re']:+.4g})"]
+        )
+        if lp["cut_off"]:
+            held = (
+                f" ({', '.join(lp['holding_leader'])} follow a lost leader's held value)"
+                if lp["holding_leader"]
+                else ""
+            )
+            what.append(f"agents {', '.join(lp['cut_off'])} are cut off from the reference{held}")
+        lost = "; ".join(f"{a} lost {', '.join(v)}" for a, v in lp["lost"].items())
+        until = f"to step {loops[q + 1]['step'] - 1}" if q + 1 < len(loops) else "to the end"
+        m["degraded"].append(f"from step {lp['step']} {until} ({lost}): {' and '.join(what)}")
     return m
 
 
