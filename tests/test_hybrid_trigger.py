@@ -232,7 +232,7 @@ def test_what_a_receiver_holds_is_its_neighbours_last_broadcast_or_its_model(pre
         (
             {"period": 40},
             "proven",
-            "synchronous broadcasts every 40 steps: the exact period map T_40 has spectral radius",
+            "synchronous broadcasts every 40 steps (trigger.period = 40): the exact period map T_40 has spectral radius",
         ),
         ({"period": 1}, "proven", "every agent broadcasts every step: the sampled loop's spectral radius"),
         ({"miet": 0.4}, "necessary only", "trigger.rule = 'static': T_40 (broadcasts at every chance) has spectral"),

@@ -8,6 +8,7 @@ once), ``critic`` (online value estimate), ``emergency`` (gains and estimates af
 """
 
 from hanes_agents.agent import critic, emergency, fault_schedule
+from hanes_agents.agent.emergency_loop import reconfigured_loops
 from hanes_agents.agent.group import Group, nonfinite_reason
 from hanes_agents.agent.plant import Plant, build_plant, reference, true_errors
 from hanes_agents.agent.record import FIELDS, Field, StepRecord, fields_of
@@ -24,6 +25,7 @@ __all__ = [
     "fault_schedule",
     "fields_of",
     "nonfinite_reason",
+    "reconfigured_loops",
     "reference",
     "true_errors",
 ]

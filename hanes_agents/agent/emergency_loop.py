@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from hanes_agents.agent import emergency as em_mod
-from hanes_agents.linear.graph import unreachable_from_reference
+from hanes_agents.linear import unreachable_from_reference
 from hanes_agents.nash import STABILITY_TOL, GraphicalGame, Strategy, game_of
 from hanes_agents.scenario import Scenario
 

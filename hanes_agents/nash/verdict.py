@@ -54,9 +54,16 @@ def network_verdict(sc: Scenario, ns: NetworkStability) -> Verdict:
     pred = " with the model prediction" if tr.predict == "model" else ""
     if tr.rule == "periodic" and ns.hold == 1:
         loop = f"every agent broadcasts every step: the sampled loop's spectral radius {ns.rho:.6g} < 1"
+    elif tr.rule == "periodic" and tr.period > sc.steps:
+        return Verdict(
+            "necessary only",
+            f"{ns.hold_why}: every agent broadcasts once, at step 0; the one-period map T_{ns.hold} has spectral "
+            f"radius {ns.rho_hold:.6g} < 1, which proves nothing about the run in between",
+            figures,
+        )
     elif tr.rule == "periodic":
         loop = (
-            f"synchronous broadcasts every {ns.hold} steps{pred}: the exact period map T_{ns.hold} "
+            f"synchronous broadcasts every {ns.hold} steps ({ns.hold_why}){pred}: the exact period map T_{ns.hold} "
             f"has spectral radius {ns.rho_hold:.6g} < 1"
         )
     else:

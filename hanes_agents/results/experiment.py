@@ -14,8 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import fault_schedule
-from hanes_agents.agent.emergency_loop import reconfigured_loops
+from hanes_agents.agent import fault_schedule, reconfigured_loops
 from hanes_agents.linear import local_error_matrix
 from hanes_agents.nash import (
     GAP_MAX_DIM,
