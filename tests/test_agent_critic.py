@@ -154,3 +154,38 @@ def test_a_neighbours_jump_is_no_bellman_sample(monkeypatch):
     kicked = np.abs(np.diff(simulate(sc, st).P_hat[:, :, 0, 0], axis=0))
     normal = np.median(kicked[k - 50 : k - 1, followers], axis=0)
     assert (kicked[k - 1, followers] > 10 * normal).all()  # the kick the mask removes
+
+
+def test_the_critic_takes_no_sample_across_a_refresh_after_a_hold_or_a_mode_switch(tmp_path):
+    """Under the static rule a neighbour's value is held, then refreshed: the error jumps by
+    what the hold missed, and a mode switch changes the error's weights.  Neither is the
+    flow's Bellman equation, so P_hat must not move at those steps (exactly: the update is
+    skipped and the projection keeps an inside theta bit for bit), and it does move at others.
+    The refresh steps are read from the broadcasts (no delay: a state arrives at its send step)."""
+    from hanes_agents.linear import effective_adjacency
+    from hanes_agents.nash import solve
+    from hanes_agents.scenario import load_scenario
+    from hanes_agents.simulate import simulate
+
+    sets = ["game.gain_source=critic", "trigger.rule=static", "trigger.sigma=0.2"]
+    sc = load_scenario("scenarios/leader_follower.toml", sets)
+    res = simulate(sc, solve(sc))
+    P, bc = res.P_hat[:, :, 0, 0], res.broadcast
+    W = effective_adjacency(sc.graph.adjacency, np.array([a.role == "leader" for a in sc.agents]))
+    dP = np.abs(np.diff(P, axis=0))  # dP[k - 1]: the sample (k - 1, k)
+    for i in range(sc.N):
+        refresh = np.zeros(sc.steps, dtype=bool)
+        for j in np.flatnonzero(W[i] > 0):
+            steps = np.flatnonzero(bc[:, j])
+            refresh[steps[np.diff(steps, prepend=-10) > 1]] = True
+        refresh[0] = False
+        if refresh.any():
+            assert (dP[refresh[1:], i] == 0).all(), i
+            assert dP[~refresh[1:], i].max() > 1e-6, i  # it learns between them
+    part = load_scenario("scenarios/leader_follower_partition.toml", ["game.gain_source=critic"])
+    pres = simulate(part, solve(part))
+    ids = [a.id for a in part.agents]
+    assert pres.mode_switches
+    for sw in pres.mode_switches:
+        i, k = ids.index(sw["agent"]), sw["step"]
+        assert pres.P_hat[k, i, 0, 0] == pres.P_hat[k - 1, i, 0, 0], sw

@@ -19,8 +19,10 @@ learning, Vamvoudakis & Lewis):
 Used as the gain source (``game.gain_source = "critic"``), the actor is
 u_i = -s_i R_i^{-1} B^T P_hat_i e_i: critic and actor improve together, a continuous
 form of policy iteration whose fixed point is the discounted Riccati solution
-(A - rho/2 I)^T P + P (A - rho/2 I) + Q - s^2 P B R^{-1} B^T P = 0.  Samples across a jump
-of the agent are skipped (the Bellman equation of the flow does not hold there).
+(A - rho/2 I)^T P + P (A - rho/2 I) + Q - s^2 P B R^{-1} B^T P = 0.  Samples across a
+discontinuity of the agent's error are skipped (the Bellman equation of the flow does not
+hold there): its own jump or disturbance, a neighbour's jump, a neighbour's value refreshed
+after a hold, its own mode switch (the caller's ``active`` mask, :meth:`~hanes_agents.agent.Group.control`).
 
 After every step P_hat is projected onto {P : P >= epsilon I} (the nearest such matrix in
 the Frobenius norm: its eigenvalues clipped at epsilon, :func:`project`).  A value function

@@ -276,7 +276,13 @@ class Group:
         """Phase 0: lost in-neighbours and mode switches
         (:class:`~hanes_agents.agent.network_phase.NetworkPhase`); returns this step's switches."""
         held = (self.held, self.held_step, self.prev_held, self.prev_step)
-        return self.net.step(k, self.x, self.s, *held, self._reconfigure)
+        switches = self.net.step(k, self.x, self.s, *held, self._reconfigure)
+        if switches and self.use_critic:  # new weights, a new error: no Bellman sample across the switch
+            where = {str(self.sc.agents[i].id): r for r, i in enumerate(self.idx)}
+            for sw in switches:
+                self._nbr_jumped[where[str(sw["agent"])]] = True
+            self._any_nbr_jumped = True
+        return switches
 
     def _reconfigure(self, r: int, lost: np.ndarray) -> str:
         """Weights and gain of hosted row r for its lost set ``lost`` (N,); returns the policy used."""
@@ -408,6 +414,10 @@ class Group:
         # the sender jumped since the value we held: this step's error moves by its jump (critic mask)
         held_jc = self._held_jc_flat
         jumped = counts != held_jc[flat]
+        if self.use_critic:
+            # a value held over a step and refreshed now moves the error by what the hold missed:
+            # no Bellman sample across that either (a value of the next step is the error's own motion)
+            jumped = jumped | (send_step > before + 1)
         if jumped.any():
             self._nbr_jumped[rows[jumped]] = True
             self._any_nbr_jumped = True
