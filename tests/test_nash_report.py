@@ -25,9 +25,13 @@ def test_a_gap_that_cannot_be_computed_leaves_every_other_figure(monkeypatch, ca
     assert "no convergence in 500 Newton steps" in ln["gap_errors"]["gaps"] and ln["gaps"] is None
     assert ln["local_gaps"] and ln["network"]["stable"]  # its other figures are there
     assert all(e["gaps"] for name, e in entries.items() if name != "local_nash")
+    # every solver's loop has its verdict (every-step broadcasts, no faults: a proof, named)
+    assert {e["stability"]["verdict"] for e in entries.values()} == {"proven"}
+    assert "the sampled loop's spectral radius" in ln["stability"]["condition"]
     table = report.format_table(result)
     assert "local_nash: gaps not computed: NotConverged: best response: no convergence" in table
     from hanes_agents.cli import main
 
     assert main(["nash", "scenarios/leader_follower.toml"]) == 0
-    assert "local_nash: gaps not computed" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "local_nash: gaps not computed" in out and "network loop" in out and "proven" in out

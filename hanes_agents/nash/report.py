@@ -19,7 +19,8 @@ from hanes_agents.nash.gap import nash_gaps, side_gaps
 from hanes_agents.nash.local_nash import local_gaps
 from hanes_agents.nash.riccati import SolverError
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
-from hanes_agents.nash.stability import network_stability
+from hanes_agents.nash.stability import network_stability, scenario_network
+from hanes_agents.nash.verdict import Verdict, network_verdict
 from hanes_agents.scenario import Scenario
 
 __all__ = ["EXACT_MAX_DIM", "GAP_MAX_DIM", "compare", "format_table"]
@@ -97,8 +98,14 @@ def compare(scenario: Scenario) -> dict[str, Any]:
         try:
             ns = network_stability(game, st, scenario.dt)
             entry["network"] = {**ns.as_dict(), "problem": ns.problem(ids)}
+            # what the check proves for this profile as the scenario would run it (its trigger, faults)
+            held = scenario_network(scenario, strategy=st) if scenario.game.gain_source == "solver" else None
+            entry["stability"] = (
+                network_verdict(scenario, held) if held is not None else _verdict_of(ns, ids)
+            ).as_dict()
         except (SolverError, np.linalg.LinAlgError, ValueError) as exc:  # its figures stay; this one is said
             entry["network"] = {"error": f"{type(exc).__name__}: {exc}"}
+            entry["stability"] = {"verdict": "unknown", "condition": entry["network"]["error"], "figures": {}}
         if d <= GAP_MAX_DIM:
             t0 = time.perf_counter()
             # each figure on its own: a best response that does not converge for one solver's
@@ -119,6 +126,16 @@ def compare(scenario: Scenario) -> dict[str, Any]:
     if failures and not any(e["ok"] for e in result["solvers"].values()):
         raise failures[0]  # nothing to compare: the game itself has no solution (``hanes nash`` exits 3)
     return result
+
+
+def _verdict_of(ns, ids: list[str]) -> Verdict:
+    """A profile's verdict on the loop alone (critic scenarios: the profile is not what runs)."""
+    if ns.unknown is not None:
+        return Verdict("unknown", ns.unknown)
+    problem = ns.problem(ids)
+    if problem is not None:
+        return Verdict("unstable", problem)
+    return Verdict("necessary only", "this profile's loop is stable; the scenario runs the critic's gains instead")
 
 
 def _gap_figures(scenario: Scenario, game, st, z0: np.ndarray) -> list[tuple[str, Callable[[], Any]]]:
@@ -241,13 +258,14 @@ def _panel(result: dict[str, Any], names: list[str]) -> list[str]:
 
     row("", names)
     row("", ["-" * (w - 2)] * len(names))
-    row("status", [("ok" if S[s]["network"]["stable"] else "UNSTABLE") if S[s]["ok"] else "FAILED" for s in names])
+    # the verdict of the network-loop check (nash.verdict), not a bare "ok"
+    row("network loop", [S[s]["stability"]["verdict"] if S[s]["ok"] else "FAILED" for s in names])
     ok = [s for s in names if S[s]["ok"]]
     if ok:
         row("time ms", [_num(S[s]["wall_s"] * 1e3, ".3g") if S[s]["ok"] else "-" for s in names])
         row("iterations", [str(S[s]["iterations"]) if S[s]["ok"] else "-" for s in names])
         row("residual", [_num(S[s]["residual"], ".1e") if S[s]["ok"] else "-" for s in names])
-        row("network max Re", [_num(S[s]["network"]["max_re"], ".4g") if S[s]["ok"] else "-" for s in names])
+        row("network max Re", [_num(S[s]["network"].get("max_re"), ".4g") if S[s]["ok"] else "-" for s in names])
         row(
             f"rho, dt={result['dt']:g}",
             [_num(S[s]["network"]["rho_sampled"], ".6g") if S[s]["ok"] else "-" for s in names],
