@@ -127,6 +127,13 @@ def test_a_recorder_killed_just_before_the_end_loses_nothing(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     [death] = m["recorder_deaths"]
     assert death["status"] == -9 and death["restarted"] and death["step"] >= 0.9 * steps - 1, death
+    _every_sample_recovered(out, steps)
+    assert wait_no_hosts() == []
+
+
+def _every_sample_recovered(out, steps: int) -> None:
+    """The restarted recorder's file holds every agent's every step, bit for bit the run's, part
+    of it from the agents' caches (its ledger: every sample, none missing, some recovered)."""
     ledger = json.loads((out / "run.rrd.ledger.json").read_text())
     assert ledger["samples"] == 4 * steps and ledger["missing"] == 0 and ledger["recovered"] > 0, ledger
     z = np.load(out / "trajectory.npz")
@@ -134,7 +141,6 @@ def test_a_recorder_killed_just_before_the_end_loses_nothing(tmp_path):
     for i, a in enumerate(["1", "2", "3", "4"]):
         at, values = rec.scalars(f"/agents/{a}/x")
         assert np.array_equal(at, np.arange(steps)) and np.array_equal(values[:, 0], z["x"][:, i, 0])
-    assert wait_no_hosts() == []
 
 
 def _reap(*procs):
@@ -228,17 +234,11 @@ def test_a_recorder_killed_later_in_the_run_loses_nothing(tmp_path, t_final, min
     m = json.loads((out / "metrics.json").read_text())
     [death] = m["recorder_deaths"]  # (none: the recorder had finished before the kill)
     assert death["restarted"] and death["previous_file"].endswith("run.rrd.before-restart1")
-    ledger = json.loads((out / "run.rrd.ledger.json").read_text())
-    assert ledger["samples"] == 4 * steps and ledger["missing"] == 0 and ledger["recovered"] > 0
+    _every_sample_recovered(out, steps)
     assert not death["previous_file_kept"] and not list(out.glob("run.rrd.before-restart*"))  # superseded
     assert any(f"a new one recorded {4 * steps} samples from the agents' caches" in d for d in m["degraded"]), m[
         "degraded"
     ]
-    z = np.load(out / "trajectory.npz")
-    rec = read_rrd(out / "run.rrd")
-    for i, a in enumerate(["1", "2", "3", "4"]):
-        at, values = rec.scalars(f"/agents/{a}/x")
-        assert np.array_equal(at, np.arange(steps)) and np.array_equal(values[:, 0], z["x"][:, i, 0])
     assert wait_no_hosts() == []
 
 

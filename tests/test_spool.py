@@ -89,7 +89,7 @@ def test_merge_lays_a_restart_over_its_earlier_life_and_keeps_the_launchers_rows
     bus = Checkpoints(sc)
     bus.rec.x[:151, 0] = 7.0
     bus.rec.x[:11, 1] = 1.0
-    write_spool(tmp_path / "launcher.spool", "r", "launcher", bus.rec, ids, {"1": 150, "2": 10})
+    write_spool(tmp_path / "launcher.spool", sc, "r", "launcher", bus.rec, ids, {"1": 150, "2": 10})
     spools, refused = read_spools([tmp_path], sc, "r")
     assert refused == [] and len(spools) == 3
     rows = Checkpoints(sc)

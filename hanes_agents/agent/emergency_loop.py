@@ -17,6 +17,7 @@ dropped), up to :data:`MAX_DIM` states (dense eigenvalues).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -29,21 +30,27 @@ from hanes_agents.scenario import Scenario
 MAX_DIM = 512
 
 
-def reconfigured_loops(sc: Scenario, strategy: Strategy, switches: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def reconfigured_loops(
+    sc: Scenario, strategy: Callable[[], Strategy], switches: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
     """After each step with mode switches: the agents in emergency mode and their lost
     neighbours, the loop's rightmost eigenvalue, ``stable``, and the agents ``cut_off`` from
     every pinned agent by the dropped links.  Empty when nothing applies (no switch, global
-    or zero-sum strategies); one entry with ``skipped`` beyond :data:`MAX_DIM` states."""
-    if not switches or not strategy.local or sc.game.type != "graphical":
+    or zero-sum strategies); one entry with ``skipped`` beyond :data:`MAX_DIM` states.
+    ``strategy`` gives the run's profile, asked for only when there is something to check."""
+    if not switches or sc.game.type != "graphical":
         return []
     N, n = sc.N, sc.n
     if N * n > MAX_DIM:
         return [{"skipped": f"N n = {N * n} > {MAX_DIM}: the reconfigured loops are not checked"}]
+    profile = strategy()
+    if not profile.local:
+        return []
     game = game_of(sc)
     assert isinstance(game, GraphicalGame)  # sc.game.type == "graphical"
     W, s = np.asarray(game.W, dtype=float), np.asarray(game.s, dtype=float)
     g = s - W.sum(axis=1)
-    K = np.asarray(strategy.K, dtype=float).reshape(N, -1, n)
+    K = np.asarray(profile.K, dtype=float).reshape(N, -1, n)
     index = {a.id: i for i, a in enumerate(sc.agents)}
     leader = np.array([a.role == "leader" for a in sc.agents])
     lost = np.zeros((N, N), dtype=bool)
@@ -68,7 +75,7 @@ def reconfigured_loops(sc: Scenario, strategy: Strategy, switches: list[dict[str
                 Ki = gains[key]
             w = np.where(lost[i], 0.0, w)  # held or extrapolated: an input, not a state of the loop
             kept[i] = w
-            BK = a.B @ Ki[: a.m_own] if Ki.shape[0] != a.B.shape[1] else a.B @ Ki
+            BK = a.B @ Ki[: a.B.shape[1]]  # the agent's own inputs of a padded gain
             rows = slice(i * n, (i + 1) * n)
             Acl[rows, rows] += a.A - s_i * BK
             for j in np.flatnonzero(w):

@@ -64,15 +64,14 @@ def _network(sc):
 def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
     """Exit 2 (with the eigenvalue and the agents) when the network loop is unstable, unless
     allowed.  ``strategy``: the profile the run will use, when it is solved already."""
-    from hanes_agents.nash import scenario_network
+    from hanes_agents.nash import network_problem, scenario_network
 
     ns = scenario_network(sc, strategy=strategy)
     if ns is not None and ns.unknown is not None:
         print(f"hanes {cmd}: warning: network loop stability unknown: {ns.unknown}", file=sys.stderr)
-    problem = ns.problem([a.id for a in sc.agents]) if ns is not None else None
-    if problem is None:
+    why = network_problem(sc, ns=ns) if ns is not None else None
+    if why is None:
         return None
-    why = f"game.solver = {sc.game.solver!r}: {problem}"
     if allow:
         print(f"hanes {cmd}: warning: {why}; running it anyway (--allow-unstable)", file=sys.stderr)
         return None
@@ -90,6 +89,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace, stages) -> int:
+    from hanes_agents.nash import network_problem
+
     with stages.stage(f"loading {args.scenario}"):
         sc = _load(args)
     shown = sc.agents[:ROLES_SHOWN]  # one line: a few thousand agents would make it a page
@@ -100,8 +101,8 @@ def _validate(args: argparse.Namespace, stages) -> int:
         roles += f", ... ({len(sc.agents) - len(shown)} more; in all {tally})"
     with stages.stage(f"solving the game and checking the network loop of {sc.N} agents"):
         ns = _network(sc)
-    if ns is not None and (why := ns.problem([a.id for a in sc.agents])) is not None:
-        return fail("hanes", f"{sc.path}: game.solver = {sc.game.solver!r}: {why}")
+    if ns is not None and (why := network_problem(sc, ns=ns)) is not None:
+        return fail("hanes", f"{sc.path}: {why}")
     verdict = None
     if ns is None:
         loop = "network loop not checked (critic gains are learnt online)"

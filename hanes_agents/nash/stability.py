@@ -332,10 +332,14 @@ def scenario_network(
     return replace(ns, hold=hold, hold_why=why, rho_hold=rho_hold, hold_limit=limit, hold_scan=scanned)
 
 
-def network_problem(scenario: Scenario, strategy: Strategy | None = None) -> str | None:
+def network_problem(
+    scenario: Scenario, strategy: Strategy | None = None, ns: NetworkStability | None = None
+) -> str | None:
     """Why the scenario's strategy profile cannot be run as it stands (its network loop is
-    unstable, continuous or sampled at ``dt``), or None (stable, or critic gains)."""
-    ns = scenario_network(scenario, strategy=strategy)
+    unstable, continuous or sampled at ``dt``, or held), or None (stable, undecided, or critic
+    gains).  ``ns``: the scenario's check (:func:`scenario_network`) when the caller has it."""
+    if ns is None:
+        ns = scenario_network(scenario, strategy=strategy)
     if ns is None:
         return None
     why = ns.problem([a.id for a in scenario.agents])

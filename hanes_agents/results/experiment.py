@@ -155,7 +155,7 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     m["complete"], m["reason"], m["complete_to_step"] = True, None, sc.steps - 1
     m["degraded"] = degraded(sc, res)
     # the loop the agents ran together after their emergency reconfigurations (each checked only its own)
-    loops = reconfigured_loops(sc, solve(sc, eigenvalues=False), res.mode_switches) if res.mode_switches else []
+    loops = reconfigured_loops(sc, lambda: solve(sc, eigenvalues=False), res.mode_switches)
     m["emergency_loops"] = loops
     for q, lp in enumerate(loops):
         if lp.get("skipped") or (lp["stable"] and not lp["cut_off"]):

@@ -224,9 +224,10 @@ class Launcher:
             self.children.check(col.results)
             if self.recorder is not None:
                 self.recorder.check(col.progress_step + 1)
-            if self.watch is not None and self.watch.down(absence, col.results, step):  # the slowest agent's step
+            # the slowest agent's step; every token vanishes with the router: not the agents' fault
+            if self.watch is not None and self.watch.down(absence, col.results, step):
                 continue
-            self._tell_outages()  # every token vanishes with the router: not the agents' fault
+            self._tell_outages()
             for a in [a for a in absence.down if absence.expected.get(a) == "crash"]:
                 absence.gone.add(a)  # planned crash: its rows up to the crash came before it
             if absence.unexplained(col.results):

@@ -60,9 +60,14 @@ def _layout(sc: Scenario, steps: int, agents: int) -> tuple[list[list[Any]], lis
 
 
 def _header_bytes(header: dict[str, Any]) -> tuple[bytes, int]:
-    """The header as stored, and where the data starts (a whole page after it)."""
-    raw = json.dumps(header, separators=(",", ":")).encode()
-    return raw, -(-(HEADER_AT + len(raw)) // ALIGN) * ALIGN
+    """The header as stored, with ``data``: where the data starts, on the page after it."""
+
+    def packed(data: int) -> tuple[bytes, int]:
+        raw = json.dumps({**header, "data": data}, separators=(",", ":")).encode()
+        return raw, -(-(HEADER_AT + len(raw)) // ALIGN) * ALIGN
+
+    _, data = packed(0)
+    return packed(data)  # its own offset may add digits, not a page
 
 
 class SpoolWriter:
@@ -83,8 +88,7 @@ class SpoolWriter:
         self.tidy = tidy  # directories to remove with the file once they are empty, innermost first
         fields, offsets, size = _layout(sc, sc.steps, len(ids))
         header = {"run": run_id, "host": host, "life": life, "ids": ids, "steps": sc.steps, "fields": fields}
-        raw, data = _header_bytes({**header, "data": 0})
-        raw, data = _header_bytes({**header, "data": data})  # its own offset may add digits, not a page
+        raw, data = _header_bytes(header)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
         try:
@@ -179,24 +183,21 @@ def read_spool(path: Path, sc: Scenario) -> SpoolRows:
     return SpoolRows(path, str(header["run"]), str(header["host"]), life, ids, first, last, rows, upto)
 
 
-def write_spool(path: Path, run_id: str, host: str, rec: StepRecord, ids: list[str], upto: dict[str, int]) -> None:
-    """A whole record at once (the launcher's own rows of an incomplete run, for ``hanes collect``):
-    each agent complete to its ``upto``.  Written to a temporary name first, so the file is whole or absent."""
+def write_spool(
+    path: Path, sc: Scenario, run_id: str, host: str, rec: StepRecord, ids: list[str], upto: dict[str, int]
+) -> None:
+    """A whole record of the agents ``ids`` at once (the launcher's own rows of an incomplete run,
+    for ``hanes collect``): each agent complete to its ``upto``.  Written to a temporary name
+    first, so the file is whole or absent."""
+    fields, offsets, size = _layout(sc, sc.steps, len(ids))
+    header = {"run": run_id, "host": host, "ids": ids, "steps": sc.steps, "fields": fields, "upto": upto}
+    raw, data = _header_bytes(header)
     series = rec.series()
-    steps = next(iter(series.values())).shape[0]
-    fields, offsets, size = [], [], 0
-    for name, a in series.items():
-        fields.append([name, a.dtype.str, list(a.shape)])
-        offsets.append(size)
-        size += -(-a.nbytes // 64) * 64
-    header = {"run": run_id, "host": host, "ids": ids, "steps": steps, "fields": fields, "upto": upto}
-    raw, data = _header_bytes({**header, "data": 0})
-    raw, data = _header_bytes({**header, "data": data})
     tmp = path.with_name(path.name + ".partial")
     with open(tmp, "wb") as fh:
         fh.write(MAGIC + struct.pack("<qqI", max(upto.values(), default=-1), 0, len(raw)) + raw)
-        for (_, a), off in zip(series.items(), offsets, strict=True):
+        for (name, _, _), off in zip(fields, offsets, strict=True):
             fh.seek(data + off)
-            fh.write(np.ascontiguousarray(a).tobytes())
+            fh.write(np.ascontiguousarray(series[name]).tobytes())
         fh.truncate(data + size)
     tmp.replace(path)

@@ -74,7 +74,7 @@ class LauncherView:
 
 def save_view(d: Path, run_id: str, rows: Checkpoints, view: LauncherView) -> None:
     ids = [a.id for a in rows.sc.agents]
-    write_spool(d / VIEW_ROWS, run_id, "launcher", rows.rec, ids, {a: rows.upto.get(a, -1) for a in ids})
+    write_spool(d / VIEW_ROWS, rows.sc, run_id, "launcher", rows.rec, ids, {a: rows.upto.get(a, -1) for a in ids})
     body = {
         "run": run_id,
         "results": view.results,
