@@ -155,7 +155,10 @@ def test_a_lockstep_run_fails_within_the_grace_when_the_router_stays_away(tmp_pa
     [mine] = m["router_outages"]
     assert not mine["returned"] and mine["seen_by"] == "launcher" and mine["down_s"] > 8
     [theirs] = report(tmp_path / "run" / "run.rrd")["router_outages"]
-    assert not theirs["returned"] and theirs["seen_by"] == "recorder" and theirs["down_s"] > 8
+    # the recorder notices on its own (it looks every 0.1 s) and is stopped once the launcher's
+    # grace is over, so its outage is the same one, seen a little later and cut a little shorter
+    assert not theirs["returned"] and theirs["seen_by"] == "recorder"
+    assert abs(theirs["wall"] - mine["wall"]) < 2 and theirs["down_s"] > 8 - 2
     # each from the slowest agent's step as it last heard (the launcher: the progress it showed)
     shown = max(int(k) for k in re.findall(r"hanes run: step (\d+)/", (tmp_path / "at-kill.stderr").read_text()))
     assert shown - 1 <= mine["step"] <= m["complete_to_step"] + 1, (mine, shown, m["complete_to_step"])

@@ -55,10 +55,17 @@ def _summary(what: str, m: dict) -> str:
     return line + "".join(f"\ndegraded: {why}" for why in m.get("degraded", []))
 
 
-def _network(sc):
-    from hanes_agents.nash import scenario_network
+CRITIC_UNCHECKED = "critic gains are learnt online: there is no fixed profile to check before the run"
 
-    return scenario_network(sc, scan=True)
+
+def _network(sc):
+    """The network check with the period scan, and the strategy it checked (None: critic gains)."""
+    from hanes_agents.nash import scenario_network, solve
+
+    if sc.game.gain_source != "solver":
+        return None, None
+    strategy = solve(sc, eigenvalues=False)
+    return scenario_network(sc, scan=True, strategy=strategy), strategy
 
 
 def _unstable(cmd: str, sc, allow: bool, strategy=None) -> int | None:
@@ -100,16 +107,27 @@ def _validate(args: argparse.Namespace, stages) -> int:
         tally = ", ".join(f"{n} {r}{'s' * (n != 1)}" for r, n in counts.items())
         roles += f", ... ({len(sc.agents) - len(shown)} more; in all {tally})"
     with stages.stage(f"solving the game and checking the network loop of {sc.N} agents"):
-        ns = _network(sc)
+        ns, strategy = _network(sc)
     if ns is not None and (why := network_problem(sc, ns=ns)) is not None:
         return fail("hanes", f"{sc.path}: {why}")
     verdict = None
     if ns is None:
-        loop = "network loop not checked (critic gains are learnt online)"
+        loop = f"network loop unknown: {CRITIC_UNCHECKED}"
     else:
-        from hanes_agents.nash import network_verdict
+        from hanes_agents.nash import StaticCertificate, network_verdict, scenario_certificate
 
-        verdict = network_verdict(sc, ns)
+        cert = None
+        if sc.trigger.rule == "static" and ns.unknown is None:
+            with stages.stage("searching sigma*, the static rule's largest certified sigma"):
+                cert = scenario_certificate(sc, strategy, search=True)
+        verdict = network_verdict(sc, ns, cert)
+        if isinstance(cert, StaticCertificate) and not cert.proven:
+            star = cert.sigma_star or 0.0
+            print(
+                f"hanes validate: warning: trigger.sigma = {sc.trigger.sigma:g} is above sigma* = {star:.3g}, "
+                "the largest sigma with a stability certificate: nothing is proven for this loop",
+                file=sys.stderr,
+            )
         loop = f"network loop {verdict.verdict}: {verdict.condition}"
         if sc.trigger.rule != "periodic" and verdict.verdict != "unknown":
             # what synchronous broadcasting would allow; rho(T_h) is not monotone in h, and an
@@ -127,7 +145,11 @@ def _validate(args: argparse.Namespace, stages) -> int:
     m_txt = f"m={sc.m}" if len(widths) == 1 else f"m_i={'..'.join(map(str, (widths[0], widths[-1])))}"
     if args.json:
         out = {"scenario": sc.path, "ok": True, "N": sc.N, "steps": sc.steps, "seed": sc.seed}
-        out["stability"] = verdict.as_dict() if verdict is not None else {"verdict": "not checked"}
+        out["stability"] = (
+            verdict.as_dict()
+            if verdict is not None
+            else {"verdict": "unknown", "condition": CRITIC_UNCHECKED, "figures": {}}
+        )
         if ns is not None:
             out["stability"]["figures"]["hold_limit"] = ns.hold_limit
         print(json.dumps(out, indent=2))

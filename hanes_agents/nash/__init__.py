@@ -64,6 +64,7 @@ from hanes_agents.nash.stability import (
     scenario_network,
 )
 from hanes_agents.nash.strategy import Strategy
+from hanes_agents.nash.triggered_loop import StaticCertificate, TriggeredLoop, scenario_certificate, static_certificate
 from hanes_agents.nash.verdict import VERDICTS, Verdict, network_verdict
 
 __all__ = [
@@ -79,8 +80,10 @@ __all__ = [
     "NoStabilisingSolution",
     "NotConverged",
     "SolverError",
+    "StaticCertificate",
     "Strategy",
     "TeamGame",
+    "TriggeredLoop",
     "Verdict",
     "care",
     "care_batch",
@@ -112,6 +115,7 @@ __all__ = [
     "network_verdict",
     "pattern_gaps",
     "profile_costs",
+    "scenario_certificate",
     "scenario_network",
     "side_gaps",
     "solve",
@@ -123,5 +127,6 @@ __all__ = [
     "solve_local_nash",
     "solve_neighbour_nash",
     "solve_saddle",
+    "static_certificate",
     "team_game",
 ]

@@ -58,7 +58,7 @@ def held_gains(game: GraphicalGame | TeamGame, strategy: Strategy) -> tuple[np.n
     return Kg @ np.kron(np.diag(game.s), I_n), -Kg @ np.kron(game.W, I_n)
 
 
-def _one_step(game: GraphicalGame | TeamGame, L_own: np.ndarray, L_held: np.ndarray, dt: float):
+def one_step(game: GraphicalGame | TeamGame, L_own: np.ndarray, L_held: np.ndarray, dt: float):
     """``(F, G, Psi)`` of one step: ``xi[k+1] = F xi[k] + G xi_hat``, and the drift ``Psi`` that
     a model prediction moves a held value along (each agent's own block of ``Phi``)."""
     Phi, Gam_i = game.zoh(dt)
@@ -88,7 +88,7 @@ def held_loop_matrix(
 ) -> np.ndarray:
     """``T_h``: one period of broadcasting every ``h`` steps, ``xi[(k+1) h] = T_h xi[k h]``;
     ``predict``: the held values move along the senders' drift between broadcasts."""
-    F, G, Psi = _one_step(game, *held_gains(game, strategy), dt)
+    F, G, Psi = one_step(game, *held_gains(game, strategy), dt)
     periods = _periods(F, G, Psi, predict)
     return next(itertools.islice(periods, h - 1, None))
 
@@ -110,7 +110,7 @@ def longest_stable_period(
     d = L_own.shape[1]
     if d > HELD_MAX_DIM:
         return None
-    F, G, Psi = _one_step(game, L_own, L_held, dt)
+    F, G, Psi = one_step(game, L_own, L_held, dt)
     periods = _periods(F, G, Psi, predict)
     for h, T in zip(range(1, h_max + 1), periods, strict=False):
         rho = float(np.abs(np.linalg.eigvals(T)).max())

@@ -4,11 +4,13 @@
   the loop the agents run is exactly a linear map whose spectral radius is below 1 —
   broadcasting every step (the sampled loop), or the periodic rule's synchronous
   broadcasts every h steps (``T_h``, :mod:`.held_loop`, with the model prediction when it
-  is on), and the scenario has no faults (nothing changes that loop).  The hybrid jumps,
+  is on), or the static rule checked every step with a verified Lyapunov certificate of
+  its piecewise-linear loop (:mod:`.triggered_loop`: practical stability, to a ball of the
+  floor's size), and the scenario has no faults (nothing changes that loop).  The hybrid jumps,
   resets of the state, are outside the condition, and the condition says so.
 * ``necessary only``: every check passed, but the loop that runs is not the one checked —
-  an event-triggered rule (``T_h`` at its minimum inter-event time is what it runs when it
-  fires at every chance; it may stay silent longer), or faults (delays, losses, outages,
+  an event-triggered rule without a certificate (``T_h`` at its minimum inter-event time is
+  what it runs when it fires at every chance; it may stay silent longer), or faults (delays, losses, outages,
   process faults change the loop).  Nothing is proven.
 * ``unstable``: a check failed (refused with exit 2 unless ``--allow-unstable``).
 * ``unknown``: the check could not decide (ARPACK did not converge on a component too
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hanes_agents.nash.stability import NetworkStability
+from hanes_agents.nash.triggered_loop import StaticCertificate
 from hanes_agents.scenario import Scenario
 
 VERDICTS = ("proven", "necessary only", "unstable", "unknown")
@@ -36,8 +39,10 @@ class Verdict:
         return {"verdict": self.verdict, "condition": self.condition, "figures": self.figures}
 
 
-def network_verdict(sc: Scenario, ns: NetworkStability) -> Verdict:
-    """The verdict of the network-loop check ``ns`` (:func:`~.stability.scenario_network`) on ``sc``."""
+def network_verdict(sc: Scenario, ns: NetworkStability, cert: StaticCertificate | str | None = None) -> Verdict:
+    """The verdict of the network-loop check ``ns`` (:func:`~.stability.scenario_network`) on ``sc``;
+    ``cert``: the static rule's certificate (:func:`~.triggered_loop.scenario_certificate`), or why
+    there is none (None: not computed)."""
     figures: dict[str, Any] = {
         "max_re": float(ns.rightmost.real),
         "rho_sampled": ns.rho,
@@ -66,16 +71,30 @@ def network_verdict(sc: Scenario, ns: NetworkStability) -> Verdict:
             f"synchronous broadcasts every {ns.hold} steps ({ns.hold_why}){pred}: the exact period map T_{ns.hold} "
             f"has spectral radius {ns.rho_hold:.6g} < 1"
         )
+    elif isinstance(cert, StaticCertificate) and cert.proven:
+        figures["certificate"] = cert.as_dict()
+        star = f", sigma* = {cert.sigma_star:.3g}" if cert.sigma_star is not None else ""
+        loop = (
+            f"trigger.rule = 'static' checked every step{pred}: a quadratic Lyapunov function (its matrix "
+            f"inequalities checked by eigenvalues) falls on every one of the {2**sc.N} firing patterns of the held loop at sigma = {tr.sigma:g}{star} "
+            f"(Heemels, Donkers & Teel 2013): practically stable, to a ball proportional to floor = {tr.floor:g}, "
+            f"with at least {cert.miet_steps} step{'s' * (cert.miet_steps != 1)} between two broadcasts of one agent"
+        )
     else:
         at = (
             f"T_{ns.hold} (broadcasts at every chance{pred}) has spectral radius {ns.rho_hold:.6g} < 1"
             if ns.hold > 1
             else (f"the every-step loop has spectral radius {ns.rho:.6g} < 1")
         )
+        if isinstance(cert, StaticCertificate):  # searched, and none at this sigma
+            figures["certificate"] = cert.as_dict()
+            star = "" if cert.sigma_star is None else f" (sigma* = {cert.sigma_star:.3g}, the largest sigma with one)"
+            why = f"no Lyapunov certificate found at sigma = {tr.sigma:g}{star}"
+        else:
+            why = cert or "an agent may stay silent longer and hold older values"
         return Verdict(
             "necessary only",
-            f"trigger.rule = {tr.rule!r}: {at}, but an agent may stay silent longer and hold older values; "
-            "nothing is proven for the event-triggered loop",
+            f"trigger.rule = {tr.rule!r}: {at}, but {why}; nothing is proven for the event-triggered loop",
             figures,
         )
     if not sc.faults.is_perfect:

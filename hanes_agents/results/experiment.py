@@ -27,6 +27,7 @@ from hanes_agents.nash import (
     nash_gaps,
     network_verdict,
     profile_costs,
+    scenario_certificate,
     scenario_network,
     solve,
 )
@@ -95,11 +96,15 @@ def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, 
     }
     # what the network-loop check proves (proven, necessary only, unstable, unknown: nash.verdict)
     ns = scenario_network(sc, strategy=strategy) if sc.game.gain_source == "solver" else None
-    out["stability"] = (
-        network_verdict(sc, ns).as_dict()
-        if ns is not None
-        else {"verdict": "not checked", "condition": "critic gains are learnt online", "figures": {}}
-    )
+    if ns is None:
+        out["stability"] = {
+            "verdict": "unknown",
+            "condition": "critic gains are learnt online: there is no fixed profile to check before the run",
+            "figures": {},
+        }
+    else:
+        cert = scenario_certificate(sc, strategy) if ns.unknown is None else None
+        out["stability"] = network_verdict(sc, ns, cert).as_dict()
     if d > RUN_GAP_MAX_DIM:
         out["gap_skipped"] = f"N n = {d} > {RUN_GAP_MAX_DIM}: the gaps take a Riccati solve of size N n per agent; " + (
             "`hanes nash SCENARIO` computes them" if d <= GAP_MAX_DIM else f"none above N n = {GAP_MAX_DIM}"
