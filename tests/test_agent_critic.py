@@ -99,11 +99,15 @@ def test_the_critic_stays_positive_definite_under_kicks():
 
 
 def test_the_critic_is_compared_with_the_networks_value_of_its_policy():
-    """``critic_network_value`` against the discounted cost integrated along the stacked loop."""
+    """``critic_network_value`` against the discounted cost integrated along the stacked loop:
+    the critic's own cost, e_i'Q_i e_i + u_i'R_i u_i, even where the agent weighs a neighbour's
+    control (R_ij): the critic samples no neighbour's control, so neither side may count it."""
     from hanes_agents.nash import graphical_game
     from hanes_agents.results import critic_network_value, critic_reference
 
-    sc = load_scenario("scenarios/leader_follower.toml", ["game.gain_source=critic"])
+    weighs = ["agents.1.R_others.2=[[3.0]]", "agents.3.R_others.4=[[2.0]]"]
+    sc = load_scenario("scenarios/leader_follower.toml", ["game.gain_source=critic", *weighs])
+    assert sc.agents[0].R_others and sc.agents[2].R_others
     game = graphical_game(sc)
     P_hat = critic_reference(sc) * np.array([1.0, 1.3, 0.8, 1.1])[:, None, None]  # some policy
     P_net = critic_network_value(sc, P_hat)
@@ -189,3 +193,19 @@ def test_the_critic_takes_no_sample_across_a_refresh_after_a_hold_or_a_mode_swit
     for sw in pres.mode_switches:
         i, k = ids.index(sw["agent"]), sw["step"]
         assert pres.P_hat[k, i, 0, 0] == pres.P_hat[k - 1, i, 0, 0], sw
+
+
+def test_the_critic_steps_in_the_projections_geometry():
+    """For n = 2 the step is -Gamma dt r S / (1 + |S|_F^2)^2 on P itself, S the symmetric matrix
+    with <P, S>_F = r - c: the Frobenius gradient, the geometry the eigenvalue clipping projects in
+    (a vech-coordinate step would move P's off-diagonal entry twice as fast)."""
+    rng = np.random.default_rng(3)
+    e_k, e_next = rng.normal(size=(1, 2)), rng.normal(size=(1, 2))
+    P = np.array([[[1.0, 0.3], [0.3, 2.0]]])
+    theta = critic.theta_from_P(P)
+    dt, rate, rho, cost = 0.01, np.array([0.7]), 0.05, np.array([1.3])
+    out, r = critic.update(theta, e_k, e_next, cost, dt, rate, rho, np.array([True]))
+    S = (np.outer(e_next[0], e_next[0]) - np.outer(e_k[0], e_k[0])) / dt - rho * np.outer(e_k[0], e_k[0])
+    assert r[0] == pytest.approx(cost[0] + np.sum(P[0] * S))  # theta' sigma is <P, S>_F
+    want = P[0] - rate[0] * dt * r[0] * S / (1 + np.sum(S * S)) ** 2
+    assert critic.P_from_theta(out, 2)[0] == pytest.approx(want, rel=1e-12)

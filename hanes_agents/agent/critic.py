@@ -11,10 +11,14 @@ is sampled once per step with a finite difference, giving the residual
 
     r_k = c_k + theta^T sigma_k,    sigma_k = (phi(e_{k+1}) - phi(e_k)) / dt - rho phi(e_k),
 
-and theta follows normalised gradient descent on r^2 / 2 (as in online graphical-game
-learning, Vamvoudakis & Lewis):
+and P_hat follows normalised gradient descent on r^2 / 2 (as in online graphical-game
+learning, Vamvoudakis & Lewis), taken in P's Frobenius geometry, the same in which it is
+projected below: with S_k the symmetric matrix of <P, S_k>_F = theta^T sigma_k (in vech
+coordinates sigma_k with its off-diagonal entries halved, D^-1 sigma_k),
 
-    theta <- theta - Gamma_i dt sigma_k r_k / (1 + sigma_k^T sigma_k)^2.
+    P_hat <- P_hat - Gamma_i dt S_k r_k / (1 + |S_k|_F^2)^2.
+
+(For scalar agents this is the vech step itself.)
 
 Used as the gain source (``game.gain_source = "critic"``), the actor is
 u_i = -s_i R_i^{-1} B^T P_hat_i e_i: critic and actor improve together, a continuous
@@ -40,11 +44,16 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n)
 
 
+def _weights(n: int) -> np.ndarray:
+    """w_ab of the basis: 1 on the diagonal, 2 off it (each off-diagonal entry counts twice in e'Pe)."""
+    a, b = _pairs(n)
+    return np.where(a == b, 1.0, 2.0)
+
+
 def basis(e: np.ndarray) -> np.ndarray:
     """phi(e) for a batch of errors e: (N, n) -> (N, n(n+1)/2)."""
     a, b = _pairs(e.shape[1])
-    w = np.where(a == b, 1.0, 2.0)
-    return w * e[:, a] * e[:, b]
+    return _weights(e.shape[1]) * e[:, a] * e[:, b]
 
 
 def theta_from_P(P: np.ndarray) -> np.ndarray:
@@ -90,6 +99,9 @@ def update(
     phi_k = basis(e_k)
     sigma = (basis(e_next) - phi_k) / dt - rho * phi_k
     r = cost + np.sum(theta * sigma, axis=1)
-    norm = (1.0 + np.sum(sigma * sigma, axis=1)) ** 2
-    step = (rates * dt * r / norm)[:, None] * sigma
+    # the gradient of r in P's Frobenius geometry (the projection's): vech of the symmetric
+    # matrix S with <P, S>_F = theta' sigma, i.e. sigma with its off-diagonal entries halved
+    grad = sigma / _weights(e_k.shape[1])
+    norm = (1.0 + np.sum(sigma * grad, axis=1)) ** 2  # 1 + |S|_F^2
+    step = (rates * dt * r / norm)[:, None] * grad
     return np.where(active[:, None], theta - step, theta), r

@@ -53,8 +53,8 @@ def critic_network_value(sc: Scenario, P_hat: np.ndarray) -> np.ndarray | None:
     """The true discounted value, on the whole network, of the policy the critic runs at the end.
 
     The actor of ``P_hat`` is ``K_i = s_i R_i^{-1} B_i^T P_hat_i``; on the stacked loop of all
-    agents with those gains, agent i's discounted cost ``int e^{-rho t} (e_i^T Q_i e_i + sum_j
-    u_j^T R_ij u_j) dt`` is ``e^T P_i e`` with ``P_i`` from the Lyapunov equation of the loop
+    agents with those gains, agent i's discounted cost ``int e^{-rho t} (e_i^T Q_i e_i + u_i^T R_i
+    u_i) dt`` (the cost the critic samples: no neighbour's control) is ``e^T P_i e`` with ``P_i`` from the Lyapunov equation of the loop
     shifted by ``-rho/2`` (:func:`~hanes_agents.nash.profile_costs` on the game with drift
     ``A - rho/2 I``).  Returns each agent's block on its own error, ``P_i[e_i, e_i]`` (N, n, n):
     what ``e_i^T P_hat_i e_i`` estimates when the others' errors are zero.  None when the
@@ -63,7 +63,9 @@ def critic_network_value(sc: Scenario, P_hat: np.ndarray) -> np.ndarray | None:
         return None
     game = graphical_game(sc)
     rho = -math.log(sc.game.critic.discount)
-    shifted = dataclasses.replace(game, A=game.A - 0.5 * rho * np.eye(game.n))
+    # the critic's own cost, e_i'Q_i e_i + u_i'R_i u_i: it does not know its neighbours' controls,
+    # so the others' terms u_j'R_ij u_j are in neither what it estimates nor what it is compared with
+    shifted = dataclasses.replace(game, A=game.A - 0.5 * rho * np.eye(game.n), R_cross=np.zeros_like(game.R_cross))
     P_hat = np.asarray(P_hat, dtype=float)
     K = local_gains(game, P_hat)  # the actor's gain, K_i = s_i R_i^{-1} B_i^T P_hat_i
     actor = Strategy(
