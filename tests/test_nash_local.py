@@ -25,8 +25,8 @@ from hanes_agents.nash.local_nash import _Costs
 from hanes_agents.scenario import load_scenario, random_graph_scenario
 
 
-def _cost(game, K, i) -> float:
-    """J_i = tr P_i from the stacked loop, written out independently of the solver's code."""
+def _cost(game, K, i, X0=None) -> float:
+    """J_i = tr(P_i X0) (X0 = I by default) from the stacked loop, written out independently of the solver's code."""
     N, n = game.N, game.n
     Ab, Bb = game.global_system()
     KE = np.zeros((N, game.m, N * n))
@@ -38,7 +38,8 @@ def _cost(game, K, i) -> float:
     E = game.selector(i)
     C = E.T @ game.Q[i] @ E + KE[i].T @ game.R[i] @ KE[i]
     C += sum(KE[j].T @ game.R_cross[i, j] @ KE[j] for j in range(N) if j != i)
-    return float(np.trace(sla.solve_continuous_lyapunov(Acl.T, -C)))
+    P = sla.solve_continuous_lyapunov(Acl.T, -C)
+    return float(np.trace(P) if X0 is None else np.sum(P * X0))
 
 
 @pytest.fixture(scope="module")
@@ -109,3 +110,54 @@ def test_local_nash_refuses_a_game_too_large_for_it():
         SolverError, match=r"N = 512 cost matrices of size N n = 1024 \(4 GiB\).*'coupled' or 'decoupled'"
     ):
         solve(sc, eigenvalues=False)
+
+
+def test_the_local_gap_at_the_scenarios_own_initial_error():
+    """Beside the expectation, what each agent gains from the scenario's own e0 (X0 = e0 e0'):
+    checked by Nelder-Mead on agent 4's gain with the independent cost above.  The leader
+    starts on the reference (e_2(0) = 0, and it hears nobody): nothing to gain."""
+    from hanes_agents.nash import compare
+
+    sc = load_scenario("scenarios/leader_follower.toml")
+    result = compare(sc)["solvers"]["local_nash"]
+    at_e0 = [g["rel"] for g in result["local_gaps_at_e0"]]
+    game = graphical_game(sc)
+    K = np.asarray(result["K"], dtype=float)
+    from hanes_agents.nash import initial_error
+
+    e0 = initial_error(sc)
+    X0 = np.outer(e0, e0)
+
+    def f(k):
+        K4 = K.copy()
+        K4[3] = k.reshape(K4[3].shape)
+        return _cost(game, K4, 3, X0)
+
+    J = f(K[3].ravel())
+    best = minimize(f, K[3].ravel(), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+    assert at_e0[3] == pytest.approx((J - best.fun) / J, rel=1e-4)
+    assert at_e0[3] == pytest.approx(0.029, abs=0.002)  # measured: 2.9 %, with the gain moving to ~0.9
+    assert abs(at_e0[1]) < 1e-12  # the leader
+
+
+def test_the_expected_cost_takes_the_covariance_x0_induces():
+    """game.covariance = "state": e0 ~ N(0, (M kron I)(M kron I)'), what x0 ~ N(0, I) induces; its
+    equilibrium is the one of that cost (Nelder-Mead finds no better own gain) and not the default's."""
+    sc = load_scenario("scenarios/leader_follower.toml", ["game.covariance=state"])
+    st = solve(sc)
+    game = graphical_game(sc)
+    Mn = np.kron(game.M, np.eye(game.n))
+    X0 = Mn @ Mn.T
+    assert "x0 - 1 x_ref ~ N(0, I)" in st.info["criterion"]
+    for i in range(game.N):
+
+        def f(k, i=i):
+            K = st.K.copy()
+            K[i] = k.reshape(K[i].shape)
+            return _cost(game, K, i, X0)
+
+        J = f(st.K[i].ravel())
+        best = minimize(f, st.K[i].ravel(), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+        assert best.fun >= J * (1 - 1e-9)
+    default = solve(load_scenario("scenarios/leader_follower.toml"))
+    assert np.abs(st.K - default.K).max() > 1e-3

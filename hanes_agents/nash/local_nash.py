@@ -1,15 +1,17 @@
 """Solver ``local_nash``: the Nash equilibrium among local-error strategies ``u_i = -K_i e_i``.
 
-Agent i's true cost of a profile K, in expectation over ``e(0) ~ N(0, I)`` (so that the
-equilibrium belongs to the game, not to one initial error)::
+Agent i's true cost of a profile K, in expectation over ``e(0) ~ N(0, X0)`` (so that the
+equilibrium belongs to the game, not to one initial error; ``game.covariance``: ``X0 = I`` in
+error coordinates, the default, or ``"state"``, what ``x0 - 1 x_ref ~ N(0, I)`` induces,
+``X0 = (M kron I)(M kron I)'``)::
 
-    J_i(K) = tr P_i,   Acl^T P_i + P_i Acl + Qbar_i + sum_j (K_j E_j)^T R_ij (K_j E_j) = 0,
+    J_i(K) = tr(P_i X0),   Acl^T P_i + P_i Acl + Qbar_i + sum_j (K_j E_j)^T R_ij (K_j E_j) = 0,
     Acl = I_N kron A - sum_j Bb_j K_j E_j,    R_ii = R_i,  Bb_j = M[:, j] kron B.
 
 With the others' gains fixed this is a static output-feedback LQR of ``y_i = e_i = E_i e``
 (Levine & Athans, IEEE TAC 15(1), 1970), whose gradient is
 
-    dJ_i/dK_i = 2 (R_i K_i E_i - Bb_i^T P_i) L E_i^T,   Acl L + L Acl^T + I = 0,
+    dJ_i/dK_i = 2 (R_i K_i E_i - Bb_i^T P_i) L E_i^T,   Acl L + L Acl^T + X0 = 0,
 
 zero where ``K_i = R_i^{-1} Bb_i^T P_i L E_i^T (E_i L E_i^T)^{-1}``.  A best response iterates
 that update as a search direction (it is a descent direction: the gradient is
@@ -35,7 +37,15 @@ from hanes_agents.nash.iteration import Monitor, NotConverged
 from hanes_agents.nash.riccati import NoStabilisingSolution, SolverError
 from hanes_agents.nash.strategy import Strategy
 
-__all__ = ["best_response_sweeps", "local_costs", "local_gaps", "pattern_gaps", "solve_local_nash"]
+__all__ = [
+    "CRITERIA",
+    "best_response_sweeps",
+    "initial_covariance",
+    "local_costs",
+    "local_gaps",
+    "pattern_gaps",
+    "solve_local_nash",
+]
 
 _INNER_MAX = 500  # best-response steps per agent and sweep
 _ARMIJO = 1e-4
@@ -48,8 +58,10 @@ class _Costs:
     information pattern: agent i reads the errors of the agents in ``blocks[i]`` (itself
     first), ``u_i = -F_i C_i e`` with ``C_i`` their selector; ``F`` is a list of (m, |blocks_i| n)."""
 
-    def __init__(self, game: GraphicalGame, blocks: list[list[int]] | None = None):
+    def __init__(self, game: GraphicalGame, blocks: list[list[int]] | None = None, X0: np.ndarray | None = None):
         self.g = game
+        # the covariance of e(0) the expected costs are over: J_i = tr(P_i X0)
+        self.X0 = np.eye(game.N * game.n) if X0 is None else np.asarray(X0, dtype=float)
         self.N, self.n, self.m = game.N, game.n, game.m
         need = self.N * (self.N * self.n) ** 2 * 8  # Qbar: an (N n) x (N n) cost matrix per agent
         if need > MAX_COST_BYTES:
@@ -86,7 +98,7 @@ class _Costs:
 
     def cost(self, i: int, F: list[np.ndarray]) -> float:
         P = self.value(i, F, self.acl(F))
-        return float("inf") if P is None else float(np.trace(P))
+        return float("inf") if P is None else float(np.sum(P * self.X0))
 
     def gradient(self, i: int, F: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray] | None:
         """(J_i, dJ_i/dF_i, the Anderson-Moore step) at F, or None when F is not stabilising."""
@@ -95,13 +107,16 @@ class _Costs:
         P = self.value(i, F, Acl)
         if P is None:
             return None
-        L = sla.solve_continuous_lyapunov(Acl, -np.eye(Acl.shape[0]))
+        L = sla.solve_continuous_lyapunov(Acl, -self.X0)
         Lcc = L[np.ix_(c, c)]
         Lcc = 0.5 * (Lcc + Lcc.T)
         BPL = self.Bb[i].T @ P @ L[:, c]
         G = 2.0 * (self.Ro[i, i] @ F[i] @ Lcc - BPL)
-        am = np.linalg.solve(self.Ro[i, i], BPL) @ np.linalg.inv(Lcc) - F[i]
-        return float(np.trace(P)), G, am
+        # Lcc is singular where agent i's error stays 0 in some direction (one initial error,
+        # X0 = e0 e0', that starts with e_i = 0): its cost does not depend on those columns
+        Linv = np.linalg.inv(Lcc) if np.linalg.cond(Lcc) < 1e12 else np.linalg.pinv(Lcc, rcond=1e-12)
+        am = np.linalg.solve(self.Ro[i, i], BPL) @ Linv - F[i]
+        return float(np.sum(P * self.X0)), G, am
 
     def best_response(self, i: int, K: list[np.ndarray], tol: float) -> tuple[np.ndarray, float, int]:
         """Agent i's best gain on its pattern against the others in K: (K_i, its cost, steps).
@@ -167,11 +182,12 @@ def best_response_sweeps(
     *,
     tol: float = 1e-12,
     max_iter: int = 200,
+    X0: np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], _Costs, int, int, Monitor]:
     """Gauss-Seidel best-response sweeps on the information pattern ``blocks`` (None: every
     agent its own error) from the gains ``F``, until no agent's best response gains more than
     ``tol`` (relative to its cost) in a sweep: ``(F, costs, sweeps, best-response steps, monitor)``."""
-    c = _Costs(game, blocks)
+    c = _Costs(game, blocks, X0)
     F = [np.array(f, dtype=float) for f in F]
     monitor = Monitor(f"{name} best-response sweeps", tol, hint="the best-response dynamics may cycle here")
     steps = 0
@@ -189,7 +205,12 @@ def best_response_sweeps(
 
 
 def solve_local_nash(
-    game: GraphicalGame, *, tol: float = 1e-12, max_iter: int = 200, eigenvalues: bool | None = None
+    game: GraphicalGame,
+    *,
+    tol: float = 1e-12,
+    max_iter: int = 200,
+    eigenvalues: bool | None = None,
+    covariance: str = "error",
 ) -> Strategy:
     """The local-error Nash equilibrium by best-response sweeps (local gains), until no agent's
     best response gains more than ``tol`` (relative to its cost) in a sweep.  (Its cost can
@@ -197,8 +218,9 @@ def solve_local_nash(
     than the costs, which is why the test is on what the agents gain.)"""
     t0 = time.perf_counter()
     start = solve_decoupled(game, eigenvalues=False)
+    X0 = initial_covariance(game, covariance)
     F, c, sweeps, steps, monitor = best_response_sweeps(
-        game, None, list(start.K), "local_nash", tol=tol, max_iter=max_iter
+        game, None, list(start.K), "local_nash", tol=tol, max_iter=max_iter, X0=X0
     )
     K = np.stack(F)
     Acl = c.acl(F)
@@ -207,7 +229,7 @@ def solve_local_nash(
     ev = closed_loop_eigenvalues(game, K, local=True, compute=eigenvalues)
     # the residual of a best-response equilibrium: what the agents could still gain (local gaps);
     # the gradient is no measure where an agent's cost is flat in a direction of its gain
-    gaps = pattern_gaps(game, None, F)
+    gaps = pattern_gaps(game, None, F, X0)
     residual = max(g["rel"] for g in gaps if g["rel"] is not None)
     return Strategy(
         solver="local_nash",
@@ -221,23 +243,27 @@ def solve_local_nash(
         info={
             "best_response_steps": steps,
             "contraction": monitor.contraction,
-            "criterion": "E[J_i], e0 ~ N(0, I)",
+            "criterion": CRITERIA[covariance],
             "local_gaps": gaps,  # the residual's own figures: hanes nash shows them without a second solve
         },
     )
 
 
-def local_costs(game: GraphicalGame, K: np.ndarray) -> np.ndarray:
-    """Every agent's cost ``J_i = tr P_i`` (e0 ~ N(0, I)) under local gains K (inf if unstable)."""
-    c = _Costs(game)
+def local_costs(game: GraphicalGame, K: np.ndarray, X0: np.ndarray | None = None) -> np.ndarray:
+    """Every agent's cost ``J_i = tr(P_i X0)`` (X0: e0's covariance, default I) under local gains
+    K (inf if unstable)."""
+    c = _Costs(game, None, X0)
     F = list(np.asarray(K, dtype=float))
     return np.array([c.cost(i, F) for i in range(game.N)])
 
 
-def pattern_gaps(game: GraphicalGame, blocks: list[list[int]] | None, F: list[np.ndarray]) -> list[dict[str, Any]]:
+def pattern_gaps(
+    game: GraphicalGame, blocks: list[list[int]] | None, F: list[np.ndarray], X0: np.ndarray | None = None
+) -> list[dict[str, Any]]:
     """Per agent: what it gains by changing its own gain on the pattern ``blocks`` only
-    (others fixed), in ``J_i = E tr`` units: ``abs = J_i(F) - J_i(best response)``, ``rel = abs / J_i(F)``."""
-    c = _Costs(game, blocks)
+    (others fixed), in ``J_i = tr(P_i X0)`` units (X0 default I; ``e0 e0'`` for one initial
+    error): ``abs = J_i(F) - J_i(best response)``, ``rel = abs / J_i(F)``."""
+    c = _Costs(game, blocks, X0)
     F = [np.asarray(f, dtype=float) for f in F]
     out: list[dict[str, Any]] = []
     for i in range(game.N):
@@ -251,6 +277,24 @@ def pattern_gaps(game: GraphicalGame, blocks: list[list[int]] | None, F: list[np
     return out
 
 
-def local_gaps(game: GraphicalGame, K: np.ndarray) -> list[dict[str, Any]]:
+def local_gaps(game: GraphicalGame, K: np.ndarray, X0: np.ndarray | None = None) -> list[dict[str, Any]]:
     """Per agent: what it gains by changing its own local gain K_i only (others fixed)."""
-    return pattern_gaps(game, None, list(np.asarray(K, dtype=float)))
+    return pattern_gaps(game, None, list(np.asarray(K, dtype=float)), X0)
+
+
+CRITERIA = {
+    "error": "E[J_i], e0 ~ N(0, I)",
+    "state": "E[J_i], x0 - 1 x_ref ~ N(0, I): e0 ~ N(0, (M kron I)(M kron I)')",
+}
+
+
+def initial_covariance(game: GraphicalGame, covariance: str) -> np.ndarray:
+    """The covariance of e(0) the expected costs are over (``game.covariance``): ``"error"``, the
+    identity in error coordinates; ``"state"``, what independent unit initial states induce,
+    ``e0 = (M kron I) xi0`` with ``xi0 ~ N(0, I)``."""
+    if covariance == "error":
+        return np.eye(game.N * game.n)
+    if covariance == "state":
+        Mn = np.kron(game.M, np.eye(game.n))
+        return Mn @ Mn.T
+    raise ValueError(f"covariance {covariance!r}: 'error' or 'state'")

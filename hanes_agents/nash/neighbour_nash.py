@@ -26,7 +26,7 @@ import numpy as np
 
 from hanes_agents.nash.decoupled import solve_decoupled
 from hanes_agents.nash.game import GraphicalGame, closed_loop_eigenvalues
-from hanes_agents.nash.local_nash import best_response_sweeps, pattern_gaps
+from hanes_agents.nash.local_nash import CRITERIA, best_response_sweeps, initial_covariance, pattern_gaps
 from hanes_agents.nash.strategy import Strategy
 
 __all__ = ["neighbour_blocks", "solve_neighbour_nash"]
@@ -38,7 +38,12 @@ def neighbour_blocks(game: GraphicalGame) -> list[list[int]]:
 
 
 def solve_neighbour_nash(
-    game: GraphicalGame, *, tol: float = 1e-12, max_iter: int = 200, eigenvalues: bool | None = None
+    game: GraphicalGame,
+    *,
+    tol: float = 1e-12,
+    max_iter: int = 200,
+    eigenvalues: bool | None = None,
+    covariance: str = "error",
 ) -> Strategy:
     """The Nash equilibrium on own and in-neighbours' errors, by best-response sweeps from the
     decoupled gains.  Global gains (N, m, N n), zero outside each agent's blocks; ``P[i]`` is
@@ -48,7 +53,10 @@ def solve_neighbour_nash(
     n, m = game.n, game.m
     start = solve_decoupled(game, eigenvalues=False).K
     F0 = [np.hstack([start[i], np.zeros((m, n * (len(b) - 1)))]) for i, b in enumerate(blocks)]
-    F, c, sweeps, steps, monitor = best_response_sweeps(game, blocks, F0, "neighbour_nash", tol=tol, max_iter=max_iter)
+    X0 = initial_covariance(game, covariance)
+    F, c, sweeps, steps, monitor = best_response_sweeps(
+        game, blocks, F0, "neighbour_nash", tol=tol, max_iter=max_iter, X0=X0
+    )
     K = np.zeros((game.N, m, game.N * n))
     for i in range(game.N):
         K[i][:, c.cols[i]] = F[i]
@@ -57,7 +65,7 @@ def solve_neighbour_nash(
     if any(P is None for P in P_full):  # the sweeps only accept stabilising steps
         raise AssertionError("neighbour_nash: the final profile is not stabilising")
     P = np.stack([P for P in P_full if P is not None])
-    gaps = pattern_gaps(game, blocks, F)
+    gaps = pattern_gaps(game, blocks, F, X0)
     residual = max(g["rel"] for g in gaps if g["rel"] is not None)
     return Strategy(
         solver="neighbour_nash",
@@ -71,7 +79,7 @@ def solve_neighbour_nash(
         info={
             "best_response_steps": steps,
             "contraction": monitor.contraction,
-            "criterion": "E[J_i], e0 ~ N(0, I)",
+            "criterion": CRITERIA[covariance],
             "blocks": blocks,
             "class_gaps": gaps,  # what each agent gains within this class (0 at the solution)
         },

@@ -16,7 +16,7 @@ import numpy as np
 
 from hanes_agents.nash.game import GraphicalGame, game_of, initial_error
 from hanes_agents.nash.gap import nash_gaps, side_gaps
-from hanes_agents.nash.local_nash import local_gaps
+from hanes_agents.nash.local_nash import CRITERIA, initial_covariance, local_gaps
 from hanes_agents.nash.riccati import SolverError
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
 from hanes_agents.nash.stability import network_stability, scenario_network
@@ -64,6 +64,7 @@ def compare(scenario: Scenario) -> dict[str, Any]:
         "m_i": [a.m_own for a in scenario.agents],  # each agent's own inputs (the rest are padding)
         "agents": [a.id for a in scenario.agents],
         "roles": [a.role for a in scenario.agents],
+        "covariance": scenario.game.covariance,
         "initial": z0.tolist(),
         "dt": scenario.dt,
         "solvers": {},
@@ -144,7 +145,10 @@ def _gap_figures(scenario: Scenario, game, st, z0: np.ndarray) -> list[tuple[str
     """The gap figures of one solver's profile, each a key and how to compute it."""
     out: list[tuple[str, Callable[[], Any]]] = [("gaps", lambda: nash_gaps(scenario, st, z0))]
     if st.local and isinstance(game, GraphicalGame):  # the same E tr units as trace / trace_rel
-        out.append(("local_gaps", lambda: st.info.get("local_gaps") or local_gaps(game, st.K)))
+        X0 = initial_covariance(game, scenario.game.covariance)
+        out.append(("local_gaps", lambda: st.info.get("local_gaps") or local_gaps(game, st.K, X0)))
+        # beside the expectation: what each agent gains from the scenario's own initial error
+        out.append(("local_gaps_at_e0", lambda: local_gaps(game, st.K, np.outer(z0, z0))))
     elif "class_gaps" in st.info:  # a wider class than local errors: the gap within it
         out.append(("class_gaps", lambda: st.info["class_gaps"]))
     if scenario.game.type == "zero_sum":
@@ -200,6 +204,11 @@ def _gap_pair(entry: dict, i: int) -> str:
     if not entry["local"]:
         return f"global | {full}"
     return f"{_rel(entry['local_gaps'][i]['rel'] if entry.get('local_gaps') else None)} | {full}"
+
+
+def _at_e0(entry: dict, i: int) -> str:
+    gaps = entry.get("local_gaps_at_e0") if entry["ok"] else None
+    return _rel(gaps[i]["rel"]) if gaps else "-"
 
 
 def _rel(x: float | None) -> str:
@@ -292,15 +301,17 @@ def _panel(result: dict[str, Any], names: list[str]) -> list[str]:
                         [_gap_cell(S[s]["side_gaps"][k]) if S[s]["ok"] else "-" for s in names],
                     )
             if any(S[s].get("local_gaps") for s in ok):
-                lines.append(
-                    "Nash gap, relative, expected over e0 ~ N(0, I): local (own K_i only, others fixed) | full information"
-                )
+                crit = CRITERIA[result.get("covariance", "error")]
+                lines.append(f"Nash gap, relative, {crit}: local (own K_i only, others fixed) | full information")
                 if any(S[s].get("class_gaps") for s in names if S[s]["ok"]):
                     lines.append(
                         "  (neighbour_nash's left figure: own gains on own and in-neighbours' errors; ~0: below 1e-12)"
                     )
                 for i, aid in enumerate(result["agents"]):
                     row(f"  {aid}", [_gap_pair(S[s], i) for s in names])
+                lines.append("local Nash gap, relative, at the scenario's own e0 (own K_i only, others fixed)")
+                for i, aid in enumerate(result["agents"]):
+                    row(f"  {aid}", [_at_e0(S[s], i) for s in names])
             reasons = [(s, g["agent"], g["reason"]) for s in ok for g in (S[s].get("gaps") or []) if g["reason"]]
             for s, i, why in reasons:
                 lines.append(f"  note: {s}, agent {result['agents'][i]}: {why}")

@@ -47,9 +47,9 @@ def solve(scenario: Scenario, solver: str | None = None, *, eigenvalues: bool | 
     if solver == "exact":
         return solve_exact(game, eigenvalues=eigenvalues)
     if solver == "local_nash":
-        return solve_local_nash(game, eigenvalues=eigenvalues)
+        return solve_local_nash(game, eigenvalues=eigenvalues, covariance=g.covariance)
     if solver == "neighbour_nash":
-        return solve_neighbour_nash(game, eigenvalues=eigenvalues)
+        return solve_neighbour_nash(game, eigenvalues=eigenvalues, covariance=g.covariance)
     if solver == "cooperative":
         return solve_cooperative(game, c=g.cooperative.c, eigenvalues=eigenvalues)
     return solve_fixed(

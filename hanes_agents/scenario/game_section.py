@@ -45,6 +45,7 @@ def game_section(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -
     gain_source = t.get_str("gain_source", "solver", GAIN_SOURCES)
     if gain_source == "critic" and gtype != "graphical":
         raise t.error("gain_source", "'critic' is only available for the graphical game")
+    covariance = t.get_str("covariance", "error", ("error", "state"))
     c = t.table("coupled")
     c.check_keys(("relaxation", "tol", "max_iter"))
     coupled = CoupledSolver(
@@ -90,6 +91,7 @@ def game_section(t: Table, cost: Table, agents: tuple[Agent, ...], gtype: str) -
         type=gtype,
         solver=solver,
         gain_source=gain_source,
+        covariance=covariance,
         Q_team=Q_team,
         coupled=coupled,
         fixed=fixed,

@@ -70,7 +70,7 @@ def _build(raw: dict, file: str) -> Scenario:
     if t_final < dt:
         raise top.error("t_final", f"must be >= dt = {dt:g}, got {t_final:g}")
     game_t = top.table("game")
-    game_t.check_keys(("type", "solver", "gain_source", "coupled", "fixed", "cooperative", "critic"))
+    game_t.check_keys(("type", "solver", "gain_source", "covariance", "coupled", "fixed", "cooperative", "critic"))
     gtype = game_t.get_str("type", "graphical", GAME_TYPES)
     agents = agents_section(top, gtype, dt)
     _check_size(top, dt, t_final, agents, game_t)

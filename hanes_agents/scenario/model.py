@@ -180,6 +180,9 @@ class Game:
     type: str = "graphical"
     solver: str = "decoupled"
     gain_source: str = "solver"
+    # e(0)'s covariance in local_nash's and neighbour_nash's expected costs: "error" (I in error
+    # coordinates) or "state" (what x0 - 1 x_ref ~ N(0, I) induces)
+    covariance: str = "error"
     Q_team: np.ndarray | None = None  # (N n, N n) shared cost of the zero-sum team game
     coupled: CoupledSolver = field(default_factory=CoupledSolver)
     fixed: FixedGains = field(default_factory=FixedGains)
