@@ -118,6 +118,10 @@ def test_text_is_text_and_events_sit_with_their_agent(run):
     for doc in ("/run/nash", "/run/messages", "/run/recorder"):
         text = rec.static(doc, "TextDocument:text")
         assert text.startswith("# ") and "|---|" in text and not text.lstrip().startswith("{"), doc
+    # the Nash document says what the network check proves for this run's loop: it has faults
+    # (an outage), so nothing is proven, and the document says why
+    nash = rec.static("/run/nash", "TextDocument:text")
+    assert "Network loop: **necessary only**: " in nash and "faults" in nash, nash[:400]
     for entity in rec.event_entities():
         for e in rec.events(entity):
             assert "{" not in e["text"] and e["level"] in ("INFO", "WARN", "ERROR", "DEBUG")

@@ -81,6 +81,9 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
         assert (int(r["dropped"]) == 0) if r["loss"] == "0" else (int(r["dropped"]) > 0), r
         assert int(r["sent"]) >= int(r["delivered"]) + int(r["dropped"])  # the rest is still in flight at the end
         assert float(r["t_conv"]) > 0 and float(r["wall_s"]) > 0
+        # every-step broadcasting: proven without faults; losses or delays change the loop
+        faulted = r["loss"] != "0" or r["delay"] != "0"
+        assert r["stability"] == ("necessary only" if faulted else "proven"), r
         run = out / "runs" / r["run"]
         assert r["run"] == f"loss={r['loss']},delay={r['delay']},seed={r['seed']}"
         m = json.loads((run / "metrics.json").read_text())
@@ -94,7 +97,18 @@ def test_lockstep_sweep_2x2x3(lf_sweep):
     assert (out / "summary.png").stat().st_size > 10_000
     # the summary table on stdout: one line per grid point
     lines = res.stdout.strip().splitlines()
-    assert lines[0].split() == ["loss", "delay", "n", "failed", "conv", "t_conv", "e_final", "sent", "dropped"]
+    assert lines[0].split() == [
+        "loss",
+        "delay",
+        "n",
+        "failed",
+        "conv",
+        "t_conv",
+        "e_final",
+        "sent",
+        "dropped",
+        "stability",
+    ]
     assert len(lines) == 5 and all(ln.split()[2] == "2/2" for ln in lines[1:])
 
 

@@ -52,6 +52,9 @@ def _summary(what: str, m: dict) -> str:
         f"t_conv {t_conv}, |e_final| {m['e_final']:.3g}, {m['jump_count']} jumps, "
         f"messages sent {msgs['sent']} delivered {msgs['delivered']} dropped {msgs['dropped']}"
     )
+    stability = (m.get("nash") or {}).get("stability")
+    if stability:  # what the network check proves for this loop: metrics.json -> nash.stability
+        line += f"\nnetwork loop {stability['verdict']}: {stability['condition']}"
     return line + "".join(f"\ndegraded: {why}" for why in m.get("degraded", []))
 
 

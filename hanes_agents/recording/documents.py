@@ -45,10 +45,14 @@ def messages_markdown(messages: Mapping[str, Mapping[str, int]]) -> str:
     )
 
 
-def nash_markdown(nash: Mapping[str, Mapping[str, Any]]) -> str:
-    """Each agent's strategy as it computed it: solver, residual, iterations, distributed or not."""
+def nash_markdown(nash: Mapping[str, Mapping[str, Any]], stability: Mapping[str, Any] | None = None) -> str:
+    """Each agent's strategy as it computed it: solver, residual, iterations, distributed or not;
+    and ``stability``, what the network-loop check proves for the loop (its verdict and condition)."""
+    loop = ""
+    if stability is not None:
+        loop = f"Network loop: **{stability['verdict']}**: {stability['condition']}\n\n"
     if not nash:
-        return "# Nash\n\nNo agent's final result was recorded.\n"
+        return "# Nash\n\n" + loop + "No agent's final result was recorded.\n"
     rows = []
     for a, v in sorted(nash.items()):
         res = v.get("residual")
@@ -61,4 +65,4 @@ def nash_markdown(nash: Mapping[str, Mapping[str, Any]]) -> str:
                 "yes" if v.get("distributed") else "no",
             ]
         )
-    return "# Nash\n\n" + _table(["agent", "solver", "residual", "iterations", "distributed"], rows) + "\n"
+    return "# Nash\n\n" + loop + _table(["agent", "solver", "residual", "iterations", "distributed"], rows) + "\n"

@@ -20,7 +20,7 @@ Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
     /faults                           process faults and planned outages
     /comm                             the communication graph (fixed layout) over time
     /comm/labels                      the agents' labels beside its nodes
-    /run/scenario, /run/nash, /run/messages, /run/recorder   Markdown documents
+    /run/scenario, /run/nash, /run/stability, /run/messages, /run/recorder   Markdown documents
 
 Identity: application id ``hanes-<scenario name>`` (Rerun keeps one blueprint per
 application, so two scenarios opened side by side keep their own layouts), the run's

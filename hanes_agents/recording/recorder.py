@@ -51,6 +51,18 @@ FLUSH_PERIOD_S = 0.5
 ROUTE_CACHE = 4096  # keys whose parse and check are kept
 
 
+def _stability(sc: Scenario) -> dict[str, Any]:
+    """The verdict of the scenario's loop, for the Nash document: computed here, once the run is
+    over (the same check as ``metrics.json → nash.stability``); a failure is ``unknown``."""
+    from hanes_agents.nash import SolverError, solve
+    from hanes_agents.results import stability_summary
+
+    try:
+        return stability_summary(sc, solve(sc, eigenvalues=False))
+    except (SolverError, ValueError, ArithmeticError) as exc:
+        return {"verdict": "unknown", "condition": f"the check failed: {type(exc).__name__}: {exc}", "figures": {}}
+
+
 class Recorder:
     def __init__(
         self,
@@ -220,7 +232,15 @@ class Recorder:
         live.rec.document(
             "/run/messages", documents.messages_markdown(self.messages), data=json.dumps(self.messages, sort_keys=True)
         )
-        live.rec.document("/run/nash", documents.nash_markdown(self.nash), data=json.dumps(self.nash, sort_keys=True))
+        stability = _stability(self.sc)
+        live.rec.document(
+            "/run/nash", documents.nash_markdown(self.nash, stability), data=json.dumps(self.nash, sort_keys=True)
+        )
+        live.rec.document(
+            "/run/stability",
+            f"# Stability\n\n{stability['verdict']}: {stability['condition']}\n",
+            data=json.dumps(stability, default=str),
+        )
         Path(str(self.out) + ".ledger.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     async def run(self, timeout: float = 3600.0) -> dict[str, Any]:

@@ -15,6 +15,7 @@ from hanes_agents.results.experiment import (
     partial_metrics,
     run_reference,
     solve_timed,
+    stability_summary,
     write_json,
     write_trajectory_npz,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "partial_metrics",
     "run_reference",
     "solve_timed",
+    "stability_summary",
     "write_json",
     "write_trajectory_npz",
 ]

@@ -85,6 +85,20 @@ def critic_network_value(sc: Scenario, P_hat: np.ndarray) -> np.ndarray | None:
 RUN_GAP_MAX_DIM = 32
 
 
+def stability_summary(sc: Scenario, strategy: Strategy) -> dict[str, Any]:
+    """What the network-loop check proves for the loop ``sc`` runs with ``strategy``:
+    ``{verdict, condition, figures}`` (proven, necessary only, unstable, unknown: nash.verdict)."""
+    ns = scenario_network(sc, strategy=strategy) if sc.game.gain_source == "solver" else None
+    if ns is None:
+        return {
+            "verdict": "unknown",
+            "condition": "critic gains are learnt online: there is no fixed profile to check before the run",
+            "figures": {},
+        }
+    cert = scenario_certificate(sc, strategy) if ns.unknown is None else None
+    return network_verdict(sc, ns, cert).as_dict()
+
+
 def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, Any]:
     """``metrics.json`` → ``nash``: the solver, its residual and iterations, and the Nash gaps
     (``None`` above ``RUN_GAP_MAX_DIM``, with the reason in ``gap_skipped``)."""
@@ -96,17 +110,7 @@ def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, 
         "solve_s": solve_s,
         "gap": nash_gaps(sc, strategy, initial_error(sc)) if d <= RUN_GAP_MAX_DIM else None,
     }
-    # what the network-loop check proves (proven, necessary only, unstable, unknown: nash.verdict)
-    ns = scenario_network(sc, strategy=strategy) if sc.game.gain_source == "solver" else None
-    if ns is None:
-        out["stability"] = {
-            "verdict": "unknown",
-            "condition": "critic gains are learnt online: there is no fixed profile to check before the run",
-            "figures": {},
-        }
-    else:
-        cert = scenario_certificate(sc, strategy) if ns.unknown is None else None
-        out["stability"] = network_verdict(sc, ns, cert).as_dict()
+    out["stability"] = stability_summary(sc, strategy)
     if d > RUN_GAP_MAX_DIM:
         out["gap_skipped"] = f"N n = {d} > {RUN_GAP_MAX_DIM}: the gaps take a Riccati solve of size N n per agent; " + (
             "`hanes nash SCENARIO` computes them" if d <= GAP_MAX_DIM else f"none above N n = {GAP_MAX_DIM}"

@@ -35,6 +35,7 @@ COLUMNS = (
     "delivered",
     "broadcasts",
     "wall_s",
+    "stability",
     "run",
 )
 _RESERVED = set(COLUMNS)

@@ -32,6 +32,8 @@ def result_row(params: Sequence[Param], task: Task) -> dict[str, Any]:
             delivered=msgs.get("delivered"),
             broadcasts=sum(bc.values()) if isinstance(bc, dict) else bc,
             wall_s=m.get("wall_s"),
+            # what the network check proves for this run's loop (proven, necessary only, ...)
+            stability=((m.get("nash") or {}).get("stability") or {}).get("verdict"),
         )
     return row
 
@@ -56,11 +58,12 @@ def _fmt(x: float | None, spec: str = ".4g") -> str:
 
 
 def summary_table(params: Sequence[Param], rows: Sequence[dict[str, Any]]) -> str:
-    """Per grid point: runs ok of all, converged, mean t_conv (of the converged), e_final, sent, dropped."""
+    """Per grid point: runs ok of all, converged, mean t_conv (of the converged), e_final, sent,
+    dropped, and the stability verdicts of its runs."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(tuple(r[p.name] for p in params), []).append(r)
-    head = [p.name for p in params] + ["n", "failed", "conv", "t_conv", "e_final", "sent", "dropped"]
+    head = [p.name for p in params] + ["n", "failed", "conv", "t_conv", "e_final", "sent", "dropped", "stability"]
     lines = [head]
     for point, rs in groups.items():
         ok = [r for r in rs if r["status"] == "ok"]
@@ -77,6 +80,7 @@ def summary_table(params: Sequence[Param], rows: Sequence[dict[str, Any]]) -> st
                 _fmt(_mean([r[k] for r in ok if r.get(k) is not None]), spec)
                 for k, spec in (("e_final", ".3g"), ("sent", ".6g"), ("dropped", ".6g"))
             ]
+            + ["/".join(sorted({r["stability"] for r in ok if r.get("stability")})) or "-"]
         )
     widths = [max(len(str(line[i])) for line in lines) for i in range(len(head))]
     return "\n".join("  ".join(str(c).rjust(w) for c, w in zip(line, widths, strict=True)) for line in lines)
