@@ -78,3 +78,10 @@ def test_a_partition_that_holds_the_leader_is_said_with_the_held_value(partition
         first = m["emergency_loops"][0]
         assert first["cut_off"] == ["3", "4"] and first["holding_leader"] == ["3", "4"] and first["stable"]
         assert any(d.startswith("from step 421 to step 801") for d in m["degraded"]), m["degraded"]
+    # and the recording says it where the faults are, from the mode switches it recorded
+    from hanes_agents.recording import layout as L
+    from hanes_agents.recording import read_rrd
+
+    loops = [e for e in read_rrd(_root / "run" / "run.rrd").events(L.FAULTS_PATH) if e["kind"] == "loop"]
+    assert loops and loops[0]["step"] == 421 and loops[0]["level"] == "ERROR"
+    assert loops[0]["data"]["cut_off"] == ["3", "4"] and "3, 4 cut off from the reference" in loops[0]["text"]

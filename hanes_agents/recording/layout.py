@@ -17,7 +17,7 @@ Entity paths (``<id>`` an agent id, ``<l>`` a link ``src->dst``)::
     /metrics/tolerance                the convergence tolerance on |e_i|
     /links/<l>/state, dropped, delay, loss   (planned; dropped: cumulative count)
     /links/<l>/message_delay          each delivered state's delay in steps, at its send step
-    /faults                           process faults and planned outages
+    /faults                           process faults, planned and router outages, failed reconfigured loops
     /comm                             the communication graph (fixed layout) over time
     /comm/labels                      the agents' labels beside its nodes
     /run/scenario, /run/nash, /run/stability, /run/messages, /run/recorder   Markdown documents

@@ -40,6 +40,7 @@ LEVELS = {
     "fault": "ERROR",
     "log": "INFO",
     "router": "ERROR",
+    "loop": "ERROR",
 }
 
 
@@ -76,6 +77,11 @@ def event_text(kind: str, body: Mapping[str, Any]) -> str:
     if kind == "router":
         back = "back after" if body.get("returned") else "gone; the recording ends"
         return f"{body['what']} (the {body.get('seen_by', 'launcher')}'s view): {back} {float(body['down_s']):.1f} s"
+    if kind == "loop":  # the network loop after an emergency reconfiguration (the recorder's check)
+        said: list[str] = [] if body.get("stable") else [f"unstable (max Re {float(body['max_re']):+.4g})"]
+        if body.get("cut_off"):
+            said.append(f"{', '.join(map(str, body['cut_off']))} cut off from the reference")
+        return "reconfigured network loop: " + "; ".join(said)
     if kind == "fault":
         agents = body.get("agents") or body.get("links") or []
         return f"{body.get('what', 'fault')} {', '.join(map(str, agents))}".rstrip()
@@ -227,7 +233,7 @@ class LiveRun:
             self.faults.append(body)
             if body.get("what") == "crash":
                 self.gone.update(self.sc.index(a) for a in body.get("agents", []))
-        entity = L.FAULTS_PATH if kind in ("fault", "router") else L.agent_path(str(body["agent"]), "events")
+        entity = L.FAULTS_PATH if kind in ("fault", "router", "loop") else L.agent_path(str(body["agent"]), "events")
         self.pending.append((step, entity, kind, body, wall))
 
     # ----------------------------------------------------------------- output

@@ -63,6 +63,21 @@ def _stability(sc: Scenario) -> dict[str, Any]:
         return {"verdict": "unknown", "condition": f"the check failed: {type(exc).__name__}: {exc}", "figures": {}}
 
 
+def _failed_loops(sc: Scenario, modes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The network loops after the run's emergency reconfigurations that are unstable or cut
+    off from the reference (``metrics.json → emergency_loops``), from the mode switches recorded."""
+    if not modes:
+        return []
+    from hanes_agents.agent import reconfigured_loops
+    from hanes_agents.nash import SolverError, solve
+
+    try:
+        loops = reconfigured_loops(sc, lambda: solve(sc, eigenvalues=False), sorted(modes, key=lambda m: m["step"]))
+    except (SolverError, ValueError, ArithmeticError, KeyError):
+        return []
+    return [lp for lp in loops if not lp.get("skipped") and (not lp["stable"] or lp["cut_off"])]
+
+
 class Recorder:
     def __init__(
         self,
@@ -207,6 +222,8 @@ class Recorder:
             self.nash[agent] = msg.body["nash"]
 
     def _finish(self, live: LiveRun) -> None:
+        for lp in _failed_loops(self.sc, live.modes):  # before the last flush: it writes the events
+            live.event("loop", lp, None)
         live.flush(final=True)
         ledger = {
             p: {k: v[k] for k in ("received", "missing", "recovered", "duplicates")}
