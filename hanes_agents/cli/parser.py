@@ -516,6 +516,20 @@ def _sweep_parser(subparsers) -> argparse.ArgumentParser:
         help="replace a different sweep's manifest in DIR (runs with unchanged parameters are still reused)",
     )
     p.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="run every run as a task of a Dask scheduler: local[:N] starts N single-threaded workers on this "
+        "machine (default N: -j), tcp://HOST:PORT or tls://HOST:PORT reaches `dask scheduler` (workers: "
+        "`dask worker ADDRESS --nthreads 1` with HANES installed); needs pip install -e '.[cluster]'",
+    )
+    p.add_argument(
+        "--keep",
+        choices=("all", "metrics"),
+        default="all",
+        help="with --cluster: the files each run sends back (metrics: metrics.json only, no trajectory)",
+    )
+    p.add_argument(
         "--agents-per-process",
         type=argtypes.positive_int,
         default=1,

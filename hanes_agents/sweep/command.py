@@ -85,6 +85,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     seeds = _seeds(args, base.seed)
     sc = validate(args.scenario, args.overrides, params, seeds[0])
     workers = args.jobs or default_workers(args.engine)
+    cluster = None
+    if args.keep != "all" and args.cluster is None:
+        print("hanes: error: --keep applies to --cluster (a local sweep writes its runs in place)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.cluster is not None:
+        from hanes_agents.sweep.cluster import ClusterSpec, is_loopback, parse_cluster
+
+        try:
+            cluster = parse_cluster(args.cluster)
+        except ValueError as exc:
+            print(f"hanes: error: --cluster {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        if cluster.address is None:
+            cluster = ClusterSpec(None, cluster.workers or workers)
+            workers = cluster.workers or workers
+        elif cluster.address.startswith("tcp://") and not is_loopback(cluster.address):
+            print(
+                f"sweep: warning: {cluster.address} is a plain-TCP scheduler off this machine: "
+                "anyone on that network can submit code to its workers; use tls:// (deploy/README.md)",
+                file=sys.stderr,
+            )
 
     sha = hashlib.sha256(args.scenario.read_bytes()).hexdigest()
     out: Path = args.out
@@ -117,19 +138,40 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         capped, workers = f" (-j {workers} capped at {cap}: {why})", cap
     print(
         f"sweep: {len(tasks)} run{'s' * (len(tasks) != 1)} ({n_points} grid point{'s' * (n_points != 1)} x {len(seeds)} seed{'s' * (len(seeds) != 1)}): "
-        f"{len(tasks) - len(todo)} done, {len(todo)} to run; engine {args.engine}, {workers} worker{'s' * (workers != 1)}{capped}",
+        f"{len(tasks) - len(todo)} done, {len(todo)} to run; engine {args.engine}, "
+        + (
+            f"cluster {cluster.label}"
+            if cluster is not None and cluster.address is not None
+            else f"{workers} worker{'s' * (workers != 1)}{capped}"
+            + (" (a local Dask cluster)" if cluster is not None else "")
+        ),
         file=sys.stderr,
         flush=True,
     )
 
-    if args.engine == "run":
-        watchdog = (args.timeout if args.timeout is not None else 60.0 + sc.steps * sc.N / 500.0) + 60.0
-        engine: Any = RunEngine(
-            args.scenario, workers, args.agents_per_process, args.timeout, watchdog, args.allow_unstable
-        )
+    watchdog = (args.timeout if args.timeout is not None else 60.0 + sc.steps * sc.N / 500.0) + 60.0
+    if cluster is not None:
+        from hanes_agents.sweep.cluster import ClusterEngine
+
+        options = {
+            "agents_per_process": args.agents_per_process,
+            "timeout": args.timeout,
+            "watchdog": watchdog,
+            "allow_unstable": args.allow_unstable,
+        }
+        engine: Any = ClusterEngine(cluster, args.engine, args.scenario, args.keep, options, str(args.scenario))
+        try:
+            engine.connect()
+        except ConnectionError as exc:
+            print(f"hanes: error: --cluster {cluster.label}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    elif args.engine == "run":
+        engine = RunEngine(args.scenario, workers, args.agents_per_process, args.timeout, watchdog, args.allow_unstable)
     else:
         engine = SimulateEngine(args.scenario, workers, args.allow_unstable)
     bar = Progress(len(tasks), len(tasks) - len(todo), len(todo))
+    if cluster is not None:
+        bar.extra = engine.status  # running tasks and runs per worker
 
     def done(task: Task, res: dict[str, Any]) -> None:
         task.status = res["status"]
@@ -164,15 +206,24 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if on_main:
         signal.signal(signal.SIGTERM, _raise_interrupt)
         old_int = signal.signal(signal.SIGINT, _raise_interrupt)
+    task_error = None
     try:
         if todo:
             engine.execute(todo, done)
     except Interrupted:
         interrupted = True
+    except Exception as exc:
+        from hanes_agents.sweep.cluster import TaskError  # the standard library only: cheap
+
+        if not isinstance(exc, TaskError):
+            raise
+        task_error = exc  # a task that could not run at all (HANES missing on a worker): said once
     finally:
         if on_main:  # no second signal while the children are being stopped and results written
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if cluster is not None:
+            engine.close()
     try:
         bar.close()
         rows = [result_row(params, t) for t in tasks]
@@ -192,6 +243,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"(ran {bar.ran} in {time.monotonic() - bar.t0:.1f} s); wrote {', '.join(wrote)}",
         file=sys.stderr,
     )
+    if task_error is not None:
+        print(f"hanes: error: --cluster {cluster.label if cluster else ''}: {task_error}", file=sys.stderr)
+        return EXIT_USAGE
     if interrupted:
         print("sweep: interrupted; re-run the same command to resume", file=sys.stderr)
         return EXIT_INTERRUPTED

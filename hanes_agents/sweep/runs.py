@@ -15,7 +15,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -299,6 +299,7 @@ class Progress:
         self.t0 = time.monotonic()
         self.tty = sys.stderr.isatty()
         self.last_decile = 0
+        self.extra: Callable[[], str] | None = None  # more to say (a cluster's running tasks, per worker)
 
     def line(self) -> str:
         left = self.todo - self.ran
@@ -306,7 +307,8 @@ class Progress:
             eta = f"eta {(time.monotonic() - self.t0) / self.ran * left:.0f} s"
         else:
             eta = "eta ?" if left else f"{time.monotonic() - self.t0:.0f} s"
-        return f"sweep {self.count}/{self.total} runs  ({self.failed} failed)  {eta}"
+        more = f"  {self.extra()}" if self.extra is not None else ""
+        return f"sweep {self.count}/{self.total} runs  ({self.failed} failed){more}  {eta}"
 
     def step(self, status: str) -> None:
         self.ran += 1

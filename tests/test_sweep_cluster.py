@@ -1,0 +1,159 @@
+"""``hanes sweep --cluster``: campaigns on a real Dask scheduler and workers (127.0.0.1 only)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from runtime_helpers import hanes
+
+SCEN = "scenarios/leader_follower.toml"
+GRID = ["--grid", "loss=0,0.3", "--seeds", "3"]
+SETS = ["--set", "t_final=5"]
+SCHEDULER = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    with open(out / "results.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def numbers(out: Path) -> list[dict[str, str]]:
+    """results.csv without the wall-clock column (the only one a machine's speed changes)."""
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows(out)]
+
+
+def sweep(out: Path, *extra: str, engine: str = "simulate", timeout: float = 300) -> subprocess.CompletedProcess:
+    return hanes("sweep", SCEN, "--engine", engine, *GRID, *SETS, "--out", str(out), *extra, timeout=timeout)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    fh = open(log, "wb")  # noqa: SIM115 - the process writes it until the test stops it
+    return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+
+
+def _wait_workers(address: str, n: int, timeout: float = 60.0) -> None:
+    from distributed import Client
+
+    with Client(address, timeout=30) as c:
+        c.wait_for_workers(n, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def local_reference(tmp_path_factory):
+    """The campaign on the local process pool: what every cluster campaign must equal."""
+    out = tmp_path_factory.mktemp("local") / "lf"
+    res = sweep(out, "-j", "2")
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def test_a_local_cluster_campaign_equals_the_local_sweep(local_reference, tmp_path):
+    out = tmp_path / "cl"
+    res = sweep(out, "--cluster", "local:2")
+    assert res.returncode == 0, res.stderr
+    assert "(a local Dask cluster)" in res.stderr and "per worker: 127.0.0.1:" in res.stderr
+    assert numbers(out) == numbers(local_reference)  # same seeds, same runs, number for number
+    for r in rows(out):
+        files = sorted(p.name for p in (out / "runs" / r["run"]).iterdir())
+        assert files == ["metrics.json", "run.json", "trajectory.npz"], files
+    # resume: the same command again runs nothing
+    again = sweep(out, "--cluster", "local:2")
+    assert again.returncode == 0 and "6 done, 0 to run" in again.stderr
+
+
+def test_keep_metrics_sends_back_the_metrics_only(local_reference, tmp_path):
+    out = tmp_path / "cl"
+    res = sweep(out, "--cluster", "local:1", "--keep", "metrics")
+    assert res.returncode == 0, res.stderr
+    assert numbers(out) == numbers(local_reference)
+    for r in rows(out):
+        assert sorted(p.name for p in (out / "runs" / r["run"]).iterdir()) == ["metrics.json", "run.json"]
+
+
+def test_the_run_engine_on_a_local_cluster(tmp_path):
+    """engine run: `hanes run` on the worker, its own embedded router on that machine's loopback."""
+    extra = ["--set", "t_final=3", "--set", "events.0.t=0.5", "--set", "game.solver=decoupled"]
+    local, cl = tmp_path / "local", tmp_path / "cl"
+    args = ["sweep", SCEN, "--engine", "run", "--grid", "loss=0,0.3", "--seeds", "1", *extra]
+    a = hanes(*args, "--out", str(local), "-j", "1", timeout=300)
+    b = hanes(*args, "--out", str(cl), "--cluster", "local:2", timeout=300)
+    assert a.returncode == 0 and b.returncode == 0, (a.stderr, b.stderr)
+    assert numbers(cl) == numbers(local)
+    assert (cl / "runs" / "loss=0,seed=0" / "logs").is_dir()
+
+
+def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
+    """A scheduler and two workers (`dask scheduler`, `dask worker --nthreads 1`); one worker is
+    SIGKILLed once runs have landed.  The campaign completes, every run lands once, equal to the
+    local sweep's."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp_path / "scheduler.log")]
+    try:
+        for k in range(2):
+            procs.append(_start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local], tmp_path / f"w{k}.log"))
+        _wait_workers(address, 2)
+        out = tmp_path / "cl"
+        long = ["--set", "t_final=25"]  # runs of ~0.3 s: the kill lands mid-campaign
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "sweep", SCEN, "--engine", "simulate", *GRID, *SETS, *long]
+        client = subprocess.Popen(
+            [*cmd, "--out", str(out), "--cluster", address],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        procs.append(client)
+        deadline = time.monotonic() + 120
+        while not list((out / "runs").glob("*/run.json")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(procs[1].pid, signal.SIGKILL)  # one worker, mid-campaign
+        landed = len(list((out / "runs").glob("*/run.json")))
+        _, stderr = client.communicate(timeout=240)
+        assert 1 <= landed < 6, landed  # killed while runs were still to come
+        assert "Remove worker" in (tmp_path / "scheduler.log").read_text()  # the scheduler saw it go
+        assert client.returncode == 0, stderr
+        assert not list((out / "runs").glob("*.landing")), "a partial landing was left"
+        assert all(r["status"] == "ok" for r in rows(out)) and len(rows(out)) == 6
+        ref = hanes(
+            "sweep", SCEN, "--engine", "simulate", *GRID, *SETS, *long, "-j", "2", "--out", str(tmp_path / "ref")
+        )
+        assert ref.returncode == 0, ref.stderr
+        assert numbers(out) == numbers(tmp_path / "ref")
+    finally:
+        _stop(procs)
+
+
+def test_bad_cluster_inputs_are_one_line_and_exit_2(tmp_path):
+    bad = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "a"), "--cluster", "udp://x:1")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "expected local, local:N, tcp://" in bad.stderr
+    t0 = time.monotonic()
+    gone = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "b"), "--cluster", f"tcp://127.0.0.1:{_free_port()}")
+    assert gone.returncode == 2 and "no Dask scheduler at tcp://127.0.0.1:" in gone.stderr, gone.stderr
+    assert time.monotonic() - t0 < 30
+    assert gone.stderr.strip().splitlines()[-1].startswith("hanes: error: --cluster")
+    keep = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "c"), "--keep", "metrics")
+    assert keep.returncode == 2 and "--keep applies to --cluster" in keep.stderr
