@@ -147,6 +147,55 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
         _stop(procs)
 
 
+def _submissions(address: str) -> dict[str, int]:
+    """How many times the scheduler was given each of our run tasks (its transition log)."""
+    from distributed import Client
+
+    def count(dask_scheduler) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for t in dask_scheduler.transition_log:
+            key, start = str(t[0]), t[1]
+            if key.startswith("hanes-run") and start == "released":
+                out[key] = out.get(key, 0) + 1
+        return out
+
+    with Client(address, timeout=30) as c:
+        return c.run_on_scheduler(count)
+
+
+def test_a_client_killed_and_started_again_submits_only_the_missing_runs(tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp_path / "scheduler.log")]
+    try:
+        procs.append(_start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local], tmp_path / "w.log"))
+        _wait_workers(address, 1)
+        out = tmp_path / "cl"
+        long = ["--set", "t_final=25"]
+        cmd = [sys.executable, "-m", "hanes_agents.cli", "sweep", SCEN, "--engine", "simulate", *GRID, *SETS, *long]
+        cmd += ["--out", str(out), "--cluster", address]
+        first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        procs.append(first)
+        deadline = time.monotonic() + 120
+        while len(list((out / "runs").glob("*/run.json"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
+        landed = {p.parent.name for p in (out / "runs").glob("*/run.json")}
+        assert 2 <= len(landed) < 6, landed
+        again = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+        assert again.returncode == 0, again.stderr
+        assert f"{len(landed)} done, {6 - len(landed)} to run" in again.stderr
+        seen = _submissions(address)
+        once = {k for k, n in seen.items() if n == 1}
+        # every run landed before the kill was given to the scheduler once: by the first client
+        assert all(any(k.endswith(name) for k in once) for name in landed), (landed, seen)
+        assert len(seen) == 6 and all(r["status"] == "ok" for r in rows(out))
+    finally:
+        _stop(procs)
+
+
 def test_bad_cluster_inputs_are_one_line_and_exit_2(tmp_path):
     bad = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "a"), "--cluster", "udp://x:1")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "expected local, local:N, tcp://" in bad.stderr

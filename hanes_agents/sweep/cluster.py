@@ -205,6 +205,8 @@ class ClusterEngine:
         text = self.scenario.read_bytes()
         futures = {}
         for t in tasks:
+            # a client killed while landing a run left its staging directory: never a result
+            shutil.rmtree(t.dir.with_name(t.dir.name + ".landing"), ignore_errors=True)
             f = self.client.submit(
                 run_task,
                 self.engine,

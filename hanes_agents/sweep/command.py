@@ -280,6 +280,12 @@ Resume: the same command again skips every run whose metrics.json is complete an
 was made with the same parameters; failed, incomplete and missing runs are run again.
 A different sweep in DIR is refused (exit 2) unless --force.
 
+--cluster local[:N] | tcp://HOST:PORT | tls://HOST:PORT runs every run as a task of a
+Dask distributed scheduler instead (pip install -e '.[cluster]'; workers: `dask worker
+ADDRESS --nthreads 1` on machines with HANES): each run's files come back to this machine
+and land in DIR/runs/<name>/ as it finishes (--keep metrics: metrics.json only); a worker
+lost mid-run has its task run again elsewhere, and resume works the same (docs/sweeps.md).
+
 A failed run (non-zero exit) is recorded as failed (its stderr in its run directory) and
 the sweep goes on.  Ctrl-C or SIGTERM stops every child, writes results.csv and exits 130.
 Exit status: 0 if every run is ok, 1 otherwise.
@@ -291,4 +297,6 @@ example:
       --seeds 10 -j 2 --set t_final=10 --out runs/lf-sweep
   hanes sweep scenarios/leader_follower.toml --grid trigger=periodic,static,dynamic \\
       --grid faults.default.loss=0,0.2 --seed-list 3,7 --engine simulate --out runs/trig
+  hanes sweep scenarios/leader_follower.toml --grid loss=0,0.3 --seeds 50 --engine simulate \\
+      --cluster tcp://10.0.0.1:8786 --out runs/lf-campaign
 """
