@@ -41,9 +41,9 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+def _start(cmd: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
     fh = open(log, "wb")  # noqa: SIM115 - the process writes it until the test stops it
-    return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True, cwd=cwd)
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
@@ -206,3 +206,27 @@ def test_bad_cluster_inputs_are_one_line_and_exit_2(tmp_path):
     assert gone.stderr.strip().splitlines()[-1].startswith("hanes: error: --cluster")
     keep = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "c"), "--keep", "metrics")
     assert keep.returncode == 2 and "--keep applies to --cluster" in keep.stderr
+
+
+def test_a_worker_without_hanes_is_named_once_and_exit_2(tmp_path_factory):
+    """A worker in a virtual environment with `distributed` only: it would die unpickling the
+    first task, and the campaign wait for ever; the sweep asks every worker first."""
+    venv = tmp_path_factory.mktemp("venv") / "no-hanes"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    subprocess.run([str(venv / "bin" / "pip"), "install", "-q", "distributed"], check=True, timeout=300)
+    tmp = tmp_path_factory.mktemp("nohanes")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp / "scheduler.log")]
+    try:
+        worker = [str(venv / "bin" / "python"), "-m", "distributed.cli.dask_worker", address, "--nthreads", "1"]
+        # not from the repository's directory: `python -m` would import HANES from there
+        procs.append(_start([*worker, "--no-nanny", *local], tmp / "w.log", cwd=tmp))
+        _wait_workers(address, 1)
+        res = hanes("sweep", SCEN, *SETS, "--engine", "simulate", "--out", str(tmp / "cl"), "--cluster", address)
+        assert res.returncode == 2, res.stderr
+        [line] = [ln for ln in res.stderr.splitlines() if "error" in ln]
+        assert "HANES is not installed on worker tcp://127.0.0.1:" in line and "Mismatched" not in res.stderr
+    finally:
+        _stop(procs)

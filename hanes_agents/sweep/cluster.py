@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,6 +173,7 @@ class ClusterEngine:
     def connect(self) -> None:
         """Start the local cluster or reach the scheduler; ConnectionError with a one-line why."""
         from distributed import Client, LocalCluster
+        from distributed.versions import VersionMismatchWarning
 
         if self.spec.address is None:
             self.cluster = LocalCluster(
@@ -185,11 +187,39 @@ class ClusterEngine:
             self.client = Client(self.cluster)
             return
         try:
-            self.client = Client(self.spec.address, timeout=CONNECT_TIMEOUT_S)
+            with warnings.catch_warnings():  # Dask's version table: _check_workers says what matters, in a line
+                warnings.simplefilter("ignore", VersionMismatchWarning)
+                self.client = Client(self.spec.address, timeout=CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError) as exc:
             raise ConnectionError(
                 f"no Dask scheduler at {self.spec.address} within {CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})"
             ) from None
+        self._check_workers()
+
+    def _check_workers(self) -> None:
+        """At least one worker, and HANES importable on every one: a worker without it does not
+        fail a task, it dies unpickling it (and the campaign would wait for ever)."""
+        import importlib.metadata
+
+        try:
+            self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        except TimeoutError:
+            raise ConnectionError(
+                f"the scheduler at {self.spec.address} has no workers after {CONNECT_TIMEOUT_S:g} s "
+                "(start them with `dask worker ADDRESS --nthreads 1`)"
+            ) from None
+        # a standard-library function, so that a worker without HANES can run it and say so
+        found = self.client.run(importlib.metadata.version, "hanes", on_error="return")
+        mine = importlib.metadata.version("hanes")
+        lacking = sorted(w for w, v in found.items() if isinstance(v, BaseException))
+        if lacking:
+            raise ConnectionError(
+                f"HANES is not installed on worker{'s' * (len(lacking) > 1)} {', '.join(lacking)} "
+                "(install it in the worker's environment: pip install -e '.[cluster]')"
+            )
+        other = sorted(f"{w} ({v})" for w, v in found.items() if v != mine)
+        if other:
+            raise ConnectionError(f"workers run another HANES than this client's {mine}: {', '.join(other)}")
 
     def close(self) -> None:
         if self.client is not None:
