@@ -10,6 +10,9 @@
 #   recorder.pem/.key              client, CN "recorder"
 #   agent-<id>.pem/.key            client, CN "agent-<id>", one per AGENT_ID
 #   <CN>.pem/.key                  client, one per --client CN (e.g. host-b, for a process hosting several agents)
+#   dask-scheduler.pem/.key        with --dask: a campaign cluster's scheduler (SAN = every --host),
+#   dask-worker.pem/.key           its workers and the sweep's client (`hanes sweep --cluster tls://...
+#   dask-client.pem/.key           --cluster-certs OUTDIR`); Dask uses each for both ends of a link
 #
 # With --run RUN every client CN gets the suffix "@RUN" (agent-1@RUN, launcher@RUN, ...):
 # certificates for one run only, matching `make-configs.py --run RUN` (ACL scoped to hanes/RUN/**).
@@ -22,12 +25,13 @@ set -euo pipefail
 
 usage() {
     cat >&2 <<'EOF'
-usage: deploy/make-certs.sh OUTDIR [--host IP|DNS]... [--run RUN] [--client CN]... [--days N] AGENT_ID...
+usage: deploy/make-certs.sh OUTDIR [--host IP|DNS]... [--run RUN] [--client CN]... [--dask] [--days N] AGENT_ID...
 
   OUTDIR          where to write ca.pem, router.pem, launcher.pem, recorder.pem, agent-<id>.pem (+ .key)
   --host H        router address to put in its certificate (repeatable; default 127.0.0.1 and localhost)
   --run RUN       per-run identities: CNs become agent-<id>@RUN, launcher@RUN, recorder@RUN
   --client CN     one more client certificate with this CN (repeatable), e.g. host-b
+  --dask          also dask-scheduler, dask-worker and dask-client (a `hanes sweep --cluster tls://` cluster)
   --days N        validity (default 825)
   AGENT_ID...     the scenario's agent ids, e.g. 1 2 3 4
 
@@ -41,13 +45,14 @@ command -v openssl >/dev/null || { echo "make-certs.sh: openssl not found (apt-g
 [ $# -ge 1 ] || usage
 case "$1" in -h|--help|-*) usage ;; esac
 out=$1; shift
-hosts=() clients=() ids=() run="" days=825
+hosts=() clients=() ids=() run="" days=825 dask=0
 while [ $# -gt 0 ]; do
     case "$1" in
         --host) [ $# -ge 2 ] || usage; hosts+=("$2"); shift 2 ;;
         --run) [ $# -ge 2 ] || usage; run=$2; shift 2 ;;
         --client) [ $# -ge 2 ] || usage; clients+=("$2"); shift 2 ;;
         --days) [ $# -ge 2 ] || usage; days=$2; shift 2 ;;
+        --dask) dask=1; shift ;;
         -h|--help) usage ;;
         -*) echo "make-certs.sh: unknown option $1" >&2; usage ;;
         *) ids+=("$1"); shift ;;
@@ -122,6 +127,16 @@ for n in "${names[@]}"; do
         made+=("$cn")
     fi
 done
+if [ "$dask" = 1 ]; then
+    # Dask's TLS is mutual and each certificate serves both ends of a link (a worker listens too)
+    printf 'basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth,clientAuth\nsubjectAltName=%s\n' "$san" >"$tmp/dask.ext"
+    for n in dask-scheduler dask-worker dask-client; do
+        if ! valid "$n"; then
+            sign "$n" "$n" "$tmp/dask.ext"
+            made+=("$n")
+        fi
+    done
+fi
 rm -f ca.srl
 chmod 644 ca.pem
 [ ${#made[@]} -eq 0 ] || echo "make-certs.sh: client certificates ${made[*]}" >&2

@@ -201,7 +201,7 @@ def test_bad_cluster_inputs_are_one_line_and_exit_2(tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "expected local, local:N, tcp://" in bad.stderr
     t0 = time.monotonic()
     gone = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "b"), "--cluster", f"tcp://127.0.0.1:{_free_port()}")
-    assert gone.returncode == 2 and "no Dask scheduler at tcp://127.0.0.1:" in gone.stderr, gone.stderr
+    assert gone.returncode == 2 and "cannot reach a Dask scheduler at tcp://127.0.0.1:" in gone.stderr, gone.stderr
     assert time.monotonic() - t0 < 30
     assert gone.stderr.strip().splitlines()[-1].startswith("hanes: error: --cluster")
     keep = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "c"), "--keep", "metrics")
@@ -228,5 +228,57 @@ def test_a_worker_without_hanes_is_named_once_and_exit_2(tmp_path_factory):
         assert res.returncode == 2, res.stderr
         [line] = [ln for ln in res.stderr.splitlines() if "error" in ln]
         assert "HANES is not installed on worker tcp://127.0.0.1:" in line and "Mismatched" not in res.stderr
+    finally:
+        _stop(procs)
+
+
+def test_tls_with_the_deploy_ca_and_nobody_else(tmp_path):
+    """A scheduler and a worker with the deploy CA's certificates (deploy/make-certs.sh --dask):
+    the campaign runs; a client with another CA's certificates is refused (one line, exit 2),
+    and a worker without TLS never joins."""
+    certs, other = tmp_path / "certs", tmp_path / "other"
+    for d in (certs, other):
+        subprocess.run(["bash", "deploy/make-certs.sh", str(d), "--dask"], check=True, capture_output=True)
+    port = _free_port()
+    address = f"tls://127.0.0.1:{port}"
+
+    def tls(name: str, d: Path = certs) -> list[str]:
+        return [
+            "--tls-ca-file",
+            str(d / "ca.pem"),
+            "--tls-cert",
+            str(d / f"{name}.pem"),
+            "--tls-key",
+            str(d / f"{name}.key"),
+        ]
+
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    procs = [
+        _start(
+            [*SCHEDULER, "--port", str(port), "--protocol", "tls", *local, *tls("dask-scheduler")], tmp_path / "s.log"
+        )
+    ]
+    try:
+        procs.append(
+            _start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local, *tls("dask-worker")], tmp_path / "w.log")
+        )
+        plain = _start(
+            [*WORKER, f"tcp://127.0.0.1:{port}", "--nthreads", "1", "--no-nanny", *local], tmp_path / "p.log"
+        )
+        procs.append(plain)
+        ok = hanes("sweep", SCEN, *SETS, "--engine", "simulate", "--seeds", "2", "--out", str(tmp_path / "ok"),
+                   "--cluster", address, "--cluster-certs", str(certs))  # fmt: skip
+        assert ok.returncode == 0, ok.stderr
+        assert [r["status"] for r in rows(tmp_path / "ok")] == ["ok", "ok"]
+        assert "per worker:" in ok.stderr and ok.stderr.count("per worker: 127.0.0.1:") >= 1
+        # the worker without TLS: still waiting, never registered
+        assert "Registered to" in (tmp_path / "w.log").read_text()
+        assert plain.poll() is None and "Registered to" not in (tmp_path / "p.log").read_text()
+        bad = hanes("sweep", SCEN, *SETS, "--engine", "simulate", "--out", str(tmp_path / "bad"),
+                    "--cluster", address, "--cluster-certs", str(other))  # fmt: skip
+        assert bad.returncode == 2 and "TLS certificate does not match" in bad.stderr, bad.stderr
+        assert not (tmp_path / "bad" / "runs").exists() or not any((tmp_path / "bad" / "runs").iterdir())
+        nocert = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "nc"), "--cluster", address)
+        assert nocert.returncode == 2 and "tls:// needs --cluster-certs DIR" in nocert.stderr
     finally:
         _stop(procs)

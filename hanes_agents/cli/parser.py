@@ -524,6 +524,14 @@ def _sweep_parser(subparsers) -> argparse.ArgumentParser:
         "`dask worker ADDRESS --nthreads 1` with HANES installed); needs pip install -e '.[cluster]'",
     )
     p.add_argument(
+        "--cluster-certs",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="with --cluster tls://...: the deploy CA's ca.pem and this client's dask-client.pem/.key "
+        "(deploy/make-certs.sh DIR --dask)",
+    )
+    p.add_argument(
         "--keep",
         choices=("all", "metrics"),
         default="all",

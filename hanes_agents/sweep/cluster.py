@@ -44,14 +44,18 @@ class ClusterSpec:
 
     address: str | None  # None: a LocalCluster
     workers: int | None = None  # local: its worker processes (None: the engine's default)
+    certs: Path | None = None  # tls://: the directory of ca.pem and dask-client.pem/.key (deploy/make-certs.sh --dask)
 
     @property
     def label(self) -> str:
         return self.address or f"local:{self.workers}"
 
 
-def parse_cluster(text: str) -> ClusterSpec:
-    """``local``, ``local:N``, ``tcp://HOST:PORT`` or ``tls://HOST:PORT``; ValueError with why."""
+def parse_cluster(text: str, certs: Path | None = None) -> ClusterSpec:
+    """``local``, ``local:N``, ``tcp://HOST:PORT`` or ``tls://HOST:PORT`` (with ``certs``, the
+    directory of ca.pem and dask-client.pem/.key); ValueError with why."""
+    if text.startswith("local") and certs is not None:
+        raise ValueError(f"{text!r}: --cluster-certs is for tls:// (a local cluster stays on 127.0.0.1)")
     if text == "local":
         return ClusterSpec(None)
     if text.startswith("local:"):
@@ -65,7 +69,20 @@ def parse_cluster(text: str) -> ClusterSpec:
     host, colon, port = rest.rpartition(":")
     if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"{text!r}: expected {scheme}://HOST:PORT with a port in 1..65535")
-    return ClusterSpec(text)
+    if scheme == "tcp":
+        if certs is not None:
+            raise ValueError(f"{text!r}: --cluster-certs is for tls:// (a tcp:// scheduler has no TLS)")
+        return ClusterSpec(text)
+    if certs is None:
+        raise ValueError(
+            f"{text!r}: tls:// needs --cluster-certs DIR (ca.pem, dask-client.pem/.key: deploy/make-certs.sh --dask)"
+        )
+    missing = [f for f in ("ca.pem", "dask-client.pem", "dask-client.key") if not (certs / f).is_file()]
+    if missing:
+        raise ValueError(
+            f"--cluster-certs {certs}: no {', '.join(missing)} (deploy/make-certs.sh DIR --dask makes them)"
+        )
+    return ClusterSpec(text, certs=certs)
 
 
 def is_loopback(address: str) -> bool:
@@ -189,12 +206,27 @@ class ClusterEngine:
         try:
             with warnings.catch_warnings():  # Dask's version table: _check_workers says what matters, in a line
                 warnings.simplefilter("ignore", VersionMismatchWarning)
-                self.client = Client(self.spec.address, timeout=CONNECT_TIMEOUT_S)
+                self.client = Client(self.spec.address, timeout=CONNECT_TIMEOUT_S, security=self._security())
         except (OSError, TimeoutError) as exc:
             raise ConnectionError(
-                f"no Dask scheduler at {self.spec.address} within {CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})"
+                f"cannot reach a Dask scheduler at {self.spec.address} within {CONNECT_TIMEOUT_S:g} s "
+                f"({type(exc).__name__}: {exc})"
             ) from None
         self._check_workers()
+
+    def _security(self) -> Any:
+        """Mutual TLS with the deploy CA for ``tls://`` (None for tcp://)."""
+        if self.spec.certs is None:
+            return None
+        from distributed.security import Security
+
+        d = self.spec.certs
+        return Security(
+            tls_ca_file=str(d / "ca.pem"),
+            tls_client_cert=str(d / "dask-client.pem"),
+            tls_client_key=str(d / "dask-client.key"),
+            require_encryption=True,
+        )
 
     def _check_workers(self) -> None:
         """At least one worker, and HANES importable on every one: a worker without it does not

@@ -86,6 +86,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sc = validate(args.scenario, args.overrides, params, seeds[0])
     workers = args.jobs or default_workers(args.engine)
     cluster = None
+    if args.cluster_certs is not None and args.cluster is None:
+        print("hanes: error: --cluster-certs applies to --cluster tls://HOST:PORT", file=sys.stderr)
+        return EXIT_USAGE
     if args.keep != "all" and args.cluster is None:
         print("hanes: error: --keep applies to --cluster (a local sweep writes its runs in place)", file=sys.stderr)
         return EXIT_USAGE
@@ -93,7 +96,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from hanes_agents.sweep.cluster import ClusterSpec, is_loopback, parse_cluster
 
         try:
-            cluster = parse_cluster(args.cluster)
+            cluster = parse_cluster(args.cluster, args.cluster_certs)
         except ValueError as exc:
             print(f"hanes: error: --cluster {exc}", file=sys.stderr)
             return EXIT_USAGE
