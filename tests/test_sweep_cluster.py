@@ -54,10 +54,15 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 
 def _wait_workers(address: str, n: int, timeout: float = 60.0) -> None:
-    from distributed import Client
+    import warnings
 
-    with Client(address, timeout=30) as c:
-        c.wait_for_workers(n, timeout=timeout)
+    from distributed import Client
+    from distributed.versions import VersionMismatchWarning
+
+    with warnings.catch_warnings():  # a worker without HANES (and numpy) is the point of one test
+        warnings.simplefilter("ignore", VersionMismatchWarning)
+        with Client(address, timeout=30) as c:
+            c.wait_for_workers(n, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
