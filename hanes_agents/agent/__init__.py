@@ -8,7 +8,7 @@ once), ``critic`` (online value estimate), ``emergency`` (gains and estimates af
 """
 
 from hanes_agents.agent import critic, emergency, fault_schedule
-from hanes_agents.agent.emergency_loop import reconfigured_loops
+from hanes_agents.agent.emergency_loop import failing, reconfigured_loops
 from hanes_agents.agent.group import Group, nonfinite_reason
 from hanes_agents.agent.plant import Plant, build_plant, reference, true_errors
 from hanes_agents.agent.record import FIELDS, Field, StepRecord, fields_of
@@ -22,6 +22,7 @@ __all__ = [
     "build_plant",
     "critic",
     "emergency",
+    "failing",
     "fault_schedule",
     "fields_of",
     "nonfinite_reason",

@@ -30,6 +30,11 @@ from hanes_agents.scenario import Scenario
 MAX_DIM = 512
 
 
+def failing(loop: dict[str, Any]) -> bool:
+    """A checked loop (an entry of :func:`reconfigured_loops`) that is unstable or cut off from the reference."""
+    return not loop.get("skipped") and (not loop["stable"] or bool(loop["cut_off"]))
+
+
 def reconfigured_loops(
     sc: Scenario, strategy: Callable[[], Strategy], switches: list[dict[str, Any]]
 ) -> list[dict[str, Any]]:

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 from hanes_agents.cli.argtypes import EXIT_USAGE, fail
@@ -58,9 +59,6 @@ def _summary(what: str, m: dict) -> str:
     return line + "".join(f"\ndegraded: {why}" for why in m.get("degraded", []))
 
 
-CRITIC_UNCHECKED = "critic gains are learnt online: there is no fixed profile to check before the run"
-
-
 def _network(sc):
     """The network check with the period scan, and the strategy it checked (None: critic gains)."""
     from hanes_agents.nash import scenario_network, solve
@@ -99,7 +97,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _validate(args: argparse.Namespace, stages) -> int:
-    from hanes_agents.nash import network_problem
+    from hanes_agents.nash import critic_verdict, network_problem, scenario_verdict
 
     with stages.stage(f"loading {args.scenario}"):
         sc = _load(args)
@@ -113,46 +111,40 @@ def _validate(args: argparse.Namespace, stages) -> int:
         ns, strategy = _network(sc)
     if ns is not None and (why := network_problem(sc, ns=ns)) is not None:
         return fail("hanes", f"{sc.path}: {why}")
-    verdict = None
     if ns is None:
-        loop = f"network loop unknown: {CRITIC_UNCHECKED}"
+        verdict = critic_verdict()
     else:
-        from hanes_agents.nash import StaticCertificate, network_verdict, scenario_certificate
-
-        cert = None
-        if sc.trigger.rule == "static" and ns.unknown is None:
-            with stages.stage("searching sigma*, the static rule's largest certified sigma"):
-                cert = scenario_certificate(sc, strategy, search=True)
-        verdict = network_verdict(sc, ns, cert)
-        if isinstance(cert, StaticCertificate) and not cert.proven:
-            star = cert.sigma_star or 0.0
+        searching = sc.trigger.rule == "static" and ns.unknown is None  # the only slow part: say so
+        with (
+            stages.stage("searching sigma*, the static rule's largest certified sigma") if searching else nullcontext()
+        ):
+            verdict = scenario_verdict(sc, ns, strategy, search=True)
+        cert = verdict.figures.get("certificate")
+        if cert is not None and not cert["proven"]:
             print(
-                f"hanes validate: warning: trigger.sigma = {sc.trigger.sigma:g} is above sigma* = {star:.3g}, "
-                "the largest sigma with a stability certificate: nothing is proven for this loop",
+                f"hanes validate: warning: trigger.sigma = {sc.trigger.sigma:g} is above sigma* = "
+                f"{cert['sigma_star'] or 0.0:.3g}, the largest sigma with a stability certificate: "
+                "nothing is proven for this loop",
                 file=sys.stderr,
             )
-        loop = f"network loop {verdict.verdict}: {verdict.condition}"
-        if sc.trigger.rule != "periodic" and verdict.verdict != "unknown":
-            # what synchronous broadcasting would allow; rho(T_h) is not monotone in h, and an
-            # event-triggered agent may wait longer than its miet: this bounds nothing for the rule
-            if ns.hold_limit is None:
-                loop += "; broadcast periods not scanned (more than 64 states)"
-            elif ns.hold_limit >= ns.hold_scan:
-                loop += f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_scan} scanned"
-            else:
-                loop += (
-                    f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_limit} "
-                    f"({ns.hold_limit * sc.dt:g} s), not at h = {ns.hold_limit + 1}"
-                )
+    loop = f"network loop {verdict.verdict}: {verdict.condition}"
+    if ns is not None and sc.trigger.rule != "periodic" and verdict.verdict != "unknown":
+        # what synchronous broadcasting would allow; rho(T_h) is not monotone in h, and an
+        # event-triggered agent may wait longer than its miet: this bounds nothing for the rule
+        if ns.hold_limit is None:
+            loop += "; broadcast periods not scanned (more than 64 states)"
+        elif ns.hold_limit >= ns.hold_scan:
+            loop += f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_scan} scanned"
+        else:
+            loop += (
+                f"; synchronous broadcasts every h steps are stable for each h <= {ns.hold_limit} "
+                f"({ns.hold_limit * sc.dt:g} s), not at h = {ns.hold_limit + 1}"
+            )
     widths = sorted({a.m_own for a in sc.agents})
     m_txt = f"m={sc.m}" if len(widths) == 1 else f"m_i={'..'.join(map(str, (widths[0], widths[-1])))}"
     if args.json:
         out = {"scenario": sc.path, "ok": True, "N": sc.N, "steps": sc.steps, "seed": sc.seed}
-        out["stability"] = (
-            verdict.as_dict()
-            if verdict is not None
-            else {"verdict": "unknown", "condition": CRITIC_UNCHECKED, "figures": {}}
-        )
+        out["stability"] = verdict.as_dict()
         if ns is not None:
             out["stability"]["figures"]["hold_limit"] = ns.hold_limit
         print(json.dumps(out, indent=2))

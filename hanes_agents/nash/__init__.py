@@ -65,7 +65,7 @@ from hanes_agents.nash.stability import (
 )
 from hanes_agents.nash.strategy import Strategy
 from hanes_agents.nash.triggered_loop import StaticCertificate, TriggeredLoop, scenario_certificate, static_certificate
-from hanes_agents.nash.verdict import VERDICTS, Verdict, network_verdict
+from hanes_agents.nash.verdict import VERDICTS, Verdict, critic_verdict, network_verdict, scenario_verdict
 
 __all__ = [
     "DEFAULT_TOL",
@@ -93,6 +93,7 @@ __all__ = [
     "coupled_sweep",
     "coupled_update",
     "coupling_gain_bound",
+    "critic_verdict",
     "decoupled_riccati",
     "format_table",
     "game_of",
@@ -117,6 +118,7 @@ __all__ = [
     "profile_costs",
     "scenario_certificate",
     "scenario_network",
+    "scenario_verdict",
     "side_gaps",
     "solve",
     "solve_cooperative",

@@ -20,8 +20,7 @@ from hanes_agents.nash.local_nash import CRITERIA, initial_covariance, local_gap
 from hanes_agents.nash.riccati import SolverError
 from hanes_agents.nash.solvers import SOLVERS_BY_GAME, solve
 from hanes_agents.nash.stability import network_stability, scenario_network
-from hanes_agents.nash.triggered_loop import scenario_certificate
-from hanes_agents.nash.verdict import Verdict, network_verdict
+from hanes_agents.nash.verdict import Verdict, scenario_verdict
 from hanes_agents.scenario import Scenario
 
 __all__ = ["EXACT_MAX_DIM", "GAP_MAX_DIM", "compare", "format_table"]
@@ -102,9 +101,8 @@ def compare(scenario: Scenario) -> dict[str, Any]:
             entry["network"] = {**ns.as_dict(), "problem": ns.problem(ids)}
             # what the check proves for this profile as the scenario would run it (its trigger, faults)
             held = scenario_network(scenario, strategy=st) if scenario.game.gain_source == "solver" else None
-            cert = scenario_certificate(scenario, st) if held is not None and held.unknown is None else None
             entry["stability"] = (
-                network_verdict(scenario, held, cert) if held is not None else _verdict_of(ns, ids)
+                scenario_verdict(scenario, held, st) if held is not None else _verdict_of(ns, ids)
             ).as_dict()
         except (SolverError, np.linalg.LinAlgError, ValueError) as exc:  # its figures stay; this one is said
             entry["network"] = {"error": f"{type(exc).__name__}: {exc}"}

@@ -242,7 +242,7 @@ def scenario_certificate(sc: Scenario, strategy: Strategy, search: bool = False)
     sentence: the rule, a ``miet``, the game, or the size puts it out of reach)."""
     tr = sc.trigger
     if tr.rule != "static":
-        return f"trigger.rule = {tr.rule!r}: the certificate is for the static rule"
+        return "an agent may stay silent longer and hold older values (the certificate is for the static rule only)"
     if tr.miet_steps(sc.dt) > 1:
         return f"trigger.miet = {tr.miet:g} s forces silences the every-step certificate does not cover"
     if sc.game.type != "graphical":

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hanes_agents.nash.stability import NetworkStability
-from hanes_agents.nash.triggered_loop import StaticCertificate
+from hanes_agents.nash.strategy import Strategy
+from hanes_agents.nash.triggered_loop import StaticCertificate, scenario_certificate
 from hanes_agents.scenario import Scenario
 
 VERDICTS = ("proven", "necessary only", "unstable", "unknown")
@@ -37,6 +38,18 @@ class Verdict:
 
     def as_dict(self) -> dict[str, Any]:
         return {"verdict": self.verdict, "condition": self.condition, "figures": self.figures}
+
+
+def critic_verdict() -> Verdict:
+    """Critic gains: no fixed profile runs, so there is no loop to check before the run."""
+    return Verdict("unknown", "critic gains are learnt online: there is no fixed profile to check before the run")
+
+
+def scenario_verdict(sc: Scenario, ns: NetworkStability, strategy: Strategy, search: bool = False) -> Verdict:
+    """The verdict of ``ns`` for ``strategy`` as ``sc`` runs it, with the static rule's certificate
+    where one applies (``search``: also sigma*, by bisection: what ``hanes validate`` prints)."""
+    cert = scenario_certificate(sc, strategy, search=search) if ns.unknown is None else None
+    return network_verdict(sc, ns, cert)
 
 
 def network_verdict(sc: Scenario, ns: NetworkStability, cert: StaticCertificate | str | None = None) -> Verdict:

@@ -22,12 +22,13 @@ every sample; ``recovered`` counts those that came from a cache.
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import signal
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 import zenoh.ext
@@ -47,35 +48,45 @@ from hanes_bus.keys import RECORDER_ID, RunKeys
 from hanes_bus.liveliness import declare_alive
 from hanes_bus.session import client_config, open_session
 
+if TYPE_CHECKING:  # the recorder imports the solvers only once the run is over
+    from hanes_agents.nash import Strategy
+
 FLUSH_PERIOD_S = 0.5
 ROUTE_CACHE = 4096  # keys whose parse and check are kept
 
 
-def _stability(sc: Scenario) -> dict[str, Any]:
+def _solved_once(sc: Scenario) -> Callable[[], Strategy]:
+    """The scenario's profile, solved the first time it is asked for."""
+    from hanes_agents.nash import solve
+
+    return functools.cache(lambda: solve(sc, eigenvalues=False))
+
+
+def _stability(sc: Scenario, strategy: Callable[[], Strategy]) -> dict[str, Any]:
     """The verdict of the scenario's loop, for the Nash document: computed here, once the run is
     over (the same check as ``metrics.json → nash.stability``); a failure is ``unknown``."""
-    from hanes_agents.nash import SolverError, solve
+    from hanes_agents.nash import SolverError
     from hanes_agents.results import stability_summary
 
     try:
-        return stability_summary(sc, solve(sc, eigenvalues=False))
+        return stability_summary(sc, strategy())
     except (SolverError, ValueError, ArithmeticError) as exc:
         return {"verdict": "unknown", "condition": f"the check failed: {type(exc).__name__}: {exc}", "figures": {}}
 
 
-def _failed_loops(sc: Scenario, modes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _failed_loops(sc: Scenario, modes: list[dict[str, Any]], strategy: Callable[[], Strategy]) -> list[dict[str, Any]]:
     """The network loops after the run's emergency reconfigurations that are unstable or cut
     off from the reference (``metrics.json → emergency_loops``), from the mode switches recorded."""
     if not modes:
         return []
-    from hanes_agents.agent import reconfigured_loops
-    from hanes_agents.nash import SolverError, solve
+    from hanes_agents.agent import failing, reconfigured_loops
+    from hanes_agents.nash import SolverError
 
     try:
-        loops = reconfigured_loops(sc, lambda: solve(sc, eigenvalues=False), sorted(modes, key=lambda m: m["step"]))
+        loops = reconfigured_loops(sc, strategy, sorted(modes, key=lambda m: m["step"]))
     except (SolverError, ValueError, ArithmeticError, KeyError):
         return []
-    return [lp for lp in loops if not lp.get("skipped") and (not lp["stable"] or lp["cut_off"])]
+    return [lp for lp in loops if failing(lp)]
 
 
 class Recorder:
@@ -222,7 +233,8 @@ class Recorder:
             self.nash[agent] = msg.body["nash"]
 
     def _finish(self, live: LiveRun) -> None:
-        for lp in _failed_loops(self.sc, live.modes):  # before the last flush: it writes the events
+        strategy = _solved_once(self.sc)  # the loops' check and the verdict share one solve
+        for lp in _failed_loops(self.sc, live.modes, strategy):  # before the last flush: it writes the events
             live.event("loop", lp, None)
         live.flush(final=True)
         ledger = {
@@ -249,7 +261,7 @@ class Recorder:
         live.rec.document(
             "/run/messages", documents.messages_markdown(self.messages), data=json.dumps(self.messages, sort_keys=True)
         )
-        stability = _stability(self.sc)
+        stability = _stability(self.sc, strategy)
         live.rec.document(
             "/run/nash", documents.nash_markdown(self.nash, stability), data=json.dumps(self.nash, sort_keys=True)
         )

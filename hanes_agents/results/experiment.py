@@ -14,21 +14,21 @@ from typing import Any
 
 import numpy as np
 
-from hanes_agents.agent import fault_schedule, reconfigured_loops
+from hanes_agents.agent import failing, fault_schedule, reconfigured_loops
 from hanes_agents.linear import local_error_matrix
 from hanes_agents.nash import (
     GAP_MAX_DIM,
     SolverError,
     Strategy,
     care,
+    critic_verdict,
     graphical_game,
     initial_error,
     local_gains,
     nash_gaps,
-    network_verdict,
     profile_costs,
-    scenario_certificate,
     scenario_network,
+    scenario_verdict,
     solve,
 )
 from hanes_agents.results import metrics as metrics_mod
@@ -89,14 +89,7 @@ def stability_summary(sc: Scenario, strategy: Strategy) -> dict[str, Any]:
     """What the network-loop check proves for the loop ``sc`` runs with ``strategy``:
     ``{verdict, condition, figures}`` (proven, necessary only, unstable, unknown: nash.verdict)."""
     ns = scenario_network(sc, strategy=strategy) if sc.game.gain_source == "solver" else None
-    if ns is None:
-        return {
-            "verdict": "unknown",
-            "condition": "critic gains are learnt online: there is no fixed profile to check before the run",
-            "figures": {},
-        }
-    cert = scenario_certificate(sc, strategy) if ns.unknown is None else None
-    return network_verdict(sc, ns, cert).as_dict()
+    return (critic_verdict() if ns is None else scenario_verdict(sc, ns, strategy)).as_dict()
 
 
 def nash_summary(sc: Scenario, strategy: Strategy, solve_s: float) -> dict[str, Any]:
@@ -169,7 +162,7 @@ def build_metrics(sc: Scenario, res: SimResult, nash: dict[str, Any], mode: str 
     loops = reconfigured_loops(sc, lambda: solve(sc, eigenvalues=False), res.mode_switches)
     m["emergency_loops"] = loops
     for q, lp in enumerate(loops):
-        if lp.get("skipped") or (lp["stable"] and not lp["cut_off"]):
+        if not failing(lp):
             continue
         what = (
             []
