@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
@@ -18,7 +19,6 @@ SCEN = "scenarios/leader_follower.toml"
 GRID = ["--grid", "loss=0,0.3", "--seeds", "3"]
 SETS = ["--set", "t_final=5"]
 SCHEDULER = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
 
 
 def rows(out: Path) -> list[dict[str, str]]:
@@ -51,6 +51,38 @@ def _stop(procs: list[subprocess.Popen]) -> None:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
         p.wait(timeout=10)
+
+
+LOCAL = ["--host", "127.0.0.1", "--no-dashboard"]
+
+
+class Dask:
+    """A scheduler on 127.0.0.1 (``dask scheduler``), and the workers and clients a test adds;
+    every one of them is stopped when the ``with`` block ends."""
+
+    def __init__(self, logs: Path, scheme: str = "tcp", tls: Sequence[str] = ()):
+        self.logs, self.port = logs, _free_port()
+        self.address = f"{scheme}://127.0.0.1:{self.port}"
+        protocol = ["--protocol", "tls"] if scheme == "tls" else []
+        cmd = [*SCHEDULER, "--port", str(self.port), *protocol, *LOCAL, *tls]
+        self.procs = [_start(cmd, logs / "scheduler.log")]
+
+    def worker(
+        self, name: str, *extra: str, python: str = sys.executable, address: str | None = None, cwd: Path | None = None
+    ) -> subprocess.Popen:
+        """A ``dask worker --nthreads 1 --no-nanny`` (its log: ``<name>.log``)."""
+        cmd = [python, "-m", "distributed.cli.dask_worker", address or self.address, "--nthreads", "1", "--no-nanny"]
+        return self.add(_start([*cmd, *LOCAL, *extra], self.logs / f"{name}.log", cwd))
+
+    def add(self, proc: subprocess.Popen) -> subprocess.Popen:
+        self.procs.append(proc)
+        return proc
+
+    def __enter__(self) -> Dask:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        _stop(self.procs)
 
 
 def _wait_workers(address: str, n: int, timeout: float = 60.0) -> None:
@@ -113,13 +145,10 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
     """A scheduler and two workers (`dask scheduler`, `dask worker --nthreads 1`); one worker is
     SIGKILLed once runs have landed.  The campaign completes, every run lands once, equal to the
     local sweep's."""
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    local = ["--host", "127.0.0.1", "--no-dashboard"]
-    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp_path / "scheduler.log")]
-    try:
-        for k in range(2):
-            procs.append(_start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local], tmp_path / f"w{k}.log"))
+    with Dask(tmp_path) as dask:
+        address = dask.address
+        victim = dask.worker("w0")
+        dask.worker("w1")
         _wait_workers(address, 2)
         out = tmp_path / "cl"
         long = ["--set", "t_final=25"]  # runs of ~0.3 s: the kill lands mid-campaign
@@ -131,11 +160,11 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
             text=True,
             start_new_session=True,
         )
-        procs.append(client)
+        dask.add(client)
         deadline = time.monotonic() + 120
         while not list((out / "runs").glob("*/run.json")) and time.monotonic() < deadline:
             time.sleep(0.05)
-        os.killpg(procs[1].pid, signal.SIGKILL)  # one worker, mid-campaign
+        os.killpg(victim.pid, signal.SIGKILL)  # one worker, mid-campaign
         landed = len(list((out / "runs").glob("*/run.json")))
         _, stderr = client.communicate(timeout=240)
         assert 1 <= landed < 6, landed  # killed while runs were still to come
@@ -148,8 +177,6 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
         )
         assert ref.returncode == 0, ref.stderr
         assert numbers(out) == numbers(tmp_path / "ref")
-    finally:
-        _stop(procs)
 
 
 def _submissions(address: str) -> dict[str, int]:
@@ -169,19 +196,17 @@ def _submissions(address: str) -> dict[str, int]:
 
 
 def test_a_client_killed_and_started_again_submits_only_the_missing_runs(tmp_path):
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    local = ["--host", "127.0.0.1", "--no-dashboard"]
-    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp_path / "scheduler.log")]
-    try:
-        procs.append(_start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local], tmp_path / "w.log"))
+    with Dask(tmp_path) as dask:
+        address = dask.address
+        dask.worker("w")
         _wait_workers(address, 1)
         out = tmp_path / "cl"
         long = ["--set", "t_final=25"]
         cmd = [sys.executable, "-m", "hanes_agents.cli", "sweep", SCEN, "--engine", "simulate", *GRID, *SETS, *long]
         cmd += ["--out", str(out), "--cluster", address]
-        first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        procs.append(first)
+        first = dask.add(
+            subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        )
         deadline = time.monotonic() + 120
         while len(list((out / "runs").glob("*/run.json"))) < 2 and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -197,8 +222,6 @@ def test_a_client_killed_and_started_again_submits_only_the_missing_runs(tmp_pat
         # every run landed before the kill was given to the scheduler once: by the first client
         assert all(any(k.endswith(name) for k in once) for name in landed), (landed, seen)
         assert len(seen) == 6 and all(r["status"] == "ok" for r in rows(out))
-    finally:
-        _stop(procs)
 
 
 def test_bad_cluster_inputs_are_one_line_and_exit_2(tmp_path):
@@ -220,21 +243,15 @@ def test_a_worker_without_hanes_is_named_once_and_exit_2(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     subprocess.run([str(venv / "bin" / "pip"), "install", "-q", "distributed"], check=True, timeout=300)
     tmp = tmp_path_factory.mktemp("nohanes")
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    local = ["--host", "127.0.0.1", "--no-dashboard"]
-    procs = [_start([*SCHEDULER, "--port", str(port), *local], tmp / "scheduler.log")]
-    try:
-        worker = [str(venv / "bin" / "python"), "-m", "distributed.cli.dask_worker", address, "--nthreads", "1"]
+    with Dask(tmp) as dask:
+        address = dask.address
         # not from the repository's directory: `python -m` would import HANES from there
-        procs.append(_start([*worker, "--no-nanny", *local], tmp / "w.log", cwd=tmp))
+        dask.worker("w", python=str(venv / "bin" / "python"), cwd=tmp)
         _wait_workers(address, 1)
         res = hanes("sweep", SCEN, *SETS, "--engine", "simulate", "--out", str(tmp / "cl"), "--cluster", address)
         assert res.returncode == 2, res.stderr
         [line] = [ln for ln in res.stderr.splitlines() if "error" in ln]
         assert "HANES is not installed on worker tcp://127.0.0.1:" in line and "Mismatched" not in res.stderr
-    finally:
-        _stop(procs)
 
 
 def test_tls_with_the_deploy_ca_and_nobody_else(tmp_path):
@@ -244,8 +261,6 @@ def test_tls_with_the_deploy_ca_and_nobody_else(tmp_path):
     certs, other = tmp_path / "certs", tmp_path / "other"
     for d in (certs, other):
         subprocess.run(["bash", "deploy/make-certs.sh", str(d), "--dask"], check=True, capture_output=True)
-    port = _free_port()
-    address = f"tls://127.0.0.1:{port}"
 
     def tls(name: str, d: Path = certs) -> list[str]:
         return [
@@ -257,20 +272,10 @@ def test_tls_with_the_deploy_ca_and_nobody_else(tmp_path):
             str(d / f"{name}.key"),
         ]
 
-    local = ["--host", "127.0.0.1", "--no-dashboard"]
-    procs = [
-        _start(
-            [*SCHEDULER, "--port", str(port), "--protocol", "tls", *local, *tls("dask-scheduler")], tmp_path / "s.log"
-        )
-    ]
-    try:
-        procs.append(
-            _start([*WORKER, address, "--nthreads", "1", "--no-nanny", *local, *tls("dask-worker")], tmp_path / "w.log")
-        )
-        plain = _start(
-            [*WORKER, f"tcp://127.0.0.1:{port}", "--nthreads", "1", "--no-nanny", *local], tmp_path / "p.log"
-        )
-        procs.append(plain)
+    with Dask(tmp_path, "tls", tls("dask-scheduler")) as dask:
+        address = dask.address
+        dask.worker("w", *tls("dask-worker"))
+        plain = dask.worker("p", address=f"tcp://127.0.0.1:{dask.port}")
         ok = hanes("sweep", SCEN, *SETS, "--engine", "simulate", "--seeds", "2", "--out", str(tmp_path / "ok"),
                    "--cluster", address, "--cluster-certs", str(certs))  # fmt: skip
         assert ok.returncode == 0, ok.stderr
@@ -285,5 +290,3 @@ def test_tls_with_the_deploy_ca_and_nobody_else(tmp_path):
         assert not (tmp_path / "bad" / "runs").exists() or not any((tmp_path / "bad" / "runs").iterdir())
         nocert = hanes("sweep", SCEN, *SETS, "--out", str(tmp_path / "nc"), "--cluster", address)
         assert nocert.returncode == 2 and "tls:// needs --cluster-certs DIR" in nocert.stderr
-    finally:
-        _stop(procs)
