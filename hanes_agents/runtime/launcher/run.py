@@ -51,6 +51,8 @@ from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter
 
+OUTAGE_TELL_S = 10.0  # s the launcher waits at the end for a recorder still reconnecting after an outage
+
 
 class Launcher:
     def __init__(self, sc: Scenario, opts: RunOptions, strategy: Strategy | None = None, pre: Prestarted | None = None):
@@ -173,6 +175,7 @@ class Launcher:
                     # they are told to stop once it has every result too (it then finishes); one
                     # that dies meanwhile is started again, while the caches last.
                     await self.recorder.await_finish(failed=False, restart_at=sc.steps - 1)
+                await self._tell_last_outages()
                 # "complete": every result is here, so a process that sent its own needs its spool no more
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {"complete": reason is None}))
                 if reason is not None:
@@ -251,6 +254,18 @@ class Launcher:
         for o in watch.untold:
             self.outage_pub.put(codec.encode("outage", LAUNCHER_ID, 1, o["step"], o["step"] * self.sc.dt, o))
         watch.untold = []
+
+    async def _tell_last_outages(self, timeout: float = OUTAGE_TELL_S) -> None:
+        """An outage that ended shortly before the run did: the recorder reconnects after the
+        router, and may not be back before the last result is; wait for it (at most ``timeout``)
+        and tell it, or the recording would miss an outage ``metrics.json`` has."""
+        watch, recorder = self.watch, self.recorder
+        if watch is None or not watch.untold or recorder is None:
+            return
+        deadline = time.monotonic() + timeout
+        while not recorder.up and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        self._tell_outages()
 
     # -- a halted run ---------------------------------------------------------------------
 
