@@ -10,10 +10,13 @@ agents, ``recorder``, ``launcher``) and what the router lets it do, for a run or
                       its advanced publishers' ``<key>/@adv/pub/**`` tokens and cache queryables
 ``host-<NAME>``       the union of its agents' rights
 ``recorder``          token ``hanes/S/alive/recorder``; nothing to put, reply or serve
-``launcher``          put on ``hanes/S/control/**``; token ``hanes/S/alive/launcher``
-every identity        subscribe, query, liveliness-subscribe and -query on ``hanes/S/**`` and
-                      ``hanes/S/*/*/*/@adv/**``; its advanced subscribers' tokens
-                      ``<key>/@adv/sub/**``; receive (egress) everything there
+``launcher``          put on ``hanes/S/control/**``; token ``hanes/S/alive/launcher``; its
+                      cached ``hanes/S/control/outage`` publisher's ``@adv/pub/**`` token
+                      and queryable
+every identity        subscribe, query, liveliness-subscribe and -query on ``hanes/S/**``,
+                      ``hanes/S/*/*/*/@adv/**`` and ``hanes/S/control/*/@adv/**``; its
+                      advanced subscribers' tokens ``<key>/@adv/sub/**``; receive (egress)
+                      everything there
 ``router``            everything on ``hanes/**`` (router-to-router links)
 ====================  =========================================================================
 
@@ -43,9 +46,9 @@ def scoped(s: str) -> dict[str, list[str]]:
     """The key expressions of one scope ``s`` (a run id or ``*``)."""
     ns = f"hanes/{s}"
     # '@adv' is a verbatim chunk: no wildcard matches it, so the advanced pub/sub keys
-    # (<key>/@adv/pub/<zid>/<eid>/..., <key>/@adv/sub/...) are listed on their own; every
-    # HANES key is kind/id/topic under the run, hence the three '*'.
-    return {"ns": [f"{ns}/**", f"{ns}/*/*/*/@adv/**"]}
+    # (<key>/@adv/pub/<zid>/<eid>/..., <key>/@adv/sub/...) are listed on their own; a
+    # process's key is kind/id/topic under the run (three '*'), a control key control/name.
+    return {"ns": [f"{ns}/**", f"{ns}/*/*/*/@adv/**", f"{ns}/control/*/@adv/**"]}
 
 
 def agent_rules(s: str, sfx: str, a: str) -> list[dict]:
@@ -83,7 +86,13 @@ def access_control(
         rules.append(rule(f"read{sfx}", READ, keys))
         rules.append(rule(f"deliver{sfx}", ALL_MESSAGES, keys, flows=("egress",)))
         # an advanced subscriber (recorder; launcher for results) announces itself with a token
-        rules.append(rule(f"subscriber-token{sfx}", ["liveliness_token"], [f"{ns}/*/*/*/@adv/sub/**"]))
+        rules.append(
+            rule(
+                f"subscriber-token{sfx}",
+                ["liveliness_token"],
+                [f"{ns}/*/*/*/@adv/sub/**", f"{ns}/control/*/@adv/sub/**"],
+            )
+        )
         common = [f"read{sfx}", f"deliver{sfx}", f"subscriber-token{sfx}"]
         for a in agents:
             rules += agent_rules(s, sfx, a)
@@ -96,9 +105,18 @@ def access_control(
         rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))
         identity(f"recorder{sfx}", [*common, f"recorder{sfx}-token"])
         rules.append(rule(f"launcher{sfx}-write", ["put"], [f"{ns}/control/**"]))
-        rules.append(rule(f"launcher{sfx}-token", ["liveliness_token"], [f"{ns}/alive/launcher"]))
-        identity(f"launcher{sfx}", [*common, f"launcher{sfx}-write", f"launcher{sfx}-token"])
+        outage_adv = [f"{ns}/control/outage/@adv/pub/**"]  # the cached outages (launcher.run)
+        rules.append(rule(f"launcher{sfx}-token", ["liveliness_token"], [f"{ns}/alive/launcher", *outage_adv]))
+        rules.append(rule(f"launcher{sfx}-serve", ["declare_queryable", "reply"], outage_adv))
+        identity(f"launcher{sfx}", [*common, f"launcher{sfx}-write", f"launcher{sfx}-token", f"launcher{sfx}-serve"])
     # other routers (a router's certificate has CN "router"): relay everything of HANES
-    rules.append(rule("router", ALL_MESSAGES, ["hanes/**", "hanes/*/*/*/*/@adv/**"], flows=("ingress", "egress")))
+    rules.append(
+        rule(
+            "router",
+            ALL_MESSAGES,
+            ["hanes/**", "hanes/*/*/*/*/@adv/**", "hanes/*/control/*/@adv/**"],
+            flows=("ingress", "egress"),
+        )
+    )
     identity("router", ["router"])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

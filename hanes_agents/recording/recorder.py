@@ -52,6 +52,7 @@ if TYPE_CHECKING:  # the recorder imports the solvers only once the run is over
     from hanes_agents.nash import Strategy
 
 FLUSH_PERIOD_S = 0.5
+OUTAGE_WAIT_S = 10.0  # s the recorder waits, with every result in, for the launcher's word on an outage it saw end
 ROUTE_CACHE = 4096  # keys whose parse and check are kept
 
 
@@ -121,6 +122,7 @@ class Recorder:
         self._routes: dict[str, Any] = {}  # key -> _route()'s answer
         self.live: LiveRun | None = None  # the recording being written (from run())
         self.results: set[str] = set()
+        self.outages_told: set[float] = set()  # the launcher's outages filed (by their start's wall time)
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
         self.ended = "timeout"  # why the recording ended: results (every agent's), stop, sigterm, timeout
@@ -173,7 +175,14 @@ class Recorder:
         if kind == "control":
             ctl = self.decoder.try_decode(data, check)
             self.stop = self.stop or (ctl is not None and topic == "stop")
-            if ctl is not None and topic == "outage" and self.live is not None:  # as the launcher saw it
+            # as the launcher saw it; live and from its cache, hence once per outage
+            if (
+                ctl is not None
+                and topic == "outage"
+                and self.live is not None
+                and ctl.body["wall"] not in self.outages_told
+            ):
+                self.outages_told.add(ctl.body["wall"])
                 self.live.event("router", {"what": "router outage", "seen_by": "launcher", **ctl.body}, ctl.wall)
             return
         if kind not in ("agent", "host") or who is None:  # agent and host keys always name one
@@ -319,11 +328,23 @@ class Recorder:
                 for key in (k.hosts("record"), k.hosts("event"), k.hosts("result"))
             ]
             subs.append(session.declare_subscriber(f"hanes/{k.run_id}/control/*", inbox.handler))
+            # the launcher's outages again from its cache: it tells one as soon as the router is
+            # back, maybe before this session is (it reconnects at its own pace)
+            subs.append(
+                zenoh.ext.declare_advanced_subscriber(
+                    session,
+                    k.control("outage"),
+                    inbox.handler,
+                    history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                    subscriber_detection=True,
+                )
+            )
             token = declare_alive(session, self.keys, RECORDER_ID)  # the launcher starts agents after this
             deadline = time.monotonic() + timeout
             last_flush = time.monotonic()
             quiet_since = time.monotonic()
             sight = RouterSight(session)
+            results_at = 0.0  # when the last result came
             while time.monotonic() < deadline:
                 await inbox.wait(0.1)
                 sight.look(live.safe_step())
@@ -338,8 +359,13 @@ class Recorder:
                     last_flush = time.monotonic()
                     self.busy["flushing_s"] += last_flush - now
                 if len(self.results) == len(ids):
-                    self.ended = "results"
-                    break  # every agent's result follows its last telemetry on the same link
+                    # every agent's result follows its last telemetry on the same link; an outage
+                    # this recorder saw end is worth a wait for the launcher's view of it
+                    told = len(self.outages_told) >= sight.seen(live.safe_step())
+                    results_at = results_at or now
+                    if told or self.stop or now - results_at > OUTAGE_WAIT_S:
+                        self.ended = "results"
+                        break
                 if terminated.is_set():
                     self.ended = "sigterm"
                     break

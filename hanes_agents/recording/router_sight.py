@@ -19,6 +19,7 @@ class RouterSight:
     def __init__(self, session: zenoh.Session):
         self.session = session
         self.down: tuple[float, float, int] | None = None  # (monotonic, wall, step) it went
+        self.returned = 0  # outages seen to end (the launcher tells of those)
         self.next_look = 0.0
 
     def look(self, step: int) -> None:
@@ -28,9 +29,18 @@ class RouterSight:
             return
         self.next_look = now + LOOK_EVERY_S
         if self.session.info.routers_zid():
-            self.down = None  # back: the launcher tells of the outage (control/outage)
+            if self.down is not None:  # back: the launcher tells of the outage (control/outage)
+                self.returned += 1
+                self.down = None
         elif self.down is None:
             self.down = (now, time.time(), max(step, 0))
+
+    def seen(self, step: int) -> int:
+        """Outages seen so far, looking now: ended ones and the one under way (the launcher tells
+        of each once its router is back, which this session may not have noticed yet)."""
+        self.next_look = 0.0
+        self.look(step)
+        return self.returned + (self.down is not None)
 
     def at_end(self, step: int) -> dict[str, Any] | None:
         """The recording ends: the outage still under way, as a ``/faults`` event body (None: none)."""

@@ -40,9 +40,9 @@ class ExternalRouter:
 class RouterWatch:
     """Whether the launcher's session has a router; the outages so far.
 
-    Each outage that ended waits in :attr:`untold` until the recorder is back too (its token:
-    its subscriptions are up again); the launcher then tells it (``control/outage``), and the
-    recorder puts it in the recording's ``/faults`` as the launcher saw it.  One that does not
+    Each outage that ended waits in :attr:`untold` until the launcher tells it
+    (``control/outage``, cached); the recorder puts it in the recording's ``/faults`` as the
+    launcher saw it.  One that does not
     end is in ``metrics.json`` with ``returned: false``; the recorder sees that one itself.
     """
 

@@ -51,7 +51,7 @@ from hanes_bus.keys import LAUNCHER_ID, RECORDER_ID, RunKeys, new_run_id
 from hanes_bus.liveliness import declare_alive, watch_alive
 from hanes_bus.session import EmbeddedRouter
 
-OUTAGE_TELL_S = 10.0  # s the launcher waits at the end for a recorder still reconnecting after an outage
+OUTAGE_CACHE = 64  # router outages the launcher keeps for a recorder that reconnects later than it
 
 
 class Launcher:
@@ -124,7 +124,15 @@ class Launcher:
                 self.recorder = RecorderSupervisor(opts, bus_args, self.pre.recorder if self.pre is not None else None)
             if opts.connect:
                 self.watch = RouterWatch(s, self.keys, router.endpoint, opts.router_grace)
-            self.outage_pub = s.declare_publisher(self.keys.control("outage"))
+            # cached: the recorder reconnects after the router at its own pace and fetches the
+            # outages it missed (a one-shot put raced its reconnection and its finish)
+            self.outage_pub = zenoh.ext.declare_advanced_publisher(
+                s,
+                self.keys.control("outage"),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                cache=zenoh.ext.CacheConfig(max_samples=OUTAGE_CACHE),
+                publisher_detection=True,
+            )
             # results through an advanced subscriber: a result published while the router was
             # away is fetched from the agent's cache when the connection comes back
             # (one publisher per process, a cached result per agent it hosts)
@@ -160,6 +168,7 @@ class Launcher:
                 reason = "interrupted (signal)"
             finally:
                 bar.close()
+                self._tell_outages()  # an outage that ended with the last step
                 if reason is not None:
                     # Halt every process where it stands and take its last rows *before* anyone
                     # leaves: a process that saw another's token vanish would step on in
@@ -175,7 +184,6 @@ class Launcher:
                     # they are told to stop once it has every result too (it then finishes); one
                     # that dies meanwhile is started again, while the caches last.
                     await self.recorder.await_finish(failed=False, restart_at=sc.steps - 1)
-                await self._tell_last_outages()
                 # "complete": every result is here, so a process that sent its own needs its spool no more
                 stop_pub.put(codec.encode("stop", LAUNCHER_ID, 1, sc.steps, 0.0, {"complete": reason is None}))
                 if reason is not None:
@@ -247,25 +255,14 @@ class Launcher:
                 raise RunFailed(f"timeout: {len(col.results)}/{N} agents finished within {timeout:.0f} s")
 
     def _tell_outages(self) -> None:
-        """The router outages that ended, to the recorder once it is back as well (for ``/faults``)."""
-        watch, recorder = self.watch, self.recorder
-        if watch is None or not watch.untold or recorder is None or not recorder.up:
+        """The router outages that ended, for the recording's ``/faults`` (cached for a recorder
+        still reconnecting: it fetches them, and waits for them before it finishes)."""
+        watch = self.watch
+        if watch is None or not watch.untold:
             return
         for o in watch.untold:
             self.outage_pub.put(codec.encode("outage", LAUNCHER_ID, 1, o["step"], o["step"] * self.sc.dt, o))
         watch.untold = []
-
-    async def _tell_last_outages(self, timeout: float = OUTAGE_TELL_S) -> None:
-        """An outage that ended shortly before the run did: the recorder reconnects after the
-        router, and may not be back before the last result is; wait for it (at most ``timeout``)
-        and tell it, or the recording would miss an outage ``metrics.json`` has."""
-        watch, recorder = self.watch, self.recorder
-        if watch is None or not watch.untold or recorder is None:
-            return
-        deadline = time.monotonic() + timeout
-        while not recorder.up and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
-        self._tell_outages()
 
     # -- a halted run ---------------------------------------------------------------------
 
