@@ -210,7 +210,8 @@ def test_same_seed_same_results_simulate_and_run(lf_sweep, tmp_path):
 
 def test_failed_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
     out = tmp_path / "fail"
-    # a 0.5 s run timeout: every `hanes run` gives up before its agents are up and exits 1
+    # a 0.05 s run timeout (counted from the processes' spawn): every `hanes run` gives up
+    # before its agents are up (a Python process alone takes longer to start) and exits 1
     res = hanes(
         "sweep",
         SCEN,
@@ -220,7 +221,7 @@ def test_failed_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
         "4",
         *_sets(BASE),
         "--timeout",
-        "0.5",
+        "0.05",
         "-j",
         "2",
         "--out",

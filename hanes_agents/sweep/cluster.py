@@ -106,8 +106,9 @@ def run_task(
     ``result`` is what the local engines return (status, returncode, elapsed_s, stderr_tail),
     with the worker's address; ``files`` the run's outputs (``keep = "metrics"``: metrics.json only).
     """
-    from hanes_agents.sweep.runs import RunEngine, simulate_one
+    from hanes_agents.sweep.runs import RunEngine, one_blas_thread, simulate_one
 
+    one_blas_thread()  # as the local pool's workers (a worker without a nanny keeps the default)
     with tempfile.TemporaryDirectory(prefix="hanes-task-") as tmp:
         root = Path(tmp)
         scenario = root / scenario_name

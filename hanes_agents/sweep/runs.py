@@ -208,6 +208,16 @@ class RunEngine:
 def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep decides; Ctrl-C must not spray tracebacks
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    one_blas_thread()
+
+
+def one_blas_thread() -> None:
+    """One BLAS thread in this worker process: the pool's workers fill the cores already, and
+    BLAS threads of their own, spinning beside the other workers, made each run slower
+    (leader_follower at -j 2 on two cores: 8 runs in 1.8 s instead of 2.1-2.6 s)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
 
 
 def simulate_one(scenario: str, overrides: list[str], out_dir: str, allow_unstable: bool = False) -> dict[str, Any]:

@@ -157,9 +157,10 @@ class Launcher:
                     self.recorder.spawn()
                 children.spawn()
                 self.marks["spawned"] = time.time()
+                spawned = time.monotonic()  # --timeout counts from here: the start-up is the run's too
                 if self.recorder is not None:
                     await self.recorder.await_up()
-                await self._collect(bar)
+                await self._collect(bar, spawned)
                 if self.absence.losses:
                     reason = "; ".join(self.absence.losses) + "; the others continued"
             except RunFailed as exc:
@@ -213,12 +214,12 @@ class Launcher:
     def _drain(self) -> None:
         self.inbox.drain(self.collector.absorb)
 
-    async def _collect(self, bar: ProgressLine) -> None:
+    async def _collect(self, bar: ProgressLine, spawned: float) -> None:
         sc, opts, col, absence = self.sc, self.opts, self.collector, self.absence
         assert self.children is not None  # set by _run
         N = sc.N
         timeout = opts.timeout if opts.timeout is not None else 60.0 + sc.steps * sc.N / 500.0
-        deadline = time.monotonic() + timeout
+        deadline = spawned + timeout
         while len(col.results) + len(absence.gone - set(col.results)) < N:
             await self.inbox.wait(0.1)
             self._drain()
@@ -252,7 +253,7 @@ class Launcher:
                     absence.gone |= set(lost)
                     absence.losses.append(why)
             if time.monotonic() > deadline:
-                raise RunFailed(f"timeout: {len(col.results)}/{N} agents finished within {timeout:.0f} s")
+                raise RunFailed(f"timeout: {len(col.results)}/{N} agents finished within {timeout:g} s")
 
     def _tell_outages(self) -> None:
         """The router outages that ended, for the recording's ``/faults`` (cached for a recorder
