@@ -1,18 +1,18 @@
 """What a Dask cluster costs a campaign: ``hanes sweep --cluster local:2`` against the local pool ``-j 2``.
 
 The same campaign (``--runs`` runs of ``--engine simulate``, leader_follower at ``--t-final``,
-long enough for runs of >= 0.5 s) is run both ways, in turn, ``--repeat`` times; each
-campaign's wall time over its runs gives a time per run, and the ratio cluster / local is the
-overhead the cluster adds per run (its start-up included: the LocalCluster's two worker
-processes, and each task's scenario text and returned files).  The mean run time (the runs'
-own ``wall_s``) is printed too, and what each campaign spends around a run beyond it: the
-runs need not take the same time both ways (Dask's workers run with one BLAS thread each,
-the local pool's inherit the machine's default).
+long enough for runs of >= 0.5 s) is run both ways, in turn, ``--repeat`` times.  Each
+campaign's wall time over its runs gives a time per run; the cluster's overhead per run is
+how much longer that is on the cluster than on the local pool (its start-up included: the
+LocalCluster's scheduler and two worker processes, each task's scenario text and returned
+files).  Both run every run with one BLAS thread per worker, so the runs themselves cost
+the same both ways; the runs' own mean ``wall_s`` is printed, and what each campaign spends
+around a run beyond it.
 
-    python bench/sweep_cluster.py [--runs 200] [--t-final 60] [--repeat 2]
+    python bench/sweep_cluster.py [--runs 200] [--t-final 150] [--repeat 3]
 
-Prints one line per campaign and the ratios; exit 0 whatever the figures (it measures, it
-does not judge).
+Prints one line per campaign, the overhead of each pair and in how many pairs it is within
+``--target`` (20 %); exit 0 whatever the figures (it measures, it does not judge).
 """
 
 from __future__ import annotations
@@ -48,10 +48,11 @@ def campaign(out: Path, runs: int, t_final: float, cluster: bool) -> tuple[float
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--t-final", type=float, default=60.0)
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--t-final", type=float, default=150.0, help="simulated s per run (150: runs of 0.5-0.7 s here)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--target", type=float, default=0.20, help="overhead per run the cluster may add (0.20: 20 %%)")
     args = ap.parse_args()
-    ratios = []
+    ratios, shortest = [], float("inf")
     with tempfile.TemporaryDirectory(prefix="hanes-bench-cluster-") as tmp:
         for k in range(args.repeat):
             got = {}
@@ -59,6 +60,7 @@ def main() -> int:
                 name = "cluster local:2" if cluster else "local pool -j 2"
                 wall, run_s = campaign(Path(tmp) / f"{k}-{cluster}", args.runs, args.t_final, cluster)
                 got[cluster] = wall
+                shortest = min(shortest, run_s)
                 per = wall / args.runs * 2  # two workers
                 overhead = per - run_s  # what the campaign spends per run beyond the run itself
                 print(
@@ -67,8 +69,16 @@ def main() -> int:
                     flush=True,
                 )
             ratios.append(got[True] / got[False])
-            print(f"ratio cluster / local, campaign wall: {ratios[-1]:.3f}")
-    print(f"ratios over {args.repeat} pairs: {', '.join(f'{r:.3f}' for r in ratios)}")
+            print(
+                f"ratio cluster / local, campaign wall: {ratios[-1]:.3f}: overhead per run {100 * (ratios[-1] - 1):+.1f} %"
+            )
+    within = sum(r - 1 <= args.target for r in ratios)
+    print(
+        f"overhead per run over {args.repeat} pairs: {', '.join(f'{100 * (r - 1):+.1f} %' for r in ratios)} "
+        f"(median {100 * (statistics.median(ratios) - 1):+.1f} %); within {100 * args.target:g} % in {within} of "
+        f"{args.repeat}; the shortest campaign's mean run took {shortest:.3f} s"
+        + ("" if shortest >= 0.5 else " (under 0.5 s: raise --t-final for the target's runs)")
+    )
     return 0
 
 
