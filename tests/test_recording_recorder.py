@@ -71,6 +71,9 @@ def test_no_record(tmp_path):
     assert not (out / "run.rrd").exists() and "recorder" not in json.loads((out / "metrics.json").read_text())
 
 
+TIME_SCALE = 0.25  # wall seconds per simulated second of the runs whose recorder is killed
+
+
 def _run_and_kill_recorder(out, t_final, min_bytes, *extra):
     """Start a recorded run, SIGKILL its recorder once FILE.rrd has ``min_bytes``.
 
@@ -87,6 +90,9 @@ def _run_and_kill_recorder(out, t_final, min_bytes, *extra):
         "--quiet",
     ]
     cmd += ["--set", f"t_final={t_final}", "--set", "game.solver=decoupled", *extra]
+    # paced by the wall clock (a quarter of real time): the file grows flush by flush while the
+    # agents run, however fast the machine steps a lockstep run (seconds for all of it)
+    cmd += ["--mode", "realtime", "--time-scale", str(TIME_SCALE)]
     launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rrd = out / "run.rrd"
     victim, argv, deadline = None, None, time.monotonic() + 60

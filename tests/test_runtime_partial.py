@@ -22,8 +22,10 @@ from runtime_helpers import hanes, hosts_running, stepping, wait_no_hosts
 SCENARIO = "scenarios/leader_follower.toml"
 # stall 30 s: on a loaded machine a slow neighbour must not become a mode switch (the runs are compared)
 QUIET = ["--set", "emergency.stall=30", "--set", "game.solver=decoupled"]
-# long enough that the run is still going when it is ended (the leader runs at thousands of steps/s)
-T_FINAL = {"kill-agent": 100, "sigterm": 100, "timeout": 200}
+# far longer than the test lets the run last (lockstep runs 1-3 k steps/s on two cores): it is
+# still going when it is ended, however fast the machine
+T_FINAL = {"kill-agent": 1000, "sigterm": 1000, "timeout": 2000}
+PAST = 2000  # steps the leader shows before the run is ended: the slow agents 3 and 4 have sent rows by then
 
 
 def _same_rows(run_dir, sim_dir, last: int) -> None:
@@ -60,7 +62,7 @@ def _interrupt(tmp_path, how: str):
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCENARIO, "--out", str(out), "--no-record"]
     cmd += ["--set", f"t_final={T_FINAL[how]}", *QUIET]
     if how == "timeout":
-        cmd += ["--timeout", "10"]  # start-up takes seconds; the run itself would take longer than this
+        cmd += ["--timeout", "10"]  # from the spawn: the run itself would take a minute or more
     if how == "kill-agent":
         cmd += ["--on-agent-loss", "stop"]
     err_path = tmp_path / "run.stderr"
@@ -68,8 +70,7 @@ def _interrupt(tmp_path, how: str):
         launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
     try:
         deadline = time.monotonic() + 60
-        # a tenth of the run (the leader's progress): the slow agents 3 and 4 have sent rows by then
-        past = round(T_FINAL[how] / 0.01) // 10
+        past = PAST  # the leader's progress
         while not stepping(err_path.read_text(), past) and time.monotonic() < deadline and launcher.poll() is None:
             time.sleep(0.1)
         assert stepping(err_path.read_text(), past), err_path.read_text()
