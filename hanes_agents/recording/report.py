@@ -51,6 +51,7 @@ NOT_IN_RECORDING = (
     "forked",  # how the launcher started its processes, and when its start-up milestones came
     "startup",
     "spools",  # the agent processes' own files of their rows, merged by the launcher
+    "integrity",  # conflicts the processes saw of their senders and the launcher of the results
 )
 
 

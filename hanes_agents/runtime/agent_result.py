@@ -36,6 +36,9 @@ class AgentResult:
     gone_log: list[dict[str, Any]] = field(default_factory=list)  # neighbours gone and back, as its process saw them
     stale: int = 0  # per process: counted on its first agent only
     late: int = 0  # per process, likewise
+    integrity: dict[str, Any] = field(
+        default_factory=dict
+    )  # per process, likewise: its senders' streams (host/integrity.py)
     duplicated: int = 0
     links: dict[str, dict[str, int]] = field(default_factory=dict)  # "src->dst": counts, its in-links
     codec: dict[str, Any] = field(default_factory=dict)

@@ -120,7 +120,13 @@ class RunSchema:
                         }
                     ),
                 },
-                {"mode_switches": _dicts(K * N + 1)},
+                {
+                    "mode_switches": _dicts(K * N + 1),
+                    "integrity": fields(
+                        {},
+                        {"conflicts": count, "ahead": count, "duplicates": count, "conflict_list": _dicts(100)},
+                    ),
+                },
             ),
             ("host", "record", "record"): self._record_body(ids, RecordLayout.of(sc), K),
             ("host", "rows", "rows"): self._rows_body(ids, sc, record, K),

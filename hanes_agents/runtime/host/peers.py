@@ -91,17 +91,27 @@ class Peers:
 
     # -- what arrives ----------------------------------------------------------------------
 
-    def absorb_hello(self, agent_id: str, body: dict[str, Any]) -> None:
+    def absorb_hello(self, agent_id: str, body: dict[str, Any]) -> str | None:
+        """An agent's hello: which process speaks for it, what it hears, whether it is ready.
+        The owner is fixed by the first hello that names one (a restarted life has the same
+        host id), and what the process hears once it said it is ready: a later hello that
+        changes either is refused (why: not None) and changes nothing."""
         peer = self.of[agent_id]
         host = body.get("host")
+        owner = self.owner_of.get(agent_id)
+        if host is not None and owner is not None and owner != host:
+            return f"identity: a hello moves agent {agent_id} from process {owner} to {host}"
+        if peer.ready and "heard" in body and set(body["heard"]) != peer.heard:
+            return f"identity: a hello changes what agent {agent_id}'s process hears after its handshake"
         peer.hello = True
-        if host is not None and self.owner_of.get(agent_id) != host:
+        if host is not None and owner is None:
             self.owner_of[agent_id] = host  # the process that speaks for this agent from now on
             self.claims.clear()
         peer.host = host
         if "heard" in body:  # its process's first agent: for the whole process
             peer.heard = set(body["heard"])
-        peer.ready = bool(body.get("ready", False))
+        peer.ready = peer.ready or bool(body.get("ready", False))
+        return None
 
     def absorb_nash(self, host: str, body: dict[str, Any]) -> str | None:
         """A process's round of the distributed coupled iteration, for each of its agents: it

@@ -45,6 +45,7 @@ from hanes_agents.runtime.host.coupled_rounds import CoupledRounds
 from hanes_agents.runtime.host.errors import Halted, NonFinite
 from hanes_agents.runtime.host.fates import MessageFates
 from hanes_agents.runtime.host.handshake import Handshake
+from hanes_agents.runtime.host.integrity import SLACK, StreamIntegrity
 from hanes_agents.runtime.host.lanes import Lanes
 from hanes_agents.runtime.host.lockstep import LockstepLoop
 from hanes_agents.runtime.host.options import Options
@@ -82,8 +83,11 @@ class Host:
         self.peers = peers = Peers(sc, topo, link, realtime)
         self.lanes = lanes = Lanes(sc, topo, peers, fates)
         self.bus = bus = HostBus(sc, topo, keys, opts)
+        # lockstep: a sender is never more than the lead window ahead of us; real time: of the clock
+        ahead = SLACK if realtime else opts.lead_window + SLACK
+        self.integrity = StreamIntegrity(keep=opts.lead_window + 2 * SLACK, ahead_by=ahead)
         self.receiver = receiver = Receiver(
-            sc, topo, keys, bus, peers, lanes, orders, clock, first_claim=bool(opts.rejoin)
+            sc, topo, keys, bus, peers, lanes, orders, clock, self.integrity, first_claim=bool(opts.rejoin)
         )
         # the process's record lives in its spool file: every completed step survives a lost bus or a kill
         self.spool = (
@@ -285,6 +289,7 @@ class Host:
                     mode_switches=[sw for sw in grp.mode_switches if sw["agent"] == a],
                     gone_log=self.peers.gone_log,
                     stale=grp.stale if q == 0 else 0,  # per process; counted once
+                    integrity=self.integrity.report() if q == 0 else {},
                     late=self.fates.late if q == 0 else 0,
                     duplicated=int(sum(v["duplicated"] for v in mine.values())),
                     links=mine,

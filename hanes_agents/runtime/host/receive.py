@@ -12,6 +12,7 @@ import asyncio
 from hanes_agents.runtime import step_message
 from hanes_agents.runtime.host.bus import HostBus
 from hanes_agents.runtime.host.clock import StepClock
+from hanes_agents.runtime.host.integrity import CONFLICT, StreamIntegrity
 from hanes_agents.runtime.host.lanes import Lanes
 from hanes_agents.runtime.host.orders import LauncherOrders
 from hanes_agents.runtime.host.peers import Peers
@@ -36,10 +37,12 @@ class Receiver:
         lanes: Lanes,
         orders: LauncherOrders,
         clock: StepClock,
+        integrity: StreamIntegrity,
         first_claim: bool,
     ):
         self.sc, self.topo, self.keys, self.bus = sc, topo, keys, bus
         self.peers, self.lanes, self.orders, self.clock = peers, lanes, orders, clock
+        self.integrity = integrity
         self.first_claim = first_claim  # a restarted process missed the hellos (RunSchema.owns)
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
@@ -78,21 +81,21 @@ class Receiver:
         if agent_id not in self.peers.of or topic != "hello":
             return
         host = msg.body.get("host")
+        peer = self.peers.of[agent_id]
+        first = not peer.hello
+        if (why := self.peers.absorb_hello(agent_id, msg.body)) is not None:
+            self.decoder.refuse(msg, why)
+            return
         fifo = self.bus.fifo
         paces = agent_id in self.topo.remote_out and not self.peers.realtime
-        if (
-            not self.peers.of[agent_id].hello
-            and (agent_id in self.topo.remote_in or paces)
-            and host is not None
-            and host not in fifo
-        ):
-            # subscribe before we say we heard it: only then may it start stepping; a process
-            # that only listens to ours: its pace (the lead window), not its step messages
+        if first and (agent_id in self.topo.remote_in or paces) and host is not None and host not in fifo:
+            # subscribe before we say we heard it (the handshake reads peer.hello after this):
+            # only then may it start stepping; a process that only listens to ours: its pace
+            # (the lead window), not its step messages
             if agent_id in self.topo.remote_in:
                 fifo.subscribe(host, self.keys.host(host))
             elif f"{host}/pace" not in fifo:
                 fifo.subscribe(f"{host}/pace", self.keys.host(host, "pace"))
-        self.peers.absorb_hello(agent_id, msg.body)
 
     def absorb_step(self, channel: str, key: str, data: bytes) -> None:
         """One sample from a step channel (``channel``: the sender process; ``*``: any, from its key)."""
@@ -112,10 +115,17 @@ class Receiver:
         if host is None:
             self.foreign += 1
             return
-        lane = self.lanes.of.get(host)
+        # before anything reads it: a step far ahead of ours, a copy, or a second one for a step
+        why = self.integrity.check(host, data, self.clock.k)
+        if why is not None and why != CONFLICT:
+            if why != "duplicate":
+                self.decoder.refuse_from(host, "step", why)
+            return
+        lane = None if why == CONFLICT else self.lanes.of.get(host)
         if lane is not None:
             if self.peers.claims.get(host) == lane.agents and lane.absorb(data, self.clock.k):
                 self.decoder.ok += 1
+                self.integrity.accepted()
                 return
             lane.flush()  # the general way from here: what the lane keeps goes first
         sc = self.sc
@@ -126,11 +136,15 @@ class Receiver:
             return
         names, peers = self.topo.names, self.peers
         if peers.claims.get(host) != msg.agents:  # not the agents this process was last found to own
-            why = peers.claim(host, msg.agents, names, self.first_claim)
-            if why is not None:
-                self.decoder.refuse_from(host, "step", why)
+            refusal = peers.claim(host, msg.agents, names, self.first_claim)
+            if refusal is not None:
+                self.decoder.refuse_from(host, "step", refusal)
                 return
+        if why == CONFLICT:  # valid, and not the message its step had: a second sender
+            self.decoder.refuse_from(host, "step", self.integrity.conflict(host))
+            return
         self.decoder.ok += 1
+        self.integrity.accepted()
         self.peers.absorb_step(msg, names, self.clock.k)
         if lane is None:
             self.lanes.open(host, msg.agents)  # its next messages, if its links to us are perfect
@@ -145,5 +159,8 @@ class Receiver:
             self.orders.presence(agent_id, alive)
         elif agent_id in self.topo.remote_ids:
             self.peers.set_down(agent_id, not alive, self.clock.k)
+            host = self.peers.of[agent_id].host
+            if not alive and host is not None:
+                self.integrity.forget(host)  # it died: a restarted life may send its steps again
             if not alive:
                 self.bus.inbox.wake()  # a barrier waiting for it must not sleep on until its next timeout

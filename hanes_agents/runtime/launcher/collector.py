@@ -36,6 +36,7 @@ class Collector:
         self.ready: set[str] = set()
         self.owner_of: dict[str, str] = {}  # agent -> the process started elsewhere that named it first
         self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
+        self.conflicts: list[dict[str, str]] = []  # a second, different result for an agent (integrity)
 
     def absorb(self, item: tuple[str, bytes]) -> None:
         """File one received sample (a handler error is counted by the inbox)."""
@@ -54,6 +55,12 @@ class Collector:
             return
         if topic == "result":  # on its process's key
             aid = self.sc.agents[msg.body["index"]].id
+            first = self.result_data.get(aid)
+            if first is not None:  # the first one stands; the same again is a copy from a cache
+                if first != data:
+                    self.conflicts.append({"kind": "result", "agent": aid, "process": agent_id})
+                    self.decoder.refuse(msg, f"integrity: a second, different result for agent {aid}")
+                return
             self.results[aid] = AgentResult.from_body(self.sc, msg.body)
             self.result_data[aid] = data
         elif topic == "rows":
@@ -81,6 +88,8 @@ class Collector:
         if topic not in ("result", "rows", "status"):  # the schema has them on their keys only
             return None
         named = self.schema.named(topic, msg.body)
+        if topic == "result" and (why := _foreign_entries(named[0], msg.body)) is not None:
+            return why
         mine = self.agents_of(agent_id)
         if mine is None:
             return RunSchema.owns(named, agent_id, self.owner_of, first_claim=True)
@@ -102,3 +111,13 @@ class Collector:
     def messages(self) -> tuple[int, int]:
         """(sent, dropped) over every process so far."""
         return sum(c[0] for c in self.counts.values()), sum(c[1] for c in self.counts.values())
+
+
+def _foreign_entries(agent: str, body: dict) -> str | None:
+    """A result's jumps, events and mode switches are its own agent's: one that names another is refused."""
+    for what in ("jumps", "events", "mode_switches"):
+        for entry in body.get(what, ()):
+            other = entry.get("agent", agent)
+            if other != agent:
+                return f"identity: agent {agent}'s result has {what} of agent {other}"
+    return None

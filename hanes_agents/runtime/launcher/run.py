@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 import zenoh.ext
 
@@ -34,6 +35,7 @@ from hanes_agents.runtime.assemble import trajectory
 from hanes_agents.runtime.launcher.absence import Absence
 from hanes_agents.runtime.launcher.children import BusArgs, Children, groups, identity
 from hanes_agents.runtime.launcher.collector import Collector
+from hanes_agents.runtime.launcher.integrity import integrity_reason, integrity_summary
 from hanes_agents.runtime.launcher.options import RunFailed, RunOptions
 from hanes_agents.runtime.launcher.progress import ProgressLine
 from hanes_agents.runtime.launcher.recorder_supervisor import RecorderSupervisor
@@ -67,6 +69,7 @@ class Launcher:
         self.started = False
         self.endpoint: str | None = None
         self.halt_deadline: float | None = None  # every process was told to halt; wait for their rows until then
+        self.stop_claim: tuple[int, list[str]] | None = None  # a process's non-finite stop: (step, agents)
         self.marks = {"start": process_start()}  # epoch seconds of the start-up's milestones
         self.recorder: RecorderSupervisor | None = None
         self.children: Children | None = None
@@ -288,8 +291,20 @@ class Launcher:
         """The earliest non-finite stop, with every agent that stopped at that step (as simulate says it)."""
         stops = self.collector.stops
         k = min(s for s, _ in stops)
-        who = {a for s, agents in stops if s == k for a in agents}
-        return nonfinite_reason(sorted(who, key=self.sc.index), k, self.sc.dt)
+        who = sorted({a for s, agents in stops if s == k for a in agents}, key=self.sc.index)
+        self.stop_claim = (k, who)
+        return nonfinite_reason(who, k, self.sc.dt)
+
+    def _unconfirmed(self, k: int, who: list[str]) -> str:
+        """A process said its agents' values were not finite at step k; their rows say otherwise
+        when every one of them arrived up to k and is finite there (an empty string: they do not)."""
+        rows = self.collector.rows
+        if any(rows.upto.get(a, -1) < k for a in who):
+            return ""  # not all here: nothing to say against the claim
+        idx = [self.sc.index(a) for a in who]
+        if np.isfinite(rows.rec.x[k, idx]).all() and np.isfinite(rows.rec.u[k, idx]).all():
+            return f" (reported by agent {', '.join(who)}, not confirmed: its rows at step {k} are finite)"
+        return ""
 
     async def _await_last_rows(self, timeout: float) -> None:
         """After a halt: until every unfinished agent's last batch of rows is here (or ``timeout``)."""
@@ -310,6 +325,11 @@ class Launcher:
         # what the bus did not deliver (a router lost, a process killed), the spools have
         spools, refused = read_spools([spool_dir(out)], sc, self.run_id)
         merged = merge(col.rows, spools)
+        integrity = integrity_summary(col.results, col.conflicts)
+        if (why := integrity_reason(integrity)) is not None:  # a second sender: never a clean run
+            reason = why if reason is None else f"{reason}; {why}"
+        if reason is not None and self.stop_claim is not None:
+            reason += self._unconfirmed(*self.stop_claim)
         planned_down = absence.gone & {a for a, kd in absence.expected.items() if kd == "crash"}
         res, complete, done_to = trajectory(sc, col.results, col.rows, absence.gone, planned_down, reason)
         t0 = time.perf_counter()
@@ -359,6 +379,7 @@ class Launcher:
             recorder_ledger=recorder_ledger,
         )
         m = run_metrics(outcome)
+        m["integrity"] = integrity
         m["spools"] = {"merged": merged, "refused": refused, "kept": None}
         if not complete:
             m["spools"]["kept"] = self._keep_view(planned_down, reason)

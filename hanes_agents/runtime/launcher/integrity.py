@@ -1,0 +1,42 @@
+"""The run's integrity, from what every process saw of its senders and what the launcher saw.
+
+Each agent process reports, in its first agent's result, the step messages it dropped as
+conflicts (a second, different message of one process for one step), as too far ahead, or
+as duplicates (:mod:`hanes_agents.runtime.host.integrity`); the launcher adds the results
+that came twice, different (:class:`~.collector.Collector`).  Any conflict means a second
+sender with a process's credentials: the run is not complete, and its reason says so.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hanes_agents.runtime.agent_result import AgentResult
+
+
+def integrity_summary(results: dict[str, AgentResult], launcher_conflicts: list[dict[str, str]]) -> dict[str, Any]:
+    """``metrics.json`` → ``integrity``: the counts over every process, and each conflict
+    (``seen_by``: the agent whose process saw it, or ``launcher``)."""
+    counts = {"conflicts": 0, "ahead": 0, "duplicates": 0}
+    entries: list[dict[str, Any]] = []
+    for a, r in sorted(results.items()):
+        for key in counts:
+            counts[key] += int(r.integrity.get(key, 0))
+        entries += [{"kind": "step", **c, "seen_by": a} for c in r.integrity.get("conflict_list", [])]
+    counts["conflicts"] += len(launcher_conflicts)
+    entries += [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
+    return {**counts, "entries": entries}
+
+
+def integrity_reason(summary: dict[str, Any]) -> str | None:
+    """The run's reason when a conflict was seen (None: none was)."""
+    if summary["conflicts"] == 0:
+        return None
+    first = summary["entries"][0] if summary["entries"] else None
+    if first is None:
+        what = "conflicting messages"
+    elif first["kind"] == "step":
+        what = f"two different step messages of process {first['process']} for step {first['step']}"
+    else:
+        what = f"two different results for agent {first['agent']}"
+    return f"integrity: {what} (a second sender with its credentials; {summary['conflicts']} conflicts in all)"

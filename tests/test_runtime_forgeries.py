@@ -1,0 +1,179 @@
+"""Well-formed forgeries from a second session holding agent 4's own credentials, mid-run.
+
+The attacker logs in with agent 4's process's credentials (from its auth file), reads agent
+4's real step messages to learn the step and the state, and sends messages in the current
+format (``step_message.encode``, the run's schema): each either leaves the run bit-identical
+to ``hanes simulate`` and is refused by name, or the run ends marked by an ``integrity``
+entry that names the conflict.  Never a clean run that changed.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from runtime_helpers import hanes, hosts_running, max_diff, wait_no_hosts
+from test_runtime_attacks import _join_as
+
+from hanes_agents.agent import fields_of
+from hanes_agents.runtime import step_message
+from hanes_agents.scenario import load_scenario
+from hanes_bus.codec import encode
+
+SCEN = "scenarios/leader_follower.toml"
+# lead window 64: a step message more than 64 + 64 steps ahead of a receiver is refused
+# 6001 steps: a few seconds of lockstep on a fast machine, long enough to attack mid-run
+SETS = ["--set", "t_final=60", "--set", "game.solver=decoupled", "--set", "emergency.stall=30"]
+K = 6001
+START = 300  # the attacks begin once agent 4 has sent this step
+FOUR = 3  # agent 4's index
+
+
+class Victim:
+    """Agent 4's real step messages as the attacker reads them: the newest one's step and content."""
+
+    def __init__(self) -> None:
+        self.last: step_message.StepMessage | None = None
+        self.lock = threading.Lock()
+
+    def on_sample(self, sample) -> None:  # Zenoh thread
+        try:
+            msg = step_message.decode(bytes(sample.payload), 4, 1, K)
+        except step_message.StepError:
+            return
+        with self.lock:
+            if self.last is None or msg.step > self.last.step:
+                self.last = msg
+
+    def at_least(self, step: int, timeout: float = 60.0) -> step_message.StepMessage:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if self.last is not None and self.last.step >= step:
+                    return self.last
+            time.sleep(0.005)
+        raise AssertionError(f"agent 4 never reached step {step}")
+
+
+def frame(real: step_message.StepMessage, step: int, x: np.ndarray | None, seq_shift: int = 0) -> bytes:
+    """Agent 4's step message for ``step`` as its process would send it (x None: a heartbeat)."""
+    bc = np.array([0 if x is None else 1], np.uint8)
+    xs = np.zeros((0, 1)) if x is None else np.asarray(x, float).reshape(1, 1)
+    return step_message.encode(
+        real.seq + (step - real.step) + seq_shift, step, real.wall, np.array([FOUR]), bc, np.array(real.jc), xs
+    )
+
+
+def attacked_run(tmp_path: Path, attack, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """A lockstep run whose agent 4's credentials ``attack(keys, session, victim)`` uses mid-run."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCEN, "--out", str(out), "--lead-window", "64"]
+    err_path = tmp_path / "run.stderr"
+    with open(err_path, "w") as err_file:
+        launcher = subprocess.Popen([*cmd, *SETS, *extra], stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    try:
+        line, deadline = None, time.monotonic() + 60
+        while line is None and time.monotonic() < deadline and launcher.poll() is None:
+            line = next((h for h in hosts_running() if "--agents 4 " in h and "t_final=60" in h), None)
+            time.sleep(0.02)
+        assert line is not None, err_path.read_text()
+        keys, s = _join_as(line)
+        victim = Victim()
+        sub = s.declare_subscriber(keys.host("4"), victim.on_sample)
+        try:
+            attack(keys, s, victim)
+        finally:
+            sub.undeclare()
+            s.close()
+        launcher.wait(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    res = subprocess.CompletedProcess(cmd, launcher.returncode, "", err_path.read_text())
+    return res, json.loads((out / "metrics.json").read_text())
+
+
+def _result_body(step_forged_jump_of: str) -> dict:
+    """A result for agent 4 that passes the schema: every record field over the run, and a jump
+    of another agent."""
+    sc = load_scenario(Path(SCEN), ["t_final=60", "game.solver=decoupled"])
+    body = {f.name: np.zeros((K, *f.dims(sc)), dtype=f.dtype) for f in fields_of(sc)}
+    nash = {"residual": 0.0, "iterations": 1, "distributed": False}
+    wall = dict.fromkeys(("hello_s", "nash_s", "recorder_wait_s", "loop_s", "loop_start", "hello_start"), 0.0)
+    body |= {"index": FOUR, "first_step": 0, "declined": 0, "broadcasts": 0, "links_sent": 0, "delivered": 0}
+    body |= {"dropped": 0, "nash": nash, "wall": wall, "events": []}
+    body["jumps"] = [{"agent": step_forged_jump_of, "step": 300, "t": 3.0}]
+    return body
+
+
+def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
+    """A hello that moves agent 4 to process 3, a step message for the last step (far ahead),
+    a result that carries a jump of agent 2: each refused by name, the run unchanged."""
+    sim = tmp_path / "sim"
+    assert hanes("simulate", SCEN, "--out", str(sim), *SETS).returncode == 0
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        s.put(keys.agent("4", "hello"), encode("hello", "4", 50, real.step, 0.0, {"host": "3", "ready": True}))
+        s.put(keys.host("4"), frame(real, K - 1, np.full(1, 1e3)))  # thousands of steps ahead: beyond 64 + 64
+        s.put(keys.host("4", "result"), encode("result", "4", 1, K, 60.0, _result_body("2")))
+        victim.at_least(real.step + 200)
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 0, res.stderr
+    assert m["complete"] and m["integrity"]["conflicts"] == 0 and m["integrity"]["ahead"] >= 1
+    assert max_diff(sim, tmp_path / "run") == 0.0
+    why = [r["codec"]["last_rejected"] for r in m["agents"].values()] + [m["launcher_rejected"]["last"]]
+    rejected = json.dumps([r["codec"]["rejected"] for r in m["agents"].values()])
+    assert "4/hello" in rejected and "4/step" in rejected  # the hello and the frame, counted
+    assert any("identity: agent 4's result has jumps of agent 2" in (w or "") for w in why), why
+    assert wait_no_hosts() == []
+
+
+def test_a_second_sender_of_agent_4s_steps_marks_the_run(tmp_path):
+    """A frame 20 steps ahead with x = 1e3, a heartbeat 40 ahead, and a burst of five frames
+    near the real state: each conflicts with agent 4's real message for its step once that
+    arrives.  The run ends incomplete, exit 1, and ``integrity`` names the steps."""
+    forged: list[int] = []
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        for step, x in ((real.step + 20, np.full(1, 1e3)), (real.step + 40, None)):
+            s.put(keys.host("4"), frame(real, step, x))
+            forged.append(step)
+        real = victim.at_least(real.step + 60)
+        for d in range(10, 15):
+            s.put(keys.host("4"), frame(real, real.step + d, real.x[0] + 0.25))
+            forged.append(real.step + d)
+        victim.at_least(real.step + 40)
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 1, res.stderr
+    assert m["complete"] is False and m["reason"].startswith("integrity: two different step messages of process 4")
+    ig = m["integrity"]
+    seen = {e["step"] for e in ig["entries"] if e["kind"] == "step" and e["process"] == "4"}
+    assert set(forged) <= seen, (forged, ig)
+    assert ig["conflicts"] >= len(forged)
+    assert "integrity" in res.stderr
+    assert wait_no_hosts() == []
+
+
+def test_a_forged_stop_is_said_to_be_unconfirmed(tmp_path):
+    """agent/4/status "stopped" (non-finite) from the second session: the run halts, as it must
+    for a real one, and its reason says agent 4's own rows do not confirm it."""
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        body = {"agents": ["4"], "reason": "forged"}
+        s.put(keys.agent("4", "status"), encode("stopped", "4", 1000, real.step - 5, 0.0, body))
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 1
+    assert "not finite" in m["reason"] and "not confirmed" in m["reason"], m["reason"]
+    assert wait_no_hosts() == []
