@@ -99,16 +99,16 @@ def attacked_run(tmp_path: Path, attack, *extra: str) -> tuple[subprocess.Comple
     return res, json.loads((out / "metrics.json").read_text())
 
 
-def _result_body(step_forged_jump_of: str) -> dict:
-    """A result for agent 4 that passes the schema: every record field over the run, and a jump
-    of another agent."""
+def _result_body(jump_of: str | None) -> dict:
+    """A result for agent 4 that passes the schema: every record field over the run (zeros),
+    and a jump of agent ``jump_of`` (None: no jump)."""
     sc = load_scenario(Path(SCEN), ["t_final=60", "game.solver=decoupled"])
     body = {f.name: np.zeros((K, *f.dims(sc)), dtype=f.dtype) for f in fields_of(sc)}
     nash = {"residual": 0.0, "iterations": 1, "distributed": False}
     wall = dict.fromkeys(("hello_s", "nash_s", "recorder_wait_s", "loop_s", "loop_start", "hello_start"), 0.0)
     body |= {"index": FOUR, "first_step": 0, "declined": 0, "broadcasts": 0, "links_sent": 0, "delivered": 0}
     body |= {"dropped": 0, "nash": nash, "wall": wall, "events": []}
-    body["jumps"] = [{"agent": step_forged_jump_of, "step": 300, "t": 3.0}]
+    body["jumps"] = [] if jump_of is None else [{"agent": jump_of, "step": 300, "t": 3.0}]
     return body
 
 
@@ -176,4 +176,20 @@ def test_a_forged_stop_is_said_to_be_unconfirmed(tmp_path):
     res, m = attacked_run(tmp_path, attack)
     assert res.returncode == 1
     assert "not finite" in m["reason"] and "not confirmed" in m["reason"], m["reason"]
+    assert wait_no_hosts() == []
+
+
+def test_a_forged_result_mid_run_marks_the_run(tmp_path):
+    """A result for agent 4 sent while agent 4 still runs: it cannot match the rows agent 4's
+    process sends, nor its real result; the run ends incomplete with an integrity entry."""
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        s.put(keys.host("4", "result"), encode("result", "4", 1, K, 60.0, _result_body(None)))
+        victim.at_least(real.step + 300)
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 1, res.stderr
+    assert m["complete"] is False and m["reason"].startswith("integrity: "), m["reason"]
+    assert any(e["kind"] == "result" and e["agent"] == "4" for e in m["integrity"]["entries"]), m["integrity"]
     assert wait_no_hosts() == []

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
 from hanes_agents.runtime.agent_result import AgentResult
 from hanes_agents.runtime.checkpoints import Checkpoints
 from hanes_agents.runtime.messages import RunSchema
@@ -61,10 +63,14 @@ class Collector:
                     self.conflicts.append({"kind": "result", "agent": aid, "process": agent_id})
                     self.decoder.refuse(msg, f"integrity: a second, different result for agent {aid}")
                 return
-            self.results[aid] = AgentResult.from_body(self.sc, msg.body)
+            result = AgentResult.from_body(self.sc, msg.body)
+            if (why := self._disagrees(aid, result, 0, self.rows.upto.get(aid, -1) + 1)) is not None:
+                self.conflicts.append({"kind": "result", "agent": aid, "process": agent_id, "why": why})
+            self.results[aid] = result
             self.result_data[aid] = data
         elif topic == "rows":
             self.rows.file(msg.body)
+            self._rows_after_result(agent_id, msg.body)
         elif topic == "status":
             if msg.kind == "fault":
                 self.on_fault(msg.body, msg.step)
@@ -77,6 +83,34 @@ class Collector:
                 for a in msg.body["agents"]:
                     self.agent_step[a] = max(self.agent_step.get(a, -1), msg.step)
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
+
+    def _disagrees(self, aid: str, result: AgentResult, s0: int, s1: int) -> str | None:
+        """Why agent ``aid``'s result and the rows of it that came over steps ``s0 .. s1 - 1``
+        are not the same run (None: they are).  A process's rows are its result's series; a
+        second sender's result cannot match rows it did not make."""
+        s0 = max(s0, result.first_step)  # a restarted life reports from its first step on
+        if s1 <= s0:
+            return None
+        q = self.sc.index(aid)
+        for name in ("x", "u"):
+            mine, theirs = result.series[name][s0:s1], getattr(self.rows.rec, name)[s0:s1, q]
+            if not np.array_equal(mine, theirs, equal_nan=True):
+                return f"its result's {name} differs from the rows its process sent for steps {s0}..{s1 - 1}"
+        return None
+
+    def _rows_after_result(self, process: str, body: dict) -> None:
+        """Rows of an agent whose result is here already: the same values, and not a process
+        that stops before the end (its result would then be another sender's)."""
+        s0, s1 = int(body["first"]), int(body["first"]) + int(body["x"].shape[0])
+        for aid in body["ids"]:
+            result = self.results.get(aid)
+            if result is None:
+                continue
+            why = self._disagrees(aid, result, s0, s1)
+            if why is None and body["final"] and s1 < self.sc.steps:
+                why = f"its process stopped at step {s1 - 1}, after a result for the whole run had come"
+            if why is not None:
+                self.conflicts.append({"kind": "result", "agent": aid, "process": process, "why": why})
 
     def _speaks_for(self, kind: str, agent_id: str, topic: str | None, msg: codec.Message) -> str | None:
         """Whether the publisher of this message may speak for the agents it names.

@@ -37,6 +37,8 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
         what = "conflicting messages"
     elif first["kind"] == "step":
         what = f"two different step messages of process {first['process']} for step {first['step']}"
+    elif "why" in first:
+        what = f"agent {first['agent']}: {first['why']}"
     else:
         what = f"two different results for agent {first['agent']}"
     return f"integrity: {what} (a second sender with its credentials; {summary['conflicts']} conflicts in all)"

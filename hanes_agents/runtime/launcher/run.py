@@ -325,6 +325,7 @@ class Launcher:
         # what the bus did not deliver (a router lost, a process killed), the spools have
         spools, refused = read_spools([spool_dir(out)], sc, self.run_id)
         merged = merge(col.rows, spools)
+        self._drain()  # what the processes sent before they left: a result, or rows, that contradicts one taken
         integrity = integrity_summary(col.results, col.conflicts)
         if (why := integrity_reason(integrity)) is not None:  # a second sender: never a clean run
             reason = why if reason is None else f"{reason}; {why}"
