@@ -21,7 +21,9 @@ from runtime_helpers import hanes, hosts_running, max_diff, wait_no_hosts
 from test_runtime_attacks import _join_as
 
 from hanes_agents.agent import fields_of
+from hanes_agents.recording import read_rrd
 from hanes_agents.runtime import step_message
+from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import load_scenario
 from hanes_bus.codec import encode
 
@@ -192,4 +194,27 @@ def test_a_forged_result_mid_run_marks_the_run(tmp_path):
     assert res.returncode == 1, res.stderr
     assert m["complete"] is False and m["reason"].startswith("integrity: "), m["reason"]
     assert any(e["kind"] == "result" and e["agent"] == "4" for e in m["integrity"]["entries"]), m["integrity"]
+    assert wait_no_hosts() == []
+
+
+def test_a_forged_telemetry_record_is_a_conflict_in_the_recording(tmp_path):
+    """A telemetry record of agent 4 for steps the recorder filed already, with other rows: the
+    recording keeps the first and files the conflict in /faults; the run is marked."""
+    sc = load_scenario(Path(SCEN), ["t_final=60", "game.solver=decoupled"])
+    width = RecordLayout.of(sc).width
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        victim.at_least(real.step + 300)  # the recorder has filed steps START-100.. by now
+        first = START - 100
+        body = {"ids": ["4"], "first": first, "rows": np.zeros((5, 1, width))}
+        s.put(keys.host("4", "record"), encode("record", "4", first + 1, first, 0.0, body))
+        victim.at_least(real.step + 600)
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 1, res.stderr
+    assert m["reason"].startswith("integrity: two different telemetry records of process 4"), m["reason"]
+    assert m["recorder"]["integrity"]["conflicts"] >= 1
+    events = [e for e in read_rrd(tmp_path / "run" / "run.rrd").events("/faults") if e["kind"] == "integrity"]
+    assert events and events[0]["data"]["process"] == "4", events
     assert wait_no_hosts() == []

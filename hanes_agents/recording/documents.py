@@ -20,6 +20,9 @@ def recorder_markdown(summary: Mapping[str, Any]) -> str:
         if summary["missing"] == 0
         else f"**{summary['missing']} messages missing** (gaps in their publishers' sequence numbers)"
     )
+    conflicts = summary.get("integrity", {}).get("conflicts", 0)
+    if conflicts:  # records that differ from the one filed for their step: a second sender
+        verdict += f"; **{conflicts} records conflict** with the ones filed for their steps (see /faults)"
     rows = [
         [f"`{p}`", v["received"], v["missing"], v["recovered"], v["duplicates"]]
         for p, v in summary["publishers"].items()

@@ -41,6 +41,7 @@ LEVELS = {
     "log": "INFO",
     "router": "ERROR",
     "loop": "ERROR",
+    "integrity": "ERROR",
 }
 
 
@@ -82,6 +83,8 @@ def event_text(kind: str, body: Mapping[str, Any]) -> str:
         if body.get("cut_off"):
             said.append(f"{', '.join(map(str, body['cut_off']))} cut off from the reference")
         return "reconfigured network loop: " + "; ".join(said)
+    if kind == "integrity":  # the recorder's: two different records of one process for one step
+        return f"integrity: process {body['process']} sent two different records for step {body['step']}"
     if kind == "fault":
         agents = body.get("agents") or body.get("links") or []
         return f"{body.get('what', 'fault')} {', '.join(map(str, agents))}".rstrip()
@@ -233,7 +236,11 @@ class LiveRun:
             self.faults.append(body)
             if body.get("what") == "crash":
                 self.gone.update(self.sc.index(a) for a in body.get("agents", []))
-        entity = L.FAULTS_PATH if kind in ("fault", "router", "loop") else L.agent_path(str(body["agent"]), "events")
+        entity = (
+            L.FAULTS_PATH
+            if kind in ("fault", "router", "loop", "integrity")
+            else L.agent_path(str(body["agent"]), "events")
+        )
         self.pending.append((step, entity, kind, body, wall))
 
     # ----------------------------------------------------------------- output

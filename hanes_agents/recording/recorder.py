@@ -30,6 +30,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import zenoh
 import zenoh.ext
 
@@ -122,6 +123,8 @@ class Recorder:
         self._routes: dict[str, Any] = {}  # key -> _route()'s answer
         self.live: LiveRun | None = None  # the recording being written (from run())
         self.results: set[str] = set()
+        self.row_digests: dict[str, dict[int, int]] = {}  # publisher -> step -> its record's row, hashed
+        self.conflicts: list[dict[str, Any]] = []  # records that differ from the one filed for their step
         self.outages_told: set[float] = set()  # the launcher's outages filed (by their start's wall time)
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
@@ -149,6 +152,19 @@ class Recorder:
         if wall < self.wall_start:  # sent before this recorder existed: history from a cache
             led["recovered"] += 1
         return old
+
+    def _same_rows(self, publisher: str, process: str, first: int, rows: np.ndarray, wall: float) -> None:
+        """Rows of steps this publisher's records filed already must be the same rows (a copy
+        from its cache, a restarted process resending): different ones are a second sender's,
+        filed in ``/faults`` as ``integrity`` and counted in the ledger (the file keeps the first)."""
+        digests = self.row_digests.get(publisher, {})
+        for i in range(len(rows)):
+            step = first + i
+            if step in digests and digests[step] != hash(rows[i].tobytes()):
+                entry = {"process": process, "step": step, "publisher": publisher}
+                if len(self.conflicts) < 20 and self.live is not None:
+                    self.live.event("integrity", {**entry, "what": "record conflict"}, wall)
+                self.conflicts.append(entry)
 
     def _route(self, key: str) -> tuple[str, str | None, str | None, Callable[[codec.Message], str | None]] | None:
         """A key's (kind, owner, topic, schema check), or None for a key outside the run's
@@ -211,9 +227,14 @@ class Recorder:
                 self.decoder.refuse(msg, f"sequence number {msg.seq}: a record of step {first} is {first + 1}")
                 return
             old = self._count(publisher, msg.seq, msg.wall, span=S)
+            rows = b["rows"]
+            self._same_rows(publisher, who, first, rows[:old], msg.wall)  # the steps filed already
             if old == S:
                 return
-            live.telemetry(list(b["ids"]), first + old, b["rows"][old:])
+            digests = self.row_digests.setdefault(publisher, {})
+            for i in range(old, S):
+                digests[first + i] = hash(rows[i].tobytes())
+            live.telemetry(list(b["ids"]), first + old, rows[old:])
             for src, dst, *sent in b.get("drops", ()):
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
             for src, dst, sent, delay in b.get("delays", ()):
@@ -257,6 +278,8 @@ class Recorder:
             "samples": live.samples,
             "flushes": live.flushes,
             "results": len(self.results),  # agents whose final result was recorded
+            # records that differed from the one filed for their step: another sender's
+            "integrity": {"conflicts": len(self.conflicts), "entries": self.conflicts[:20]},
             "ended": self.ended,
             "publishers": ledger,
             "max_backlog": self.max_backlog,

@@ -3,7 +3,8 @@
 Each agent process reports, in its first agent's result, the step messages it dropped as
 conflicts (a second, different message of one process for one step), as too far ahead, or
 as duplicates (:mod:`hanes_agents.runtime.host.integrity`); the launcher adds the results
-that came twice, different (:class:`~.collector.Collector`).  Any conflict means a second
+that came twice, different, or that its rows contradict (:class:`~.collector.Collector`),
+and the recorder's ledger the telemetry records that differed from the one it filed.  Any conflict means a second
 sender with a process's credentials: the run is not complete, and its reason says so.
 """
 
@@ -14,9 +15,14 @@ from typing import Any
 from hanes_agents.runtime.agent_result import AgentResult
 
 
-def integrity_summary(results: dict[str, AgentResult], launcher_conflicts: list[dict[str, str]]) -> dict[str, Any]:
+def integrity_summary(
+    results: dict[str, AgentResult],
+    launcher_conflicts: list[dict[str, str]],
+    recorder: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """``metrics.json`` → ``integrity``: the counts over every process, and each conflict
-    (``seen_by``: the agent whose process saw it, or ``launcher``)."""
+    (``seen_by``: the agent whose process saw it, ``launcher``, or ``recorder``: its ledger's
+    ``integrity``, records that differed from the one filed for their step)."""
     counts = {"conflicts": 0, "ahead": 0, "duplicates": 0}
     entries: list[dict[str, Any]] = []
     for a, r in sorted(results.items()):
@@ -25,6 +31,9 @@ def integrity_summary(results: dict[str, AgentResult], launcher_conflicts: list[
         entries += [{"kind": "step", **c, "seen_by": a} for c in r.integrity.get("conflict_list", [])]
     counts["conflicts"] += len(launcher_conflicts)
     entries += [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
+    if recorder:
+        counts["conflicts"] += int(recorder.get("conflicts", 0))
+        entries += [{"kind": "record", **c, "seen_by": "recorder"} for c in recorder.get("entries", [])]
     return {**counts, "entries": entries}
 
 
@@ -37,6 +46,8 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
         what = "conflicting messages"
     elif first["kind"] == "step":
         what = f"two different step messages of process {first['process']} for step {first['step']}"
+    elif first["kind"] == "record":
+        what = f"two different telemetry records of process {first['process']} for step {first['step']}"
     elif "why" in first:
         what = f"agent {first['agent']}: {first['why']}"
     else:

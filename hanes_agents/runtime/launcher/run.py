@@ -326,7 +326,9 @@ class Launcher:
         spools, refused = read_spools([spool_dir(out)], sc, self.run_id)
         merged = merge(col.rows, spools)
         self._drain()  # what the processes sent before they left: a result, or rows, that contradicts one taken
-        integrity = integrity_summary(col.results, col.conflicts)
+        ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
+        recorder_ledger = _read_ledger(ledger)
+        integrity = integrity_summary(col.results, col.conflicts, (recorder_ledger or {}).get("integrity"))
         if (why := integrity_reason(integrity)) is not None:  # a second sender: never a clean run
             reason = why if reason is None else f"{reason}; {why}"
         if reason is not None and self.stop_claim is not None:
@@ -347,8 +349,6 @@ class Launcher:
             nash["solve_s"] = max(r.wall["nash_s"] for r in col.results.values())
         nash["gap_s"] = time.perf_counter() - t0
         forks = self.pre.hosts if self.pre is not None else None
-        ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
-        recorder_ledger = _read_ledger(ledger)
         if self.recorder is not None:  # a dead recorder's file goes once a complete one supersedes it
             samples = recorder_ledger.get("samples") if recorder_ledger is not None else None
             self.recorder.settle(samples if isinstance(samples, int) else None, sc.N * sc.steps)
