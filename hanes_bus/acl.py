@@ -16,7 +16,12 @@ agents, ``recorder``, ``launcher``) and what the router lets it do, for a run or
 every identity        subscribe, query, liveliness-subscribe and -query on ``hanes/S/**``,
                       ``hanes/S/*/*/*/@adv/**`` and ``hanes/S/control/*/@adv/**``; its
                       advanced subscribers' tokens ``<key>/@adv/sub/**``; receive (egress)
-                      everything there
+                      every declaration, query and token there, and every datum (put,
+                      delete, reply) -- but an agent process under least privilege
+                      (``links``: ``hanes run``'s embedded router) receives the data of
+                      :func:`data_keys` only: its own keys, hellos, control, liveliness,
+                      Nash rounds, and the step messages, pace and held values of its
+                      neighbours' processes
 ``router``            everything on ``hanes/**`` (router-to-router links)
 ====================  =========================================================================
 
@@ -27,6 +32,8 @@ drops it before any receiver spends time on it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
 
 ALL_MESSAGES = [
     "put",
@@ -66,11 +73,36 @@ def rule(rid: str, messages: list[str], keys: list[str], flows: tuple[str, ...] 
     return {"id": rid, "messages": messages, "flows": list(flows), "permission": "allow", "key_exprs": keys}
 
 
+DATA = ["put", "delete", "reply"]  # what the router delivers that carries data
+SIGNALS = [m for m in ALL_MESSAGES if m not in DATA]  # declarations, queries, tokens
+
+
+def data_keys(ns: str, process: str, links: Mapping[str, Sequence[str]]) -> list[str]:
+    """The keys whose data the router delivers to process ``process`` under least privilege:
+    its own, every agent's hello, the control keys, liveliness (the replies of a liveliness
+    query are data), every process's Nash rounds (the distributed iteration stops on the
+    largest change of all), the step messages of the processes it hears (``links["in"]``),
+    the pace of those that hear it (``links["out"]``), and the held values of both."""
+    heard, hearing = list(links.get("in", ())), list(links.get("out", ()))
+    keys = [f"{ns}/agent/{process}/**", f"{ns}/host/{process}/**", f"{ns}/agent/*/hello", f"{ns}/control/**"]
+    keys += [f"{ns}/control/*/@adv/**", f"{ns}/alive/**", f"{ns}/host/*/nash"]
+    keys += [f"{ns}/host/{p}/step" for p in heard] + [f"{ns}/host/{p}/pace" for p in hearing]
+    keys += [f"{ns}/host/{p}/held" for p in dict.fromkeys(heard + hearing)]
+    return keys
+
+
 def access_control(
-    agents: list[str], runs: list[str], groups: dict[str, list[str]], by: str = "cert_common_names"
+    agents: list[str],
+    runs: list[str],
+    groups: dict[str, list[str]],
+    by: str = "cert_common_names",
+    links: Mapping[str, Mapping[str, Sequence[str]]] | None = None,
 ) -> dict:
     """Zenoh's ``access_control`` section; ``by``: how identities are told (``cert_common_names``
-    or ``usernames``), ``groups``: host name -> the agents of that process."""
+    or ``usernames``), ``groups``: host name -> the agents of that process.  ``links``: process
+    -> ``{"in": processes it hears, "out": processes that hear it}``; with it, an agent
+    process receives only the data :func:`data_keys` lists (least privilege), without it
+    everything of the run (the recorder and the launcher always do)."""
     rules: list[dict] = []
     subjects: list[dict] = []
     policies: list[dict] = []
@@ -94,13 +126,31 @@ def access_control(
             )
         )
         common = [f"read{sfx}", f"deliver{sfx}", f"subscriber-token{sfx}"]
+        if links is not None:
+            rules.append(rule(f"signals{sfx}", SIGNALS, keys, flows=("egress",)))
+
+        def receives(
+            cn: str, process: str, sfx: str = sfx, ns: str = ns, common: list[str] = common, out: list[dict] = rules
+        ) -> list[str]:
+            """Identity ``cn``'s rules for what the router delivers to its process (appended to ``rules``)."""
+            if links is None:
+                return common
+            keys = data_keys(ns, process, links.get(process, {}))
+            out.append(rule(f"data-{cn}{sfx}", DATA, keys, ("egress",)))
+            return [f"read{sfx}", f"signals{sfx}", f"subscriber-token{sfx}", f"data-{cn}{sfx}"]
+
         for a in agents:
             rules += agent_rules(s, sfx, a)
         for a in agents:
-            identity(f"agent-{a}{sfx}", common + [f"agent-{a}{sfx}-{w}" for w in ("write", "serve", "token")])
+            identity(
+                f"agent-{a}{sfx}",
+                receives(f"agent-{a}", a) + [f"agent-{a}{sfx}-{w}" for w in ("write", "serve", "token")],
+            )
         for name, ids in groups.items():
             identity(
-                f"host-{name}{sfx}", common + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")]
+                f"host-{name}{sfx}",
+                receives(f"host-{name}", name)
+                + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")],
             )
         rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))
         identity(f"recorder{sfx}", [*common, f"recorder{sfx}-token"])

@@ -197,7 +197,8 @@ def test_killed_agent_ends_the_run_cleanly(tmp_path):
 
 def test_killed_agent_with_continue_lets_the_others_finish(tmp_path):
     out = tmp_path / "continue"
-    rc, err, _ = _run_and_kill_agent_3(out, 20, "--on-agent-loss", "continue", "--no-record")
+    # long enough to be stepping when the kill comes, on a fast machine too (3 k steps/s)
+    rc, err, _ = _run_and_kill_agent_3(out, 100, "--on-agent-loss", "continue", "--no-record")
     assert rc == 1 and "the others continued" in err
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False and m["missing_agents"] == ["3"]

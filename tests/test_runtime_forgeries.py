@@ -218,3 +218,51 @@ def test_a_forged_telemetry_record_is_a_conflict_in_the_recording(tmp_path):
     events = [e for e in read_rrd(tmp_path / "run" / "run.rrd").events("/faults") if e["kind"] == "integrity"]
     assert events and events[0]["data"]["process"] == "4", events
     assert wait_no_hosts() == []
+
+
+def test_a_forged_jump_event_is_a_conflict_in_the_recording(tmp_path):
+    """A jump event of agent 4 that agent 4's result does not have: the recorder files it as
+    it comes, checks it against the result at the end, files the conflict, and the run is marked."""
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(START)
+        step = real.step + 5
+        jump = {"agent": "4", "t": step * 0.01, "step": step, "x_before": [0.0], "x_after": [5.0], "reason": "forged"}
+        s.put(keys.host("4", "event"), encode("jump", "4", 10_000, step, 0.0, jump))
+        victim.at_least(real.step + 300)
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 1, res.stderr
+    assert m["reason"].startswith("integrity: "), m["reason"]
+    entries = m["recorder"]["integrity"]["entries"]
+    assert any(e.get("event") == "jump" and e["process"] == "4" for e in entries), entries
+    assert wait_no_hosts() == []
+
+
+def test_an_agents_credentials_receive_only_what_its_process_needs(tmp_path):
+    """Least privilege: agent 4's identity receives the step messages of the processes it hears
+    (2, 3) and nothing of agent 1's process (it neither hears 4 nor is heard by it), nor other
+    processes' rows, results or statuses; the recorder's identity would (it reads everything)."""
+    got: dict[str, int] = {}
+
+    def attack(keys, s, victim: Victim) -> None:
+        def count(name: str):
+            got[name] = 0
+
+            def on(_sample) -> None:
+                got[name] += 1
+
+            return on
+
+        subs = [s.declare_subscriber(keys.host(p), count(f"host/{p}/step")) for p in ("1", "2", "3")]
+        subs += [s.declare_subscriber(keys.host(p, "rows"), count(f"host/{p}/rows")) for p in ("1", "2")]
+        subs += [s.declare_subscriber(keys.agent("2", "status"), count("agent/2/status"))]
+        real = victim.at_least(START)
+        victim.at_least(real.step + 1000)
+        for sub in subs:
+            sub.undeclare()
+
+    res, m = attacked_run(tmp_path, attack)
+    assert res.returncode == 0 and m["complete"], res.stderr
+    assert got["host/2/step"] > 100 and got["host/3/step"] > 100, got  # it hears them
+    assert got["host/1/step"] == 0 and got["host/1/rows"] == got["host/2/rows"] == got["agent/2/status"] == 0, got

@@ -83,8 +83,8 @@ def event_text(kind: str, body: Mapping[str, Any]) -> str:
         if body.get("cut_off"):
             said.append(f"{', '.join(map(str, body['cut_off']))} cut off from the reference")
         return "reconfigured network loop: " + "; ".join(said)
-    if kind == "integrity":  # the recorder's: two different records of one process for one step
-        return f"integrity: process {body['process']} sent two different records for step {body['step']}"
+    if kind == "integrity":  # the recorder's: a record or an event that another sender's
+        return f"integrity: process {body['process']}, step {body['step']}: {body['what']}"
     if kind == "fault":
         agents = body.get("agents") or body.get("links") or []
         return f"{body.get('what', 'fault')} {', '.join(map(str, agents))}".rstrip()

@@ -57,6 +57,11 @@ OUTAGE_WAIT_S = 10.0  # s the recorder waits, with every result in, for the laun
 ROUTE_CACHE = 4096  # keys whose parse and check are kept
 
 
+def _event_key(ev: dict[str, Any]) -> tuple:
+    """An event as its result and its message both give it: agent, step and instant."""
+    return (str(ev["agent"]), int(ev["step"]), float(ev.get("t", 0.0)))
+
+
 def _solved_once(sc: Scenario) -> Callable[[], Strategy]:
     """The scenario's profile, solved the first time it is asked for."""
     from hanes_agents.nash import solve
@@ -125,6 +130,9 @@ class Recorder:
         self.results: set[str] = set()
         self.row_digests: dict[str, dict[int, int]] = {}  # publisher -> step -> its record's row, hashed
         self.conflicts: list[dict[str, Any]] = []  # records that differ from the one filed for their step
+        self.claimed: dict[
+            str, tuple[int, set[tuple], set[tuple]]
+        ] = {}  # agent -> its result's first step, jumps, modes
         self.outages_told: set[float] = set()  # the launcher's outages filed (by their start's wall time)
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
@@ -261,9 +269,33 @@ class Recorder:
                 for k in ("links_sent", "delivered", "dropped", "broadcasts", "duplicated", "stale")
             }
             self.nash[agent] = msg.body["nash"]
+            # what its process says happened, to check the events filed for it against (_extra_events)
+            first = int(msg.body["first_step"])
+            self.claimed[agent] = (
+                first,
+                {_event_key(j) for j in msg.body["jumps"]},
+                {_event_key(sw) for sw in msg.body.get("mode_switches", ())},
+            )
+
+    def _extra_events(self, live: LiveRun) -> None:
+        """Jump and mode events filed for an agent that its result does not have: another
+        sender's (an agent's result is the launcher's to trust: it checks it against the rows).
+        Each is a conflict, in ``/faults`` and the ledger; an event the recording lacks is not
+        (a recorder may have missed it)."""
+        for kind, filed in (("jump", live.jumps), ("mode", live.modes)):
+            for ev in filed:
+                claim = self.claimed.get(str(ev["agent"]))
+                if claim is None or (claim[0] > 0 and int(ev["step"]) <= claim[0]):
+                    continue  # no result to check against, or of a life before its restart
+                if _event_key(ev) not in (claim[1] if kind == "jump" else claim[2]):
+                    entry = {"process": str(ev["agent"]), "step": int(ev["step"]), "event": kind}
+                    if len(self.conflicts) < 20:
+                        live.event("integrity", {**entry, "what": f"a {kind} event its result does not have"}, None)
+                    self.conflicts.append(entry)
 
     def _finish(self, live: LiveRun) -> None:
         strategy = _solved_once(self.sc)  # the loops' check and the verdict share one solve
+        self._extra_events(live)
         for lp in _failed_loops(self.sc, live.modes, strategy):  # before the last flush: it writes the events
             live.event("loop", lp, None)
         live.flush(final=True)

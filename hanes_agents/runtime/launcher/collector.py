@@ -92,8 +92,10 @@ class Collector:
         if s1 <= s0:
             return None
         q = self.sc.index(aid)
+        # only the steps whose rows came: a batch lost on the bus (a router outage) left its blank fill
+        came = ~np.isnan(self.rows.rec.x[s0:s1, q]).all(axis=-1)
         for name in ("x", "u"):
-            mine, theirs = result.series[name][s0:s1], getattr(self.rows.rec, name)[s0:s1, q]
+            mine, theirs = result.series[name][s0:s1][came], getattr(self.rows.rec, name)[s0:s1, q][came]
             if not np.array_equal(mine, theirs, equal_nan=True):
                 return f"its result's {name} differs from the rows its process sent for steps {s0}..{s1 - 1}"
         return None

@@ -46,6 +46,8 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
         what = "conflicting messages"
     elif first["kind"] == "step":
         what = f"two different step messages of process {first['process']} for step {first['step']}"
+    elif first["kind"] == "record" and "event" in first:
+        what = f"a {first['event']} event of agent {first['process']} at step {first['step']} that its result does not have"
     elif first["kind"] == "record":
         what = f"two different telemetry records of process {first['process']} for step {first['step']}"
     elif "why" in first:

@@ -33,6 +33,7 @@ from hanes_agents.nash import Strategy, solve
 from hanes_agents.results import nash_summary, write_json, write_trajectory_npz
 from hanes_agents.runtime.assemble import trajectory
 from hanes_agents.runtime.launcher.absence import Absence
+from hanes_agents.runtime.launcher.acl_links import process_links
 from hanes_agents.runtime.launcher.children import BusArgs, Children, groups, identity
 from hanes_agents.runtime.launcher.collector import Collector
 from hanes_agents.runtime.launcher.integrity import integrity_reason, integrity_summary
@@ -108,7 +109,10 @@ class Launcher:
             ids = [identity(g) for g in groups(sc, opts.agents_per_process)]
             remove_stale()  # left by launchers that were killed (their password files, mode 0600)
             auth_dir = new_credentials(self.run_id, [*ids, RECORDER_ID])
-            acl = access_control([a.id for a in sc.agents], [], hosts, by="usernames")
+            # least privilege: each agent process receives the data of the processes it hears
+            # and that hear it, and its own; the recorder and the launcher everything
+            links = process_links(sc, groups(sc, opts.agents_per_process))
+            acl = access_control([a.id for a in sc.agents], [], hosts, by="usernames", links=links)
             router_cm = EmbeddedRouter(lease_ms=opts.lease_ms, users=auth_dir / DICTIONARY, acl=acl)
         with contextlib.ExitStack() as cleanup, router_cm as router:
             if auth_dir is not None:
