@@ -96,6 +96,20 @@ def scenario_ids(path: Path) -> list[str]:
     return [a.id for a in load_scenario(path, []).agents]
 
 
+def scenario_links(path: Path, groups: dict[str, list[str]]) -> dict | None:
+    """Who hears whom in the scenario, per process (least privilege, hanes_bus.acl.data_keys);
+    None without HANES installed here (the router then delivers the whole run to everyone)."""
+    try:
+        from hanes_agents.runtime.launcher.acl_links import process_links
+        from hanes_agents.scenario import load_scenario
+    except ImportError:
+        return None
+    sc = load_scenario(path, [])
+    grouped = {a for ids in groups.values() for a in ids}
+    procs = [sorted(ids, key=sc.index) for ids in groups.values()] + [[a.id] for a in sc.agents if a.id not in grouped]
+    return process_links(sc, procs)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="make-configs.py",
@@ -176,7 +190,18 @@ def main(argv: list[str] | None = None) -> int:
         (out / name).write_text(header + json.dumps(cfg, indent=2) + "\n")
         written.append(name)
 
-    write("router.json5", router_config(certs, a.listen or ["tls/0.0.0.0:7447"], access_control(ids, a.runs, groups)))
+    # with a scenario the graph is known: each agent process receives only what it needs
+    links = scenario_links(a.scenario, groups) if a.scenario is not None else None
+    if a.scenario is not None and links is None:
+        print(
+            "make-configs: HANES is not installed here: the router delivers the whole run to every process",
+            file=sys.stderr,
+        )
+    if links is not None:  # a group's keys are named by its first agent in the scenario's order
+        order = {x: i for i, x in enumerate(ids)}
+        groups = {name: sorted(members, key=order.__getitem__) for name, members in groups.items()}
+    acl = access_control(ids, a.runs, groups, links=links)
+    write("router.json5", router_config(certs, a.listen or ["tls/0.0.0.0:7447"], acl))
     router = a.router or ["tls/127.0.0.1:7447"]
     for sfx in [f"@{r}" for r in a.runs] or [""]:
         for cn in ["launcher", "recorder", *(f"agent-{x}" for x in ids), *(f"host-{n}" for n in groups)]:

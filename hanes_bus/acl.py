@@ -99,7 +99,8 @@ def access_control(
     links: Mapping[str, Mapping[str, Sequence[str]]] | None = None,
 ) -> dict:
     """Zenoh's ``access_control`` section; ``by``: how identities are told (``cert_common_names``
-    or ``usernames``), ``groups``: host name -> the agents of that process.  ``links``: process
+    or ``usernames``), ``groups``: host name -> the agents of that process (its first one, in
+    the scenario's order, names its keys).  ``links``: process (by that first agent's id)
     -> ``{"in": processes it hears, "out": processes that hear it}``; with it, an agent
     process receives only the data :func:`data_keys` lists (least privilege), without it
     everything of the run (the recorder and the launcher always do)."""
@@ -149,7 +150,7 @@ def access_control(
         for name, ids in groups.items():
             identity(
                 f"host-{name}{sfx}",
-                receives(f"host-{name}", name)
+                receives(f"host-{name}", ids[0])
                 + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")],
             )
         rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))

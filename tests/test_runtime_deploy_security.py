@@ -464,6 +464,35 @@ def test_make_configs_takes_the_ids_from_a_scenario(pki, tmp_path):
     assert bad.returncode == 2 and "unknown: 9" in bad.stderr
 
 
+def test_make_configs_with_a_scenario_grants_each_process_what_it_needs(pki, tmp_path):
+    """Least privilege from the scenario's graph: on leader_follower agent 4 hears 2 and 3, so
+    its identity receives their step messages and not agent 1's; a group's keys are named by
+    its first agent; without a scenario every identity receives the whole run."""
+    lf = ROOT / "scenarios" / "leader_follower.toml"
+
+    def acl_of(*args: str | Path) -> tuple[dict, dict]:
+        d = tmp_path / str(len(list(tmp_path.iterdir())))
+        out = make_configs(pki / "certs", "--scenario", lf, *args, "--out", d)
+        assert out.returncode == 0, out.stderr
+        acl = json.loads(zenoh.Config.from_file(str(d / "router.json5")).get_json("access_control"))
+        return {r["id"]: r for r in acl["rules"]}, {p["id"]: p["rules"] for p in acl["policies"]}
+
+    rules, policy = acl_of()
+    four = rules["data-agent-4"]
+    assert four["flows"] == ["egress"] and sorted(four["messages"]) == ["delete", "put", "reply"]
+    assert "hanes/*/host/2/step" in four["key_exprs"] and "hanes/*/host/3/step" in four["key_exprs"]
+    assert "hanes/*/host/1/step" not in four["key_exprs"]
+    assert "deliver" in policy["recorder"] and "deliver" not in policy["agent-4"]
+    rules, _ = acl_of("--group", "b=4,3")
+    group = rules["data-host-b"]  # agents 3 and 4 in one process: its keys are host/3/..., it hears 2
+    assert "hanes/*/host/3/**" in group["key_exprs"] and "hanes/*/host/2/step" in group["key_exprs"]
+    assert "hanes/*/host/4/step" not in group["key_exprs"]
+    plain = make_configs(pki / "certs", "--agents", "1,2,3,4", "--out", tmp_path / "plain")
+    assert plain.returncode == 0, plain.stderr
+    acl = json.loads(zenoh.Config.from_file(str(tmp_path / "plain" / "router.json5")).get_json("access_control"))
+    assert not any(r["id"].startswith("data-") for r in acl["rules"])
+
+
 def test_shipped_configs_match_the_generator():
     """deploy/router.json5 and client.json5 are what make-configs.py writes for ids 1-4."""
     spec = importlib.util.spec_from_file_location("make_configs", DEPLOY / "make-configs.py")
