@@ -116,7 +116,8 @@ def _result_body(jump_of: str | None) -> dict:
 
 def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
     """A hello that moves agent 4 to process 3, a step message for the last step (far ahead),
-    a result that carries a jump of agent 2: each refused by name, the run unchanged."""
+    a result that carries a jump of agent 2, a restart the scenario does not schedule: each
+    refused by name, the run unchanged."""
     sim = tmp_path / "sim"
     assert hanes("simulate", SCEN, "--out", str(sim), *SETS).returncode == 0
 
@@ -124,6 +125,10 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
         real = victim.at_least(START)
         s.put(keys.agent("4", "hello"), encode("hello", "4", 50, real.step, 0.0, {"host": "3", "ready": True}))
         s.put(keys.host("4"), frame(real, K - 1, np.full(1, 1e3)))  # thousands of steps ahead: beyond 64 + 64
+        # a restart the scenario does not schedule: the launcher would expect agent 4 to die
+        fault = {"agents": ["4"], "kind": "restart", "duration": 1.0, "wall": time.time(), "t": 5.0}
+        s.put(keys.agent("4", "status"), encode("fault", "4", 1000, real.step, 0.0, fault))
+        time.sleep(0.2)  # the launcher's last refusal said is the result's, below
         s.put(keys.host("4", "result"), encode("result", "4", 1, K, 60.0, _result_body("2")))
         victim.at_least(real.step + 200)
 
@@ -135,13 +140,14 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
     rejected = json.dumps([r["codec"]["rejected"] for r in m["agents"].values()])
     assert "4/hello" in rejected and "4/step" in rejected  # the hello and the frame, counted
     assert any("identity: agent 4's result has jumps of agent 2" in (w or "") for w in why), why
+    assert m["launcher_rejected"]["by_source"].get("4/fault", 0) >= 1 and m["faults"]["executed"] == []
     assert wait_no_hosts() == []
 
 
 def test_a_second_sender_of_agent_4s_steps_marks_the_run(tmp_path):
-    """A frame 20 steps ahead with x = 1e3, a heartbeat 40 ahead, and a burst of five frames
-    near the real state: each conflicts with agent 4's real message for its step once that
-    arrives.  The run ends incomplete, exit 1, and ``integrity`` names the steps."""
+    """A frame 20 steps ahead with x = 1e3, a heartbeat 40 ahead, a burst of five frames near
+    the real state, and a frame for a step already sent: each conflicts with agent 4's real
+    message for its step, whichever arrives second.  The run ends incomplete, exit 1, and ``integrity`` names the steps."""
     forged: list[int] = []
 
     def attack(keys, s, victim: Victim) -> None:
@@ -153,6 +159,9 @@ def test_a_second_sender_of_agent_4s_steps_marks_the_run(tmp_path):
         for d in range(10, 15):
             s.put(keys.host("4"), frame(real, real.step + d, real.x[0] + 0.25))
             forged.append(real.step + d)
+        real = victim.at_least(real.step + 60)
+        s.put(keys.host("4"), frame(real, real.step - 5, real.x[0] + 1.0))  # a step the receivers have
+        forged.append(real.step - 5)
         victim.at_least(real.step + 40)
 
     res, m = attacked_run(tmp_path, attack)

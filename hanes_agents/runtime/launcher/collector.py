@@ -38,6 +38,11 @@ class Collector:
         self.ready: set[str] = set()
         self.owner_of: dict[str, str] = {}  # agent -> the process started elsewhere that named it first
         self.stops: list[tuple[int, list[str]]] = []  # (step, agents) of processes that stopped (non-finite)
+        # the scheduled process faults not yet announced: (agent, kind, t) -> how many
+        self.planned: dict[tuple[str, str, float], int] = {}
+        for f in sc.faults.agent_faults:
+            key = (sc.agents[f.agent].id, f.kind, round(f.t, 9))
+            self.planned[key] = self.planned.get(key, 0) + 1
         self.conflicts: list[dict[str, str]] = []  # a second, different result for an agent (integrity)
 
     def absorb(self, item: tuple[str, bytes]) -> None:
@@ -73,6 +78,9 @@ class Collector:
             self._rows_after_result(agent_id, msg.body)
         elif topic == "status":
             if msg.kind == "fault":
+                if (why := self._unplanned(msg.body)) is not None:  # a process faults only on schedule
+                    self.decoder.refuse(msg, why)
+                    return
                 self.on_fault(msg.body, msg.step)
             elif msg.kind == "ready":
                 self.ready.update(msg.body["agents"])
@@ -83,6 +91,17 @@ class Collector:
                 for a in msg.body["agents"]:
                     self.agent_step[a] = max(self.agent_step.get(a, -1), msg.step)
                 self.counts[agent_id] = (int(msg.body.get("sent", 0)), int(msg.body.get("dropped", 0)))
+
+    def _unplanned(self, body: dict) -> str | None:
+        """Why a fault announcement is not one the scenario schedules (None: it is, and it
+        counts): another sender's, which would have the launcher expect a process to stop or
+        restart it.  A process announces its fault for all its agents; one of them has it."""
+        kind, t = str(body["kind"]), round(float(body.get("t", -1.0)), 9)
+        key = next(((a, kind, t) for a in map(str, body["agents"]) if self.planned.get((a, kind, t), 0) > 0), None)
+        if key is None:
+            return f"identity: a {kind} at t = {t:g} of agents {', '.join(map(str, body['agents']))} that the scenario does not schedule"
+        self.planned[key] -= 1
+        return None
 
     def _disagrees(self, aid: str, result: AgentResult, s0: int, s1: int) -> str | None:
         """Why agent ``aid``'s result and the rows of it that came over steps ``s0 .. s1 - 1``
