@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import socket
@@ -139,6 +140,23 @@ def test_the_run_engine_on_a_local_cluster(tmp_path):
     assert a.returncode == 0 and b.returncode == 0, (a.stderr, b.stderr)
     assert numbers(cl) == numbers(local)
     assert (cl / "runs" / "loss=0,seed=0" / "logs").is_dir()
+
+
+def test_a_run_that_fails_on_a_worker_is_recorded_failed_once(tmp_path):
+    """A run that fails (not a lost worker) is a result: status failed, its stderr kept, the
+    campaign goes on and ends with exit 1, nothing retried (each run's task ran once: one
+    run.json, one stderr tail naming the timeout)."""
+    out = tmp_path / "cl"
+    args = ["sweep", SCEN, "--engine", "run", "--grid", "loss=0,0.3", "--seeds", "1"]
+    # a 0.05 s run timeout, counted from the spawn: every `hanes run` gives up before its agents are up
+    res = hanes(*args, "--set", "t_final=3", "--timeout", "0.05", "--out", str(out), "--cluster", "local:2")
+    assert res.returncode == 1, res.stderr
+    table = rows(out)
+    assert [r["status"] for r in table] == ["failed", "failed"], table
+    for r in table:
+        info = json.loads((out / "runs" / r["run"] / "run.json").read_text())
+        assert info["returncode"] == 1 and any("timeout" in ln for ln in info["stderr_tail"]), info
+    assert "2 failed" in res.stderr
 
 
 def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path):
