@@ -168,7 +168,8 @@ class Decoder:
 
     ``try_decode(data, check)`` also runs the receiver's ``check`` on a decoded message
     (its schema and identity rules); a message it refuses counts as ``"invalid"``, and
-    per sender and kind in ``invalid``, with the last reason in ``last_invalid``.
+    per sender and kind in ``invalid``, with the last reason in ``last_invalid`` and the last one
+    per sender and kind in ``why``.
     """
 
     MAX_SOURCES = 256  # distinct (sender, kind) pairs counted; the rest are lumped together
@@ -178,6 +179,7 @@ class Decoder:
         self.ok = 0
         self.invalid: dict[str, int] = {}
         self.last_invalid = ""
+        self.why: dict[str, str] = {}
 
     def try_decode(self, data: bytes, check: Callable[[Message], str | None] | None = None) -> Message | None:
         try:
@@ -206,4 +208,5 @@ class Decoder:
         if src not in self.invalid and len(self.invalid) >= self.MAX_SOURCES:
             src = "(others)"
         self.invalid[src] = self.invalid.get(src, 0) + 1
+        self.why[src] = why[:300]  # the last reason per source (as bounded as ``invalid``)
         self.last_invalid = f"{src}: {why}"[:300]

@@ -116,8 +116,9 @@ def _result_body(jump_of: str | None) -> dict:
 
 def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
     """A hello that moves agent 4 to process 3, a step message for the last step (far ahead),
-    a result that carries a jump of agent 2, a restart the scenario does not schedule: each
-    refused by name, the run unchanged."""
+    a result that carries a jump of agent 2, a restart the scenario does not schedule,
+    telemetry from a restarted life that cannot exist: each refused by name, the run
+    unchanged."""
     sim = tmp_path / "sim"
     assert hanes("simulate", SCEN, "--out", str(sim), *SETS).returncode == 0
 
@@ -128,19 +129,24 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
         # a restart the scenario does not schedule: the launcher would expect agent 4 to die
         fault = {"agents": ["4"], "kind": "restart", "duration": 1.0, "wall": time.time(), "t": 5.0}
         s.put(keys.agent("4", "status"), encode("fault", "4", 1000, real.step, 0.0, fault))
-        time.sleep(0.2)  # the launcher's last refusal said is the result's, below
         s.put(keys.host("4", "result"), encode("result", "4", 1, K, 60.0, _result_body("2")))
+        # telemetry as a restarted life of process 4, which the scenario never restarts
+        width = RecordLayout.of(load_scenario(Path(SCEN), ["t_final=60"])).width
+        life = {"ids": ["4"], "first": 10, "rows": np.zeros((5, 1, width))}
+        s.put(keys.host("4", "record"), encode("record", "4~r1", 11, 10, 0.0, life))
         victim.at_least(real.step + 200)
 
     res, m = attacked_run(tmp_path, attack)
     assert res.returncode == 0, res.stderr
     assert m["complete"] and m["integrity"]["conflicts"] == 0 and m["integrity"]["ahead"] >= 1
     assert max_diff(sim, tmp_path / "run") == 0.0
-    why = [r["codec"]["last_rejected"] for r in m["agents"].values()] + [m["launcher_rejected"]["last"]]
     rejected = json.dumps([r["codec"]["rejected"] for r in m["agents"].values()])
     assert "4/hello" in rejected and "4/step" in rejected  # the hello and the frame, counted
-    assert any("identity: agent 4's result has jumps of agent 2" in (w or "") for w in why), why
+    launcher_why = m["launcher_rejected"]["why"]  # the last reason per source: the order of arrival does not matter
+    assert launcher_why.get("4/result") == "identity: agent 4's result has jumps of agent 2", launcher_why
     assert m["launcher_rejected"]["by_source"].get("4/fault", 0) >= 1 and m["faults"]["executed"] == []
+    ledger = m["recorder"]
+    assert "host/4~r1/record" not in ledger["publishers"] and ledger["integrity"]["conflicts"] == 0
     assert wait_no_hosts() == []
 
 

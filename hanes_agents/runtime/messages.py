@@ -5,7 +5,7 @@ received on a key:
 
 * **identity**: the sender named in the envelope is the one the key belongs to (an
   agent on ``agent/<id>/...``, the process ``<host>`` on ``host/<host>/...``; either
-  possibly a restarted life ``<id>~r<k>``).  Which agents a process may speak for (the
+  possibly a restarted life ``<id>~r<k>``, for k up to the restarts the scenario schedules).  Which agents a process may speak for (the
   agents a record, an event or a result names) is known from the handshake (each
   agent's hello names its process) and checked by the receiver (:meth:`RunSchema.owns`);
 * **the step**: within the run (0 .. steps), so one forged far-future step cannot make
@@ -50,6 +50,8 @@ class RunSchema:
         N, n, K = sc.N, sc.n, sc.steps
         self.ids = [a.id for a in sc.agents]
         self.steps = K
+        # a restarted life "<id>~r<k>" exists only for a restart the scenario schedules
+        self.lives = sum(1 for f in sc.faults.agent_faults if f.kind == "restart")
         # a publisher numbers its messages from 1; none sends more than a few per step
         self.max_seq = 16 * K + 100_000
         aid = one_of(set(self.ids), "agent id")
@@ -235,6 +237,8 @@ class RunSchema:
             return f"identity: {msg.sender!r} on agent {owner!r}'s key"
         if kind == "host" and msg.sender.split(AGENT_LIFE, 1)[0] != owner:
             return f"identity: {msg.sender!r} on process {owner!r}'s key"
+        if kind in ("agent", "host") and AGENT_LIFE in msg.sender and (why := self._life(msg.sender)) is not None:
+            return why
         if not 0 <= msg.step <= self.steps:
             return f"step {msg.step} outside the run (0..{self.steps})"
         if not 0 < msg.seq <= self.max_seq:
@@ -243,6 +247,14 @@ class RunSchema:
         if body is None:
             return f"no {msg.kind!r} message on {kind}/{topic}"
         return body(msg.body)
+
+    def _life(self, sender: str) -> str | None:
+        """Why a restarted life's sender id cannot be (None: it can): the k-th restart of a
+        process exists only when the scenario schedules k restarts (``--rejoin k``)."""
+        life = sender.split(AGENT_LIFE, 1)[1]
+        if not life.isdigit() or not 1 <= int(life) <= self.lives:
+            return f"identity: {sender!r}: the scenario schedules {self.lives} restarts, not life {life!r}"
+        return None
 
     def checker(self, kind: str, owner: str | None, topic: str | None) -> Callable[[Message], str | None]:
         return lambda msg: self.check(kind, owner, topic, msg)

@@ -378,7 +378,11 @@ class Launcher:
             losses=absence.losses,
             recorder_deaths=self.recorder.deaths if self.recorder is not None else [],
             launcher_codec={**col.decoder.counts, "garbage": self.inbox.refused},
-            launcher_rejected={"by_source": dict(col.decoder.invalid), "last": col.decoder.last_invalid},
+            launcher_rejected={
+                "by_source": dict(col.decoder.invalid),
+                "last": col.decoder.last_invalid,
+                "why": dict(col.decoder.why),
+            },
             launcher_handler_errors=self.inbox.handler_errors,
             record=str(self.opts.record) if self.opts.record else None,
             recorder_ledger=recorder_ledger,
