@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from hanes_agents.runtime import RunSchema
 from hanes_agents.scenario import load_scenario
 from hanes_bus.codec import decode, encode
@@ -11,12 +13,20 @@ def _msg(kind, sender, step, body, seq=1):
     return decode(encode(kind, sender, seq, step, step * 0.01, body))
 
 
-def test_what_the_agents_send_passes_and_forgeries_do_not():
+def test_what_the_agents_send_passes_and_forgeries_do_not(tmp_path):
     sc = load_scenario("scenarios/leader_follower.toml")
     s = RunSchema(sc)
-    assert (
-        s.check("agent", "3", "hello", _msg("hello", "3~r1", 0, {"host": "3", "heard": ["1"], "ready": True})) is None
-    )
+    hello = {"host": "3", "heard": ["1"], "ready": True}
+    assert s.check("agent", "3", "hello", _msg("hello", "3", 0, hello)) is None
+    # a restarted life exists only for a restart the scenario schedules
+    assert "schedules 0 restarts" in s.check("agent", "3", "hello", _msg("hello", "3~r1", 0, hello))
+    text = Path("scenarios/leader_follower.toml").read_text()
+    path = tmp_path / "lf.toml"
+    path.write_text(text + '\n[[faults.agents]]\nagent = "3"\nkind = "restart"\nt = 2.0\nduration = 1.0\n')
+    restarts = RunSchema(load_scenario(path))
+    assert restarts.check("agent", "3", "hello", _msg("hello", "3~r1", 0, hello)) is None
+    assert "not life '2'" in restarts.check("agent", "3", "hello", _msg("hello", "3~r2", 0, hello))
+    assert "not life 'x'" in restarts.check("agent", "3", "hello", _msg("hello", "3~rx", 0, hello))
     assert "identity" in s.check(
         "agent", "3", "hello", _msg("hello", "4", 0, {"host": "3", "heard": [], "ready": True})
     )
