@@ -91,6 +91,24 @@ def data_keys(ns: str, process: str, links: Mapping[str, Sequence[str]]) -> list
     return keys
 
 
+def _receives(
+    rules: list[dict],
+    common: list[str],
+    cn: str,
+    process: str,
+    ns: str,
+    sfx: str,
+    links: Mapping[str, Mapping[str, Sequence[str]]] | None,
+) -> list[str]:
+    """Identity ``cn``'s rules for what the router delivers to its process: ``common``
+    (everything of the run) without ``links``, else the signals and the data of
+    :func:`data_keys` (its data rule appended to ``rules``)."""
+    if links is None:
+        return common
+    rules.append(rule(f"data-{cn}{sfx}", DATA, data_keys(ns, process, links.get(process, {})), ("egress",)))
+    return [f"read{sfx}", f"signals{sfx}", f"subscriber-token{sfx}", f"data-{cn}{sfx}"]
+
+
 def access_control(
     agents: list[str],
     runs: list[str],
@@ -130,27 +148,18 @@ def access_control(
         if links is not None:
             rules.append(rule(f"signals{sfx}", SIGNALS, keys, flows=("egress",)))
 
-        def receives(
-            cn: str, process: str, sfx: str = sfx, ns: str = ns, common: list[str] = common, out: list[dict] = rules
-        ) -> list[str]:
-            """Identity ``cn``'s rules for what the router delivers to its process (appended to ``rules``)."""
-            if links is None:
-                return common
-            keys = data_keys(ns, process, links.get(process, {}))
-            out.append(rule(f"data-{cn}{sfx}", DATA, keys, ("egress",)))
-            return [f"read{sfx}", f"signals{sfx}", f"subscriber-token{sfx}", f"data-{cn}{sfx}"]
-
         for a in agents:
             rules += agent_rules(s, sfx, a)
         for a in agents:
             identity(
                 f"agent-{a}{sfx}",
-                receives(f"agent-{a}", a) + [f"agent-{a}{sfx}-{w}" for w in ("write", "serve", "token")],
+                _receives(rules, common, f"agent-{a}", a, ns, sfx, links)
+                + [f"agent-{a}{sfx}-{w}" for w in ("write", "serve", "token")],
             )
         for name, ids in groups.items():
             identity(
                 f"host-{name}{sfx}",
-                receives(f"host-{name}", ids[0])
+                _receives(rules, common, f"host-{name}", ids[0], ns, sfx, links)
                 + [f"agent-{a}{sfx}-{w}" for a in ids for w in ("write", "serve", "token")],
             )
         rules.append(rule(f"recorder{sfx}-token", ["liveliness_token"], [f"{ns}/alive/recorder"]))

@@ -22,8 +22,11 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 SUBNET = "10.213"  # private test range: 10.213.<k>.0/30 per link
@@ -250,3 +253,25 @@ def wait_file(path: Path, proc: Proc, timeout: float = 20.0) -> bool:
             return False
         time.sleep(0.05)
     return False
+
+
+@contextlib.contextmanager
+def star_lab(logs: Path, tag: str, hub: str, leaves: list[str], leak_tag: str) -> Iterator[Lab]:
+    """A :class:`Lab` star (``hub`` and its ``leaves``) for one test: skipped where namespaces
+    cannot be made; on exit every process is stopped and every namespace deleted, and the test
+    fails if something could not be cleaned or a hanes process mentioning ``leak_tag`` is left."""
+    why = unavailable()
+    if why:
+        pytest.skip(why)
+    lab = Lab(tag=tag, logs=logs)
+    try:
+        lab.star(hub, leaves)
+    except NetnsError as err:
+        lab.close()
+        pytest.skip(f"cannot make network namespaces / veth links here: {err}")
+    try:
+        yield lab
+    finally:
+        problems = lab.close()
+        leaks = hanes_procs(leak_tag)
+        assert not problems and not leaks, f"cleanup: {problems} leaked processes: {leaks}"

@@ -37,10 +37,8 @@ import numpy as np
 import pytest
 from netns_helpers import (
     REPO,
-    Lab,
-    NetnsError,
     hanes_procs,
-    unavailable,
+    star_lab,
     wait_alive,
     wait_file,
 )
@@ -57,21 +55,9 @@ MIN_AGENT_LINK_BYTES = (
 
 @pytest.fixture
 def lab(tmp_path):
-    why = unavailable()
-    if why:
-        pytest.skip(why)
-    lab = Lab(tag=str(os.getpid()), logs=tmp_path / "logs")
-    try:
-        lab.star("r", ["a", "b", "c"])
-    except NetnsError as err:
-        lab.close()
-        pytest.skip(f"cannot make network namespaces / veth links here: {err}")
-    try:
+    tag = str(os.getpid())
+    with star_lab(tmp_path / "logs", tag, "r", ["a", "b", "c"], leak_tag=f"netns-{tag}-") as lab:
         yield lab
-    finally:
-        problems = lab.close()
-        leaks = hanes_procs(f"netns-{lab.tag}-")
-        assert not problems and not leaks, f"cleanup: {problems} leaked processes: {leaks}"
 
 
 def test_run_across_namespaces_equals_simulate(lab, tmp_path):

@@ -18,7 +18,7 @@ import os
 import sys
 
 import pytest
-from netns_helpers import Lab, NetnsError, hanes_procs, unavailable
+from netns_helpers import star_lab
 from runtime_helpers import hanes
 from test_sweep_cluster import GRID, SCEN, SETS, numbers, sweep
 
@@ -35,21 +35,9 @@ RUN_SETS = ["--set", "t_final=3", "--set", "events.0.t=0.5", "--set", "game.solv
 
 @pytest.fixture
 def lab(tmp_path):
-    why = unavailable()
-    if why:
-        pytest.skip(why)
-    lab = Lab(tag=f"d{os.getpid()}", logs=tmp_path / "logs")
-    try:
-        lab.star("s", ["w1", "w2", "c"])
-    except NetnsError as err:
-        lab.close()
-        pytest.skip(f"cannot make network namespaces / veth links here: {err}")
-    try:
+    tag = f"d{os.getpid()}"
+    with star_lab(tmp_path / "logs", tag, "s", ["w1", "w2", "c"], leak_tag=f"hanes-{tag}-") as lab:
         yield lab
-    finally:
-        problems = lab.close()
-        leaks = hanes_procs(f"hanes-{lab.tag}-")
-        assert not problems and not leaks, f"cleanup: {problems} leaked processes: {leaks}"
 
 
 def test_a_campaign_across_namespaces_equals_the_local_sweep(lab, tmp_path):

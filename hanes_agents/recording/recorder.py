@@ -161,18 +161,24 @@ class Recorder:
             led["recovered"] += 1
         return old
 
-    def _same_rows(self, publisher: str, process: str, first: int, rows: np.ndarray, wall: float) -> None:
-        """Rows of steps this publisher's records filed already must be the same rows (a copy
-        from its cache, a restarted process resending): different ones are a second sender's,
-        filed in ``/faults`` as ``integrity`` and counted in the ledger (the file keeps the first)."""
-        digests = self.row_digests.get(publisher, {})
+    def _rows_once(self, publisher: str, process: str, first: int, rows: np.ndarray, old: int, wall: float) -> None:
+        """A record's rows ``first ..``, of which the first ``old`` steps this publisher's records
+        filed already: those must be the same rows (a copy from its cache, a restarted process
+        resending), different ones are a second sender's (:meth:`_conflict`; the file keeps the
+        first); the rest are remembered for the records to come."""
+        digests = self.row_digests.setdefault(publisher, {})
         for i in range(len(rows)):
-            step = first + i
-            if step in digests and digests[step] != hash(rows[i].tobytes()):
-                entry = {"process": process, "step": step, "publisher": publisher}
-                if len(self.conflicts) < 20 and self.live is not None:
-                    self.live.event("integrity", {**entry, "what": "record conflict"}, wall)
-                self.conflicts.append(entry)
+            step, digest = first + i, hash(rows[i].tobytes())
+            if i >= old:
+                digests[step] = digest
+            elif step in digests and digests[step] != digest:
+                self._conflict({"process": process, "step": step, "publisher": publisher}, "record conflict", wall)
+
+    def _conflict(self, entry: dict[str, Any], what: str, wall: float | None) -> None:
+        """A message another sender's: counted in the ledger, the first 20 filed in ``/faults``."""
+        if len(self.conflicts) < 20 and self.live is not None:
+            self.live.event("integrity", {**entry, "what": what}, wall)
+        self.conflicts.append(entry)
 
     def _route(self, key: str) -> tuple[str, str | None, str | None, Callable[[codec.Message], str | None]] | None:
         """A key's (kind, owner, topic, schema check), or None for a key outside the run's
@@ -236,12 +242,9 @@ class Recorder:
                 return
             old = self._count(publisher, msg.seq, msg.wall, span=S)
             rows = b["rows"]
-            self._same_rows(publisher, who, first, rows[:old], msg.wall)  # the steps filed already
+            self._rows_once(publisher, who, first, rows, old, msg.wall)
             if old == S:
                 return
-            digests = self.row_digests.setdefault(publisher, {})
-            for i in range(old, S):
-                digests[first + i] = hash(rows[i].tobytes())
             live.telemetry(list(b["ids"]), first + old, rows[old:])
             for src, dst, *sent in b.get("drops", ()):
                 live.drop(src, dst, int(sent[0]) if sent else msg.step)  # on the step the message was sent
@@ -289,9 +292,7 @@ class Recorder:
                     continue  # no result to check against, or of a life before its restart
                 if _event_key(ev) not in (claim[1] if kind == "jump" else claim[2]):
                     entry = {"process": str(ev["agent"]), "step": int(ev["step"]), "event": kind}
-                    if len(self.conflicts) < 20:
-                        live.event("integrity", {**entry, "what": f"a {kind} event its result does not have"}, None)
-                    self.conflicts.append(entry)
+                    self._conflict(entry, f"a {kind} event its result does not have", None)
 
     def _finish(self, live: LiveRun) -> None:
         strategy = _solved_once(self.sc)  # the loops' check and the verdict share one solve

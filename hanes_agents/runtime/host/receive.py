@@ -159,8 +159,8 @@ class Receiver:
             self.orders.presence(agent_id, alive)
         elif agent_id in self.topo.remote_ids:
             self.peers.set_down(agent_id, not alive, self.clock.k)
-            host = self.peers.of[agent_id].host
-            if not alive and host is not None:
-                self.integrity.forget(host)  # it died: a restarted life may send its steps again
             if not alive:
+                host = self.peers.of[agent_id].host
+                if host is not None:
+                    self.integrity.forget(host)  # it died: a restarted life may send its steps again
                 self.bus.inbox.wake()  # a barrier waiting for it must not sleep on until its next timeout
