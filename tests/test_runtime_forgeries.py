@@ -71,17 +71,17 @@ def frame(real: step_message.StepMessage, step: int, x: np.ndarray | None, seq_s
     )
 
 
-def attacked_run(tmp_path: Path, attack, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+def attacked_run(tmp_path: Path, attack, *extra: str, scenario: str = SCEN) -> tuple[subprocess.CompletedProcess, dict]:
     """A lockstep run whose agent 4's credentials ``attack(keys, session, victim)`` uses mid-run."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", SCEN, "--out", str(out), "--lead-window", "64"]
+    cmd = [sys.executable, "-m", "hanes_agents.cli", "run", scenario, "--out", str(out), "--lead-window", "64"]
     err_path = tmp_path / "run.stderr"
     with open(err_path, "w") as err_file:
         launcher = subprocess.Popen([*cmd, *SETS, *extra], stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
         line, deadline = None, time.monotonic() + 60
         while line is None and time.monotonic() < deadline and launcher.poll() is None:
-            line = next((h for h in hosts_running() if "--agents 4 " in h and "t_final=60" in h), None)
+            line = next((h for h in hosts_running() if "--agents 4 " in h and SETS[1] in h), None)
             time.sleep(0.02)
         assert line is not None, err_path.read_text()
         keys, s = _join_as(line)
@@ -172,7 +172,8 @@ def test_a_second_sender_of_agent_4s_steps_marks_the_run(tmp_path):
 
     res, m = attacked_run(tmp_path, attack)
     assert res.returncode == 1, res.stderr
-    assert m["complete"] is False and m["reason"].startswith("integrity: two different step messages of process 4")
+    assert m["complete"] is False and m["reason"].startswith("integrity: "), m["reason"]
+    assert "of process 4 for step" in m["reason"], m["reason"]
     ig = m["integrity"]
     seen = {e["step"] for e in ig["entries"] if e["kind"] == "step" and e["process"] == "4"}
     assert set(forged) <= seen, (forged, ig)
@@ -181,9 +182,39 @@ def test_a_second_sender_of_agent_4s_steps_marks_the_run(tmp_path):
     assert wait_no_hosts() == []
 
 
+def test_steps_forged_while_their_process_is_paused_are_found_against_what_it_sent(tmp_path):
+    """While agent 4's process is paused (scheduled, SIGSTOP), the second session sends its
+    step messages for every step to the end: agent 3's process takes them and runs ahead,
+    past steps whose real message it may never see.  Whatever it saw of the real ones, the
+    launcher finds every block of steps it took that agent 4's process did not send."""
+    text = Path(SCEN).read_text() + '\n[[faults.agents]]\nagent = "4"\nkind = "pause"\nt = 50.0\nduration = 3.0\n'
+    scenario = tmp_path / "paused.toml"
+    scenario.write_text(text)
+    pause = 5000
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(pause - 1)  # it stops before it sends step 5000
+        time.sleep(0.3)
+        assert victim.at_least(pause - 1).step == pause - 1  # paused
+        for _ in range(5):  # each pass: the steps within reach of agent 3's process by then
+            for k in range(pause, K):
+                s.put(keys.host("4"), frame(real, k, real.x[0] + 0.01))
+            time.sleep(0.2)
+        victim.at_least(K - 1, timeout=60)  # resumed and finished
+
+    res, m = attacked_run(tmp_path, attack, scenario=str(scenario))
+    assert res.returncode == 1, res.stderr
+    assert m["complete"] is False and m["reason"].startswith("integrity: "), m["reason"]
+    streams = [e for e in m["integrity"]["entries"] if e["kind"] == "stream"]
+    assert streams and {(e["process"], e["seen_by"]) for e in streams} == {("4", "3")}, m["integrity"]
+    assert all(e["steps"][1] >= pause and e["steps"][1] < K for e in streams), streams  # blocks from the pause on
+    assert wait_no_hosts() == []
+
+
 def test_a_forged_stop_is_said_to_be_unconfirmed(tmp_path):
     """agent/4/status "stopped" (non-finite) from the second session: the run halts, as it must
-    for a real one, and its reason says agent 4's own rows do not confirm it."""
+    for a real one, its reason says agent 4's own rows do not confirm it, and the
+    contradiction is an integrity conflict."""
 
     def attack(keys, s, victim: Victim) -> None:
         real = victim.at_least(START)
@@ -193,6 +224,9 @@ def test_a_forged_stop_is_said_to_be_unconfirmed(tmp_path):
     res, m = attacked_run(tmp_path, attack)
     assert res.returncode == 1
     assert "not finite" in m["reason"] and "not confirmed" in m["reason"], m["reason"]
+    assert "integrity: agent 4: a stop for values not finite" in m["reason"], m["reason"]
+    assert m["complete"] is False
+    assert any(e["kind"] == "status" and e["agent"] == "4" for e in m["integrity"]["entries"]), m["integrity"]
     assert wait_no_hosts() == []
 
 

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 
 from hanes_agents.runtime import step_message
 from hanes_agents.runtime.host.integrity import CONFLICT, StreamIntegrity
+from hanes_agents.runtime.stream_digest import BlockSums, SentDigests, digest, mismatches
 
 
 def _msg(step: int, x: float, seq: int | None = None) -> bytes:
@@ -55,3 +60,51 @@ def test_old_steps_are_forgotten_and_so_is_a_sender_that_died():
     si.forget("4")  # its token went: a restarted life sends its steps again
     assert _taken(si, _msg(39, -1.0), 40) is None
     assert si.check("4", b"not a step message", 40) is None  # the decoder's to refuse
+
+
+def test_a_step_before_the_newest_taken_is_a_conflict():
+    """One sender's messages arrive in order: a far-ahead step taken first (a second sender's)
+    makes the real messages of the steps before it conflicts, not old copies."""
+    si = StreamIntegrity(keep=100, ahead_by=50)
+    assert _taken(si, _msg(5, 1.0), 5) is None
+    assert _taken(si, _msg(40, 9.0), 5) is None  # within reach: taken
+    assert si.check("4", _msg(6, 1.0), 6) == CONFLICT
+    assert si.conflict("4") == "conflict: a step message of process 4 for step 6 after one for step 40"
+    [c] = si.report()["conflict_list"]
+    assert (c["step"], c["after_step"], c["first"]["seq"]) == (6, 40, 41)
+    si.forget("4")  # it died: a restarted life starts again from an earlier step
+    assert _taken(si, _msg(6, 1.0), 41) is None
+
+
+def test_what_a_receiver_took_is_held_against_what_its_sender_sent():
+    """The steps a receiver took, each block's digests summed, against the sender's digest of
+    each step: the same messages match (a step it did not get is simply not among them); a
+    message the sender never sent, in place of its own, in addition to it, or for a step it
+    did not send, is found in its block."""
+    sent = SentDigests.over(300)
+    real = {s: _msg(s, float(s)) for s in range(200)}  # the sender got to step 199
+    for s, data in real.items():
+        sent.add(s, digest(data))
+
+    def took(steps, forged=None) -> list[tuple[int, int]]:
+        sums = BlockSums()
+        for s in steps:
+            sums.add(s, digest(real[s]))
+        for s, data in (forged or {}).items():
+            sums.add(s, digest(data))
+        return mismatches(sent.of, sums.to_array())
+
+    assert took(s for s in range(200) if s not in (130, 140)) == []  # lost on the way: nothing to say
+    assert took(range(190)) == []  # it finished before the last ones came
+    assert took([s for s in range(200) if s != 199], {199: _msg(199, 1e3)}) == [(192, 199)]  # won the race
+    assert took(range(100), {70: _msg(70, 1e3)}) == [(64, 99)]  # a second one for step 70
+    assert took(range(150), {250: _msg(250, 1.0)}) == [(250, 250)]  # a step the sender never sent
+    assert took([3], {130: _msg(130, 1e3)}) == [(130, 130)]  # one forged step alone in its block
+
+
+def test_a_digest_is_the_same_in_every_process():
+    """Sender and receivers compare digests made in different processes (str/bytes hashing is salted)."""
+    code = "from hanes_agents.runtime.stream_digest import digest; print(digest(bytes(range(100))))"
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert int(out.stdout) == digest(bytes(range(100)))

@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from hanes_agents.agent import Field, fields_of
+from hanes_agents.runtime.stream_digest import BLOCK
 from hanes_agents.runtime.telemetry import RecordLayout
 from hanes_agents.scenario import Scenario
 from hanes_bus.codec import Message
@@ -35,6 +36,38 @@ AGENT_LIFE = "~r"  # a restarted process's agents send as "<id>~r<k>"
 
 def _dicts(max_len: int) -> Check:
     return list_of(lambda v: None if type(v) is dict else "not a map", max_len)
+
+
+def _block_sums(K: int) -> Check:
+    """Digest sums per block of steps (stream_digest.BlockSums.to_array): at most one row per block."""
+    shape = array((None, 4), "u", finite=False)
+    blocks = -(-K // BLOCK)
+
+    def check(v: object) -> str | None:
+        if (why := shape(v)) is not None:
+            return why
+        assert isinstance(v, np.ndarray)
+        if len(v) > blocks or (len(v) and int(v[:, 0].max()) >= blocks):
+            return f"more than the run's {blocks} blocks"
+        return None
+
+    return check
+
+
+def _per_sender(senders: set[str], item: Check) -> Check:
+    """A map from sender process (a first agent's id) to ``item``."""
+
+    def check(v: object) -> str | None:
+        if type(v) is not dict or len(v) > len(senders):
+            return "not a map of senders"
+        for sender, value in v.items():
+            if sender not in senders:
+                return f"unknown sender {sender!r}"
+            if (why := item(value)) is not None:
+                return f"{sender}: {why}"
+        return None
+
+    return check
 
 
 def _field_array(f: Field, shape: tuple[int | None, ...]) -> Check:
@@ -126,7 +159,14 @@ class RunSchema:
                     "mode_switches": _dicts(K * N + 1),
                     "integrity": fields(
                         {},
-                        {"conflicts": count, "ahead": count, "duplicates": count, "conflict_list": _dicts(100)},
+                        {
+                            "conflicts": count,
+                            "ahead": count,
+                            "duplicates": count,
+                            "conflict_list": _dicts(100),
+                            "sent": array((K,), "u", finite=False),
+                            "received": _per_sender(set(self.ids), _block_sums(K)),
+                        },
                     ),
                 },
             ),

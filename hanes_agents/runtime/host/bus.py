@@ -23,6 +23,7 @@ from hanes_agents.runtime import step_message
 from hanes_agents.runtime.host.errors import RouterUnreachable
 from hanes_agents.runtime.host.options import Options
 from hanes_agents.runtime.host.topology import Topology
+from hanes_agents.runtime.stream_digest import SentDigests, digest
 from hanes_agents.scenario import Scenario
 from hanes_bus import codec
 from hanes_bus.auth import load_credentials
@@ -57,6 +58,9 @@ class HostBus:
         self.seq: dict[tuple[str, str], int] = {}
         self.step_seq = 0
         self.step_encoder = step_message.Encoder(topo.idx_arr)
+        self.sent = SentDigests.over(
+            sc.steps
+        )  # the step messages sent, for the launcher to hold the receivers' against
         self.resubscribed: dict[str, zenoh.Subscriber[None]] = {}
 
     def open(
@@ -146,7 +150,9 @@ class HostBus:
         ``jc``: their jump counts, so that receivers can tell a value from after a jump)."""
         self.step_seq += 1
         # only the states that were broadcast travel; the others' entries are heartbeats
-        self.step_pub.put(self.step_encoder.encode(self.step_seq, step, time.time(), bc, jc, x))
+        data = self.step_encoder.encode(self.step_seq, step, time.time(), bc, jc, x)
+        self.step_pub.put(data)
+        self.sent.add(step, digest(data))
 
     def send_pace(self, step: int) -> None:
         """Tell the processes that pace on ours (a lead window) that we are at ``step``."""

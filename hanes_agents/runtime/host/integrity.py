@@ -6,6 +6,9 @@ credentials.  So two *different* messages for one (process, step) mean a second 
 **conflict**.  It is counted, kept (the first few, with both messages' sequence numbers and
 wall times) and reported in the process's result, and the launcher ends the run as not
 complete (``reason: "integrity: …"``).  The same message twice is a duplicate, dropped.
+One sender's messages arrive in the order it sent them, so a message for a step before the
+newest one taken, and not seen before, is a conflict too: a second sender's far-ahead step
+was taken first (``order``).
 
 A message far ahead of this receiver is refused as well (``ahead``) before it can move the
 barrier's view of its sender: in lockstep a sender publishes step ``s`` only once every
@@ -14,10 +17,11 @@ it is never more than ``W`` steps ahead of our step, plus a little for the steps
 (``SLACK``).  In real time every process steps with the wall clock from one start, so a
 message is never more than ``SLACK`` steps ahead of the step our clock is at.
 
-What is remembered: the digest (Python's hash of the message's bytes, which differ whenever
-the content does) of each step of the last ``keep`` steps per sender.  A sender whose
-liveliness token went away (it died, and a restarted life re-sends steps it had sent) starts
-afresh: :meth:`StreamIntegrity.forget`.
+What is remembered: the digest (:func:`~hanes_agents.runtime.stream_digest.digest`) of each
+step of the last ``keep`` steps per sender, and per block of steps the sum of the digests
+taken (:class:`~hanes_agents.runtime.stream_digest.BlockSums`), which the launcher compares
+with what the sender says it sent.  A sender whose liveliness token went away (it died, and
+a restarted life re-sends steps it had sent) starts afresh: :meth:`StreamIntegrity.forget`.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hanes_agents.runtime.step_message import HEADER, MAGIC
+from hanes_agents.runtime.stream_digest import BlockSums, digest
 
 SLACK = 64  # steps a message may be ahead of the bound the barrier keeps (in flight, clock skew)
 KEPT_CONFLICTS = 20  # conflicts described in full (the rest are counted)
@@ -46,16 +51,18 @@ class StreamIntegrity:
     )  # sender -> step -> (digest, seq, wall)
     counts: dict[str, int] = field(default_factory=lambda: {"conflicts": 0, "ahead": 0, "duplicates": 0})
     conflicts: list[dict[str, Any]] = field(default_factory=list)
+    newest: dict[str, int] = field(default_factory=dict)  # sender -> the newest step taken
+    taken: dict[str, BlockSums] = field(default_factory=dict)  # sender -> what was taken, per block
     _pruned_at: int = 0
-    _pending: tuple[dict[int, tuple[int, int, float]], int, tuple[int, int, float], int] | None = None
+    _pending: tuple[str, dict[int, tuple[int, int, float]], int, tuple[int, int, float], int] | None = None
 
     def check(self, sender: str, data: bytes, k: int) -> str | None:
         """None: the first message of its step from ``sender``, go on (and :meth:`accepted` once
         the receiver took it); :data:`CONFLICT`: different from the one of its step taken
-        before (a conflict if the message is valid: :meth:`conflict`; a malformed or invalid
-        one is the decoder's to refuse); else why it is dropped (``"duplicate"``,
-        ``"ahead: ..."``).  ``k``: our step.  A message that is not a step message at all is
-        left to the decoder (None)."""
+        before, or for a step before the newest one taken (a conflict if the message is
+        valid: :meth:`conflict`; a malformed or invalid one is the decoder's to refuse); else
+        why it is dropped (``"duplicate"``, ``"ahead: ..."``).  ``k``: our step.  A message
+        that is not a step message at all is left to the decoder (None)."""
         self._pending = None
         if len(data) < HEADER.size or data[:4] != MAGIC:
             return None
@@ -66,52 +73,64 @@ class StreamIntegrity:
         steps = self.seen.get(sender)
         if steps is None:
             steps = self.seen[sender] = {}
-        digest = hash(data)
+        d = digest(data)
         before = steps.get(step)
-        if before is None:
-            self._pending = (steps, step, (digest, seq, wall), k)
-            return None
-        if before[0] == digest:
+        if before is not None and before[0] == d:
             self.counts["duplicates"] += 1
             return "duplicate"
-        self._pending = (steps, step, (digest, seq, wall), k)
+        self._pending = (sender, steps, step, (d, seq, wall), k)
+        if before is None and step >= self.newest.get(sender, -1):
+            return None
         return CONFLICT  # if it is valid: the receiver decodes it, then calls conflict()
 
     def conflict(self, sender: str) -> str:
-        """The message :meth:`check` found different from its step's first one is valid: a
-        conflict, counted and kept; returns why it is dropped."""
+        """The message :meth:`check` found different from its step's first one (or out of
+        order) is valid: a conflict, counted and kept; returns why it is dropped."""
         assert self._pending is not None  # check() said CONFLICT
-        steps, step, (_, seq, wall), k = self._pending
+        _, steps, step, (_, seq, wall), k = self._pending
         self._pending = None
-        before = steps[step]
+        before = steps.get(step)
+        newest = self.newest.get(sender, -1)
+        if before is None:  # after a later step's: ours or the later one is a second sender's
+            before = steps.get(newest, (0, -1, float("nan")))
         self.counts["conflicts"] += 1
-        if len(self.conflicts) < KEPT_CONFLICTS:
-            self.conflicts.append(
-                {
-                    "process": sender,
-                    "step": step,
-                    "at_step": k,
-                    "first": {"seq": before[1], "wall": before[2]},
-                    "second": {"seq": seq, "wall": wall},
-                }
-            )
+        last = self.conflicts[-1] if self.conflicts else None
+        if step not in steps and last is not None and last.get("after_step") == newest and last["process"] == sender:
+            last["through"] = step  # the real messages before a forged far-ahead one: one entry for them all
+        elif len(self.conflicts) < KEPT_CONFLICTS:
+            entry = {
+                "process": sender,
+                "step": step,
+                "at_step": k,
+                "first": {"seq": before[1], "wall": before[2]},
+                "second": {"seq": seq, "wall": wall},
+            }
+            self.conflicts.append(entry if step in steps else {**entry, "after_step": newest, "through": step})
+        if step not in steps:
+            return f"conflict: a step message of process {sender} for step {step} after one for step {newest}"
         return f"conflict: a second, different step message of process {sender} for step {step}"
 
     def accepted(self) -> None:
         """The message :meth:`check` passed last was valid and taken: it is the one of its step
         (one that the decoder or the identity check refused is not remembered: it proves nothing
         against the real one)."""
-        if self._pending is None or self._pending[1] in self._pending[0]:
+        if self._pending is None or self._pending[2] in self._pending[1]:
             return
-        steps, step, entry, k = self._pending
+        sender, steps, step, entry, k = self._pending
         steps[step] = entry
         self._pending = None
+        self.newest[sender] = max(step, self.newest.get(sender, -1))
+        sums = self.taken.get(sender)
+        if sums is None:
+            sums = self.taken[sender] = BlockSums()
+        sums.add(step, entry[0])
         if k - self._pruned_at > self.keep:
             self._prune(k)
 
     def forget(self, sender: str) -> None:
         """``sender`` died (its token went): a restarted life may send its steps again."""
         self.seen.pop(sender, None)
+        self.newest.pop(sender, None)
 
     def _prune(self, k: int) -> None:
         """Forget the steps older than ``keep`` behind ours (a message that old is the
@@ -123,5 +142,7 @@ class StreamIntegrity:
         self._pruned_at = k
 
     def report(self) -> dict[str, Any]:
-        """For the process's result (``integrity``)."""
-        return {**self.counts, "conflict_list": list(self.conflicts)}
+        """For the process's result (``integrity``): the counts, the conflicts kept, and what was
+        taken of each sender per block (``received``)."""
+        received = {sender: sums.to_array() for sender, sums in self.taken.items()}
+        return {**self.counts, "conflict_list": list(self.conflicts), "received": received}

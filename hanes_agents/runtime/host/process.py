@@ -289,7 +289,7 @@ class Host:
                     mode_switches=[sw for sw in grp.mode_switches if sw["agent"] == a],
                     gone_log=self.peers.gone_log,
                     stale=grp.stale if q == 0 else 0,  # per process; counted once
-                    integrity=self.integrity.report() if q == 0 else {},
+                    integrity={**self.integrity.report(), "sent": self.bus.sent.of} if q == 0 else {},
                     late=self.fates.late if q == 0 else 0,
                     duplicated=int(sum(v["duplicated"] for v in mine.values())),
                     links=mine,

@@ -2,10 +2,14 @@
 
 Each agent process reports, in its first agent's result, the step messages it dropped as
 conflicts (a second, different message of one process for one step), as too far ahead, or
-as duplicates (:mod:`hanes_agents.runtime.host.integrity`); the launcher adds the results
-that came twice, different, or that its rows contradict (:class:`~.collector.Collector`),
-and the recorder's ledger the telemetry records that differed from the one it filed.  Any conflict means a second
-sender with a process's credentials: the run is not complete, and its reason says so.
+as duplicates (:mod:`hanes_agents.runtime.host.integrity`), and what it took of each sender
+per block of steps, which is held against what that sender says it sent
+(:mod:`hanes_agents.runtime.stream_digest`: a forged step message that won the race at a
+receiver that never saw the real one).  The launcher adds the results that came twice,
+different, or that its rows contradict (:class:`~.collector.Collector`), and the recorder's
+ledger the telemetry records and events that differed from the ones it filed.  Any conflict
+means a second sender with a process's credentials: the run is not complete, and its
+reason says so.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 from hanes_agents.runtime.agent_result import AgentResult
+from hanes_agents.runtime.stream_digest import mismatches
 
 
 def integrity_summary(
@@ -29,12 +34,31 @@ def integrity_summary(
         for key in counts:
             counts[key] += int(r.integrity.get(key, 0))
         entries += [{"kind": "step", **c, "seen_by": a} for c in r.integrity.get("conflict_list", [])]
-    counts["conflicts"] += len(launcher_conflicts)
-    entries += [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
+    streams = _taken_not_sent(results)
+    counts["conflicts"] += len(streams) + len(launcher_conflicts)
+    entries += streams + [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
     if recorder:
         counts["conflicts"] += int(recorder.get("conflicts", 0))
-        entries += [{"kind": "record", **c, "seen_by": "recorder"} for c in recorder.get("entries", [])]
+        entries += [
+            {"kind": "event" if "event" in c else "record", **c, "seen_by": "recorder"}
+            for c in recorder.get("entries", [])
+        ]
     return {**counts, "entries": entries}
+
+
+def _taken_not_sent(results: dict[str, AgentResult]) -> list[dict[str, Any]]:
+    """Each block of steps in which a process took step messages of a sender that the sender
+    did not send.  A sender is held to what it says only if its result is of its first life
+    (a restarted life sends again steps the first one had sent, and reports only its own)."""
+    out: list[dict[str, Any]] = []
+    for receiver, r in sorted(results.items()):
+        for sender, taken in sorted(r.integrity.get("received", {}).items()):
+            s = results.get(sender)
+            if s is None or s.first_step != 0 or "sent" not in s.integrity:
+                continue
+            for first, last in mismatches(s.integrity["sent"], taken):
+                out.append({"kind": "stream", "process": sender, "steps": [first, last], "seen_by": receiver})
+    return out
 
 
 def integrity_reason(summary: dict[str, Any]) -> str | None:
@@ -44,9 +68,16 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
     first = summary["entries"][0] if summary["entries"] else None
     if first is None:
         what = "conflicting messages"
+    elif first["kind"] == "step" and "after_step" in first:
+        a, b = first["step"], first.get("through", first["step"])
+        steps = f"steps {a}..{b}" if b != a else f"step {a}"
+        what = f"step messages of process {first['process']} for {steps} after one for step {first['after_step']}"
     elif first["kind"] == "step":
         what = f"two different step messages of process {first['process']} for step {first['step']}"
-    elif first["kind"] == "record" and "event" in first:
+    elif first["kind"] == "stream":
+        a, b = first["steps"]
+        what = f"process {first['seen_by']} took step messages of process {first['process']} in steps {a}..{b} that it did not send"
+    elif first["kind"] == "event":
         what = f"a {first['event']} event of agent {first['process']} at step {first['step']} that its result does not have"
     elif first["kind"] == "record":
         what = f"two different telemetry records of process {first['process']} for step {first['step']}"

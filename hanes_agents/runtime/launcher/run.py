@@ -332,11 +332,16 @@ class Launcher:
         self._drain()  # what the processes sent before they left: a result, or rows, that contradicts one taken
         ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
         recorder_ledger = _read_ledger(ledger)
+        unconfirmed = self._unconfirmed(*self.stop_claim) if reason is not None and self.stop_claim else ""
+        if unconfirmed:  # a stop its agents' rows contradict: another sender's, a conflict like any
+            k, who = self.stop_claim or (0, [])
+            claim = f"a stop for values not finite at step {k} that its rows contradict"
+            col.conflicts.append({"kind": "status", "agent": ", ".join(who), "step": str(k), "why": claim})
         integrity = integrity_summary(col.results, col.conflicts, (recorder_ledger or {}).get("integrity"))
+        if reason is not None:
+            reason += unconfirmed
         if (why := integrity_reason(integrity)) is not None:  # a second sender: never a clean run
             reason = why if reason is None else f"{reason}; {why}"
-        if reason is not None and self.stop_claim is not None:
-            reason += self._unconfirmed(*self.stop_claim)
         planned_down = absence.gone & {a for a, kd in absence.expected.items() if kd == "crash"}
         res, complete, done_to = trajectory(sc, col.results, col.rows, absence.gone, planned_down, reason)
         t0 = time.perf_counter()
