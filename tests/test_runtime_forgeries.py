@@ -118,7 +118,7 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
     """A hello that moves agent 4 to process 3, a step message for the last step (far ahead),
     a result that carries a jump of agent 2, a restart the scenario does not schedule,
     telemetry from a restarted life that cannot exist: each refused by name, the run
-    unchanged."""
+    unchanged.  The far-ahead step message alone marks it (no real process sends one)."""
     sim = tmp_path / "sim"
     assert hanes("simulate", SCEN, "--out", str(sim), *SETS).returncode == 0
 
@@ -137,9 +137,13 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
         victim.at_least(real.step + 200)
 
     res, m = attacked_run(tmp_path, attack)
-    assert res.returncode == 0, res.stderr
-    assert m["complete"] and m["integrity"]["conflicts"] == 0 and m["integrity"]["ahead"] >= 1
     assert max_diff(sim, tmp_path / "run") == 0.0
+    # the frame far ahead changed nothing, but no real process sends one: the run is marked, by it alone
+    ig = m["integrity"]
+    assert res.returncode == 1 and m["complete"] is False and ig["conflicts"] == 0 and ig["ahead"] >= 1, ig
+    assert {(e["kind"], e["process"], e["what"], e["step"]) for e in ig["entries"]} == {("ahead", "4", "step", K - 1)}
+    assert m["reason"].startswith(f"integrity: a step message of process 4 for step {K - 1} while process "), m
+    assert "beyond the 128 steps a sender can be ahead" in m["reason"], m["reason"]
     rejected = json.dumps([r["codec"]["rejected"] for r in m["agents"].values()])
     assert "4/hello" in rejected and "4/step" in rejected  # the hello and the frame, counted
     launcher_why = m["launcher_rejected"]["why"]  # the last reason per source: the order of arrival does not matter
@@ -240,7 +244,7 @@ def test_a_forged_result_mid_run_marks_the_run(tmp_path):
         victim.at_least(real.step + 300)
 
     res, m = attacked_run(tmp_path, attack)
-    assert res.returncode == 1, res.stderr
+    assert res.returncode == 1, (res.returncode, m.get("reason"), m.get("integrity"), res.stderr[-3000:])
     assert m["complete"] is False and m["reason"].startswith("integrity: "), m["reason"]
     assert any(e["kind"] == "result" and e["agent"] == "4" for e in m["integrity"]["entries"]), m["integrity"]
     assert wait_no_hosts() == []

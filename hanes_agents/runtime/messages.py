@@ -164,6 +164,7 @@ class RunSchema:
                             "ahead": count,
                             "duplicates": count,
                             "conflict_list": _dicts(100),
+                            "ahead_list": _dicts(100),
                             "sent": array((K,), "u", finite=False),
                             "received": _per_sender(set(self.ids), _block_sums(K)),
                         },

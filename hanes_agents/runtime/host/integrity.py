@@ -15,7 +15,11 @@ barrier's view of its sender: in lockstep a sender publishes step ``s`` only onc
 listener (us among them) has published ``s - W`` (the lead window, ``--lead-window``), so
 it is never more than ``W`` steps ahead of our step, plus a little for the steps in flight
 (``SLACK``).  In real time every process steps with the wall clock from one start, so a
-message is never more than ``SLACK`` steps ahead of the step our clock is at.
+message is never more than ``SLACK`` steps ahead of the step our clock is at.  So a message
+beyond that was not sent by the real process as it ran: a second sender's, or the real
+process's pushed ahead by a second sender's pace (``pace``: a process that only listens to
+its sender says how far it got).  Either way the run is marked, as for a conflict; the
+message itself changes nothing.
 
 What is remembered: the digest (:func:`~hanes_agents.runtime.stream_digest.digest`) of each
 step of the last ``keep`` steps per sender, and per block of steps the sum of the digests
@@ -46,11 +50,13 @@ class StreamIntegrity:
 
     keep: int
     ahead_by: int  # the most steps a message may be ahead of this receiver's step
+    steps: int = 1 << 62  # the run's: a step outside it is the decoder's to refuse (invalid, not ahead)
     seen: dict[str, dict[int, tuple[int, int, float]]] = field(
         default_factory=dict
     )  # sender -> step -> (digest, seq, wall)
     counts: dict[str, int] = field(default_factory=lambda: {"conflicts": 0, "ahead": 0, "duplicates": 0})
     conflicts: list[dict[str, Any]] = field(default_factory=list)
+    aheads: list[dict[str, Any]] = field(default_factory=list)  # the first messages refused as ahead
     newest: dict[str, int] = field(default_factory=dict)  # sender -> the newest step taken
     taken: dict[str, BlockSums] = field(default_factory=dict)  # sender -> what was taken, per block
     _pruned_at: int = 0
@@ -67,9 +73,10 @@ class StreamIntegrity:
         if len(data) < HEADER.size or data[:4] != MAGIC:
             return None
         seq, step, wall = _SEQ_STEP_WALL.unpack_from(data, _AT)
+        if step > self.steps or step < 0:  # outside the run (0 .. steps, as the decoder has it)
+            return None
         if step > k + self.ahead_by:
-            self.counts["ahead"] += 1
-            return f"ahead: step {step} while this process is at {k} (at most {self.ahead_by} ahead)"
+            return self.ahead(sender, "step", step, k)
         steps = self.seen.get(sender)
         if steps is None:
             steps = self.seen[sender] = {}
@@ -82,6 +89,14 @@ class StreamIntegrity:
         if before is None and step >= self.newest.get(sender, -1):
             return None
         return CONFLICT  # if it is valid: the receiver decodes it, then calls conflict()
+
+    def ahead(self, sender: str, what: str, step: int, k: int) -> str:
+        """A ``what`` message (``step``, ``pace``) of ``sender`` for a step further ahead of our
+        step k than it can be: counted and kept; returns why it is dropped."""
+        self.counts["ahead"] += 1
+        if len(self.aheads) < KEPT_CONFLICTS:
+            self.aheads.append({"process": sender, "what": what, "step": step, "at_step": k, "reach": self.ahead_by})
+        return f"ahead: {what} {step} while this process is at {k} (at most {self.ahead_by} ahead)"
 
     def conflict(self, sender: str) -> str:
         """The message :meth:`check` found different from its step's first one (or out of
@@ -145,4 +160,9 @@ class StreamIntegrity:
         """For the process's result (``integrity``): the counts, the conflicts kept, and what was
         taken of each sender per block (``received``)."""
         received = {sender: sums.to_array() for sender, sums in self.taken.items()}
-        return {**self.counts, "conflict_list": list(self.conflicts), "received": received}
+        return {
+            **self.counts,
+            "conflict_list": list(self.conflicts),
+            "ahead_list": list(self.aheads),
+            "received": received,
+        }

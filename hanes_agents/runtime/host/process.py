@@ -85,7 +85,7 @@ class Host:
         self.bus = bus = HostBus(sc, topo, keys, opts)
         # lockstep: a sender is never more than the lead window ahead of us; real time: of the clock
         ahead = SLACK if realtime else opts.lead_window + SLACK
-        self.integrity = StreamIntegrity(keep=opts.lead_window + 2 * SLACK, ahead_by=ahead)
+        self.integrity = StreamIntegrity(keep=opts.lead_window + 2 * SLACK, ahead_by=ahead, steps=sc.steps)
         self.receiver = receiver = Receiver(
             sc, topo, keys, bus, peers, lanes, orders, clock, self.integrity, first_claim=bool(opts.rejoin)
         )

@@ -102,9 +102,14 @@ class Receiver:
         if channel.endswith("/pace"):
             paced = channel[: -len("/pace")]
             try:
-                self.peers.paced(paced, step_message.pace_of(data, self.sc.steps))
+                step = step_message.pace_of(data, self.sc.steps)
             except step_message.StepError as err:
                 self.decoder.refuse_from(paced, "pace", str(err), err.reason)
+                return
+            if step > self.clock.k + self.integrity.ahead_by:  # it hears us: it cannot be that far ahead
+                self.decoder.refuse_from(paced, "pace", self.integrity.ahead(paced, "pace", step, self.clock.k))
+                return
+            self.peers.paced(paced, step)
             return
         host: str | None = channel
         if host == "*":

@@ -7,9 +7,9 @@ per block of steps, which is held against what that sender says it sent
 (:mod:`hanes_agents.runtime.stream_digest`: a forged step message that won the race at a
 receiver that never saw the real one).  The launcher adds the results that came twice,
 different, or that its rows contradict (:class:`~.collector.Collector`), and the recorder's
-ledger the telemetry records and events that differed from the ones it filed.  Any conflict
-means a second sender with a process's credentials: the run is not complete, and its
-reason says so.
+ledger the telemetry records and events that differed from the ones it filed.  Any conflict,
+and any message further ahead than its sender can be, means a second sender with a
+process's credentials: the run is not complete, and its reason says so.
 """
 
 from __future__ import annotations
@@ -25,18 +25,21 @@ def integrity_summary(
     launcher_conflicts: list[dict[str, str]],
     recorder: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """``metrics.json`` → ``integrity``: the counts over every process, and each conflict
-    (``seen_by``: the agent whose process saw it, ``launcher``, or ``recorder``: its ledger's
-    ``integrity``, records that differed from the one filed for their step)."""
+    """``metrics.json`` → ``integrity``: the counts over every process, and each conflict and
+    message refused as too far ahead (``seen_by``: the agent whose process saw it,
+    ``launcher``, or ``recorder``: its ledger's ``integrity``, records that differed from the
+    one filed for their step)."""
     counts = {"conflicts": 0, "ahead": 0, "duplicates": 0}
     entries: list[dict[str, Any]] = []
+    aheads: list[dict[str, Any]] = []
     for a, r in sorted(results.items()):
         for key in counts:
             counts[key] += int(r.integrity.get(key, 0))
         entries += [{"kind": "step", **c, "seen_by": a} for c in r.integrity.get("conflict_list", [])]
+        aheads += [{"kind": "ahead", **c, "seen_by": a} for c in r.integrity.get("ahead_list", [])]
     streams = _taken_not_sent(results)
     counts["conflicts"] += len(streams) + len(launcher_conflicts)
-    entries += streams + [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
+    entries += aheads + streams + [{**c, "seen_by": "launcher"} for c in launcher_conflicts]
     if recorder:
         counts["conflicts"] += int(recorder.get("conflicts", 0))
         entries += [
@@ -62,8 +65,9 @@ def _taken_not_sent(results: dict[str, AgentResult]) -> list[dict[str, Any]]:
 
 
 def integrity_reason(summary: dict[str, Any]) -> str | None:
-    """The run's reason when a conflict was seen (None: none was)."""
-    if summary["conflicts"] == 0:
+    """The run's reason when a conflict, or a message further ahead than its sender can be,
+    was seen (None: neither was)."""
+    if summary["conflicts"] == 0 and summary["ahead"] == 0:
         return None
     first = summary["entries"][0] if summary["entries"] else None
     if first is None:
@@ -74,6 +78,11 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
         what = f"step messages of process {first['process']} for {steps} after one for step {first['after_step']}"
     elif first["kind"] == "step":
         what = f"two different step messages of process {first['process']} for step {first['step']}"
+    elif first["kind"] == "ahead":
+        what = (
+            f"a {first['what']} message of process {first['process']} for step {first['step']} while process "
+            f"{first['seen_by']} was at step {first['at_step']}, beyond the {first['reach']} steps a sender can be ahead"
+        )
     elif first["kind"] == "stream":
         a, b = first["steps"]
         what = f"process {first['seen_by']} took step messages of process {first['process']} in steps {a}..{b} that it did not send"
@@ -85,4 +94,6 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
         what = f"agent {first['agent']}: {first['why']}"
     else:
         what = f"two different results for agent {first['agent']}"
-    return f"integrity: {what} (a second sender with its credentials; {summary['conflicts']} conflicts in all)"
+    c, a = summary["conflicts"], summary["ahead"]
+    tally = f"{c} conflict{'s' * (c != 1)}, {a} message{'s' * (a != 1)} too far ahead in all"
+    return f"integrity: {what} (a second sender with its credentials; {tally})"
