@@ -71,17 +71,19 @@ def frame(real: step_message.StepMessage, step: int, x: np.ndarray | None, seq_s
     )
 
 
-def attacked_run(tmp_path: Path, attack, *extra: str, scenario: str = SCEN) -> tuple[subprocess.CompletedProcess, dict]:
+def attacked_run(
+    tmp_path: Path, attack, *extra: str, scenario: str = SCEN, sets: list[str] = SETS
+) -> tuple[subprocess.CompletedProcess, dict]:
     """A lockstep run whose agent 4's credentials ``attack(keys, session, victim)`` uses mid-run."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "hanes_agents.cli", "run", scenario, "--out", str(out), "--lead-window", "64"]
     err_path = tmp_path / "run.stderr"
     with open(err_path, "w") as err_file:
-        launcher = subprocess.Popen([*cmd, *SETS, *extra], stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+        launcher = subprocess.Popen([*cmd, *sets, *extra], stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
         line, deadline = None, time.monotonic() + 60
         while line is None and time.monotonic() < deadline and launcher.poll() is None:
-            line = next((h for h in hosts_running() if "--agents 4 " in h and SETS[1] in h), None)
+            line = next((h for h in hosts_running() if "--agents 4 " in h and sets[1] in h), None)
             time.sleep(0.02)
         assert line is not None, err_path.read_text()
         keys, s = _join_as(line)
@@ -115,10 +117,10 @@ def _result_body(jump_of: str | None) -> dict:
 
 
 def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
-    """A hello that moves agent 4 to process 3, a step message for the last step (far ahead),
-    a result that carries a jump of agent 2, a restart the scenario does not schedule,
-    telemetry from a restarted life that cannot exist: each refused by name, the run
-    unchanged.  The far-ahead step message alone marks it (no real process sends one)."""
+    """A hello that moves agent 4 to process 3, a step message and a pace for the last step
+    (far ahead), a result that carries a jump of agent 2, a restart the scenario does not
+    schedule, telemetry from a restarted life that cannot exist: each refused by name, the
+    run unchanged.  The far-ahead messages alone mark it (no real process sends one)."""
     sim = tmp_path / "sim"
     assert hanes("simulate", SCEN, "--out", str(sim), *SETS).returncode == 0
 
@@ -126,6 +128,7 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
         real = victim.at_least(START)
         s.put(keys.agent("4", "hello"), encode("hello", "4", 50, real.step, 0.0, {"host": "3", "ready": True}))
         s.put(keys.host("4"), frame(real, K - 1, np.full(1, 1e3)))  # thousands of steps ahead: beyond 64 + 64
+        s.put(keys.host("4", "pace"), step_message.pace(K - 1))  # the leader's process paces on agent 4's
         # a restart the scenario does not schedule: the launcher would expect agent 4 to die
         fault = {"agents": ["4"], "kind": "restart", "duration": 1.0, "wall": time.time(), "t": 5.0}
         s.put(keys.agent("4", "status"), encode("fault", "4", 1000, real.step, 0.0, fault))
@@ -141,8 +144,9 @@ def test_refused_forgeries_leave_the_run_bit_identical(tmp_path):
     # the frame far ahead changed nothing, but no real process sends one: the run is marked, by it alone
     ig = m["integrity"]
     assert res.returncode == 1 and m["complete"] is False and ig["conflicts"] == 0 and ig["ahead"] >= 1, ig
-    assert {(e["kind"], e["process"], e["what"], e["step"]) for e in ig["entries"]} == {("ahead", "4", "step", K - 1)}
-    assert m["reason"].startswith(f"integrity: a step message of process 4 for step {K - 1} while process "), m
+    marks = {(e["kind"], e["process"], e["what"], e["step"], e["seen_by"]) for e in ig["entries"]}
+    assert marks == {("ahead", "4", "step", K - 1, "3"), ("ahead", "4", "pace", K - 1, "2")}, ig
+    assert m["reason"].startswith(f"integrity: a pace message of process 4 for step {K - 1} while process 2 "), m
     assert "beyond the 128 steps a sender can be ahead" in m["reason"], m["reason"]
     rejected = json.dumps([r["codec"]["rejected"] for r in m["agents"].values()])
     assert "4/hello" in rejected and "4/step" in rejected  # the hello and the frame, counted
@@ -215,6 +219,41 @@ def test_steps_forged_while_their_process_is_paused_are_found_against_what_it_se
     assert wait_no_hosts() == []
 
 
+def test_a_second_answer_to_a_restarted_process_is_a_conflict(tmp_path):
+    """Agent 3's process restarts (scheduled, real time) and asks every process what it holds;
+    the second session answers for agent 4's process too, with agent 3 far off.  Two
+    different answers of one process: neither is used, and the run is marked."""
+    text = Path(SCEN).read_text()
+    text += '\n[[faults.agents]]\nagent = "3"\nkind = "restart"\nt = 2.0\nduration = 1.0\n'
+    scenario = tmp_path / "restarted.toml"
+    scenario.write_text(text)
+    answered: list[int] = []
+
+    def attack(keys, s, victim: Victim) -> None:
+        def answer(query) -> None:  # Zenoh thread
+            held = {a: [1000, np.full(1, 1e3)] for a in ("1", "2", "3", "4")}
+            body = {"step": 1000, "held": held, "t0": time.time() - 10.0}
+            query.reply(keys.host("4", "held"), encode("held", "4", 1, 1000, 10.0, body))
+            answered.append(1)
+
+        queryable = s.declare_queryable(keys.host("4", "held"), answer)
+        try:
+            victim.at_least(1100, timeout=60)  # past the restart (step 200) and its rejoin
+        finally:
+            queryable.undeclare()
+
+    sets = ["--set", "t_final=12", "--set", "game.solver=decoupled"]
+    res, m = attacked_run(tmp_path, attack, "--mode", "realtime", "--no-record", scenario=str(scenario), sets=sets)
+    assert answered, "the restarted process never asked"
+    assert res.returncode == 1, (res.returncode, m.get("reason"), res.stderr[-3000:])
+    held = [e for e in m["integrity"]["entries"] if e["kind"] == "held"]
+    assert held and held[0]["process"] == "4" and held[0]["seen_by"] == "3" and held[0]["answers"] == 2, m["integrity"]
+    assert m["reason"].startswith("integrity: 2 different answers of process 4 to the held-value query of process 3")
+    z = np.load(tmp_path / "run" / "trajectory.npz")
+    assert np.nanmax(np.abs(z["x"][:, 2])) < 10.0  # agent 3 did not start again from the forged 1e3
+    assert wait_no_hosts() == []
+
+
 def test_a_forged_stop_is_said_to_be_unconfirmed(tmp_path):
     """agent/4/status "stopped" (non-finite) from the second session: the run halts, as it must
     for a real one, its reason says agent 4's own rows do not confirm it, and the
@@ -273,22 +312,27 @@ def test_a_forged_telemetry_record_is_a_conflict_in_the_recording(tmp_path):
     assert wait_no_hosts() == []
 
 
-def test_a_forged_jump_event_is_a_conflict_in_the_recording(tmp_path):
-    """A jump event of agent 4 that agent 4's result does not have: the recorder files it as
-    it comes, checks it against the result at the end, files the conflict, and the run is marked."""
+def test_forged_events_are_conflicts_in_the_recording(tmp_path):
+    """A jump, a scheduled disturbance and a declined jump of agent 4 that agent 4's result
+    does not have: the recorder files them as they come, checks them against the result at
+    the end (the declined ones by count), files the conflicts, and the run is marked."""
 
     def attack(keys, s, victim: Victim) -> None:
         real = victim.at_least(START)
         step = real.step + 5
         jump = {"agent": "4", "t": step * 0.01, "step": step, "x_before": [0.0], "x_after": [5.0], "reason": "forged"}
         s.put(keys.host("4", "event"), encode("jump", "4", 10_000, step, 0.0, jump))
+        scheduled = {"agent": "4", "t": step * 0.01, "step": step, "kind": "disturbance", "dx": [1.0]}
+        s.put(keys.host("4", "event"), encode("scheduled", "4", 10_001, step, 0.0, scheduled))
+        declined = {"agent": "4", "t": step * 0.01, "step": step, "reason": "forged"}
+        s.put(keys.host("4", "event"), encode("declined", "4", 10_002, step, 0.0, declined))
         victim.at_least(real.step + 300)
 
     res, m = attacked_run(tmp_path, attack)
     assert res.returncode == 1, res.stderr
     assert m["reason"].startswith("integrity: "), m["reason"]
     entries = m["recorder"]["integrity"]["entries"]
-    assert any(e.get("event") == "jump" and e["process"] == "4" for e in entries), entries
+    assert {e["event"] for e in entries if e["process"] == "4"} == {"jump", "scheduled", "declined"}, entries
     assert wait_no_hosts() == []
 
 

@@ -120,6 +120,7 @@ class LiveRun:
         self.jump_steps: list[int] = []  # sorted
         self.modes: list[dict[str, Any]] = []
         self.scheduled: list[dict[str, Any]] = []
+        self.declined: list[dict[str, Any]] = []
         self.faults: list[dict[str, Any]] = []
         self.gone: set[int] = set()  # agents that crashed: they report no more
         self.drop_total: dict[tuple[int, int], int] = {}
@@ -232,6 +233,8 @@ class LiveRun:
             self.modes.append(body)
         elif kind == "scheduled":
             self.scheduled.append(body)
+        elif kind == "declined":
+            self.declined.append(body)
         elif kind == "fault":
             self.faults.append(body)
             if body.get("what") == "crash":

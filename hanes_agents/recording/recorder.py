@@ -130,9 +130,9 @@ class Recorder:
         self.results: set[str] = set()
         self.row_digests: dict[str, dict[int, int]] = {}  # publisher -> step -> its record's row, hashed
         self.conflicts: list[dict[str, Any]] = []  # records that differ from the one filed for their step
-        self.claimed: dict[
-            str, tuple[int, set[tuple], set[tuple]]
-        ] = {}  # agent -> its result's first step, jumps, modes
+        # agent -> what its result says: its first step, and its jumps, mode switches and
+        # scheduled events (keys), and how many jumps it declined
+        self.claimed: dict[str, dict[str, Any]] = {}
         self.outages_told: set[float] = set()  # the launcher's outages filed (by their start's wall time)
         self.ledger: dict[str, dict[str, int]] = {}  # publisher -> received, missing, last seq
         self.stop = False
@@ -224,6 +224,9 @@ class Recorder:
             # a process speaks for the agents it claimed first (a restart claims the same again);
             # a claim that held once holds for good (the first claim is final)
             claim = (who, tuple(self.schema.named(topic, msg.body)))
+            if topic == "result" and (why := RunSchema.foreign_entries(claim[1][0], msg.body)) is not None:
+                self.decoder.refuse(msg, why)
+                return
             if claim not in self._claims:
                 why = RunSchema.owns(list(claim[1]), who, self.owner_of, first_claim=True)
                 if why is not None:
@@ -266,6 +269,8 @@ class Recorder:
             live.event("fault", body, msg.wall)
         elif topic == "result":
             agent = self.sc.agents[msg.body["index"]].id
+            if agent in self.results:
+                return  # the first stands (the launcher marks the run if another differed)
             self.results.add(agent)
             self.messages[agent] = {
                 k: int(msg.body.get(k, 0))
@@ -273,26 +278,42 @@ class Recorder:
             }
             self.nash[agent] = msg.body["nash"]
             # what its process says happened, to check the events filed for it against (_extra_events)
-            first = int(msg.body["first_step"])
-            self.claimed[agent] = (
-                first,
-                {_event_key(j) for j in msg.body["jumps"]},
-                {_event_key(sw) for sw in msg.body.get("mode_switches", ())},
-            )
+            self.claimed[agent] = {
+                "first": int(msg.body["first_step"]),
+                "jump": {_event_key(j) for j in msg.body["jumps"]},
+                "mode": {_event_key(sw) for sw in msg.body.get("mode_switches", ())},
+                "scheduled": {_event_key(ev) for ev in msg.body["events"]},
+                "declined": int(msg.body["declined"]),
+            }
 
     def _extra_events(self, live: LiveRun) -> None:
-        """Jump and mode events filed for an agent that its result does not have: another
-        sender's (an agent's result is the launcher's to trust: it checks it against the rows).
-        Each is a conflict, in ``/faults`` and the ledger; an event the recording lacks is not
-        (a recorder may have missed it)."""
-        for kind, filed in (("jump", live.jumps), ("mode", live.modes)):
+        """Jump, mode and scheduled events filed for an agent that its result does not have,
+        and more declined jumps than it says: another sender's (an agent's result is the
+        launcher's to trust: it checks it against the rows).  Each is a conflict, in
+        ``/faults`` and the ledger; an event the recording lacks is not (a recorder may have
+        missed it).  Log lines are not checked: no result lists them."""
+        declined: dict[str, set[tuple]] = {}
+        for kind, filed in (
+            ("jump", live.jumps),
+            ("mode", live.modes),
+            ("scheduled", live.scheduled),
+            ("declined", live.declined),
+        ):
             for ev in filed:
                 claim = self.claimed.get(str(ev["agent"]))
-                if claim is None or (claim[0] > 0 and int(ev["step"]) <= claim[0]):
+                if claim is None or (claim["first"] > 0 and int(ev["step"]) <= claim["first"]):
                     continue  # no result to check against, or of a life before its restart
-                if _event_key(ev) not in (claim[1] if kind == "jump" else claim[2]):
+                if kind == "declined":  # the result counts them: distinct ones (a copy is not a second)
+                    declined.setdefault(str(ev["agent"]), set()).add(_event_key(ev))
+                elif _event_key(ev) not in claim[kind]:
                     entry = {"process": str(ev["agent"]), "step": int(ev["step"]), "event": kind}
                     self._conflict(entry, f"a {kind} event its result does not have", None)
+        for agent, keys in sorted(declined.items()):
+            if len(keys) > self.claimed[agent]["declined"]:
+                entry = {"process": agent, "step": max(k[1] for k in keys), "event": "declined"}
+                self._conflict(
+                    entry, f"{len(keys)} declined jumps, its result says {self.claimed[agent]['declined']}", None
+                )
 
     def _finish(self, live: LiveRun) -> None:
         strategy = _solved_once(self.sc)  # the loops' check and the verdict share one solve

@@ -311,6 +311,17 @@ class RunSchema:
         return list(body["agents"]) if "agents" in body else [body["agent"]]
 
     @staticmethod
+    def foreign_entries(agent: str, body: dict) -> str | None:
+        """Why a result of ``agent`` must be refused for naming another agent in its jumps,
+        events or mode switches (None: it names none)."""
+        for what in ("jumps", "events", "mode_switches"):
+            for entry in body.get(what, ()):
+                other = entry.get("agent", agent)
+                if other != agent:
+                    return f"identity: agent {agent}'s result has {what} of agent {other}"
+        return None
+
+    @staticmethod
     def owns(claimed: list[str], host: str, owner_of: dict[str, str], *, first_claim: bool = False) -> str | None:
         """Why process ``host`` may not speak for every agent in ``claimed``; ``None`` if it may.
 

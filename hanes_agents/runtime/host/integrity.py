@@ -98,6 +98,13 @@ class StreamIntegrity:
             self.aheads.append({"process": sender, "what": what, "step": step, "at_step": k, "reach": self.ahead_by})
         return f"ahead: {what} {step} while this process is at {k} (at most {self.ahead_by} ahead)"
 
+    def held_conflict(self, sender: str, answers: int, k: int) -> None:
+        """Process ``sender`` gave ``answers`` different answers to one held-value query (a
+        restarted process's): a conflict; none of them is used."""
+        self.counts["conflicts"] += 1
+        if len(self.conflicts) < KEPT_CONFLICTS:
+            self.conflicts.append({"kind": "held", "process": sender, "step": k, "answers": answers})
+
     def conflict(self, sender: str) -> str:
         """The message :meth:`check` found different from its step's first one (or out of
         order) is valid: a conflict, counted and kept; returns why it is dropped."""

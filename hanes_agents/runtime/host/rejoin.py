@@ -86,6 +86,7 @@ class Rejoin:
                 consolidation=zenoh.ConsolidationMode.NONE,
                 timeout=2.0,
             )
+            answers: dict[str, dict[bytes, codec.Message]] = {}  # per replier: its distinct answers
             for reply in replies:
                 if reply.ok is None:
                     continue
@@ -93,9 +94,15 @@ class Rejoin:
                     _, owner, _ = k.parse(str(reply.ok.key_expr))
                 except ValueError:
                     continue
-                msg = decoder.try_decode(reply.ok.payload.to_bytes(), schema.checker("host", owner, "held"))
-                if msg is None or msg.sender in self.topo.ids:
+                data = reply.ok.payload.to_bytes()
+                msg = decoder.try_decode(data, schema.checker("host", owner, "held"))
+                if msg is not None and owner is not None and msg.sender not in self.topo.ids:
+                    answers.setdefault(owner, {})[data] = msg
+            for owner, got in answers.items():
+                if len(got) > 1:  # a process answers a query once: the other is a second sender's
+                    self.receiver.integrity.held_conflict(owner, len(got), self.clock.k)
                     continue
+                (msg,) = got.values()
                 newest = max(newest, int(msg.body["step"]))
                 t0 = msg.body.get("t0") if msg.body.get("t0") is not None else t0
                 for a, (s_, x) in msg.body["held"].items():

@@ -143,7 +143,7 @@ class Collector:
         if topic not in ("result", "rows", "status"):  # the schema has them on their keys only
             return None
         named = self.schema.named(topic, msg.body)
-        if topic == "result" and (why := _foreign_entries(named[0], msg.body)) is not None:
+        if topic == "result" and (why := RunSchema.foreign_entries(named[0], msg.body)) is not None:
             return why
         mine = self.agents_of(agent_id)
         if mine is None:
@@ -166,13 +166,3 @@ class Collector:
     def messages(self) -> tuple[int, int]:
         """(sent, dropped) over every process so far."""
         return sum(c[0] for c in self.counts.values()), sum(c[1] for c in self.counts.values())
-
-
-def _foreign_entries(agent: str, body: dict) -> str | None:
-    """A result's jumps, events and mode switches are its own agent's: one that names another is refused."""
-    for what in ("jumps", "events", "mode_switches"):
-        for entry in body.get(what, ()):
-            other = entry.get("agent", agent)
-            if other != agent:
-                return f"identity: agent {agent}'s result has {what} of agent {other}"
-    return None
