@@ -219,6 +219,35 @@ def test_steps_forged_while_their_process_is_paused_are_found_against_what_it_se
     assert wait_no_hosts() == []
 
 
+def test_steps_forged_after_a_scheduled_crash_are_conflicts(tmp_path):
+    """Agent 4's process crashes for good (scheduled) at step 3000; the second session then
+    sends its step messages from step 3000 on, as if it were back.  No real process sends
+    them: each is refused as a conflict, and the run is marked."""
+    text = Path(SCEN).read_text() + '\n[[faults.agents]]\nagent = "4"\nkind = "crash"\nt = 30.0\n'
+    scenario = tmp_path / "crashed.toml"
+    scenario.write_text(text)
+    crash = 3000
+
+    def attack(keys, s, victim: Victim) -> None:
+        real = victim.at_least(crash - 1)
+        time.sleep(0.5)
+        assert victim.at_least(crash - 1).step == crash - 1  # gone
+        for k in range(crash, crash + 20):
+            s.put(keys.host("4"), frame(real, k, np.full(1, 1e3)))
+        time.sleep(0.5)
+
+    res, m = attacked_run(tmp_path, attack, scenario=str(scenario))
+    assert res.returncode == 1, (res.returncode, m.get("reason"), res.stderr[-3000:])
+    assert m["crashed_agents"] == ["4"]
+    after = [e for e in m["integrity"]["entries"] if e["kind"] == "crashed"]
+    assert after and {(e["process"], e["seen_by"], e["crash"]) for e in after} == {("4", "3", crash)}, m["integrity"]
+    assert all(e["step"] >= crash for e in after)
+    assert m["reason"].startswith(f"integrity: a step message of process 4 for step {crash}, after its scheduled crash")
+    z = np.load(tmp_path / "run" / "trajectory.npz")
+    assert np.abs(z["x"][:, 2]).max() < 10.0  # agent 3 never heard the forged 1e3
+    assert wait_no_hosts() == []
+
+
 def test_a_second_answer_to_a_restarted_process_is_a_conflict(tmp_path):
     """Agent 3's process restarts (scheduled, real time) and asks every process what it holds;
     the second session answers for agent 4's process too, with agent 3 far off.  Two

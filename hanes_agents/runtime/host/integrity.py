@@ -15,7 +15,8 @@ barrier's view of its sender: in lockstep a sender publishes step ``s`` only onc
 listener (us among them) has published ``s - W`` (the lead window, ``--lead-window``), so
 it is never more than ``W`` steps ahead of our step, plus a little for the steps in flight
 (``SLACK``).  In real time every process steps with the wall clock from one start, so a
-message is never more than ``SLACK`` steps ahead of the step our clock is at.  So a message
+message is never more than ``SLACK`` steps ahead of the common clock's step (the receiver
+passes that one when it lags the clock: a late receiver's own step is behind it).  So a message
 beyond that was not sent by the real process as it ran: a second sender's, or the real
 process's pushed ahead by a second sender's pace (``pace``: a process that only listens to
 its sender says how far it got).  Either way the run is marked, as for a conflict; the
@@ -57,6 +58,7 @@ class StreamIntegrity:
     counts: dict[str, int] = field(default_factory=lambda: {"conflicts": 0, "ahead": 0, "duplicates": 0})
     conflicts: list[dict[str, Any]] = field(default_factory=list)
     aheads: list[dict[str, Any]] = field(default_factory=list)  # the first messages refused as ahead
+    ends: dict[str, int] = field(default_factory=dict)  # sender -> the step of its scheduled crash
     newest: dict[str, int] = field(default_factory=dict)  # sender -> the newest step taken
     taken: dict[str, BlockSums] = field(default_factory=dict)  # sender -> what was taken, per block
     _pruned_at: int = 0
@@ -77,6 +79,8 @@ class StreamIntegrity:
             return None
         if step > k + self.ahead_by:
             return self.ahead(sender, "step", step, k)
+        if step >= self.ends.get(sender, 1 << 62):
+            return self.after_end(sender, step, k)
         steps = self.seen.get(sender)
         if steps is None:
             steps = self.seen[sender] = {}
@@ -97,6 +101,15 @@ class StreamIntegrity:
         if len(self.aheads) < KEPT_CONFLICTS:
             self.aheads.append({"process": sender, "what": what, "step": step, "at_step": k, "reach": self.ahead_by})
         return f"ahead: {what} {step} while this process is at {k} (at most {self.ahead_by} ahead)"
+
+    def after_end(self, sender: str, step: int, k: int) -> str:
+        """A step message of ``sender`` for a step at or after its scheduled crash (it crashes
+        before it sends that step's): a second sender's, a conflict; returns why it is dropped."""
+        end = self.ends[sender]
+        self.counts["conflicts"] += 1
+        if len(self.conflicts) < KEPT_CONFLICTS:
+            self.conflicts.append({"kind": "crashed", "process": sender, "step": step, "at_step": k, "crash": end})
+        return f"conflict: a step message of process {sender} for step {step}, after its scheduled crash at step {end}"
 
     def held_conflict(self, sender: str, answers: int, k: int) -> None:
         """Process ``sender`` gave ``answers`` different answers to one held-value query (a

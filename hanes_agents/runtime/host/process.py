@@ -87,7 +87,17 @@ class Host:
         ahead = SLACK if realtime else opts.lead_window + SLACK
         self.integrity = StreamIntegrity(keep=opts.lead_window + 2 * SLACK, ahead_by=ahead, steps=sc.steps)
         self.receiver = receiver = Receiver(
-            sc, topo, keys, bus, peers, lanes, orders, clock, self.integrity, first_claim=bool(opts.rejoin)
+            sc,
+            topo,
+            keys,
+            bus,
+            peers,
+            lanes,
+            orders,
+            clock,
+            self.integrity,
+            first_claim=bool(opts.rejoin),
+            period=self.period if realtime else 0.0,
         )
         # the process's record lives in its spool file: every completed step survives a lost bus or a kill
         self.spool = (

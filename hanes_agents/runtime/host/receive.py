@@ -8,6 +8,7 @@ Liveliness changes come on Zenoh's thread and are handed over to the event loop.
 from __future__ import annotations
 
 import asyncio
+import time
 
 from hanes_agents.runtime import step_message
 from hanes_agents.runtime.host.bus import HostBus
@@ -39,14 +40,18 @@ class Receiver:
         clock: StepClock,
         integrity: StreamIntegrity,
         first_claim: bool,
+        period: float = 0.0,
     ):
         self.sc, self.topo, self.keys, self.bus = sc, topo, keys, bus
         self.peers, self.lanes, self.orders, self.clock = peers, lanes, orders, clock
         self.integrity = integrity
         self.first_claim = first_claim  # a restarted process missed the hellos (RunSchema.owns)
+        self.period = period  # real time: wall seconds per step (0: lockstep)
         self.decoder = codec.Decoder()
         self.schema = RunSchema(sc)
         self.foreign = 0  # samples outside the key schema
+        # the step at which each agent that crashes for good crashes: its process sends no step from then on
+        self.crash_at = {f.agent: round(f.t / sc.dt) for f in sc.faults.agent_faults if f.kind == "crash"}
         self.loop: asyncio.AbstractEventLoop | None = None  # the event loop liveliness changes go to
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -106,8 +111,9 @@ class Receiver:
             except step_message.StepError as err:
                 self.decoder.refuse_from(paced, "pace", str(err), err.reason)
                 return
-            if step > self.clock.k + self.integrity.ahead_by:  # it hears us: it cannot be that far ahead
-                self.decoder.refuse_from(paced, "pace", self.integrity.ahead(paced, "pace", step, self.clock.k))
+            k = self._reach()
+            if step > k + self.integrity.ahead_by:  # it hears us: it cannot be that far ahead
+                self.decoder.refuse_from(paced, "pace", self.integrity.ahead(paced, "pace", step, k))
                 return
             self.peers.paced(paced, step)
             return
@@ -121,7 +127,7 @@ class Receiver:
             self.foreign += 1
             return
         # before anything reads it: a step far ahead of ours, a copy, or a second one for a step
-        why = self.integrity.check(host, data, self.clock.k)
+        why = self.integrity.check(host, data, self._reach())
         if why is not None and why != CONFLICT:
             if why != "duplicate":
                 self.decoder.refuse_from(host, "step", why)
@@ -145,6 +151,12 @@ class Receiver:
             if refusal is not None:
                 self.decoder.refuse_from(host, "step", refusal)
                 return
+        ends = [self.crash_at[int(j)] for j in msg.agents if int(j) in self.crash_at]
+        if ends and host not in self.integrity.ends:  # from now on checked before anything reads it
+            self.integrity.ends[host] = min(ends)
+            if msg.step >= min(ends):
+                self.decoder.refuse_from(host, "step", self.integrity.after_end(host, msg.step, self.clock.k))
+                return
         if why == CONFLICT:  # valid, and not the message its step had: a second sender
             self.decoder.refuse_from(host, "step", self.integrity.conflict(host))
             return
@@ -153,6 +165,15 @@ class Receiver:
         self.peers.absorb_step(msg, names, self.clock.k)
         if lane is None:
             self.lanes.open(host, msg.agents)  # its next messages, if its links to us are perfect
+
+    def _reach(self) -> int:
+        """The step senders are measured against: ours; in real time the wall clock's when we
+        lag it (a late process is behind the common clock, its senders are not)."""
+        k = self.clock.k
+        t0 = self.orders.start_at
+        if self.period and t0 is not None:
+            return max(k, int((time.time() - t0) / self.period))
+        return k
 
     def on_alive(self, agent_id: str, alive: bool) -> None:  # Zenoh thread
         if self.loop is not None:

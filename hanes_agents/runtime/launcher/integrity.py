@@ -83,6 +83,8 @@ def integrity_reason(summary: dict[str, Any]) -> str | None:
             f"a {first['what']} message of process {first['process']} for step {first['step']} while process "
             f"{first['seen_by']} was at step {first['at_step']}, beyond the {first['reach']} steps a sender can be ahead"
         )
+    elif first["kind"] == "crashed":
+        what = f"a step message of process {first['process']} for step {first['step']}, after its scheduled crash at step {first['crash']}"
     elif first["kind"] == "held":
         what = f"{first['answers']} different answers of process {first['process']} to the held-value query of process {first['seen_by']}"
     elif first["kind"] == "stream":
