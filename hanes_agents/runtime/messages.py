@@ -39,7 +39,8 @@ def _dicts(max_len: int) -> Check:
 
 
 def _block_sums(K: int) -> Check:
-    """Digest sums per block of steps (stream_digest.BlockSums.to_array): at most one row per block."""
+    """Digest sums per block of steps (stream_digest.BlockSums.to_array): rows of 4 uint64,
+    no more rows than the run has blocks, each naming one of them."""
     shape = array((None, 4), "u", finite=False)
     blocks = -(-K // BLOCK)
 

@@ -58,9 +58,8 @@ class HostBus:
         self.seq: dict[tuple[str, str], int] = {}
         self.step_seq = 0
         self.step_encoder = step_message.Encoder(topo.idx_arr)
-        self.sent = SentDigests.over(
-            sc.steps
-        )  # the step messages sent, for the launcher to hold the receivers' against
+        # the step messages sent, for the launcher to hold what the receivers took against
+        self.sent = SentDigests.over(sc.steps)
         self.resubscribed: dict[str, zenoh.Subscriber[None]] = {}
 
     def open(

@@ -106,17 +106,19 @@ class StreamIntegrity:
         """A step message of ``sender`` for a step at or after its scheduled crash (it crashes
         before it sends that step's): a second sender's, a conflict; returns why it is dropped."""
         end = self.ends[sender]
-        self.counts["conflicts"] += 1
-        if len(self.conflicts) < KEPT_CONFLICTS:
-            self.conflicts.append({"kind": "crashed", "process": sender, "step": step, "at_step": k, "crash": end})
+        self._count_conflict({"kind": "crashed", "process": sender, "step": step, "at_step": k, "crash": end})
         return f"conflict: a step message of process {sender} for step {step}, after its scheduled crash at step {end}"
 
     def held_conflict(self, sender: str, answers: int, k: int) -> None:
         """Process ``sender`` gave ``answers`` different answers to one held-value query (a
         restarted process's): a conflict; none of them is used."""
+        self._count_conflict({"kind": "held", "process": sender, "step": k, "answers": answers})
+
+    def _count_conflict(self, entry: dict[str, Any]) -> None:
+        """One more conflict, described by ``entry`` while fewer than KEPT_CONFLICTS are kept."""
         self.counts["conflicts"] += 1
         if len(self.conflicts) < KEPT_CONFLICTS:
-            self.conflicts.append({"kind": "held", "process": sender, "step": k, "answers": answers})
+            self.conflicts.append(entry)
 
     def conflict(self, sender: str) -> str:
         """The message :meth:`check` found different from its step's first one (or out of
@@ -128,11 +130,11 @@ class StreamIntegrity:
         newest = self.newest.get(sender, -1)
         if before is None:  # after a later step's: ours or the later one is a second sender's
             before = steps.get(newest, (0, -1, float("nan")))
-        self.counts["conflicts"] += 1
         last = self.conflicts[-1] if self.conflicts else None
         if step not in steps and last is not None and last.get("after_step") == newest and last["process"] == sender:
+            self.counts["conflicts"] += 1
             last["through"] = step  # the real messages before a forged far-ahead one: one entry for them all
-        elif len(self.conflicts) < KEPT_CONFLICTS:
+        else:
             entry = {
                 "process": sender,
                 "step": step,
@@ -140,7 +142,7 @@ class StreamIntegrity:
                 "first": {"seq": before[1], "wall": before[2]},
                 "second": {"seq": seq, "wall": wall},
             }
-            self.conflicts.append(entry if step in steps else {**entry, "after_step": newest, "through": step})
+            self._count_conflict(entry if step in steps else {**entry, "after_step": newest, "through": step})
         if step not in steps:
             return f"conflict: a step message of process {sender} for step {step} after one for step {newest}"
         return f"conflict: a second, different step message of process {sender} for step {step}"

@@ -332,9 +332,10 @@ class Launcher:
         self._drain()  # what the processes sent before they left: a result, or rows, that contradicts one taken
         ledger = Path(str(self.opts.record) + ".ledger.json") if self.opts.record else None
         recorder_ledger = _read_ledger(ledger)
-        unconfirmed = self._unconfirmed(*self.stop_claim) if reason is not None and self.stop_claim else ""
-        if unconfirmed:  # a stop its agents' rows contradict: another sender's, a conflict like any
-            k, who = self.stop_claim or (0, [])
+        stop = self.stop_claim if reason is not None else None
+        unconfirmed = self._unconfirmed(*stop) if stop is not None else ""
+        if stop is not None and unconfirmed:  # a stop its agents' rows contradict: another sender's
+            k, who = stop
             claim = f"a stop for values not finite at step {k} that its rows contradict"
             col.conflicts.append({"kind": "status", "agent": ", ".join(who), "step": str(k), "why": claim})
         integrity = integrity_summary(col.results, col.conflicts, (recorder_ledger or {}).get("integrity"))
